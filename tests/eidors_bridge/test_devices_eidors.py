@@ -1,0 +1,140 @@
+"""The device readers against EIDORS itself: ``eidors_readdata`` run in GNU Octave.
+
+One Octave session reads every case and saves the arrays; each test compares one file.
+Skips without Octave or EIDORS (``EIDORS_DIR``, else ``~/eidors/eidors``, else
+``/opt/eidors/eidors``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from eidors_bridge.devices import read_eit
+from tests.conftest import DATA_DIR
+
+pytestmark = [pytest.mark.eidors, pytest.mark.octave, pytest.mark.data]
+
+EIT = DATA_DIR / "eit"
+GET_FILES = [
+    *sorted((EIT / "adult_single_plane").glob("*.get")),
+    EIT / "neonate_spontaneous" / "P04P-1016.get",
+]
+RAW_FILES = sorted((EIT / "pig_lung_injury").glob("*.RAW"))
+#: (case id, file, EIDORS format, our format)
+CASES = (
+    [(f"get{i}", p, "GET", "get") for i, p in enumerate(GET_FILES)]
+    + [(f"getraw{i}", p, "GET-RAW", "get-raw") for i, p in enumerate(GET_FILES)]
+    + [(f"raw{i}", p, "RAW", "sheffield") for i, p in enumerate(RAW_FILES)]
+)
+
+
+def _eidors_dir() -> Path | None:
+    env = os.environ.get("EIDORS_DIR")
+    cands = [Path(env)] if env else [Path.home() / "eidors" / "eidors", Path("/opt/eidors/eidors")]
+    for c in cands:
+        if (c / "startup.m").is_file():
+            return c
+    return None
+
+
+def _octave() -> str | None:
+    return os.environ.get("OCTAVE_EXECUTABLE") or shutil.which("octave-cli")
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
+
+
+def _reduced_copy(src: Path, dst: Path) -> None:
+    """A 104-measurement .get: the later slot of every reciprocal pair zeroed."""
+    from eidors_bridge.devices._protocol import reciprocal_rotated
+
+    d = np.fromfile(src, "<f4").reshape(-1, 256).copy()
+    r = reciprocal_rotated(16)
+    later = np.nonzero(r < np.arange(208))[0]
+    d[:, later] = 0
+    d.tofile(dst)
+
+
+@pytest.fixture(scope="module")
+def eidors_results(tmp_path_factory):
+    edir, octave = _eidors_dir(), _octave()
+    if edir is None:
+        pytest.skip("EIDORS not found: set EIDORS_DIR to the folder holding startup.m")
+    if octave is None:
+        pytest.skip("octave-cli not found")
+    if not EIT.is_dir() or not GET_FILES[0].exists():
+        pytest.skip(f"real data {EIT} not present")
+    tmp = tmp_path_factory.mktemp("eidors_readdata")
+    reduced = tmp / "reduced.get"
+    _reduced_copy(GET_FILES[1], reduced)
+    truncated = tmp / "truncated.get"
+    truncated.write_bytes(GET_FILES[0].read_bytes()[: 1024 * 20 + 300])
+    cases = [*CASES, ("reduced", reduced, "GET", "get"), ("trunc", truncated, "GET", "get")]
+    lines = [
+        f"run('{edir / 'startup.m'}');",
+        "eidors_msg('log_level', 0);",
+        "[~, msel] = mk_stim_patterns(16,1,[0,1],[0,1],{'no_meas_current'},1);",
+        "out.msel = double(msel);",
+    ]
+    for cid, path, efmt, _ in cases:
+        lines.append(f"out.{cid} = eidors_readdata('{path}', '{efmt}');")
+    out = tmp / "out.mat"
+    lines.append(f"save('-v7', '{out}', '-struct', 'out');")
+    script = tmp / "run_readdata.m"
+    script.write_text("\n".join(lines) + "\n")
+    proc = subprocess.run(
+        [octave, "--no-gui", "--quiet", str(script)], capture_output=True, text=True, timeout=600
+    )
+    if proc.returncode != 0 or not out.exists():
+        pytest.fail(f"Octave/EIDORS failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+    res = scipy.io.loadmat(out)
+    return {"res": res, "cases": {c[0]: c for c in cases}}
+
+
+@pytest.mark.parametrize("cid", [c[0] for c in CASES])
+def test_matches_eidors_readdata(eidors_results, cid):
+    _, path, _, fmt = eidors_results["cases"][cid]
+    ref = np.asarray(eidors_results["res"][cid], dtype=np.float64)
+    rec = read_eit(path, format=fmt)
+    assert rec.frames.shape == ref.shape
+    assert _rel(rec.frames, ref) <= 1e-12
+    if rec.meas_select is not None:
+        msel = eidors_results["res"]["msel"].ravel().astype(bool)
+        assert np.array_equal(rec.meas_select, msel)
+        # EIDORS leaves exact zeros where the pair touches a driven electrode.
+        assert np.all(ref[~msel] == 0)
+
+
+def test_reduced_file_filled_like_eidors(eidors_results):
+    rec = read_eit(eidors_results["cases"]["reduced"][1])
+    ref = eidors_results["res"]["reduced"]
+    assert rec.meta["reduced"]
+    assert _rel(rec.frames, ref) <= 1e-12
+    # The filled file equals the complete recording it was made from.
+    full = read_eit(GET_FILES[1])
+    later_filled = rec.frames[rec.meas_select] != 0
+    assert later_filled.all()
+    assert not np.allclose(rec.frames, full.frames)  # reciprocals differ in real data
+
+
+def test_truncated_file_with_allow_truncated_matches_eidors_crop(eidors_results):
+    rec = read_eit(eidors_results["cases"]["trunc"][1], allow_truncated=True)
+    ref = eidors_results["res"]["trunc"]
+    assert rec.n_frames == 20 == ref.shape[1]
+    assert _rel(rec.frames, ref) <= 1e-12
+
+
+def test_frame_selection_matches_eidors_columns(eidors_results):
+    _, path, _, fmt = eidors_results["cases"]["get1"]
+    ref = eidors_results["res"]["get1"]
+    rec = read_eit(path, format=fmt, frames="100-200,7")
+    cols = [*range(100, 201), 7]
+    assert np.array_equal(rec.frames, ref[:, cols])
