@@ -39,8 +39,9 @@ from pathlib import Path
 from typing import Any
 
 # Importing a format module registers it; the order sets the order of the listings.
-from eidors_bridge.devices import goe_get, sheffield_raw  # noqa: F401
+from eidors_bridge.devices import eidors_data, goe_get, iirc, montreal, sheffield_raw  # noqa: F401
 from eidors_bridge.devices._frames import DataSpec, frame_indices, parse_data_spec
+from eidors_bridge.devices._matvars import describe, list_variables
 from eidors_bridge.devices._protocol import adjacent_meas_select
 from eidors_bridge.devices._recording import EITRecording
 from eidors_bridge.devices._registry import (
@@ -98,8 +99,19 @@ def detect_format(path: str | os.PathLike) -> DeviceFormat:
     for fmt in cands:
         if fmt.sniff is None or fmt.sniff(path):
             return fmt
-    # None matched: the first reader explains best what is wrong with the file.
-    return cands[0]
+    if len(cands) == 1:
+        return cands[0]  # its reader explains best what is wrong with the file
+    listing = "; ".join(f"{f.name} ({f.description})" for f in cands)
+    kind = foreign_kind(path)
+    if kind and "MATLAB" not in kind and "HDF5" not in kind:
+        raise FormatError(f"{path} is {kind}, not EIT data ({path.suffix} formats: {listing})")
+    try:
+        inside = f"it holds: {describe(list_variables(path))}"
+    except FormatError as exc:
+        inside = str(exc)
+    raise FormatError(
+        f"{path} is none of the {path.suffix} formats thoraxmesh reads: {listing}; {inside}"
+    )
 
 
 def read_eit(

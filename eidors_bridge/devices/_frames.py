@@ -21,7 +21,7 @@ __all__ = ["DataSpec", "frame_indices", "parse_data_spec"]
 
 _ITEM = re.compile(r"^\s*(\d+)\s*(?:(-)\s*(\d*)\s*)?$")
 _FRAMES_TAIL = re.compile(r"^[\d\s,\-]+$")
-_VARIABLE = re.compile(r"^[A-Za-z]\w*$")
+_VARIABLE = re.compile(r"^[A-Za-z]\w*(?:\.[A-Za-z]\w*)*$")
 
 
 def _parse_text(text: str, n_total: int, what: str) -> np.ndarray:

@@ -24,7 +24,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: name -> format, in registration order.
+#: name -> format.
 _FORMATS: dict[str, DeviceFormat] = {}
 
 # Leading bytes of files people might hand us by mistake.
@@ -77,16 +77,19 @@ def register_format(fmt: DeviceFormat) -> None:
     _FORMATS[fmt.name] = fmt
 
 
+#: Listing (and content-sniffing) order; formats not named here follow in registration order.
+_ORDER = ("get", "get-raw", "sheffield", "montreal", "iirc", "eidors-data", "draeger-eit")
+
+
 def formats() -> list[DeviceFormat]:
-    """Every registered format, in registration order."""
-    return list(_FORMATS.values())
+    """Every registered format, devices first, in a fixed order."""
+    rank = {n: i for i, n in enumerate(_ORDER)}
+    return sorted(_FORMATS.values(), key=lambda f: rank.get(f.name, len(rank)))
 
 
 def choices_text() -> str:
     """``'get (.get: ...), ...'`` for error messages."""
-    return "; ".join(
-        f"{f.name} ({', '.join(f.extensions)}: {f.description})" for f in _FORMATS.values()
-    )
+    return "; ".join(f"{f.name} ({', '.join(f.extensions)}: {f.description})" for f in formats())
 
 
 def get_format(name: str) -> DeviceFormat:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.io
 
 from eidors_bridge.devices import (
     EITRecording,
@@ -249,3 +250,84 @@ def test_recording_select_and_stim_call():
     assert iirc.stim_patterns_call().startswith("mk_stim_patterns(16,1,[1,0],[0,1],{'meas_current'")
     with pytest.raises(FormatError, match="meas_select has 3 entries"):
         EITRecording(np.zeros((256, 1)), np.ones(3, bool), 16, None, "d", "f")
+
+
+def _montreal_like(path, **extra):
+    sel = adjacent_meas_select(16)
+    a = np.zeros((256, 3), np.int16)
+    a[sel] = np.arange(1, 209)[:, None] * [1, 2, 3]
+    scipy.io.savemat(path, {"zc_resp": a, "zc_h_demo4": a[:, :1], **extra})
+
+
+def test_montreal_layout_and_variable_choice(tmp_path):
+    p = tmp_path / "m.mat"
+    _montreal_like(p)
+    rec = read_eit(p, variable="zc_resp", frames="1-2")
+    assert rec.format == "montreal" and rec.frames.shape == (256, 2)
+    assert rec.selected[:, 0].tolist() == (2 * np.arange(1, 209)).tolist()
+    assert read_eit_spec(f"{p}#zc_h_demo4").n_frames == 1
+    with pytest.raises(FormatError, match=r"several recordings.*zc_resp \(3 frames\)"):
+        read_eit(p)
+    with pytest.raises(FormatError, match="has no recording 'zc_x'"):
+        read_eit(p, variable="zc_x")
+
+
+def test_iirc_layout(tmp_path):
+    p = tmp_path / "i.mat"
+    v = (np.arange(256) - 1j * np.arange(256)).astype(np.complex64)[:, None]
+    scipy.io.savemat(p, {"v_reference": v, "v_rotate": np.repeat(v, 4, axis=1)})
+    rec = read_eit(p, variable="v_rotate", frames=[3])
+    assert rec.format == "iirc" and rec.frames.dtype == np.complex128
+    assert rec.frames[17, 0] == 17 - 17j and rec.inj == (1, 0)
+
+
+def test_mat_files_that_are_no_recording(tmp_path):
+    p = tmp_path / "other.mat"
+    scipy.io.savemat(p, {"a": np.eye(3)})
+    with pytest.raises(FormatError, match=r"none of the \.mat formats.*it holds: a \(3x3 double\)"):
+        read_eit(p)
+    with pytest.raises(FormatError, match="holds no Montreal-layout recording"):
+        read_eit(p, format="montreal")
+    png = tmp_path / "pic.mat"
+    png.write_bytes(PNG_HEAD)
+    with pytest.raises(FormatError, match=r"pic\.mat is a PNG image, not EIT data"):
+        read_eit(png)
+    cut = tmp_path / "cut.mat"
+    _montreal_like(tmp_path / "full.mat")
+    cut.write_bytes((tmp_path / "full.mat").read_bytes()[:300])
+    with pytest.raises(FormatError, match="truncated or corrupt"):
+        read_eit(cut, variable="zc_resp")
+
+
+def test_eidors_data_structs(tmp_path):
+    from eidors_bridge.matfile import write_mat
+    from eidors_bridge.types import Data, StructArray
+
+    p = tmp_path / "d.mat"
+    meas = np.arange(12.0).reshape(4, 3)
+    frames = StructArray(
+        ["type", "name", "meas"],
+        [{"type": "data", "name": f"f{i}", "meas": meas[:, i]} for i in range(3)],
+    )
+    write_mat(
+        p,
+        vi=Data(meas, name="sim", extra={"time": np.array([0.0, 0.1, 0.2])}),
+        series=frames,
+        ref={"vh": Data(meas[:, :1], name="homog"), "note": "x"},
+        other=np.eye(2),
+    )
+    with pytest.raises(FormatError, match=r"several EIDORS data structs: vi, series, ref\.vh"):
+        read_eit(p)
+    rec = read_eit(p, variable="vi", frames="1-")
+    assert rec.format == "eidors-data" and rec.n_elec is None and rec.meas_select is None
+    assert np.array_equal(rec.frames, meas[:, 1:]) and rec.frame_rate == pytest.approx(10)
+    assert np.array_equal(read_eit(p, variable="series").frames, meas)
+    assert read_eit_spec(f"{p}#ref.vh").meta["name"] == "homog"
+    with pytest.raises(FormatError, match="no EIDORS data struct 'vx'"):
+        read_eit(p, variable="vx")
+    with pytest.raises(FormatError, match="number of electrodes is unknown"):
+        rec.stim_patterns_call()
+    none = tmp_path / "none.mat"
+    write_mat(none, s={"a": 1.0})
+    with pytest.raises(FormatError, match=r"holds no EIDORS data struct.*s \(1x1 struct\)"):
+        read_eit(none)

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eidors_bridge.devices import read_eit
+from eidors_bridge.devices import read_eit, read_eit_spec
+from eidors_bridge.errors import FormatError
 from tests.conftest import data_file
 
 pytestmark = pytest.mark.data
@@ -99,3 +100,46 @@ def test_frame_subset_of_real_file_equals_columns_of_full_read():
     sub = read_eit(path, frames="740-,3")
     assert np.array_equal(sub.frames, full.frames[:, [*range(740, 750), 3]])
     assert np.array_equal(sub.meta["aux"], full.meta["aux"][:, [*range(740, 750), 3]])
+
+
+MONTREAL_FRAMES = {
+    "zc_h_demo3": 1, "zc_demo3": 99, "zc_demo4": 33, "zc_h_demo4": 1, "zc_resp": 34,
+    "zc_h_stomach_pre": 1, "zc_respsc2": 19, "zc_breathhold": 34, "zc_stomach_0_5_60min": 13,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(("var", "n"), MONTREAL_FRAMES.items())
+def test_montreal_recordings(var, n):
+    rec = read_eit(data_file("eit", "montreal_data_1995.mat"), variable=var)
+    assert rec.frames.shape == (256, n) and rec.meas_select.sum() == 208
+    assert rec.format == "montreal" and np.isfinite(rec.frames).all()
+    assert np.all(rec.selected > 0)
+    assert rec.meta["driven_rows_zero"] == ("stomach" not in var)
+
+
+def test_montreal_resp_values_breathing_and_ecg():
+    path = data_file("eit", "montreal_data_1995.mat")
+    rec = read_eit(path, variable="zc_resp")
+    assert rec.frame_rate == 7.0
+    assert rec.frames[2:5, 0].tolist() == [5499.0, 9299.0, 22301.0]
+    g = rec.selected.sum(axis=0)
+    assert (g.max() - g.min()) / g.mean() > 0.01  # one breath moves the global signal
+    hold = read_eit(path, variable="zc_breathhold", frames="0-4")
+    assert hold.meta["ecg"].shape == (16, 5)
+    with pytest.raises(FormatError, match=r"several recordings: zc_h_demo3 \(1 frames\)"):
+        read_eit(path)
+    with pytest.raises(FormatError, match="frame 34 is out of range"):
+        read_eit(path, variable="zc_resp", frames="30-34")
+
+
+def test_iirc_tank():
+    path = data_file("eit", "iirc_data_2006.mat")
+    rot = read_eit(path, variable="v_rotate")
+    ref = read_eit_spec(f"{path}#v_reference")
+    assert rot.frames.shape == (256, 100) and ref.frames.shape == (256, 1)
+    assert np.iscomplexobj(rot.frames) and rot.inj == (1, 0) and rot.meas_current
+    # Reversed drive: every non-driven real part is negative; the rod changes them a little.
+    assert np.all(rot.selected.real < 0) and np.all(ref.selected.real < 0)
+    change = np.abs(rot.selected - ref.selected).max() / np.abs(ref.selected).max()
+    assert 1e-3 < change < 1.0
+    assert "saline" in rot.meta["description"]

@@ -27,6 +27,8 @@ GET_FILES = [
     EIT / "neonate_spontaneous" / "P04P-1016.get",
 ]
 RAW_FILES = sorted((EIT / "pig_lung_injury").glob("*.RAW"))
+MONTREAL = ["zc_h_demo3", "zc_demo3", "zc_demo4", "zc_h_demo4", "zc_resp"]
+MONTREAL += ["zc_h_stomach_pre", "zc_respsc2", "zc_breathhold", "zc_stomach_0_5_60min"]
 #: (case id, file, EIDORS format, our format)
 CASES = (
     [(f"get{i}", p, "GET", "get") for i, p in enumerate(GET_FILES)]
@@ -86,6 +88,22 @@ def eidors_results(tmp_path_factory):
     ]
     for cid, path, efmt, _ in cases:
         lines.append(f"out.{cid} = eidors_readdata('{path}', '{efmt}');")
+    # The .mat data sets are not eidors_readdata formats: EIDORS' tutorials `load` them.
+    lines += [
+        "[~, msel10] = mk_stim_patterns(16,1,[1,0],[0,1],{'no_meas_current'},1);",
+        "out.msel10 = double(msel10);",
+        f"m = load('{EIT / 'montreal_data_1995.mat'}');",
+        *[f"out.mont_{v} = double(m.{v});" for v in MONTREAL],
+        f"q = load('{EIT / 'iirc_data_2006.mat'}');",
+        "out.iirc_v_rotate = double(q.v_rotate); out.iirc_v_reference = double(q.v_reference);",
+        # EIDORS data objects, saved the way an EIDORS user saves them.
+        f"vv = eidors_readdata('{GET_FILES[-1]}');",
+        "vi = eidors_obj('data', 'neonate', 'meas', vv(:, 1:40));",
+        "for k = 1:3; series(k) = eidors_obj('data', 'f', 'meas', vv(:, k)); end",
+        "ref.vh = eidors_obj('data', 'homog', 'meas', vv(:, 61));",
+        f"save('-v7', '{tmp / 'eidors_data.mat'}', 'vi', 'series', 'ref');",
+        "out.data_vv = vv;",
+    ]
     out = tmp / "out.mat"
     lines.append(f"save('-v7', '{out}', '-struct', 'out');")
     script = tmp / "run_readdata.m"
@@ -96,7 +114,7 @@ def eidors_results(tmp_path_factory):
     if proc.returncode != 0 or not out.exists():
         pytest.fail(f"Octave/EIDORS failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
     res = scipy.io.loadmat(out)
-    return {"res": res, "cases": {c[0]: c for c in cases}}
+    return {"res": res, "cases": {c[0]: c for c in cases}, "tmp": tmp}
 
 
 @pytest.mark.parametrize("cid", [c[0] for c in CASES])
@@ -138,3 +156,36 @@ def test_frame_selection_matches_eidors_columns(eidors_results):
     rec = read_eit(path, format=fmt, frames="100-200,7")
     cols = [*range(100, 201), 7]
     assert np.array_equal(rec.frames, ref[:, cols])
+
+
+@pytest.mark.parametrize("var", MONTREAL)
+def test_montreal_matches_octave_load(eidors_results, var):
+    ref = eidors_results["res"][f"mont_{var}"]
+    rec = read_eit(EIT / "montreal_data_1995.mat", variable=var)
+    assert rec.frames.shape == ref.shape
+    assert np.array_equal(rec.frames, ref)
+    msel = eidors_results["res"]["msel"].ravel().astype(bool)
+    assert np.array_equal(rec.meas_select, msel)
+
+
+@pytest.mark.parametrize("var", ["v_rotate", "v_reference"])
+def test_iirc_matches_octave_load(eidors_results, var):
+    ref = eidors_results["res"][f"iirc_{var}"]
+    rec = read_eit(EIT / "iirc_data_2006.mat", variable=var)
+    assert rec.frames.shape == ref.shape and np.iscomplexobj(rec.frames)
+    assert np.array_equal(rec.frames, ref)
+    # Reversed drive [1,0] drives the same electrode pairs: same selection.
+    msel10 = eidors_results["res"]["msel10"].ravel().astype(bool)
+    assert np.array_equal(rec.meas_select, msel10)
+
+
+def test_eidors_data_structs_saved_by_eidors(eidors_results):
+    vv = eidors_results["res"]["data_vv"]
+    path = eidors_results["tmp"] / "eidors_data.mat"
+    vi = read_eit(path, variable="vi")
+    assert vi.format == "eidors-data" and vi.meta["name"] == "neonate"
+    assert np.array_equal(vi.frames, vv[:, :40])
+    assert np.array_equal(read_eit(path, variable="series").frames, vv[:, :3])
+    assert np.array_equal(read_eit(path, variable="ref.vh").frames, vv[:, 60:61])
+    # The device reader and the EIDORS struct give the same numbers.
+    assert np.array_equal(read_eit(GET_FILES[-1], frames="0-39").frames, vi.frames)
