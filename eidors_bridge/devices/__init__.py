@@ -39,7 +39,14 @@ from pathlib import Path
 from typing import Any
 
 # Importing a format module registers it; the order sets the order of the listings.
-from eidors_bridge.devices import eidors_data, goe_get, iirc, montreal, sheffield_raw  # noqa: F401
+from eidors_bridge.devices import (  # noqa: F401
+    draeger_eit,
+    eidors_data,
+    goe_get,
+    iirc,
+    montreal,
+    sheffield_raw,
+)
 from eidors_bridge.devices._frames import DataSpec, frame_indices, parse_data_spec
 from eidors_bridge.devices._matvars import describe, list_variables
 from eidors_bridge.devices._protocol import adjacent_meas_select

@@ -331,3 +331,68 @@ def test_eidors_data_structs(tmp_path):
     write_mat(none, s={"a": 1.0})
     with pytest.raises(FormatError, match=r"holds no EIDORS data struct.*s \(1x1 struct\)"):
         read_eit(none)
+
+
+def write_draeger(path, n_frames, code=51, rate=b"20", seed=0, cut=0):
+    """A .eit in the layout EIDORS reads: 12-byte preamble, text header ending in an 8-byte
+    separator at byte h, frames of FRAME_BYTES[code] from h + 8; EIDORS reads each frame's
+    600 float64 from h + 16 + k * size. Returns the (600, n) numbers EIDORS will see."""
+    from eidors_bridge.devices.draeger_eit import FRAME_BYTES
+
+    spc = FRAME_BYTES[code]
+    text = b"---Draeger EIT-Software V1.10---\r\nFramerate [Hz]: " + rate + b"\r\n"
+    text += b"Format: 51\r\n**\r\n\r\n\r\n"
+    h = 12 + len(text) - 8
+    pre = np.array([code, h, 0], "<u4").tobytes()
+    rng = np.random.default_rng(seed)
+    body = bytearray(rng.integers(0, 256, n_frames * spc, dtype=np.uint8).tobytes())
+    seen = np.empty((600, n_frames))
+    for k in range(n_frames):
+        vals = rng.uniform(100, 1000, 600)
+        at = 8 + k * spc  # relative to h + 8
+        body[at : at + 4800] = vals.astype("<f8").tobytes()
+        seen[:, k] = vals
+    data = pre + text + bytes(body)
+    path.write_bytes(data[: len(data) - cut] if cut else data)
+    return seen
+
+
+@pytest.mark.parametrize("code", [51, 32])
+def test_draeger_eit_layout(tmp_path, code):
+    p = tmp_path / "pv.eit"
+    seen = write_draeger(p, 4, code=code)
+    rec = read_eit(p)
+    assert rec.format == "draeger-eit" and rec.frames.shape == (208, 4)
+    assert rec.rotate_meas and rec.meas_select is None and rec.frame_rate == 20.0
+    np.testing.assert_array_equal(rec.frames, 0.00098242 * seen[:208] - 0.00019607 * seen[322:530])
+    assert rec.amplitude == 0.005 and "rotate_meas" in rec.stim_patterns_call()
+    assert read_eit(p, frames="3").frames[:, 0].tolist() == rec.frames[:, 3].tolist()
+
+
+def test_draeger_eit_errors(tmp_path):
+    p = tmp_path / "cut.eit"
+    write_draeger(p, 3, cut=1000)
+    with pytest.raises(FormatError, match=r"ends inside frame 2.*truncated"):
+        read_eit(p)
+    assert read_eit(p, allow_truncated=True).n_frames == 2
+    tiny = tmp_path / "tiny.eit"
+    write_draeger(tiny, 1, cut=3000)
+    with pytest.raises(FormatError, match="no whole Draeger frame"):
+        read_eit(tiny)
+    swiss = tmp_path / "swiss.eit"
+    swiss.write_bytes(b"\0\0\0\3" + b"\0" * 4000)
+    with pytest.raises(FormatError, match="Swisstom"):
+        read_eit(swiss)
+    goe = tmp_path / "goe.eit"
+    goe.write_bytes(b"\xff\xfe" + '<?xml version="1.0" ?><EIT_File>'.encode("utf-16-le") * 3)
+    with pytest.raises(FormatError, match="CareFusion"):
+        read_eit(goe)
+    odd = tmp_path / "odd.eit"
+    write_draeger(odd, 2)
+    odd.write_bytes(b"\x07" + odd.read_bytes()[1:])
+    with pytest.raises(FormatError, match="format code 7 is unknown"):
+        read_eit(odd)
+    png = tmp_path / "pic.eit"
+    png.write_bytes(PNG_HEAD)
+    with pytest.raises(FormatError, match="is a PNG image"):
+        read_eit(png)

@@ -18,6 +18,7 @@ import scipy.io
 
 from eidors_bridge.devices import read_eit
 from tests.conftest import DATA_DIR
+from tests.eidors_bridge.test_devices import write_draeger
 
 pytestmark = [pytest.mark.eidors, pytest.mark.octave, pytest.mark.data]
 
@@ -104,6 +105,14 @@ def eidors_results(tmp_path_factory):
         f"save('-v7', '{tmp / 'eidors_data.mat'}', 'vi', 'series', 'ref');",
         "out.data_vv = vv;",
     ]
+    # Draeger .eit in EIDORS' layout (no real file at hand): autodetected by extension.
+    for code in (51, 32):
+        f = tmp / f"pv{code}.eit"
+        write_draeger(f, 6, code=code, rate=b"50", seed=code)
+        lines += [
+            f"[out.dr{code}, ~, st] = eidors_readdata('{f}');",
+            f"out.dr{code}_rate = st(1).framerate;",
+        ]
     out = tmp / "out.mat"
     lines.append(f"save('-v7', '{out}', '-struct', 'out');")
     script = tmp / "run_readdata.m"
@@ -189,3 +198,12 @@ def test_eidors_data_structs_saved_by_eidors(eidors_results):
     assert np.array_equal(read_eit(path, variable="ref.vh").frames, vv[:, 60:61])
     # The device reader and the EIDORS struct give the same numbers.
     assert np.array_equal(read_eit(GET_FILES[-1], frames="0-39").frames, vi.frames)
+
+
+@pytest.mark.parametrize("code", [51, 32])
+def test_draeger_eit_matches_eidors_readdata(eidors_results, code):
+    ref = eidors_results["res"][f"dr{code}"]
+    rec = read_eit(eidors_results["tmp"] / f"pv{code}.eit")
+    assert rec.frames.shape == ref.shape == (208, 6)
+    assert _rel(rec.frames, ref) <= 1e-12
+    assert rec.frame_rate == float(eidors_results["res"][f"dr{code}_rate"].ravel()[0]) == 50.0
