@@ -1,0 +1,85 @@
+"""NIfTI-1/2 volumes (``.nii``, ``.nii.gz``) through nibabel."""
+
+from __future__ import annotations
+
+import logging
+import zlib
+from pathlib import Path
+
+import nibabel as nib
+import numpy as np
+
+from meshgen.errors import CTReadError
+from meshgen.io._atomic import atomic_path
+from meshgen.io._orient import as_3d, to_closest_ras
+from meshgen.io._registry import register_format
+from meshgen.types import Volume
+
+log = logging.getLogger(__name__)
+
+__all__ = ["read", "write"]
+
+
+def read(path: str | Path, spacing=None) -> Volume:
+    """Read a NIfTI file, apply its scaling, reorient to the closest RAS grid.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.nii`` or ``.nii.gz`` file.
+    spacing : ignored
+        NIfTI carries its own voxel size.
+
+    Returns
+    -------
+    Volume
+        Scaled values (float32 when the file has a slope/intercept, else the stored dtype).
+    """
+    path = Path(path)
+    try:
+        img = nib.load(str(path))
+        proxy = img.dataobj
+        raw = np.asanyarray(proxy.get_unscaled()) if hasattr(proxy, "get_unscaled") else proxy
+        raw = np.asarray(raw)
+        slope = float(getattr(proxy, "slope", 1.0))
+        inter = float(getattr(proxy, "inter", 0.0))
+    except FileNotFoundError as exc:
+        raise CTReadError(f"{path}: no such file") from exc
+    except (nib.filebasedimages.ImageFileError, OSError, EOFError, zlib.error, ValueError) as exc:
+        raise CTReadError(f"{path}: not a readable NIfTI file ({exc})") from exc
+    data = as_3d(raw, str(path))
+    if slope != 1.0 or inter != 0.0:
+        data = data.astype(np.float32)
+        data *= np.float32(slope)
+        data += np.float32(inter)
+    header = img.header
+    qcode = int(header["qform_code"]) if "qform_code" in header else 1
+    scode = int(header["sform_code"]) if "sform_code" in header else 1
+    meta = {"source": str(path), "format": "nifti", "qform_code": qcode, "sform_code": scode}
+    if qcode == 0 and scode == 0:
+        log.warning(
+            "%s: NIfTI has neither qform nor sform; patient orientation is unknown, "
+            "assuming nibabel's default (x towards the patient's left)",
+            path,
+        )
+        meta["orientation_assumed"] = True
+    return to_closest_ras(data, img.affine, meta, str(path))
+
+
+def write(path: str | Path, volume: Volume) -> Path:
+    """Write ``volume`` as NIfTI (gzip-compressed for ``.nii.gz``), atomically.
+
+    Integer data keep their dtype (labels stay uint8); the affine goes to both qform and
+    sform (code 1, scanner).
+    """
+    path = Path(path)
+    img = nib.Nifti1Image(np.asarray(volume.data), volume.affine)
+    img.set_qform(volume.affine, code=1)
+    img.set_sform(volume.affine, code=1)
+    img.header.set_xyzt_units("mm")
+    with atomic_path(path) as tmp:
+        nib.save(img, str(tmp))
+    return path
+
+
+register_format("nifti", (".nii", ".nii.gz"), read, write)

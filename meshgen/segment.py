@@ -1,0 +1,424 @@
+"""Thorax segmentation of a chest CT: body, right/left lung, bone, airways.
+
+Follows the paper's section 3.1, in 3D and with its known gaps closed:
+
+1. **Thresholds.** Ridler–Calvard (isodata) per axial slice, checked against a global
+   one and smoothed along ``k`` (no slice-to-slice flicker).
+2. **Body.** Dense voxels (``HU > T_k``); the patient table and mattress are cut off by
+   an in-plane opening and keeping the largest 3D component; the background is every
+   non-body component touching the in-plane border of the volume, the body is the rest
+   (the paper's "inverted, holes filled"). Only the four side faces count as border, so a
+   CT that starts or ends inside the lungs keeps them enclosed.
+3. **Lungs and airways.** The enclosed low-density components large enough to be lungs;
+   the trachea is found in the top slices and grown at strict thresholds with leak
+   control (:mod:`meshgen.segment_airway`); what remains is split into right and left
+   (:mod:`meshgen.segment_lungs`) and filled slice by slice (vessels, nodules).
+4. **Bone.** The paper's 0.96 quantile threshold, taken over the **body voxels** of the
+   whole volume, kept only near cortical bone (``> bone_cortex_hu``) so contrast-filled
+   heart and vessels are not bone, holes filled slice by slice, isolated bits removed.
+
+Topology decisions run on a coarse grid (about ``coarse_mm`` in-plane, block means);
+the boundaries are then refined on the CT's own grid in a one-coarse-voxel band, which
+keeps a 512x512x133 CT to a few seconds.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from meshgen import labels as L
+from meshgen.errors import SegmentationError
+from meshgen.segment_airway import find_trachea_seed, grow_airways
+from meshgen.segment_lungs import split_lungs
+from meshgen.segment_morph import (
+    CONN6,
+    block_reduce_xy,
+    border_components,
+    component_sizes,
+    disk_xy,
+    fill_holes_inplane,
+    largest_component,
+    upsample_xy,
+)
+from meshgen.segment_threshold import HU_MAX, HU_MIN, isodata_threshold, slice_thresholds
+from meshgen.types import Volume
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SegmentationResult", "label_volumes_ml", "segment_ct"]
+
+_XY3 = disk_xy(1.0)  # 3x3 in-plane cross
+
+
+@dataclass(frozen=True)
+class SegmentationResult:
+    """Output of :func:`segment_ct`.
+
+    Attributes
+    ----------
+    labels : Volume
+        uint8 labels on the CT grid (:mod:`meshgen.labels`: 0 outside, 1 soft tissue,
+        2 right lung, 3 left lung, 4 bone, 5 airways).
+    volumes_ml : dict
+        Volume per label name in mL.
+    thresholds : dict
+        Every threshold found (HU): per-slice and global isodata, bone, airway.
+    timings : dict
+        Seconds per stage.
+    info : dict
+        How the lungs were split, airway seed slice, coarse factor, ...
+    """
+
+    labels: Volume
+    volumes_ml: dict[str, float]
+    thresholds: dict[str, Any]
+    timings: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def label_volumes_ml(labels: Volume) -> dict[str, float]:
+    """Volume in mL of every label of :mod:`meshgen.labels` in ``labels``."""
+    counts = np.bincount(np.asarray(labels.data).ravel(), minlength=len(L.NAMES))
+    return {
+        name: round(float(counts[v]) * labels.voxel_volume_ml, 3) for v, name in L.NAMES.items()
+    }
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = time.perf_counter()
+        self.times: dict[str, float] = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.times[stage] = round(now - self.t, 3)
+        log.info("segment: %-10s %.2f s", stage, now - self.t)
+        self.t = now
+
+
+def _validate(volume: Volume) -> np.ndarray:
+    data = np.asarray(volume.data)
+    if data.ndim != 3:
+        raise SegmentationError(f"CT must be 3D, got shape {data.shape}")
+    if min(data.shape) < 2 or data.shape[0] < 8 or data.shape[1] < 8:
+        raise SegmentationError(f"CT of shape {data.shape} is too small to segment")
+    if not (np.issubdtype(data.dtype, np.number) and not np.iscomplexobj(data)):
+        raise SegmentationError(f"CT voxels must be real numbers, got {data.dtype}")
+    if np.issubdtype(data.dtype, np.floating):
+        n_bad = int(np.count_nonzero(~np.isfinite(data)))
+        if n_bad:
+            raise SegmentationError(
+                f"CT has {n_bad} NaN/infinite voxels; replace them (e.g. with -1024 HU)"
+            )
+    lo, hi = float(data.min()), float(data.max())
+    if lo == hi:
+        raise SegmentationError(f"CT is constant ({lo:g} everywhere): nothing to segment")
+    if lo > -500:
+        log.warning(
+            "CT minimum is %g: values do not look like Hounsfield units (air is -1000); "
+            "was the rescale intercept applied?",
+            lo,
+        )
+    return data
+
+
+def _thresholds(hu: np.ndarray, smoothing: int) -> tuple[np.ndarray, float, np.ndarray]:
+    raw = slice_thresholds(hu)
+    t_global = isodata_threshold(hu[::4, ::4, ::2])
+    if not np.isfinite(t_global):
+        raise SegmentationError("CT has no contrast: no threshold separates air and tissue")
+    # a slice without both air and tissue has a meaningless threshold: use the global one
+    ok = np.isfinite(raw) & (raw > -800) & (raw < -150)
+    t = np.where(ok, raw, t_global)
+    if smoothing > 1 and t.size > 2:
+        t = ndi.median_filter(t, size=min(smoothing, t.size), mode="nearest")
+    t = np.clip(t, t_global - 150.0, t_global + 150.0)
+    return t.astype(np.float32), float(t_global), raw
+
+
+def segment_ct(
+    volume: Volume,
+    *,
+    coarse_mm: float = 2.0,
+    table_opening_mm: float = 4.0,
+    min_body_ml: float = 100.0,
+    min_lung_ml: float = 30.0,
+    slice_smoothing: int = 5,
+    airways: bool = True,
+    intrapulmonary_airways: bool = False,
+    bone_quantile: float = 0.96,
+    bone_cortex_hu: float | None = 700.0,
+    bone_guard_mm: float = 6.0,
+    min_bone_ml: float = 0.1,
+) -> SegmentationResult:
+    """Segment a chest CT into outside, soft tissue, right/left lung, bone and airways.
+
+    Parameters
+    ----------
+    volume : Volume
+        CT in HU on a closest-RAS grid (as :func:`meshgen.io.read_ct` returns it), shape
+        ``(nx, ny, nz)``; ``k`` is the axial slice index.
+    coarse_mm : float
+        In-plane voxel size (mm) of the grid on which components are decided.
+    table_opening_mm : float
+        Radius of the in-plane opening that detaches the table and mattress.
+    min_body_ml, min_lung_ml : float
+        Smallest body / lung accepted (mL).
+    slice_smoothing : int
+        Median window (slices) applied to the per-slice thresholds.
+    airways : bool
+        Separate trachea and bronchi (label 5); if False they stay in the lungs.
+    intrapulmonary_airways : bool
+        Keep airway voxels that lie inside a lung (in-plane) as airway; by default only
+        the trachea and the main bronchi outside the lungs are label 5.
+    bone_quantile : float
+        Quantile of the body voxels' HU used as bone threshold (paper: 0.96).
+    bone_cortex_hu : float or None
+        Bone must lie within ``bone_guard_mm`` of a voxel above this (cortical bone);
+        ``None`` is the paper's plain quantile threshold.
+    bone_guard_mm : float
+        See ``bone_cortex_hu``.
+    min_bone_ml : float
+        Bone pieces smaller than this are removed.
+
+    Returns
+    -------
+    SegmentationResult
+
+    Raises
+    ------
+    SegmentationError
+        Not 3D, NaNs, constant volume, no body found, no lungs found.
+
+    Examples
+    --------
+    >>> from meshgen.phantom import make_phantom
+    >>> ph = make_phantom(spacing_mm=6.0)
+    >>> res = segment_ct(ph.ct)
+    >>> sorted(k for k, v in res.volumes_ml.items() if v > 0)
+    ['airway', 'bone', 'left_lung', 'outside', 'right_lung', 'soft_tissue']
+    """
+    clock = _Clock()
+    data = _validate(volume)
+    hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
+    shape = hu.shape
+    sp = volume.spacing
+    t_slice, t_global, t_raw = _thresholds(hu, slice_smoothing)
+    clock.lap("thresholds")
+
+    # ---- coarse grid: block means in-plane, slices kept
+    f = max(1, round(coarse_mm / max(min(sp[0], sp[1]), 1e-6)))
+    hu_c = block_reduce_xy(hu, f, "mean")
+    sp_c = np.array([sp[0] * f, sp[1] * f, sp[2]])
+    vox_c = float(np.prod(sp_c)) / 1000.0
+    dense_c = hu_c > t_slice[None, None, :]
+    clock.lap("coarse")
+
+    # ---- body: drop the table, then everything not reachable from the side faces
+    r_open = table_opening_mm / min(sp_c[0], sp_c[1])
+    core = largest_component(ndi.binary_erosion(dense_c, structure=disk_xy(r_open)))
+    body_dense = dense_c & ndi.binary_dilation(core, structure=disk_xy(r_open + 1))
+    body_ml = float(body_dense.sum()) * vox_c
+    if body_ml < min_body_ml:
+        raise SegmentationError(
+            f"no body found: the largest dense region is {body_ml:.1f} mL "
+            f"(< {min_body_ml:g} mL) at threshold ~{t_global:.0f} HU; is this a CT in HU?"
+        )
+    body_c = ~border_components(~body_dense)
+    clock.lap("body")
+
+    # ---- enclosed low-density regions: lungs + airways (+ bowel gas, dropped here)
+    low = body_c & ~dense_c
+    lab, n = ndi.label(low, structure=CONN6)
+    sizes = component_sizes(lab, n).astype(np.float64) * vox_c
+    sizes[0] = 0.0
+    mean_hu = np.zeros(n + 1)
+    if n:
+        mean_hu[1:] = ndi.mean(hu_c, lab, np.arange(1, n + 1))
+    largest = float(sizes.max()) if n else 0.0
+    keep = (sizes >= min_lung_ml) & (sizes >= 0.1 * largest) & (mean_hu > -960.0)
+    if n and largest >= min_lung_ml:
+        keep[int(np.argmax(sizes))] = True
+    keep[0] = False
+    if not keep.any():
+        raise SegmentationError(
+            f"no lungs found: the largest enclosed low-density region is {largest:.1f} mL "
+            f"(< {min_lung_ml:g} mL); is this a chest CT?"
+        )
+    cand = keep[lab]
+    # the airways may be walled off from the lungs (thin-slice CT): search all sizable
+    # enclosed air, not only the lung candidates
+    big_enough = sizes >= 1.0
+    big_enough[0] = False
+    low_big = big_enough[lab]
+    del lab
+    clock.lap("candidates")
+
+    # ---- airways
+    airway_c = np.zeros_like(cand)
+    t_air = None
+    seed_k = None
+    if airways:
+        seed = find_trachea_seed(hu_c, low_big, body_c, sp_c)
+        if seed is None:
+            log.warning("no trachea found in the top slices; airways stay in the lungs")
+        else:
+            seed_k, seed_mask = seed
+            res = grow_airways(hu_c, low_big, seed_k, seed_mask, vox_c)
+            airway_c, t_air = res.mask, res.threshold
+            log.info("airways: seed slice %d, %.1f mL at %s HU", seed_k, res.volume_ml, t_air)
+    clock.lap("airways")
+
+    # ---- right / left lung
+    lungs0 = cand & ~ndi.binary_dilation(airway_c, structure=CONN6) if airway_c.any() else cand
+    x_of_i = volume.index_to_ras(
+        np.c_[
+            (np.arange(shape[0] // f + (shape[0] % f > 0)) + 0.5) * f - 0.5,
+            np.full(hu_c.shape[0], shape[1] / 2),
+            np.full(hu_c.shape[0], shape[2] / 2),
+        ]
+    )[:, 0]
+    bx = np.flatnonzero(body_c.any(axis=(1, 2)))
+    body_mid_x = float(x_of_i[(bx[0] + bx[-1]) // 2])
+    right_c, left_c, split_info = split_lungs(
+        lungs0, hu_c, x_of_i, voxel_ml=vox_c, min_lung_ml=min_lung_ml, body_mid_x=body_mid_x
+    )
+    # leftovers of the enclosed region (airway rim, bits cut off) join what they touch
+    right_c, left_c, airway_c = _assign_leftovers(cand, right_c, left_c, airway_c)
+    right_c = fill_holes_inplane(right_c)
+    left_c = fill_holes_inplane(left_c) & ~right_c
+    if not intrapulmonary_airways:
+        airway_c &= ~(right_c | left_c)
+    right_c &= ~airway_c
+    left_c &= ~airway_c
+    clock.lap("lungs")
+
+    # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band
+    if f > 1:
+        dense = hu > t_slice[None, None, :]
+        body = _refine(body_c, dense, f, shape)
+        lung_band_ok = ~dense & body
+        right = _refine(right_c, lung_band_ok, f, shape)
+        left = _refine(left_c, lung_band_ok, f, shape) & ~right
+        airway = _refine(
+            airway_c, lung_band_ok & ~upsample_xy(right_c | left_c, f, shape), f, shape
+        )
+        del dense, lung_band_ok
+    else:
+        body, right, left, airway = body_c, right_c, left_c, airway_c
+    right &= ~airway
+    left &= ~airway
+    clock.lap("refine")
+
+    # ---- bone
+    bone, t_bone = _bones(
+        hu,
+        hu_c,
+        body,
+        body_c,
+        f,
+        sp_c,
+        shape,
+        quantile=bone_quantile,
+        cortex_hu=bone_cortex_hu,
+        guard_mm=bone_guard_mm,
+        min_ml=min_bone_ml,
+        vox_c=vox_c,
+    )
+    clock.lap("bone")
+
+    out = np.zeros(shape, dtype=np.uint8)
+    out[body] = L.SOFT_TISSUE
+    out[bone & body] = L.BONE
+    out[right & body] = L.RIGHT_LUNG
+    out[left & body] = L.LEFT_LUNG
+    out[airway & body] = L.AIRWAY
+    labels = Volume(out, volume.affine.copy(), {**volume.meta, "kind": "labels"})
+    volumes = label_volumes_ml(labels)
+    clock.lap("labels")
+    thresholds = {
+        "isodata_global_hu": round(t_global, 1),
+        "isodata_slice_hu": [round(float(v), 1) for v in t_slice],
+        "isodata_slice_raw_hu": [None if not np.isfinite(v) else round(float(v), 1) for v in t_raw],
+        "bone_hu": round(float(t_bone), 1),
+        "bone_quantile": bone_quantile,
+        "bone_quantile_of": "body voxels",
+        "bone_cortex_hu": bone_cortex_hu,
+        "airway_hu": t_air,
+    }
+    info = {"coarse_factor": f, "lung_split": split_info, "airway_seed_slice": seed_k}
+    log.info(
+        "segment: lungs R %.0f mL, L %.0f mL, airways %.1f mL, body %.0f mL, total %.2f s",
+        volumes["right_lung"],
+        volumes["left_lung"],
+        volumes["airway"],
+        sum(v for k, v in volumes.items() if k != "outside"),
+        sum(clock.times.values()),
+    )
+    return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
+
+
+def _refine(mask_c: np.ndarray, ok: np.ndarray, f: int, shape) -> np.ndarray:
+    """Fine mask: coarse interior, plus the voxels of the boundary band where ``ok``."""
+    inner = ndi.binary_erosion(mask_c, structure=_XY3)
+    outer = ndi.binary_dilation(mask_c, structure=_XY3)
+    return upsample_xy(inner, f, shape) | (upsample_xy(outer & ~inner, f, shape) & ok)
+
+
+def _assign_leftovers(cand, right, left, airway, passes: int = 3):
+    """Give enclosed low-density voxels outside every class to the class they touch."""
+    lab = np.zeros(cand.shape, dtype=np.uint8)
+    lab[right] = 1
+    lab[left] = 2
+    lab[airway] = 3
+    free = cand & (lab == 0)
+    for _ in range(passes):  # a few geodesic steps: only the thin rims and small bits
+        if not free.any():
+            break
+        grown = ndi.grey_dilation(lab, footprint=CONN6)
+        take = free & (grown > 0)
+        lab[take] = grown[take]
+        free &= ~take
+    return lab == 1, lab == 2, lab == 3
+
+
+def _bones(hu, hu_c, body, body_c, f, sp_c, shape, *, quantile, cortex_hu, guard_mm, min_ml, vox_c):
+    """Bone mask on the CT grid and the threshold used."""
+    sub = hu[::2, ::2][body[::2, ::2]]
+    if sub.size == 0:
+        return np.zeros(shape, dtype=bool), float("nan")
+    t_bone = float(np.quantile(sub, quantile))
+    bone = (hu > t_bone) & body
+    if cortex_hu is not None:
+        cortex_c = (
+            block_reduce_xy(hu, f, "max") > max(cortex_hu, t_bone)
+            if f > 1
+            else (hu > max(cortex_hu, t_bone))
+        )
+        cortex_c &= body_c
+        r = guard_mm / min(sp_c[0], sp_c[1])
+        near = ndi.binary_dilation(cortex_c, structure=disk_xy(r))
+        rz = max(1, round(guard_mm / sp_c[2]))
+        near = ndi.maximum_filter1d(near.view(np.uint8), 2 * rz + 1, axis=2).view(bool)
+        bone &= upsample_xy(near, f, shape)
+    # fill (in-plane) and remove isolated bits on the coarse "any bone in block" grid
+    any_c = block_reduce_xy(bone, f, "any") if f > 1 else bone
+    filled_c = fill_holes_inplane(any_c)
+    lab, n = ndi.label(filled_c, structure=ndi.generate_binary_structure(3, 3))
+    if n:
+        sizes = component_sizes(lab, n) * vox_c
+        small = sizes < min_ml
+        small[0] = True
+        filled_c &= ~small[lab]
+    holes_c = filled_c & ~any_c
+    if f > 1:
+        bone = (bone & upsample_xy(filled_c, f, shape)) | upsample_xy(holes_c, f, shape)
+    else:
+        bone = filled_c
+    return bone, t_bone

@@ -1,0 +1,116 @@
+"""Right/left lung separation.
+
+Usually the two lungs are two 3D components once the airways are removed. When they
+touch (the anterior or posterior junction line, a thin pleural contact), we erode the
+joint mask until it falls apart into two large pieces, then give every lung voxel back
+to one of them by a marker watershed on the CT numbers: the junction is the pleura, a
+ridge of higher HU between the two lungs, so the watershed line follows the weakest cut.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy import ndimage as ndi
+from skimage.segmentation import watershed
+
+from meshgen.segment_morph import CONN6, component_sizes
+
+log = logging.getLogger(__name__)
+
+__all__ = ["split_lungs"]
+
+
+def split_lungs(
+    lungs: np.ndarray,
+    hu: np.ndarray,
+    x_of_i: np.ndarray,
+    *,
+    voxel_ml: float,
+    min_lung_ml: float,
+    max_erosions: int = 12,
+    body_mid_x: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Split a lung mask into (right, left).
+
+    Parameters
+    ----------
+    lungs : ndarray of bool of shape (nx, ny, nz)
+        Both lungs, airways already removed.
+    hu : ndarray of shape (nx, ny, nz)
+        CT numbers (for the watershed).
+    x_of_i : ndarray of shape (nx,)
+        RAS x (mm, + = patient's right) of every ``i`` (the grid is closest-RAS, so
+        ``x`` depends on ``i`` only, up to obliquity).
+    voxel_ml : float
+        Voxel volume.
+    min_lung_ml : float
+        A piece smaller than this is not a lung.
+    body_mid_x : float
+        RAS x of the body's middle, used to side a single lung.
+
+    Returns
+    -------
+    right, left : ndarray of bool
+    info : dict
+        ``method`` ("components", "erosion+watershed", "single") and ``erosions``.
+    """
+    lab, n = ndi.label(lungs, structure=CONN6)
+    sizes = component_sizes(lab, n).astype(np.float64)
+    sizes[0] = 0
+    order = np.argsort(sizes)[::-1]
+    big = [int(c) for c in order[:2] if sizes[c] * voxel_ml >= min_lung_ml]
+    info: dict = {"method": "components", "erosions": 0}
+    if len(big) == 2 and sizes[big[1]] >= 0.15 * sizes[big[0]]:
+        a, b = (lab == big[0]), (lab == big[1])
+    elif len(big) >= 1:
+        main = lab == big[0]
+        pieces = _erode_apart(main, voxel_ml, min_lung_ml, max_erosions)
+        if pieces is None:
+            xs = x_of_i[np.flatnonzero(main.any(axis=(1, 2)))]
+            side = "right" if np.mean(xs) > body_mid_x else "left"
+            log.warning("only one lung found (%s side)", side)
+            empty = np.zeros_like(main)
+            info["method"] = "single"
+            return (main, empty, info) if side == "right" else (empty, main, info)
+        markers, n_ero = pieces
+        # watershed inside the bounding box of the joint lung only: keeps it cheap
+        box = ndi.find_objects(main.astype(np.uint8))[0]
+        smooth = ndi.gaussian_filter(hu[box].astype(np.float32), 1.0)
+        ws = watershed(smooth, markers[box], mask=main[box])
+        a = np.zeros_like(main)
+        b = np.zeros_like(main)
+        a[box] = ws == 1
+        b[box] = ws == 2
+        info = {"method": "erosion+watershed", "erosions": n_ero}
+        log.info("lungs joined: split after %d erosions + watershed", n_ero)
+    else:
+        empty = np.zeros_like(lungs)
+        return empty, empty, {"method": "none", "erosions": 0}
+    xa = np.average(x_of_i, weights=a.sum(axis=(1, 2)))
+    xb = np.average(x_of_i, weights=b.sum(axis=(1, 2)))
+    return (a, b, info) if xa > xb else (b, a, info)
+
+
+def _erode_apart(
+    mask: np.ndarray, voxel_ml: float, min_lung_ml: float, max_erosions: int
+) -> tuple[np.ndarray, int] | None:
+    """Erode until two pieces of at least a fifth of ``min_lung_ml`` appear; int markers."""
+    cur = mask
+    for it in range(1, max_erosions + 1):
+        cur = ndi.binary_erosion(cur, structure=CONN6)
+        lab, n = ndi.label(cur, structure=CONN6)
+        if n < 2:
+            if n == 0:
+                return None
+            continue
+        sizes = component_sizes(lab, n).astype(np.float64)
+        sizes[0] = 0
+        o = np.argsort(sizes)[::-1]
+        if sizes[o[1]] * voxel_ml >= 0.2 * min_lung_ml and sizes[o[1]] >= 0.1 * sizes[o[0]]:
+            markers = np.zeros(mask.shape, dtype=np.int32)
+            markers[lab == o[0]] = 1
+            markers[lab == o[1]] = 2
+            return markers, it
+    return None

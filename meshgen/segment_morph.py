@@ -1,0 +1,106 @@
+"""Mask helpers for :mod:`meshgen.segment`: coarse/fine grids, components, hole filling.
+
+Everything works on 3D boolean arrays indexed ``[i, j, k]`` with ``k`` the slice axis.
+"In-plane" operations never connect voxels of different slices; the in-plane border of a
+volume is its four side faces (``i`` or ``j`` at the edge), never the top/bottom slabs,
+so that a CT cut through the lungs still sees them as enclosed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage as ndi
+
+__all__ = [
+    "block_reduce_xy",
+    "border_components",
+    "disk_xy",
+    "fill_holes_inplane",
+    "keep_large_components",
+    "largest_component",
+    "upsample_xy",
+]
+
+#: 6-connectivity in 3D (faces), and its in-plane 4-connected counterpart.
+CONN6 = ndi.generate_binary_structure(3, 1)
+CROSS_XY = np.zeros((3, 3, 3), dtype=bool)
+CROSS_XY[:, :, 1] = ndi.generate_binary_structure(2, 1)
+
+
+def disk_xy(radius: float) -> np.ndarray:
+    """In-plane disk of ``radius`` voxels as a ``(2r+1, 2r+1, 1)`` structuring element."""
+    r = int(np.ceil(radius))
+    ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
+    return (ii**2 + jj**2 <= radius**2 + 1e-9)[:, :, None]
+
+
+def block_reduce_xy(a: np.ndarray, f: int, how: str = "mean") -> np.ndarray:
+    """Reduce ``f x f`` in-plane blocks (edge-padded) by ``mean``, ``max`` or ``any``."""
+    if f == 1:
+        return a.copy() if how != "mean" else a.astype(np.float32)
+    nx, ny, nz = a.shape
+    px, py = (-nx) % f, (-ny) % f
+    if px or py:
+        a = np.pad(a, ((0, px), (0, py), (0, 0)), mode="edge")
+    b = a.reshape(a.shape[0] // f, f, a.shape[1] // f, f, nz)
+    if how == "mean":
+        return b.mean(axis=(1, 3), dtype=np.float32)
+    if how == "max":
+        return b.max(axis=(1, 3))
+    if how == "any":
+        return b.any(axis=(1, 3))
+    raise ValueError(f"how must be 'mean', 'max' or 'any', got {how!r}")
+
+
+def upsample_xy(m: np.ndarray, f: int, shape: tuple[int, int, int]) -> np.ndarray:
+    """Inverse of :func:`block_reduce_xy` for masks: repeat each block, crop to ``shape``."""
+    if f == 1:
+        return m
+    up = np.repeat(np.repeat(m, f, axis=0), f, axis=1)
+    return up[: shape[0], : shape[1], : shape[2]]
+
+
+def component_sizes(labels: np.ndarray, n: int) -> np.ndarray:
+    """Voxel count of components ``0..n`` (index 0 is the background)."""
+    return np.bincount(labels.ravel(), minlength=n + 1)
+
+
+def largest_component(mask: np.ndarray, structure: np.ndarray = CONN6) -> np.ndarray:
+    """The largest connected component of ``mask`` (empty if ``mask`` is empty)."""
+    lab, n = ndi.label(mask, structure=structure)
+    if n == 0:
+        return np.zeros_like(mask, dtype=bool)
+    sizes = component_sizes(lab, n)
+    sizes[0] = 0
+    return lab == int(np.argmax(sizes))
+
+
+def keep_large_components(
+    mask: np.ndarray, min_voxels: float, structure: np.ndarray = CONN6
+) -> np.ndarray:
+    """``mask`` without its components smaller than ``min_voxels``."""
+    lab, n = ndi.label(mask, structure=structure)
+    if n == 0:
+        return mask.copy()
+    keep = component_sizes(lab, n) >= min_voxels
+    keep[0] = False
+    return keep[lab]
+
+
+def border_components(mask: np.ndarray, structure: np.ndarray = CONN6) -> np.ndarray:
+    """Components of ``mask`` touching the in-plane border (the four side faces)."""
+    lab, n = ndi.label(mask, structure=structure)
+    if n == 0:
+        return np.zeros_like(mask, dtype=bool)
+    edge = np.unique(
+        np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(), lab[:, -1].ravel()])
+    )
+    hit = np.zeros(n + 1, dtype=bool)
+    hit[edge] = True
+    hit[0] = False
+    return hit[lab]
+
+
+def fill_holes_inplane(mask: np.ndarray) -> np.ndarray:
+    """Fill the holes of every axial slice (regions not reachable from the slice border)."""
+    return mask | ~border_components(~mask, structure=CROSS_XY)
