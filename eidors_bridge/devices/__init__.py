@@ -4,17 +4,17 @@ Every reader returns an :class:`EITRecording` whose ``frames`` (one column per f
 laid out as EIDORS' ``eidors_readdata`` returns them, so an EIDORS user gets the same
 numbers in the same rows:
 
-===============  =============  ===============================================  =====
-format           extension      device                                           rows
-===============  =============  ===============================================  =====
-``get``          .get           Viasys/Göttingen GoeMF II (EIDORS ``'GET'``)     256
-``get-raw``      .get           GoeMF II as stored (EIDORS ``'GET-RAW'``)        208
-``sheffield``    .RAW           Sheffield APT Mk 1 (EIDORS ``'RAW'``)            256
-``montreal``     .mat           Montreal 1995 data set (``zc_*`` variables)      256
-``iirc``         .mat           IIRC 2006 saline tank (``v_reference``, ...)     256
-``eidors-data``  .mat           EIDORS ``data`` structs (``type='data'``)        any
-``draeger-eit``  .eit           Dräger PulmoVista 500 (EIDORS ``'DRAEGER-EIT'``)  208
-===============  =============  ===============================================  =====
+===============  =========  ================================================  ====
+format           extension  device                                            rows
+===============  =========  ================================================  ====
+``get``          .get       Viasys/Göttingen GoeMF II (EIDORS ``'GET'``)      256
+``get-raw``      .get       GoeMF II as stored (EIDORS ``'GET-RAW'``)         208
+``sheffield``    .RAW       Sheffield APT Mk 1 (EIDORS ``'RAW'``)             256
+``montreal``     .mat       Montreal 1995 data set (``zc_*`` variables)       256
+``iirc``         .mat       IIRC 2006 saline tank (``v_reference``, ...)      256
+``eidors-data``  .mat       EIDORS ``data`` structs (``type='data'``)         any
+``draeger-eit``  .eit       Dräger PulmoVista 500 (EIDORS ``'DRAEGER-EIT'``)  208
+===============  =========  ================================================  ====
 
 256-row layouts put stimulation ``s`` read on pair ``m`` at row ``16 s + m`` (0-based)
 with ``meas_select`` marking the 208 pairs away from the driven electrodes, the selection of
