@@ -27,13 +27,22 @@ import numpy as np
 
 from meshgen.errors import CTReadError
 from meshgen.io import dicom, metaimage, nifti, npy, nrrdfile  # noqa: F401  (register formats)
+from meshgen.io._atomic import atomic_path
 from meshgen.io._orient import check_finite
 from meshgen.io._registry import format_for, formats
 from meshgen.types import Volume
 
 log = logging.getLogger(__name__)
 
-__all__ = ["formats", "read_ct", "read_labels", "read_volume", "write_labels", "write_volume"]
+__all__ = [
+    "atomic_path",
+    "formats",
+    "read_ct",
+    "read_labels",
+    "read_volume",
+    "write_labels",
+    "write_volume",
+]
 
 
 def read_volume(path: str | Path, spacing: float | Sequence[float] | None = None) -> Volume:

@@ -1,0 +1,92 @@
+"""Segment a chest CT into outside, soft tissue, right/left lung, bone and airways.
+
+Writes the label volume on the CT's grid (``--out``, NIfTI) and, with ``--report``, a
+JSON file with the volume of every label in mL and the thresholds that were found.
+Without a CT argument the built-in synthetic thorax phantom is segmented.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+import numpy as np
+
+from meshgen import labels as L
+from meshgen.io import atomic_path, read_ct, write_labels, write_volume
+from meshgen.phantom import make_phantom
+from meshgen.segment import segment_ct
+
+NAME = "segment"
+HELP = "segment a chest CT (or the built-in phantom) into body, lungs, bone, airways"
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``thoraxmesh segment``."""
+    parser.add_argument(
+        "ct",
+        nargs="?",
+        help="CT: .nii/.nii.gz, .nrrd, .mha/.mhd, .npy (with --spacing), or a DICOM folder; "
+        "omitted: the built-in synthetic phantom",
+    )
+    parser.add_argument("--out", required=True, help="label volume to write (.nii.gz)")
+    parser.add_argument("--report", help="JSON report: volumes per label (mL), thresholds")
+    parser.add_argument(
+        "--spacing",
+        type=float,
+        nargs=3,
+        metavar=("SX", "SY", "SZ"),
+        help="voxel size in mm, for a .npy CT",
+    )
+    parser.add_argument(
+        "--save-ct", help="also write the CT that was segmented (e.g. the phantom) here"
+    )
+    parser.add_argument(
+        "--no-airways", action="store_true", help="leave trachea and bronchi in the lungs"
+    )
+    parser.add_argument(
+        "--phantom-spacing",
+        type=float,
+        default=3.0,
+        help="voxel size (mm) of the built-in phantom (default 3)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read, segment, write the labels and the optional report."""
+    if args.ct:
+        ct = read_ct(args.ct, spacing=args.spacing)
+        source = str(args.ct)
+    else:
+        log.info("no CT given: segmenting the built-in synthetic thorax phantom")
+        ct = make_phantom(spacing_mm=args.phantom_spacing).ct
+        source = f"phantom (spacing {args.phantom_spacing:g} mm)"
+    res = segment_ct(ct, airways=not args.no_airways)
+    out = write_labels(args.out, res.labels)
+    if args.save_ct:
+        write_volume(args.save_ct, ct)
+    if args.report:
+        report = {
+            "input": source,
+            "labels_file": str(out),
+            "shape": list(res.labels.shape),
+            "spacing_mm": [round(float(s), 6) for s in res.labels.spacing],
+            "affine_ras_mm": np.round(res.labels.affine, 6).tolist(),
+            "labels": {str(k): v for k, v in L.NAMES.items()},
+            "volumes_ml": res.volumes_ml,
+            "thresholds": res.thresholds,
+            "info": res.info,
+            "timings_s": res.timings,
+        }
+        with atomic_path(args.report) as tmp:
+            tmp.write_text(json.dumps(report, indent=2) + "\n")
+    vols = res.volumes_ml
+    print(
+        f"{out}: right lung {vols['right_lung']:.0f} mL, left lung {vols['left_lung']:.0f} mL, "
+        f"airways {vols['airway']:.0f} mL, bone {vols['bone']:.0f} mL, "
+        f"soft tissue {vols['soft_tissue']:.0f} mL"
+    )
+    return 0
