@@ -35,6 +35,7 @@ from scipy import ndimage as ndi
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.segment_airway import find_trachea_seed, grow_airways
+from meshgen.segment_bone import bone_mask
 from meshgen.segment_lungs import split_lungs
 from meshgen.segment_morph import (
     CONN6,
@@ -51,7 +52,7 @@ from meshgen.types import Volume
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SegmentationResult", "label_volumes_ml", "segment_ct"]
+__all__ = ["SegmentationResult", "body_mask", "label_volumes_ml", "segment_ct"]
 
 _XY3 = disk_xy(1.0)  # 3x3 in-plane cross
 
@@ -213,24 +214,12 @@ def segment_ct(
     clock.lap("thresholds")
 
     # ---- coarse grid: block means in-plane, slices kept
-    f = max(1, round(coarse_mm / max(min(sp[0], sp[1]), 1e-6)))
-    hu_c = block_reduce_xy(hu, f, "mean")
-    sp_c = np.array([sp[0] * f, sp[1] * f, sp[2]])
-    vox_c = float(np.prod(sp_c)) / 1000.0
+    f, hu_c, sp_c, vox_c = _coarse(hu, sp, coarse_mm)
     dense_c = hu_c > t_slice[None, None, :]
     clock.lap("coarse")
 
     # ---- body: drop the table, then everything not reachable from the side faces
-    r_open = table_opening_mm / min(sp_c[0], sp_c[1])
-    core = largest_component(ndi.binary_erosion(dense_c, structure=disk_xy(r_open)))
-    body_dense = dense_c & ndi.binary_dilation(core, structure=disk_xy(r_open + 1))
-    body_ml = float(body_dense.sum()) * vox_c
-    if body_ml < min_body_ml:
-        raise SegmentationError(
-            f"no body found: the largest dense region is {body_ml:.1f} mL "
-            f"(< {min_body_ml:g} mL) at threshold ~{t_global:.0f} HU; is this a CT in HU?"
-        )
-    body_c = ~border_components(~body_dense)
+    body_c = _body_coarse(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
     clock.lap("body")
 
     # ---- enclosed low-density regions: lungs + airways (+ bowel gas, dropped here)
@@ -317,7 +306,7 @@ def segment_ct(
     clock.lap("refine")
 
     # ---- bone
-    bone, t_bone = _bones(
+    bone, t_bone = bone_mask(
         hu,
         hu_c,
         body,
@@ -364,6 +353,66 @@ def segment_ct(
     return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
 
 
+def _body_coarse(dense_c, sp_c, vox_c, opening_mm, min_body_ml, t_global) -> np.ndarray:
+    """Body on the coarse grid: largest opened dense component, holes filled."""
+    r_open = opening_mm / min(sp_c[0], sp_c[1])
+    core = largest_component(ndi.binary_erosion(dense_c, structure=disk_xy(r_open)))
+    body_dense = dense_c & ndi.binary_dilation(core, structure=disk_xy(r_open + 1))
+    body_ml = float(body_dense.sum()) * vox_c
+    if body_ml < min_body_ml:
+        raise SegmentationError(
+            f"no body found: the largest dense region is {body_ml:.1f} mL "
+            f"(< {min_body_ml:g} mL) at threshold ~{t_global:.0f} HU; is this a CT in HU?"
+        )
+    return ~border_components(~body_dense)
+
+
+def body_mask(
+    volume: Volume,
+    *,
+    coarse_mm: float = 2.0,
+    table_opening_mm: float = 4.0,
+    min_body_ml: float = 100.0,
+    slice_smoothing: int = 5,
+) -> np.ndarray:
+    """The body (everything inside the skin, table excluded) as a boolean mask.
+
+    The first stages of :func:`segment_ct` only: per-slice isodata threshold, table
+    removal, background = non-body reachable from the side faces.
+
+    Parameters
+    ----------
+    volume : Volume
+        CT in HU, shape ``(nx, ny, nz)``.
+
+    Returns
+    -------
+    ndarray of bool of shape (nx, ny, nz)
+
+    Raises
+    ------
+    SegmentationError
+        Bad input or no body found.
+    """
+    data = _validate(volume)
+    hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
+    t_slice, t_global, _ = _thresholds(hu, slice_smoothing)
+    f, hu_c, sp_c, vox_c = _coarse(hu, volume.spacing, coarse_mm)
+    dense_c = hu_c > t_slice[None, None, :]
+    body_c = _body_coarse(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
+    if f == 1:
+        return body_c
+    return _refine(body_c, hu > t_slice[None, None, :], f, hu.shape)
+
+
+def _coarse(hu: np.ndarray, sp: np.ndarray, coarse_mm: float):
+    """Coarse factor, block-mean CT, coarse spacing and voxel volume (mL)."""
+    f = max(1, round(coarse_mm / max(min(sp[0], sp[1]), 1e-6)))
+    hu_c = block_reduce_xy(hu, f, "mean")
+    sp_c = np.array([sp[0] * f, sp[1] * f, sp[2]])
+    return f, hu_c, sp_c, float(np.prod(sp_c)) / 1000.0
+
+
 def _refine(mask_c: np.ndarray, ok: np.ndarray, f: int, shape) -> np.ndarray:
     """Fine mask: coarse interior, plus the voxels of the boundary band where ``ok``."""
     inner = ndi.binary_erosion(mask_c, structure=_XY3)
@@ -386,39 +435,3 @@ def _assign_leftovers(cand, right, left, airway, passes: int = 3):
         lab[take] = grown[take]
         free &= ~take
     return lab == 1, lab == 2, lab == 3
-
-
-def _bones(hu, hu_c, body, body_c, f, sp_c, shape, *, quantile, cortex_hu, guard_mm, min_ml, vox_c):
-    """Bone mask on the CT grid and the threshold used."""
-    sub = hu[::2, ::2][body[::2, ::2]]
-    if sub.size == 0:
-        return np.zeros(shape, dtype=bool), float("nan")
-    t_bone = float(np.quantile(sub, quantile))
-    bone = (hu > t_bone) & body
-    if cortex_hu is not None:
-        cortex_c = (
-            block_reduce_xy(hu, f, "max") > max(cortex_hu, t_bone)
-            if f > 1
-            else (hu > max(cortex_hu, t_bone))
-        )
-        cortex_c &= body_c
-        r = guard_mm / min(sp_c[0], sp_c[1])
-        near = ndi.binary_dilation(cortex_c, structure=disk_xy(r))
-        rz = max(1, round(guard_mm / sp_c[2]))
-        near = ndi.maximum_filter1d(near.view(np.uint8), 2 * rz + 1, axis=2).view(bool)
-        bone &= upsample_xy(near, f, shape)
-    # fill (in-plane) and remove isolated bits on the coarse "any bone in block" grid
-    any_c = block_reduce_xy(bone, f, "any") if f > 1 else bone
-    filled_c = fill_holes_inplane(any_c)
-    lab, n = ndi.label(filled_c, structure=ndi.generate_binary_structure(3, 3))
-    if n:
-        sizes = component_sizes(lab, n) * vox_c
-        small = sizes < min_ml
-        small[0] = True
-        filled_c &= ~small[lab]
-    holes_c = filled_c & ~any_c
-    if f > 1:
-        bone = (bone & upsample_xy(filled_c, f, shape)) | upsample_xy(holes_c, f, shape)
-    else:
-        bone = filled_c
-    return bone, t_bone
