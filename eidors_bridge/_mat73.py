@@ -29,10 +29,18 @@ from eidors_bridge.types import StructArray
 __all__ = ["load", "save"]
 
 _CLASSES = {
-    "double": np.float64, "single": np.float32, "int8": np.int8, "uint8": np.uint8,
-    "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32,
-    "int64": np.int64, "uint64": np.uint64, "logical": np.bool_,
-}  # fmt: skip
+    "double": np.float64,
+    "single": np.float32,
+    "int8": np.int8,
+    "uint8": np.uint8,
+    "int16": np.int16,
+    "uint16": np.uint16,
+    "int32": np.int32,
+    "uint32": np.uint32,
+    "int64": np.int64,
+    "uint64": np.uint64,
+    "logical": np.bool_,
+}
 _CLASS_OF = {np.dtype(v): k for k, v in _CLASSES.items()}
 _SKIP = ("#refs#", "#subsystem#")
 #: Datasets larger than this (bytes) are chunked and deflate-compressed.

@@ -42,10 +42,21 @@ DEFAULT_FUNCTIONS = {
 }
 #: Fields this module interprets; everything else is kept in ``extra``.
 _KNOWN = {
-    "type", "name", "nodes", "elems", "boundary", "gnd_node", "electrode", "stimulation",
-    "normalize_measurements", "meas_select", "mat_idx", "mat_names", "mat_name",
+    "type",
+    "name",
+    "nodes",
+    "elems",
+    "boundary",
+    "gnd_node",
+    "electrode",
+    "stimulation",
+    "normalize_measurements",
+    "meas_select",
+    "mat_idx",
+    "mat_names",
+    "mat_name",
     "coarse2fine",
-}  # fmt: skip
+}
 _ELEC_KNOWN = ("nodes", "z_contact", "faces", "name")
 _STIM_KNOWN = ("stimulation", "stim_pattern", "meas_pattern")
 
@@ -185,8 +196,10 @@ def _regions(s: dict, n_elems: int, where: str) -> dict[str, np.ndarray]:
         entries = [raw.ravel(order="F")[i] for i in range(raw.size)]
     else:
         entries = [raw]
-    idx = [from_one_based(_dense(e), f"{where}.mat_idx{{{k + 1}}}", n_elems)
-           for k, e in enumerate(entries)]  # fmt: skip
+    idx = [
+        from_one_based(_dense(e), f"{where}.mat_idx{{{k + 1}}}", n_elems)
+        for k, e in enumerate(entries)
+    ]
     names = None
     for key in ("mat_names", "mat_name"):
         if key in s:
@@ -249,8 +262,7 @@ def fwd_model_from_struct(s: dict, where: str = "fwd_model") -> ForwardModel:
     extra: dict[str, Any] = {k: v for k, v in s.items() if k not in _KNOWN}
     for key, default in DEFAULT_FUNCTIONS.items():
         if key in extra and not isinstance(extra[key], str):
-            log.warning("%s.%s is not a string (a function handle?); using %r", where, key,
-                        default)  # fmt: skip
+            log.warning("%s.%s is not a string (a function handle?); using %r", where, key, default)
             extra[key] = default
         if extra.get(key) == default:
             del extra[key]  # the writer's default: nothing to remember
@@ -352,10 +364,11 @@ def _electrode_struct(model: ForwardModel) -> StructArray:
         z = e.z_contact
         rec = {
             "nodes": to_one_based(e.nodes).reshape(1, -1),
-            "z_contact": np.complex128(z) if np.iscomplexobj(z) and z.imag else np.float64(
-                np.real(z)),
+            "z_contact": np.complex128(z)
+            if np.iscomplexobj(z) and z.imag
+            else np.float64(np.real(z)),
             "faces": to_one_based(e.faces) if e.faces.shape[0] else np.zeros((0, 0)),
-        }  # fmt: skip
+        }
         rec.update({k: v[i] for k, v in extra.items()})
         recs.append(rec)
     return StructArray(fields, recs, (1, len(recs)))

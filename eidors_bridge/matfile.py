@@ -193,8 +193,11 @@ def write_plain(path: str | os.PathLike, variables: dict[str, Any], *, format: s
     if format == "auto":
         fmt = "7.3" if biggest > V7_LIMIT_BYTES else "7"
         if fmt == "7.3":
-            log.info("a variable needs %.2f GB > v7's 2 GB limit: writing v7.3 (HDF5); "
-                     "Octave 7 cannot load its structs", biggest / 1e9)  # fmt: skip
+            log.info(
+                "a variable needs %.2f GB > v7's 2 GB limit: writing v7.3 (HDF5); "
+                "Octave 7 cannot load its structs",
+                biggest / 1e9,
+            )
     elif format == "7" and biggest > V7_LIMIT_BYTES:
         raise FormatError(
             f"a variable needs {biggest / 1e9:.2f} GB, beyond the 2 GB per-variable limit of "

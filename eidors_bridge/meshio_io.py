@@ -35,9 +35,15 @@ log = logging.getLogger(__name__)
 
 #: Cell-data names tried, in order, for the region id of each tet.
 REGION_KEYS = (
-    "region", "gmsh:physical", "medit:ref", "tetgen:ref", "CellEntityIds", "cell_tags",
-    "material", "elem_regions",
-)  # fmt: skip
+    "region",
+    "gmsh:physical",
+    "medit:ref",
+    "tetgen:ref",
+    "CellEntityIds",
+    "cell_tags",
+    "material",
+    "elem_regions",
+)
 #: Gmsh physical ids of boundary triangles are offset by this (see meshgen.export).
 GMSH_BOUNDARY_OFFSET = 100
 
@@ -160,23 +166,32 @@ def mesh_to_forward_model(
     """
     names = dict(region_names or {})
     ids = np.unique(mesh.elem_regions)
-    regions = {names.get(int(r), f"region_{int(r)}"): np.flatnonzero(mesh.elem_regions == r)
-               for r in ids}  # fmt: skip
+    regions = {
+        names.get(int(r), f"region_{int(r)}"): np.flatnonzero(mesh.elem_regions == r) for r in ids
+    }
     markers = np.unique(mesh.boundary_markers[mesh.boundary_markers > 0])
     if markers.size and not np.array_equal(markers, np.arange(1, markers.size + 1)):
         raise FormatError(
             f"electrode markers must be 1..K without gaps, got {markers.tolist()[:10]}"
         )
     electrodes = [
-        Electrode(nodes=(), faces=mesh.boundary[mesh.boundary_markers == k],
-                  z_contact=z_contact, name=f"electrode {k}")
+        Electrode(
+            nodes=(),
+            faces=mesh.boundary[mesh.boundary_markers == k],
+            z_contact=z_contact,
+            name=f"electrode {k}",
+        )
         for k in markers
-    ]  # fmt: skip
+    ]
     try:
         return ForwardModel(
-            nodes=mesh.nodes, elems=mesh.elems, electrodes=electrodes, regions=regions,
-            boundary=mesh.boundary, name=name,
-        )  # fmt: skip
+            nodes=mesh.nodes,
+            elems=mesh.elems,
+            electrodes=electrodes,
+            regions=regions,
+            boundary=mesh.boundary,
+            name=name,
+        )
     except ModelError as exc:
         raise FormatError(f"mesh {mesh.meta.get('source', '')}: {exc}") from None
 

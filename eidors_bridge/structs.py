@@ -31,9 +31,16 @@ _PRIOR_ALIASES = {
     "tikhonov_image_prior": "tikhonov",
 }
 _INV_KNOWN = {
-    "type", "name", "fwd_model", "rec_model", "solve", "hyperparameter", "RtR_prior",
-    "jacobian_bkgnd", "reconst_type",
-}  # fmt: skip
+    "type",
+    "name",
+    "fwd_model",
+    "rec_model",
+    "solve",
+    "hyperparameter",
+    "RtR_prior",
+    "jacobian_bkgnd",
+    "reconst_type",
+}
 
 
 def eidors_type(value: Any) -> str | None:
@@ -141,14 +148,19 @@ def inv_model_to_struct(imdl: InverseModel, where: str = "inv_model") -> dict[st
     if rec is not None:
         s["rec_model"] = fwd_model_to_struct(rec, f"{where}.rec_model")
     s["solve"] = imdl.solve
-    s["hyperparameter"] = {"value": np.float64(imdl.hyperparameter),
-                           **imdl.extra.get("hyperparameter", {})}  # fmt: skip
+    s["hyperparameter"] = {
+        "value": np.float64(imdl.hyperparameter),
+        **imdl.extra.get("hyperparameter", {}),
+    }
     prior = imdl.prior
-    s["RtR_prior"] = PRIOR_FUNCTIONS[prior.lower()] if isinstance(prior, str) else sp.csc_matrix(
-        prior)  # fmt: skip
+    s["RtR_prior"] = (
+        PRIOR_FUNCTIONS[prior.lower()] if isinstance(prior, str) else sp.csc_matrix(prior)
+    )
     bk = np.asarray(imdl.jacobian_bkgnd, dtype=float)
-    s["jacobian_bkgnd"] = {"value": np.float64(bk) if bk.size == 1 else bk.ravel(),
-                           **imdl.extra.get("jacobian_bkgnd", {})}  # fmt: skip
+    s["jacobian_bkgnd"] = {
+        "value": np.float64(bk) if bk.size == 1 else bk.ravel(),
+        **imdl.extra.get("jacobian_bkgnd", {}),
+    }
     s["reconst_type"] = imdl.reconst_type
     for key, value in imdl.extra.items():
         if key not in s and not key.startswith("_"):
@@ -162,8 +174,11 @@ def image_from_struct(s: dict, where: str = "image") -> Image:
         raise FormatError(f"{where} (type 'image') has neither elem_data nor node_data")
     fmdl = s.get("fwd_model")
     model = fwd_model_from_struct(fmdl, f"{where}.fwd_model") if isinstance(fmdl, dict) else None
-    extra = {k: v for k, v in s.items()
-             if k not in ("type", "name", "elem_data", "node_data", "fwd_model")}  # fmt: skip
+    extra = {
+        k: v
+        for k, v in s.items()
+        if k not in ("type", "name", "elem_data", "node_data", "fwd_model")
+    }
     if fmdl is not None and model is None:
         extra["fwd_model"] = fmdl
     return Image(
@@ -195,8 +210,7 @@ def data_from_struct(s: dict, where: str = "data") -> Data:
     if "meas" not in s:
         raise FormatError(f"{where} (type 'data') has no meas field")
     extra = {k: v for k, v in s.items() if k not in ("type", "name", "meas")}
-    return Data(np.asarray(_dense(s["meas"])), _string(s.get("name", ""), f"{where}.name"),
-                extra)  # fmt: skip
+    return Data(np.asarray(_dense(s["meas"])), _string(s.get("name", ""), f"{where}.name"), extra)
 
 
 def data_to_struct(data: Data, where: str = "data") -> dict[str, Any]:
@@ -236,8 +250,10 @@ def to_plain(value: Any, where: str) -> Any:
     if isinstance(value, dict):
         return {k: to_plain(v, f"{where}.{k}") for k, v in value.items()}
     if isinstance(value, StructArray):
-        recs = [{k: to_plain(v, f"{where}({i + 1}).{k}") for k, v in r.items()}
-                for i, r in enumerate(value.records)]  # fmt: skip
+        recs = [
+            {k: to_plain(v, f"{where}({i + 1}).{k}") for k, v in r.items()}
+            for i, r in enumerate(value.records)
+        ]
         return StructArray(value.fields, recs, value.shape)
     if isinstance(value, np.ndarray) and value.dtype == object:
         out = np.empty(value.shape, dtype=object)

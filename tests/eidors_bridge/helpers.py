@@ -65,9 +65,12 @@ def dual_inverse(fine: ForwardModel) -> InverseModel:
     coarse = ForwardModel(nodes=fine.nodes, elems=fine.elems, name="coarse")
     c2f = sp.identity(fine.n_elems, format="csr")
     return InverseModel(
-        fwd_model=fine.with_(coarse2fine=c2f), rec_model=coarse, hyperparameter=0.05,
-        prior="noser", name="dual",
-    )  # fmt: skip
+        fwd_model=fine.with_(coarse2fine=c2f),
+        rec_model=coarse,
+        hyperparameter=0.05,
+        prior="noser",
+        name="dual",
+    )
 
 
 def assert_same(a, b, path: str = "") -> None:
@@ -77,7 +80,10 @@ def assert_same(a, b, path: str = "") -> None:
         for f in ("nodes", "elems", "boundary"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{path}.{f}")
         assert (a.gnd_node, a.name, a.normalize_measurements) == (
-            b.gnd_node, b.name, b.normalize_measurements), path  # fmt: skip
+            b.gnd_node,
+            b.name,
+            b.normalize_measurements,
+        ), path
         assert a.n_elec == b.n_elec, path
         for i, (ea, eb) in enumerate(zip(a.electrodes, b.electrodes, strict=True)):
             np.testing.assert_array_equal(ea.nodes, eb.nodes, err_msg=f"{path}.electrode{i}")
@@ -103,7 +109,11 @@ def assert_same(a, b, path: str = "") -> None:
         if a.rec_model is not None:
             assert_same(a.rec_model, b.rec_model, f"{path}.rec_model")
         assert (a.hyperparameter, a.reconst_type, a.solve, a.name) == (
-            b.hyperparameter, b.reconst_type, b.solve, b.name)  # fmt: skip
+            b.hyperparameter,
+            b.reconst_type,
+            b.solve,
+            b.name,
+        )
         assert_same(a.prior, b.prior, f"{path}.prior")
         assert_same(np.asarray(a.jacobian_bkgnd), np.asarray(b.jacobian_bkgnd), path)
         assert_same(dict(a.extra), dict(b.extra), f"{path}.extra")

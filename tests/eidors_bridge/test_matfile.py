@@ -30,8 +30,7 @@ def test_read_n3r2_reference():
     assert list(v) == ["fwd_model", "inv_model", "ref"]
     f = v["fwd_model"]
     assert isinstance(f, ForwardModel)
-    assert (f.n_nodes, f.n_elems, f.n_elec, len(f.stimulation), f.n_meas) == (
-        252, 828, 32, 32, 928)  # fmt: skip
+    assert (f.n_nodes, f.n_elems, f.n_elec, len(f.stimulation), f.n_meas) == (252, 828, 32, 32, 928)
     assert f.gnd_node == 251  # 252 in the file, 1-based
     assert f.elems.min() == 0 and f.elems.max() == 251
     # n3r2 electrodes are 4 nodes each: two whole boundary triangles.
@@ -42,7 +41,11 @@ def test_read_n3r2_reference():
     inv = v["inv_model"]
     assert isinstance(inv, InverseModel)
     assert (inv.prior, inv.hyperparameter, inv.jacobian_bkgnd, inv.reconst_type) == (
-        "noser", 0.03, 1.0, "difference")  # fmt: skip
+        "noser",
+        0.03,
+        1.0,
+        "difference",
+    )
     ref = v["ref"]
     assert ref["vh"].shape == (928,) and ref["J"].shape == (928, 828)
     assert sp.issparse(ref["RtR_laplace"]) and ref["hyperparameter"] == 0.03
@@ -270,8 +273,11 @@ def test_electrodes_off_the_boundary_or_mixed_nodes(tmp_path):
     # Whole faces plus one stray boundary node: the EIDORS keyboard case.
     e = m.electrodes[0]
     stray = np.setdiff1d(m.boundary.ravel(), e.nodes)[:1]
-    recs[1] = {"nodes": (np.concatenate([e.nodes, stray]) + 1.0).reshape(1, -1),
-               "z_contact": 0.01, "faces": np.zeros((0, 0))}  # fmt: skip
+    recs[1] = {
+        "nodes": (np.concatenate([e.nodes, stray]) + 1.0).reshape(1, -1),
+        "z_contact": 0.01,
+        "faces": np.zeros((0, 0)),
+    }
     s["electrode"] = StructArray(s["electrode"].fields, recs)
     with pytest.raises(FormatError, match=r"electrode\(2\).*keyboard"):
         read_mat(_save(tmp_path, fwd_model=_to_scipy(s)))

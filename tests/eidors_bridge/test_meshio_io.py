@@ -38,9 +38,10 @@ def test_gmsh_physical_ids_and_boundary_offset(tmp_path):
     # Nodes in mm and an extra unused point, as other tools write them.
     pts = np.vstack([m.nodes * 1000.0, [[5e3, 5e3, 5e3]]])
     mm = meshio.Mesh(
-        pts, [("tetra", m.elems), ("triangle", tri)],
+        pts,
+        [("tetra", m.elems), ("triangle", tri)],
         cell_data={"gmsh:physical": [regions, phys_tri], "gmsh:geometrical": [regions, phys_tri]},
-    )  # fmt: skip
+    )
     meshio.write(tmp_path / "m.msh", mm, file_format="gmsh22", binary=False)
     mesh = read_mesh(tmp_path / "m.msh", scale=1e-3)
     assert mesh.nodes.shape[0] == m.n_nodes  # the unused point is dropped

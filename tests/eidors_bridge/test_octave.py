@@ -138,9 +138,10 @@ def test_eidors_valid_fwd_model_accepts_written_models(tmp_path):
     assert r["valid"] == 1.0 and r["valid_msg"] == ""
     assert r["vh"].shape == (m.n_meas,)
     res = run_script(
-        "thoraxmesh_eidors_run", {"inv_model": dual_inverse(m), "task": {"jacobian": 1.0}},
+        "thoraxmesh_eidors_run",
+        {"inv_model": dual_inverse(m), "task": {"jacobian": 1.0}},
         eidors=True,
-    )  # fmt: skip
+    )
     assert res.result["res"]["valid"] == 1.0
     assert res.result["res"]["J"].shape == (m.n_meas, m.n_elems)
 
@@ -155,8 +156,9 @@ def test_eidors_reproduces_reference_after_round_trip(tmp_path, name):
     m = v["fwd_model"]
     sigma = np.ones(m.n_elems)
     r = run_script(
-        "thoraxmesh_eidors_run", {"fwd_model": m, "task": {"sigma_h": sigma, "sigma_i": sigma}},
+        "thoraxmesh_eidors_run",
+        {"fwd_model": m, "task": {"sigma_h": sigma, "sigma_i": sigma}},
         eidors=True,
-    ).result["res"]  # fmt: skip
+    ).result["res"]
     assert r["valid"] == 1.0
     np.testing.assert_allclose(r["vh"], v["ref"]["vh"], rtol=0, atol=1e-12 * abs(r["vh"]).max())
