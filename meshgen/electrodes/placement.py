@@ -1,0 +1,295 @@
+"""Turn a :class:`~meshgen.electrodes.layout.Layout` into electrode sites on a surface.
+
+A site is a centre on the surface plus a local frame (outward normal, ring tangent) and
+the electrode's shape and contact impedance. Placement checks that ring electrodes fit
+their perimeter and that no two electrodes overlap or nearly touch, before any meshing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from meshgen.electrodes.geometry import closest_point_on_surface, face_normals
+from meshgen.electrodes.layout import ElectrodeShape, Layout, resolve_z
+from meshgen.electrodes.perimeter import perimeter_at, ring_centres
+from meshgen.errors import ElectrodeError
+from meshgen.types import TriSurface
+
+__all__ = ["ElectrodeSite", "check_overlaps", "local_frame", "place_electrodes", "project_sites"]
+
+log = logging.getLogger(__name__)
+
+#: Smallest allowed edge-to-edge gap between two electrodes, metres.
+MIN_GAP = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class ElectrodeSite:
+    """A placed electrode.
+
+    Parameters
+    ----------
+    number : int
+        Electrode number, 1-based, device order.
+    ring : int
+        Ring number (1-based), 0 for an explicitly placed electrode.
+    centre : ndarray of shape (3,)
+        Centre on the surface, metres (RAS).
+    normal : ndarray of shape (3,)
+        Outward unit surface normal at the centre (area-weighted over the electrode).
+    tangent : ndarray of shape (3,)
+        Unit ring tangent (horizontal, perpendicular to ``normal``): the rectangle's width
+        direction. ``cross(normal, tangent)`` is the height direction (towards the head).
+    shape : ElectrodeShape
+    z_contact : float
+        Contact impedance, ohm m^2.
+    """
+
+    number: int
+    ring: int
+    centre: np.ndarray
+    normal: np.ndarray
+    tangent: np.ndarray
+    shape: ElectrodeShape
+    z_contact: float
+
+    @property
+    def bitangent(self) -> np.ndarray:
+        """Unit height direction ``cross(normal, tangent)``, shape ``(3,)``."""
+        return np.cross(self.normal, self.tangent)
+
+
+def local_frame(
+    points: np.ndarray, faces: np.ndarray, centre: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted outward normal over the faces near ``centre`` and the ring tangent.
+
+    Faces whose centroids lie within ``radius`` (at least the closest face) are averaged.
+
+    Returns
+    -------
+    normal, tangent : ndarray of shape (3,)
+        ``tangent = normalize(z x normal)`` (x axis if the normal is vertical).
+    """
+    nrm, area = face_normals(points, faces)
+    cen = points[faces].mean(axis=1)
+    d = np.linalg.norm(cen - centre, axis=1)
+    near = d <= max(radius, float(d.min()) * 1.0001)
+    n = (nrm[near] * area[near, None]).sum(axis=0)
+    n /= np.linalg.norm(n)
+    t = np.cross([0.0, 0.0, 1.0], n)
+    if np.linalg.norm(t) < 1e-6:
+        t = np.cross(n, [0.0, 1.0, 0.0])
+    return n, t / np.linalg.norm(t)
+
+
+def _shape_polygon(site: ElectrodeSite, k: int = 72) -> np.ndarray:
+    """Outline of a site's shape in 3D (tangent plane), shape ``(k or 4, 3)``."""
+    s = site.shape
+    if s.kind == "circle":
+        ang = 2 * np.pi * np.arange(k) / k
+        uv = s.radius * np.stack([np.cos(ang), np.sin(ang)], 1)
+    else:
+        a, b = s.width / 2, s.height / 2
+        uv = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
+    return site.centre + uv[:, :1] * site.tangent + uv[:, 1:] * site.bitangent
+
+
+def _convex_gap(p: np.ndarray, q: np.ndarray) -> float:
+    """Distance between two convex polygons in 2D (negative: they overlap)."""
+
+    def seg_dist(pts: np.ndarray, poly: np.ndarray) -> float:
+        a, b = poly, np.roll(poly, -1, axis=0)
+        d = b - a
+        t = np.clip(
+            np.einsum("pkd,kd->pk", pts[:, None] - a, d) / np.einsum("kd,kd->k", d, d), 0, 1
+        )
+        return float(np.linalg.norm(a + t[..., None] * d - pts[:, None], axis=2).min())
+
+    for poly in (p, q):  # separating-axis test over both polygons' edge normals
+        e = np.roll(poly, -1, axis=0) - poly
+        nrm = np.stack([e[:, 1], -e[:, 0]], 1)
+        pp, qq = p @ nrm.T, q @ nrm.T
+        if np.any((pp.max(0) < qq.min(0)) | (qq.max(0) < pp.min(0))):
+            return min(seg_dist(p, q), seg_dist(q, p))
+    return -1.0
+
+
+def check_overlaps(sites: Sequence[ElectrodeSite], min_gap: float = MIN_GAP) -> float:
+    """Raise if two electrodes overlap or are closer than ``min_gap``; return the min gap.
+
+    Each pair is compared in the tangent plane of the first electrode of the pair.
+
+    Raises
+    ------
+    ElectrodeError
+        Naming both electrodes and their gap.
+    """
+    if len(sites) < 2:
+        return math.inf
+    c = np.array([s.centre for s in sites])
+    r = np.array([s.shape.circumradius for s in sites])
+    best = math.inf
+    dist = np.linalg.norm(c[:, None] - c[None], axis=2)
+    ii, jj = np.nonzero(np.triu(dist < r[:, None] + r[None] + 4 * min_gap, k=1))
+    for i, j in zip(ii, jj, strict=True):  # loop over close pairs only
+        si, sj = sites[i], sites[j]
+        frame = np.stack([si.tangent, si.bitangent])
+        pi = (_shape_polygon(si) - si.centre) @ frame.T
+        pj = (_shape_polygon(sj) - si.centre) @ frame.T
+        gap = _convex_gap(pi, pj)
+        best = min(best, gap)
+        if gap < min_gap:
+            what = "overlap" if gap < 0 else f"are only {gap * 1000:.2f} mm apart"
+            raise ElectrodeError(
+                f"electrodes {si.number} and {sj.number} {what} (centres "
+                f"{dist[i, j] * 1000:.1f} mm apart; the gap must be at least "
+                f"{min_gap * 1000:.1f} mm): use smaller electrodes, fewer per ring, or move them"
+            )
+    if ii.size == 0:
+        best = float((dist + np.eye(len(sites)) * 1e9 - r[:, None] - r[None]).min())
+    return best
+
+
+def _check_ring_fit(
+    ring_no: int,
+    length: float,
+    n_same_plane: int,
+    n_elec: int,
+    shape: ElectrodeShape,
+    min_gap: float,
+) -> None:
+    spacing = length / n_same_plane
+    need = shape.extent_along_ring + min_gap
+    if spacing < need:
+        per_plane = n_elec // n_same_plane
+        fit = int(length // need) * per_plane
+        size = (spacing - min_gap) * 1000
+        dim = f"radius {size / 2:.1f}" if shape.kind == "circle" else f"width {size:.1f}"
+        raise ElectrodeError(
+            f"ring {ring_no}: {n_elec} electrodes of {shape.extent_along_ring * 1000:.1f} mm "
+            f"do not fit a {length * 1000:.0f} mm perimeter (centre spacing "
+            f"{spacing * 1000:.1f} mm, need {need * 1000:.1f} mm including a "
+            f"{min_gap * 1000:.1f} mm gap): at most {fit} fit, or use a {dim} mm or less"
+        )
+
+
+def place_electrodes(
+    surface: TriSurface,
+    layout: Layout,
+    landmarks: Mapping[str, float] | None = None,
+    max_distance: float = 0.01,
+    min_gap: float = MIN_GAP,
+) -> list[ElectrodeSite]:
+    """Electrode sites of a layout on a closed thorax surface.
+
+    Parameters
+    ----------
+    surface : TriSurface
+        Closed, outward-oriented thorax surface in metres (RAS).
+    layout : Layout
+    landmarks : mapping of str to float, optional
+        Landmark heights (RAS mm) usable as height references.
+    max_distance : float
+        Explicit ``xyz`` points farther than this from the surface (metres) are an error.
+    min_gap : float
+        Smallest edge-to-edge distance between electrodes, metres.
+
+    Returns
+    -------
+    list of ElectrodeSite
+        In device order.
+
+    Raises
+    ------
+    ElectrodeError
+        Ring plane outside the body or cutting it into several loops, electrodes that do
+        not fit the perimeter, explicit points far from the surface, overlaps.
+    """
+    pts, tri = surface.points, surface.faces
+    zr = (float(pts[:, 2].min()), float(pts[:, 2].max()))
+    zcs = layout.z_contacts
+    sites: list[ElectrodeSite] = []
+
+    def zc_for(default: float | None) -> float:
+        if zcs is not None:
+            return zcs[len(sites)]
+        return float(default if default is not None else layout.z_contact)
+
+    for ri, ring in enumerate(layout.rings, start=1):
+        shape = ring.shape or layout.shape
+        z0 = resolve_z(ring.z_fraction, ring.z_mm, ring.reference, zr, landmarks)
+        offs = np.array(ring.z_offsets_mm) / 1000.0
+        plane_of = np.arange(ring.n_elec) % offs.size
+        n_planes = min(offs.size, ring.n_elec)
+        centres = np.zeros((ring.n_elec, 3))
+        for p in range(n_planes):  # one cut per belt plane
+            on = plane_of == p
+            per = perimeter_at(pts, tri, z0 + offs[p], ring.direction)
+            _check_ring_fit(ri, per.length, int(on.sum()), ring.n_elec, shape, min_gap)
+            fr = np.flatnonzero(on) / ring.n_elec
+            centres[on] = ring_centres(per, int(on.sum()), ring.start_angle_deg, fractions=fr)
+            log.info(
+                "ring %d plane z=%.1f mm: perimeter %.1f mm, %d electrodes",
+                ri,
+                (z0 + offs[p]) * 1000,
+                per.length * 1000,
+                int(on.sum()),
+            )
+        for c in centres:
+            n, t = local_frame(pts, tri, c, shape.circumradius)
+            sites.append(ElectrodeSite(len(sites) + 1, ri, c, n, t, shape, zc_for(ring.z_contact)))
+
+    for pi, spec in enumerate(layout.points, start=1):
+        shape = spec.shape or layout.shape
+        if spec.xyz_mm is not None:
+            q = np.array(spec.xyz_mm) / 1000.0
+            cp, _, dist = closest_point_on_surface(pts, tri, q[None])
+            if dist[0] > max_distance:
+                raise ElectrodeError(
+                    f"explicit electrode {pi} at {tuple(round(v, 1) for v in spec.xyz_mm)} mm "
+                    f"is {dist[0] * 1000:.1f} mm from the surface (limit "
+                    f"{max_distance * 1000:.1f} mm): give RAS millimetres on the skin"
+                )
+            c = cp[0]
+        else:
+            z = resolve_z(spec.z_fraction, spec.z_mm, spec.reference, zr, landmarks)
+            per = perimeter_at(pts, tri, z)
+            c = per.at(np.array([per.ray_hit(float(spec.angle_deg))]))[0]
+        n, t = local_frame(pts, tri, c, shape.circumradius)
+        sites.append(ElectrodeSite(len(sites) + 1, 0, c, n, t, shape, zc_for(spec.z_contact)))
+
+    gap = check_overlaps(sites, min_gap)
+    log.info("placed %d electrodes; smallest gap %.1f mm", len(sites), gap * 1000)
+    return sites
+
+
+def project_sites(
+    surface: TriSurface, sites: Sequence[ElectrodeSite], max_distance: float = 0.01
+) -> list[ElectrodeSite]:
+    """The same sites on another surface (e.g. the coarse inverse mesh's).
+
+    Each centre moves to the closest point of ``surface``; the frame is recomputed there.
+
+    Raises
+    ------
+    ElectrodeError
+        If a centre is farther than ``max_distance`` (metres) from ``surface``.
+    """
+    c = np.array([s.centre for s in sites])
+    cp, _, dist = closest_point_on_surface(surface.points, surface.faces, c)
+    out = []
+    for s, q, d in zip(sites, cp, dist, strict=True):
+        if d > max_distance:
+            raise ElectrodeError(
+                f"electrode {s.number} is {d * 1000:.1f} mm from the other surface (limit "
+                f"{max_distance * 1000:.1f} mm): the two surfaces do not describe the same body"
+            )
+        n, t = local_frame(surface.points, surface.faces, q, s.shape.circumradius)
+        out.append(replace(s, centre=q, normal=n, tangent=t))
+    return out

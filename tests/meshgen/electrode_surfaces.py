@@ -1,0 +1,155 @@
+"""Test surfaces for the electrode tests: analytic shapes and the LIDC CT thorax.
+
+Not a test module (no ``test_`` prefix); imported by ``tests/meshgen/test_electrodes*.py``
+and by ``benchmarks/bench_electrodes.py``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import scipy.ndimage as ndi
+import scipy.sparse as sp
+
+from meshgen.types import TriSurface
+
+
+def icosphere(subdiv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosphere: points (n, 3), outward faces (m, 3)."""
+    t = (1 + 5**0.5) / 2
+    p = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        dtype=float,
+    )
+    f = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    for _ in range(subdiv):
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        ue, inv = np.unique(e, axis=0, return_inverse=True)
+        mid = p[ue].mean(axis=1)
+        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+        m = inv.reshape(3, -1).T + p.shape[0]
+        p = np.vstack([p, mid])
+        a, b, c = f.T
+        ab, bc, ca = m.T
+        f = np.concatenate(
+            [
+                np.stack([a, ab, ca], 1),
+                np.stack([b, bc, ab], 1),
+                np.stack([c, ca, bc], 1),
+                np.stack([ab, bc, ca], 1),
+            ]
+        )
+    return p, f
+
+
+def ellipsoid_surface(axes=(0.16, 0.11, 0.22), subdiv: int = 5) -> TriSurface:
+    """An ellipsoid thorax stand-in, metres, centred at the origin."""
+    p, f = icosphere(subdiv)
+    return TriSurface(p * np.asarray(axes), f, name="ellipsoid")
+
+
+def elliptic_cylinder_surface(a=0.15, b=0.10, height=0.3, n_theta=180, n_z=60) -> TriSurface:
+    """Closed elliptic cylinder (flat caps), z from -height/2 to height/2, metres."""
+    th = 2 * np.pi * np.arange(n_theta) / n_theta
+    z = np.linspace(-height / 2, height / 2, n_z + 1)
+    T, Z = np.meshgrid(th, z, indexing="ij")
+    # Staggered rows make the side triangles irregular rather than all alike.
+    T = T + (np.arange(n_z + 1) % 2)[None, :] * np.pi / n_theta
+    side = np.stack([a * np.cos(T), b * np.sin(T), Z], -1).reshape(-1, 3)
+    idx = np.arange(n_theta * (n_z + 1)).reshape(n_theta, n_z + 1)
+    i0, i1 = idx, np.roll(idx, -1, axis=0)
+    q = np.stack([i0[:, :-1], i1[:, :-1], i1[:, 1:], i0[:, 1:]], -1).reshape(-1, 4)
+    faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    nb = side.shape[0]
+    pts = np.vstack([side, [[0, 0, -height / 2]], [[0, 0, height / 2]]])
+    bot, top = idx[:, 0], idx[:, -1]
+    fb = np.stack([np.full(n_theta, nb), np.roll(bot, -1), bot], 1)
+    ft = np.stack([np.full(n_theta, nb + 1), top, np.roll(top, -1)], 1)
+    return TriSurface(pts, np.vstack([faces, fb, ft]), name="elliptic_cylinder")
+
+
+def _taubin(points: np.ndarray, faces: np.ndarray, n_iter: int = 20) -> np.ndarray:
+    n = points.shape[0]
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    a = sp.coo_matrix(
+        (np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)
+    ).tocsr()
+    a.data[:] = 1.0
+    w = sp.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
+    p = points.copy()
+    for _ in range(n_iter):
+        p = p + 0.5 * (w @ p - p)
+        p = p - 0.53 * (w @ p - p)
+    return p
+
+
+def lidc_thorax_surface(ct_path: Path, step: int = 1, smooth: int = 20) -> TriSurface:
+    """Body surface of the 3 mm LIDC CT: HU > -500, largest component, holes filled.
+
+    ``step`` > 1 coarsens marching cubes (a stand-in for the inverse mesh's surface).
+    """
+    import nibabel as nib
+    from skimage.measure import marching_cubes
+
+    img = nib.load(str(ct_path))
+    ct = np.asarray(img.dataobj).astype(np.float32)
+    m = ndi.binary_opening(ct > -500, iterations=2)
+    lab, _ = ndi.label(m)
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    m = lab == sizes.argmax()
+    for k in range(m.shape[2]):
+        m[:, :, k] = ndi.binary_fill_holes(m[:, :, k])
+    m = ndi.gaussian_filter(m.astype(np.float32), 0.8 * step)
+    # Coarser surfaces sample the smoothed mask every ``step`` voxels (marching cubes'
+    # own step_size can leave the surface open).
+    m = np.pad(m[::step, ::step, ::step], 1)
+    v, f, _, _ = marching_cubes(m, 0.5)
+    v = (v - 1.0) * step
+    aff = img.affine
+    xyz = (v @ aff[:3, :3].T + aff[:3, 3]) / 1000.0
+    if np.linalg.det(aff[:3, :3]) < 0:  # a mirrored index->RAS map flips orientation
+        f = f[:, ::-1]
+    xyz = _taubin(xyz, f, smooth)
+    s = TriSurface(xyz, f, name="thorax")
+    if s.enclosed_volume < 0:
+        s = TriSurface(xyz, f[:, ::-1], name="thorax")
+    return s
