@@ -208,8 +208,9 @@ def make_phantom(
     hu[lumen] = AIR
     # a bronchus enclosed by a lung's cross-section is part of that lung (label 5 is the
     # trachea and the extrapulmonary bronchi), the rest of the tube is wall or lumen
-    right_gt = fill_holes_inplane(right & ~walls) & (right | walls)
-    left_gt = fill_holes_inplane(left & ~walls) & (left | walls) & ~right_gt
+    hole = 600.0 / spacing_mm**2
+    right_gt = fill_holes_inplane(right & ~walls, hole) & (right | walls)
+    left_gt = fill_holes_inplane(left & ~walls, hole) & (left | walls) & ~right_gt
     lab[walls] = L.SOFT_TISSUE
     lab[lumen] = L.AIRWAY
     lab[right_gt] = L.RIGHT_LUNG

@@ -151,6 +151,7 @@ def segment_ct(
     min_body_ml: float = 100.0,
     min_lung_ml: float = 30.0,
     slice_smoothing: int = 5,
+    max_hole_mm2: float = 600.0,
     airways: bool = True,
     intrapulmonary_airways: bool = False,
     bone_quantile: float = 0.96,
@@ -173,6 +174,8 @@ def segment_ct(
         Smallest body / lung accepted (mL).
     slice_smoothing : int
         Median window (slices) applied to the per-slice thresholds.
+    max_hole_mm2 : float
+        Largest in-slice hole of a lung that is filled (vessels, bronchi, nodules), mm^2.
     airways : bool
         Separate trachea and bronchi (label 5); if False they stay in the lungs.
     intrapulmonary_airways : bool
@@ -280,8 +283,11 @@ def segment_ct(
     )
     # leftovers of the enclosed region (airway rim, bits cut off) join what they touch
     right_c, left_c, airway_c = _assign_leftovers(cand, right_c, left_c, airway_c)
-    right_c = fill_holes_inplane(right_c)
-    left_c = fill_holes_inplane(left_c) & ~right_c
+    # vessels and airways inside a lung are holes in its slices; the dome of the diaphragm
+    # ringed by the lung base is a big hole that must stay out
+    hole_px = max_hole_mm2 / (sp_c[0] * sp_c[1])
+    right_c = fill_holes_inplane(right_c, hole_px)
+    left_c = fill_holes_inplane(left_c, hole_px) & ~right_c
     if not intrapulmonary_airways:
         airway_c &= ~(right_c | left_c)
     right_c &= ~airway_c

@@ -39,7 +39,8 @@ def bone_mask(
         bone &= upsample_xy(near, f, shape)
     # fill (in-plane) and remove isolated bits on the coarse "any bone in block" grid
     any_c = block_reduce_xy(bone, f, "any") if f > 1 else bone
-    filled_c = fill_holes_inplane(any_c)
+    # marrow of vertebral bodies and sternum; not a ring of ribs around a lung
+    filled_c = fill_holes_inplane(any_c, 2500.0 / (sp_c[0] * sp_c[1]))
     lab, n = ndi.label(filled_c, structure=ndi.generate_binary_structure(3, 3))
     if n:
         sizes = component_sizes(lab, n) * vox_c

@@ -101,6 +101,22 @@ def border_components(mask: np.ndarray, structure: np.ndarray = CONN6) -> np.nda
     return hit[lab]
 
 
-def fill_holes_inplane(mask: np.ndarray) -> np.ndarray:
-    """Fill the holes of every axial slice (regions not reachable from the slice border)."""
-    return mask | ~border_components(~mask, structure=CROSS_XY)
+def fill_holes_inplane(mask: np.ndarray, max_area: float | None = None) -> np.ndarray:
+    """Fill the holes of every axial slice (regions not reachable from the slice border).
+
+    Parameters
+    ----------
+    mask : ndarray of bool of shape (nx, ny, nz)
+    max_area : float, optional
+        Only fill holes of at most this many pixels (vessels and nodules inside a lung,
+        not the diaphragm dome that a lung base rings in the slices above the dome's top).
+    """
+    inside = ~mask & ~border_components(~mask, structure=CROSS_XY)
+    if max_area is None:
+        return mask | inside
+    lab, n = ndi.label(inside, structure=CROSS_XY)  # one component = one hole in one slice
+    if n == 0:
+        return mask.copy()
+    small = component_sizes(lab, n) <= max_area
+    small[0] = False
+    return mask | small[lab]
