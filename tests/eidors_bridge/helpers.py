@@ -61,14 +61,17 @@ def cube_model(n: int = 3, n_elec: int = 4, z_contact: float = 0.01) -> ForwardM
 
 
 def dual_inverse(fine: ForwardModel) -> InverseModel:
-    """A dual model whose coarse mesh is the fine mesh itself (identity coarse2fine)."""
+    """A dual model whose coarse mesh is the fine mesh itself (identity coarse2fine).
+
+    Laplace prior: EIDORS builds priors on the rec_model, and NOSER there needs a Jacobian
+    of a mesh without electrodes, which fails (unless ``prior_use_fwd_not_rec``)."""
     coarse = ForwardModel(nodes=fine.nodes, elems=fine.elems, name="coarse")
     c2f = sp.identity(fine.n_elems, format="csr")
     return InverseModel(
         fwd_model=fine.with_(coarse2fine=c2f),
         rec_model=coarse,
         hyperparameter=0.05,
-        prior="noser",
+        prior="laplace",
         name="dual",
     )
 

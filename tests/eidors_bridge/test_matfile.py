@@ -139,7 +139,7 @@ def test_dual_inverse_model_round_trip(tmp_path):
     inv = dual_inverse(cube_model())
     write_mat(tmp_path / "inv.mat", inv_model=inv)
     s = sio.loadmat(tmp_path / "inv.mat", simplify_cells=True)["inv_model"]
-    assert s["solve"] == "inv_solve_diff_GN_one_step" and s["RtR_prior"] == "prior_noser"
+    assert s["solve"] == "inv_solve_diff_GN_one_step" and s["RtR_prior"] == "prior_laplace"
     assert s["hyperparameter"]["value"] == 0.05 and s["jacobian_bkgnd"]["value"] == 1.0
     assert s["rec_model"]["type"] == "fwd_model" and s["reconst_type"] == "difference"
     assert sp.issparse(s["fwd_model"]["coarse2fine"])

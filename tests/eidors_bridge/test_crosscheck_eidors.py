@@ -1,0 +1,77 @@
+"""The thoraxmesh solver against EIDORS itself on the reference models (needs EIDORS).
+
+Targets: measurements within 1e-8, Jacobian and reconstruction within 1e-6 (max relative
+difference). Skips without Octave or EIDORS, or while a solver part is not written yet.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from eidors_bridge import OctaveError, read_mat, write_mat
+from eidors_bridge.crosscheck import crosscheck
+from eidors_bridge.octave import eidors_dir
+from solver.model import InverseModel
+from tests.conftest import data_file
+from tests.eidors_bridge.helpers import cube_model, dual_inverse
+
+
+def _eidors_missing() -> str | None:
+    try:
+        eidors_dir()
+    except OctaveError as exc:
+        return str(exc)
+    missing = [
+        m
+        for m in ("solver.forward", "solver.jacobian", "solver.inverse")
+        if importlib.util.find_spec(m) is None
+    ]
+    return f"{', '.join(missing)} not written yet" if missing else None
+
+
+pytestmark = [
+    pytest.mark.octave,
+    pytest.mark.eidors,
+    pytest.mark.skipif(_eidors_missing() is not None, reason=str(_eidors_missing())),
+]
+
+
+def _assert_agrees(report):
+    print(report.table())
+    assert report.valid, report.valid_msg
+    assert not report.skipped, report.skipped
+    for row in report.rows:
+        assert row.ok, f"{row.quantity}: {row.max_rel_diff:.2e} > {row.tolerance:.0e}"
+
+
+def test_crosscheck_cube_single_and_dual(tmp_path):
+    m = cube_model()
+    write_mat(tmp_path / "fwd_model.mat", fwd_model=m)
+    write_mat(tmp_path / "inv_model.mat", inv_model=dual_inverse(m))
+    report = crosscheck(tmp_path, timeout=600)
+    assert {r.quantity for r in report.rows} == {"vh", "vi", "J", "rec"}
+    _assert_agrees(report)
+
+
+@pytest.mark.data
+def test_crosscheck_n3r2_reference():
+    _assert_agrees(crosscheck(data_file("eidors", "eidors_n3r2_reference.mat"), timeout=600))
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_crosscheck_extruded_thorax_dual(tmp_path):
+    v = read_mat(data_file("eidors", "eidors_extruded_thorax_reference.mat"))
+    inv = InverseModel(
+        fwd_model=v["fwd_model"].with_(coarse2fine=v["c2f_approx"]),
+        rec_model=v["coarse_model"],
+        hyperparameter=0.03,
+        prior="laplace",
+        name="extruded thorax, dual",
+    )
+    write_mat(tmp_path / "inv_model.mat", inv_model=inv)
+    report = crosscheck(tmp_path, timeout=1200)
+    assert report.sizes["rec_elems"] == 8196
+    _assert_agrees(report)
