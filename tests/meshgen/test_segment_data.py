@@ -4,49 +4,26 @@ TotalSegmentator numbering (``lidc_chest_ct_labels.csv``): lung lobes 10, 11 (le
 12, 13, 14 (right), trachea 16. The scan is feet-first supine and stored LAS; after
 reading, ``i`` runs towards the patient's right, so label 2 must sit on the right lobes.
 
-Body reference: TotalSegmentator labels organs, muscles and bones but not skin and
-subcutaneous fat, so their union is not the body. The reference here is derived
-independently of :mod:`meshgen.segment`: a fixed -500 HU threshold (halfway between air
-and water), an in-plane opening of 3 mm radius (cuts the thin mattress sheet that touches
-the back), the largest 3D component (drops the table) and scipy's 2D hole filling slice
-by slice. It contains the TotalSegmentator union (checked).
+Body reference: :func:`meshgen.segment_eval.reference_body` (fixed -500 HU threshold,
+3 mm in-plane opening, largest component, scipy's slice-by-slice hole filling), made
+independently of the segmenter; it contains every TotalSegmentator label (checked).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import ndimage as ndi
 
 from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
 from meshgen.segment import segment_ct
+from meshgen.segment_eval import dice, from_totalsegmentator, reference_body
 
 pytestmark = pytest.mark.data
 
 RIGHT_LOBES = (12, 13, 14)
 LEFT_LOBES = (10, 11)
 TRACHEA = 16
-
-
-def dice(a, b):
-    return 2.0 * np.count_nonzero(a & b) / max(np.count_nonzero(a) + np.count_nonzero(b), 1)
-
-
-def reference_body(ct) -> np.ndarray:
-    dense = ct.data > -500.0
-    r = 3.0 / ct.spacing[0]
-    n = int(np.ceil(r))
-    ii, jj = np.mgrid[-n : n + 1, -n : n + 1]
-    disk = (ii**2 + jj**2 <= r * r)[:, :, None]
-    opened = ndi.binary_opening(dense, structure=disk)
-    lab, _ = ndi.label(opened)
-    sizes = np.bincount(lab.ravel())
-    sizes[0] = 0
-    body = lab == np.argmax(sizes)
-    for k in range(body.shape[2]):  # the paper's 2D filling, slice by slice
-        body[:, :, k] = ndi.binary_fill_holes(body[:, :, k])
-    return body
 
 
 def check(ct, ref, res, *, lungs_min, side_min):
@@ -89,3 +66,11 @@ def test_lidc_full_resolution(shared_data):
     check(ct, ref, res, lungs_min=0.97, side_min=0.95)
     # the table (behind the back, j small) is outside
     assert not (res.labels.data[:, :60, :] > 0).any()
+
+
+def test_totalsegmentator_mapping(shared_data):
+    ts = read_labels(shared_data("ct", "lidc_chest_ct_3mm_labels.nii.gz"))
+    ours = from_totalsegmentator(ts).data
+    assert set(np.unique(ours)) == {0, 1, 2, 3, 4, 5}
+    np.testing.assert_array_equal(ours == L.RIGHT_LUNG, np.isin(ts.data, RIGHT_LOBES))
+    np.testing.assert_array_equal(ours == L.AIRWAY, ts.data == TRACHEA)
