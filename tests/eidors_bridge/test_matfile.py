@@ -288,3 +288,30 @@ def _to_scipy(s):
     from eidors_bridge._mat5 import _to_scipy as conv
 
     return conv(s, "fwd_model")
+
+
+def test_v73_chosen_automatically_above_the_v7_limit(tmp_path, monkeypatch):
+    import eidors_bridge.matfile as mf
+
+    monkeypatch.setattr(mf, "V7_LIMIT_BYTES", 10_000)
+    m = cube_model()
+    assert write_mat(tmp_path / "small.mat", x=np.ones(10)) == "7"
+    assert write_mat(tmp_path / "big.mat", fwd_model=m) == "7.3"
+    assert (tmp_path / "big.mat").read_bytes()[:19] == b"MATLAB 7.3 MAT-file"
+    assert_same(m, read_mat(tmp_path / "big.mat")["fwd_model"])
+    with pytest.raises(FormatError, match=r"2 GB per-variable limit.*format='7\.3'"):
+        write_mat(tmp_path / "forced.mat", format="7", fwd_model=m)
+
+
+def test_v73_layout_is_what_matlab_readers_expect(tmp_path):
+    """An independent MATLAB v7.3 reader (mat73, if installed) sees struct arrays."""
+    mat73 = pytest.importorskip("mat73")
+    m = cube_model()
+    write_mat(tmp_path / "m.mat", format="7.3", fwd_model=m, inv_model=dual_inverse(m))
+    d = mat73.loadmat(str(tmp_path / "m.mat"))
+    f = d["fwd_model"]
+    assert f["type"] == "fwd_model" and f["name"] == "cube"
+    assert isinstance(f["electrode"], list) and len(f["electrode"]) == m.n_elec
+    np.testing.assert_array_equal(f["electrode"][0]["faces"], m.electrodes[0].faces + 1)
+    assert f["mat_names"] == ["background", "top"]
+    assert sp.issparse(d["inv_model"]["fwd_model"]["coarse2fine"])
