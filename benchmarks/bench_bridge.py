@@ -1,0 +1,105 @@
+"""Benchmark the EIDORS bridge: .mat read/write (v7 and v7.3), Octave load, cross-check.
+
+Run: ``python benchmarks/bench_bridge.py [--no-crosscheck]``. Uses the EIDORS files in
+``../shared/data/eidors``; the cross-check needs GNU Octave and EIDORS (``EIDORS_DIR``).
+Prints sizes, times and, per reference model, the cross-check table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from eidors_bridge import OctaveError, read_mat, write_mat  # noqa: E402
+from eidors_bridge.crosscheck import crosscheck  # noqa: E402
+from eidors_bridge.octave import run_script  # noqa: E402
+from solver.model import InverseModel  # noqa: E402
+
+DATA = REPO.parent / "shared" / "data" / "eidors"
+FILES = (
+    "eidors_n3r2_reference.mat",
+    "eidors_extruded_thorax_reference.mat",
+    "visible_human_male_thorax_fmdl.mat",
+)
+
+
+def _best(fn, *args, repeat: int = 3, **kwargs) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn(*args, **kwargs)
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def bench_files(tmp: Path) -> None:
+    print(
+        f"{'file':<40}{'MB':>7}{'read s':>9}{'write v7':>10}{'MB v7':>8}"
+        f"{'write v7.3':>12}{'MB v7.3':>9}{'read v7.3':>11}{'octave load':>13}"
+    )
+    for name in FILES:
+        src = DATA / name
+        if not src.exists():
+            print(f"{name:<40} (missing)")
+            continue
+        t_read = _best(read_mat, src)
+        v = read_mat(src)
+        out7, out73 = tmp / f"v7_{name}", tmp / f"v73_{name}"
+        t_w7 = _best(write_mat, out7, format="7", **v)
+        t_w73 = _best(write_mat, out73, format="7.3", **v)
+        t_r73 = _best(read_mat, out73)
+        try:
+            t_oct = run_script("thoraxmesh_check_file", args=(str(out7),), timeout=600).seconds
+        except OctaveError:
+            t_oct = float("nan")
+        mb = [p.stat().st_size / 1e6 for p in (src, out7, out73)]
+        print(
+            f"{name:<40}{mb[0]:>7.2f}{t_read:>9.3f}{t_w7:>10.3f}{mb[1]:>8.2f}"
+            f"{t_w73:>12.3f}{mb[2]:>9.2f}{t_r73:>11.3f}{t_oct:>13.2f}"
+        )
+    print("(octave load = octave-cli start + load + thoraxmesh_check_file, v7 file)")
+
+
+def bench_crosscheck(tmp: Path) -> None:
+    n3r2 = DATA / FILES[0]
+    if n3r2.exists():
+        print()
+        print(crosscheck(n3r2, timeout=1200).table())
+    thorax = DATA / FILES[1]
+    if thorax.exists():
+        v = read_mat(thorax)
+        inv = InverseModel(
+            fwd_model=v["fwd_model"].with_(coarse2fine=v["c2f_approx"]),
+            rec_model=v["coarse_model"],
+            hyperparameter=0.03,
+            prior="laplace",
+            name="extruded thorax, dual 58474 -> 8196",
+        )
+        folder = tmp / "thorax_dual"
+        folder.mkdir()
+        write_mat(folder / "inv_model.mat", inv_model=inv)
+        print()
+        print(crosscheck(folder, timeout=3600, name=inv.name).table())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--no-crosscheck", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        bench_files(Path(tmp))
+        if not args.no_crosscheck:
+            try:
+                bench_crosscheck(Path(tmp))
+            except OctaveError as exc:
+                print(f"cross-check skipped: {exc}")
+
+
+if __name__ == "__main__":
+    main()
