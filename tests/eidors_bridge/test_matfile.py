@@ -315,3 +315,23 @@ def test_v73_layout_is_what_matlab_readers_expect(tmp_path):
     np.testing.assert_array_equal(f["electrode"][0]["faces"], m.electrodes[0].faces + 1)
     assert f["mat_names"] == ["background", "top"]
     assert sp.issparse(d["inv_model"]["fwd_model"]["coarse2fine"])
+
+
+@pytest.mark.parametrize("fmt", ["7", "7.3"])
+def test_fwd_model_options_round_trip(tmp_path, fmt):
+    m = cube_model()
+    e = [x for x in m.electrodes]
+    e[0] = Electrode(nodes=e[0].nodes, faces=e[0].faces, z_contact=0.02 + 0.005j, name="E1")
+    point = Electrode(nodes=[int(m.boundary[0, 0])], faces=np.zeros((0, 3)), z_contact=0.0)
+    m2 = m.with_(
+        electrodes=(*e, point),
+        stimulation=(),
+        meas_select=np.arange(16) % 4 != 1,
+        normalize_measurements=True,
+        extra={"solve": "eidors_default", "np_fwd_solve": {"perm_sym": "{n}"}},
+    )
+    write_mat(tmp_path / "m.mat", format=fmt, fwd_model=m2)
+    back = read_mat(tmp_path / "m.mat")["fwd_model"]
+    assert_same(m2, back)
+    assert back.electrodes[0].z_contact == 0.02 + 0.005j and back.electrodes[0].name == "E1"
+    assert back.electrodes[-1].is_point and back.meas_select.dtype == bool
