@@ -254,9 +254,11 @@ def _run_oct2py(exe: str, prelude: str, call: str, timeout: float, cwd: str) -> 
     except ImportError as exc:  # pragma: no cover - oct2py is a dependency
         raise OctaveError(f"oct2py is not installed ({exc}); pip install oct2py") from None
     oc = Oct2Py(executable=exe, timeout=timeout, temp_dir=cwd)
+    lines: list[str] = []
     try:
-        oc.eval(prelude, nout=0)
-        return str(oc.eval(call, nout=0) or "")
+        oc.eval(prelude, nout=0, stream_handler=lines.append)
+        oc.eval(call, nout=0, stream_handler=lines.append)
+        return "\n".join(lines)
     except Exception as exc:
         raise OctaveError(f"Octave (oct2py) failed: {exc}") from None
     finally:

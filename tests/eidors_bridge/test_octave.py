@@ -108,9 +108,13 @@ def test_octave_checker_catches_what_eidors_rejects(tmp_path):
 
 
 @pytest.mark.octave
-def test_keyboard_prompt_becomes_an_error_not_a_hang():
+@pytest.mark.parametrize("backend", ["subprocess", "oct2py"])
+def test_keyboard_prompt_becomes_an_error_not_a_hang(backend, tmp_path):
     with pytest.raises(OctaveError, match="keyboard"):
-        run_script("keyboard", args=(), timeout=60)
+        run_script("keyboard", args=(), timeout=60, backend=backend)
+    write_mat(tmp_path / "m.mat", fwd_model=cube_model())
+    run = run_script("thoraxmesh_check_file", args=(str(tmp_path / "m.mat"),), backend=backend)
+    assert run.result["res"]["problems"].size == 0
 
 
 @pytest.mark.octave
