@@ -8,7 +8,14 @@ imprinted into the surface as whole marked triangles by :func:`imprint_electrode
 :func:`electrodes_from_mesh` turns the marked boundary faces into solver electrodes.
 """
 
+from meshgen.electrodes.cli import add_electrode_arguments, layout_from_args, mesh_size_from_args
 from meshgen.electrodes.imprint import ElectrodeInfo, imprint_electrodes
+from meshgen.electrodes.io import (
+    read_electrodes_json,
+    write_electrodes_json,
+    write_electrodes_vtu,
+    write_mesh_electrodes,
+)
 from meshgen.electrodes.layout import (
     DEFAULT_CONTACT_IMPEDANCE,
     ElectrodeShape,
@@ -19,24 +26,41 @@ from meshgen.electrodes.layout import (
     read_layout,
     write_layout,
 )
+from meshgen.electrodes.model import electrodes_from_mesh, mesh_electrode_infos
 from meshgen.electrodes.perimeter import Perimeter, perimeter_at, ring_centres
+from meshgen.electrodes.pipeline import add_electrodes
 from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, project_sites
+from meshgen.electrodes.render import render_electrodes
+from meshgen.electrodes.report import ElectrodeReport, electrode_report
 
 __all__ = [
     "DEFAULT_CONTACT_IMPEDANCE",
     "ElectrodeInfo",
+    "ElectrodeReport",
     "ElectrodeShape",
     "ElectrodeSite",
     "Layout",
     "Perimeter",
     "PointSpec",
     "RingSpec",
+    "add_electrode_arguments",
+    "add_electrodes",
     "default_layout",
+    "electrode_report",
+    "electrodes_from_mesh",
     "imprint_electrodes",
+    "layout_from_args",
+    "mesh_electrode_infos",
+    "mesh_size_from_args",
     "perimeter_at",
     "place_electrodes",
     "project_sites",
+    "read_electrodes_json",
     "read_layout",
+    "render_electrodes",
     "ring_centres",
+    "write_electrodes_json",
+    "write_electrodes_vtu",
     "write_layout",
+    "write_mesh_electrodes",
 ]

@@ -1,0 +1,96 @@
+"""One call for the mesh command: layout (or another surface's electrodes) to imprinted
+surface.
+
+Forward and inverse meshes share one layout: place the electrodes on the forward
+(fine) surface, then pass the returned descriptions for the inverse (coarse) surface,
+where the same centres are projected and imprinted again::
+
+    fine_e, infos = add_electrodes(fine_surface, layout)
+    coarse_e, inv_infos = add_electrodes(coarse_surface, infos)
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+
+from meshgen.electrodes.imprint import ElectrodeInfo, imprint_electrodes
+from meshgen.electrodes.layout import Layout
+from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, project_sites
+from meshgen.errors import ElectrodeError
+from meshgen.types import TriSurface
+
+__all__ = ["add_electrodes"]
+
+log = logging.getLogger(__name__)
+
+
+def add_electrodes(
+    surface: TriSurface,
+    layout: Layout | Sequence[ElectrodeSite | ElectrodeInfo],
+    *,
+    landmarks: Mapping[str, float] | None = None,
+    mesh_size: float | None = None,
+    max_distance: float = 0.01,
+) -> tuple[TriSurface, list[ElectrodeInfo]]:
+    """Place and imprint electrodes.
+
+    Parameters
+    ----------
+    surface : TriSurface
+        Closed, outward thorax surface, metres (RAS), markers 0.
+    layout : Layout or sequence of ElectrodeSite / ElectrodeInfo
+        A layout to place, or electrodes placed on another surface of the same body
+        (their centres are projected onto ``surface``).
+    landmarks : mapping of str to float, optional
+        Landmark heights in RAS mm for ring heights given relative to them.
+    mesh_size : float, optional
+        Electrode triangle size in metres (default: a third of the electrode's equivalent
+        radius, at most the local surface edge length).
+    max_distance : float
+        How far (metres) an explicit point or projected centre may be from the surface.
+
+    Returns
+    -------
+    surface : TriSurface
+        Electrode ``k``'s triangles carry marker ``k``.
+    infos : list of ElectrodeInfo
+        Device order.
+
+    Raises
+    ------
+    ElectrodeError
+        See :func:`place_electrodes` and :func:`imprint_electrodes`.
+    """
+    t0 = time.perf_counter()
+    if isinstance(layout, Layout):
+        sites = place_electrodes(surface, layout, landmarks=landmarks, max_distance=max_distance)
+    else:
+        if not len(layout):
+            raise ElectrodeError("no electrodes given")
+        sites = project_sites(surface, [_as_site(s) for s in layout], max_distance)
+    t1 = time.perf_counter()
+    out, infos = imprint_electrodes(surface, sites, mesh_size=mesh_size)
+    log.info(
+        "electrodes on %s: placed %d in %.2f s, imprinted in %.2f s",
+        surface.name or "surface",
+        len(infos),
+        t1 - t0,
+        time.perf_counter() - t1,
+    )
+    return out, infos
+
+
+def _as_site(s: ElectrodeSite | ElectrodeInfo) -> ElectrodeSite:
+    if isinstance(s, ElectrodeSite):
+        return s
+    return ElectrodeSite(
+        number=s.number,
+        ring=s.ring,
+        centre=s.centre,
+        normal=s.normal,
+        tangent=s.tangent,
+        shape=s.shape,
+        z_contact=s.z_contact,
+    )
