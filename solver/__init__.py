@@ -1,20 +1,35 @@
 """thoraxmesh.solver: EIDORS-compatible finite-element EIT numerics on plain arrays.
 
-The model types live in :mod:`solver.model`; the numerical entry points
-(``forward``, ``jacobian``, ``coarse2fine``, ``reconstruct``) are re-exported here as the
-modules that implement them land.
+Public API (names fixed; users' scripts rely on them):
+
+* :func:`forward` - complete-electrode-model forward solve (``.meas`` in EIDORS order,
+  ``.node_voltages`` nodes x patterns, ``.elec_voltages``, current density);
+* :func:`mk_stim_patterns` - EIDORS stimulation / measurement patterns;
+* :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions.
+
+The model types live in :mod:`solver.model`.
 """
 
+from solver.c2f import coarse2fine
 from solver.errors import ConductivityError, ModelError, SolverError
+from solver.forward import ForwardResult, forward, sensitivity
 from solver.model import Electrode, ForwardModel, InverseModel, Stimulation, boundary_faces
+from solver.stim import mk_stim_patterns, stim_meas_list, trig_patterns
 
 __all__ = [
     "ConductivityError",
     "Electrode",
     "ForwardModel",
+    "ForwardResult",
     "InverseModel",
     "ModelError",
     "SolverError",
     "Stimulation",
     "boundary_faces",
+    "coarse2fine",
+    "forward",
+    "mk_stim_patterns",
+    "sensitivity",
+    "stim_meas_list",
+    "trig_patterns",
 ]

@@ -1,0 +1,188 @@
+"""First-order (P1) finite elements on triangles and tetrahedra.
+
+Everything here is vectorised over elements: gradients come from one batched inverse of
+the ``(m, dim, dim)`` edge matrices, local stiffness matrices are ``(m, dim+1, dim+1)``
+and the global matrix is assembled once into CSR.  :class:`StiffnessPattern` keeps the
+CSR structure and the per-element local matrices so that a new conductivity only costs a
+weighted sum (used by forward solves inside Gauss-Newton iterations and benchmarks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from solver.errors import ModelError
+
+__all__ = [
+    "StiffnessPattern",
+    "elem_volumes",
+    "p1_gradients",
+    "stiffness",
+]
+
+
+def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the P1 basis functions and element volumes.
+
+    Parameters
+    ----------
+    nodes : ndarray of shape (n_nodes, dim)
+        Node coordinates in metres, ``dim`` 2 or 3.
+    elems : ndarray of shape (m, dim + 1)
+        Simplices, 0-based node indices; orientation does not matter.
+
+    Returns
+    -------
+    grads : ndarray of shape (m, dim + 1, dim)
+        ``grads[k, i]`` is the (constant) gradient of the basis function of local vertex
+        ``i`` in element ``k``, in 1/m.
+    vol : ndarray of shape (m,)
+        Element volumes (areas in 2D), always positive, in m^3 (m^2).
+
+    Raises
+    ------
+    ModelError
+        If an element is degenerate (zero volume).
+
+    Examples
+    --------
+    >>> g, v = p1_gradients(np.array([[0., 0.], [1., 0.], [0., 1.]]), np.array([[0, 1, 2]]))
+    >>> g[0].tolist(), float(v[0])
+    ([[-1.0, -1.0], [1.0, 0.0], [0.0, 1.0]], 0.5)
+    """
+    nodes = np.asarray(nodes, dtype=np.float64)
+    elems = np.asarray(elems, dtype=np.int64)
+    dim = nodes.shape[1]
+    xyz = nodes[elems]  # (m, dim+1, dim)
+    # Rows of the edge matrix are x_i - x_0; grad(phi_i) for i >= 1 are the columns of
+    # its inverse, and grad(phi_0) = -sum of the others (the basis sums to one).
+    edges = xyz[:, 1:, :] - xyz[:, :1, :]
+    det = np.linalg.det(edges)
+    fact = 2.0 if dim == 2 else 6.0
+    vol = np.abs(det) / fact
+    scale = np.max(np.abs(edges), axis=(1, 2)) ** dim
+    bad = ~(np.abs(det) > 1e-13 * scale)
+    if np.any(bad):
+        k = np.flatnonzero(bad)
+        raise ModelError(
+            f"{k.size} degenerate element(s) with zero volume, first is element {k[0]} "
+            f"(nodes {elems[k[0]].tolist()}); remove or repair them"
+        )
+    inv = np.linalg.inv(edges)  # (m, dim, dim); columns are the gradients of phi_1..
+    grads = np.empty((elems.shape[0], dim + 1, dim))
+    grads[:, 1:, :] = np.swapaxes(inv, 1, 2)
+    grads[:, 0, :] = -grads[:, 1:, :].sum(axis=1)
+    return grads, vol
+
+
+def elem_volumes(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
+    """Element volumes (areas in 2D), shape ``(m,)``, without the degeneracy check.
+
+    Examples
+    --------
+    >>> float(elem_volumes(np.eye(4, 3), np.array([[3, 0, 1, 2]]))[0])
+    0.16666666666666666
+    """
+    xyz = np.asarray(nodes, dtype=np.float64)[np.asarray(elems, dtype=np.int64)]
+    det = np.linalg.det(xyz[:, 1:, :] - xyz[:, :1, :])
+    return np.abs(det) / (2.0 if xyz.shape[2] == 2 else 6.0)
+
+
+@dataclass(frozen=True, eq=False)
+class StiffnessPattern:
+    """CSR structure of the P1 stiffness matrix with the per-element local matrices.
+
+    Attributes
+    ----------
+    n_nodes : int
+        Matrix size.
+    indptr, indices : ndarray
+        CSR structure of the assembled matrix (sorted, no duplicates).
+    slot : ndarray of shape (m * (dim+1)**2,)
+        Position in the CSR data array of every local entry, element-major.
+    local : ndarray of shape (m, dim+1, dim+1)
+        ``vol * grads @ grads.T`` per element (unit conductivity), in S/m * m.
+    grads, vol : ndarray
+        As returned by :func:`p1_gradients`.
+    """
+
+    n_nodes: int
+    elems: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    slot: np.ndarray
+    local: np.ndarray
+    grads: np.ndarray
+    vol: np.ndarray
+
+    @classmethod
+    def build(cls, nodes: np.ndarray, elems: np.ndarray) -> StiffnessPattern:
+        """Precompute gradients, local matrices and the CSR structure."""
+        elems = np.asarray(elems, dtype=np.int64)
+        grads, vol = p1_gradients(nodes, elems)
+        local = np.einsum("kid,kjd->kij", grads, grads) * vol[:, None, None]
+        n = int(np.asarray(nodes).shape[0])
+        k = elems.shape[1]
+        rows = np.repeat(elems, k, axis=1).ravel()
+        cols = np.tile(elems, (1, k)).ravel()
+        key = rows * n + cols
+        uniq, slot = np.unique(key, return_inverse=True)
+        urows = uniq // n
+        indices = (uniq % n).astype(np.int64)
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.add.at(indptr, urows + 1, 1)
+        np.cumsum(indptr, out=indptr)
+        return cls(n, elems, indptr, indices, slot.ravel(), local, grads, vol)
+
+    @property
+    def nnz(self) -> int:
+        """Number of stored entries of the assembled matrix."""
+        return int(self.indices.size)
+
+    def data(self, sigma: np.ndarray) -> np.ndarray:
+        """CSR data array for element conductivities ``sigma`` (shape ``(m,)``)."""
+        vals = (self.local * np.asarray(sigma)[:, None, None]).ravel()
+        if np.iscomplexobj(vals):
+            return np.bincount(self.slot, vals.real, self.nnz) + 1j * np.bincount(
+                self.slot, vals.imag, self.nnz
+            )
+        return np.bincount(self.slot, vals, self.nnz)
+
+    def matrix(self, sigma: np.ndarray) -> sp.csr_matrix:
+        """Assembled stiffness matrix ``(n_nodes, n_nodes)`` for conductivities ``sigma``."""
+        return sp.csr_matrix(
+            (self.data(sigma), self.indices, self.indptr), shape=(self.n_nodes, self.n_nodes)
+        )
+
+
+def stiffness(
+    nodes: np.ndarray, elems: np.ndarray, sigma: float | np.ndarray = 1.0
+) -> sp.csr_matrix:
+    """Assemble the P1 stiffness matrix ``sum_k sigma_k vol_k G_k G_k^T``.
+
+    Parameters
+    ----------
+    nodes : ndarray of shape (n_nodes, dim)
+        Node coordinates in metres.
+    elems : ndarray of shape (m, dim + 1)
+        Simplices, 0-based.
+    sigma : float or ndarray of shape (m,)
+        Element conductivity in S/m (complex allowed).
+
+    Returns
+    -------
+    csr_matrix of shape (n_nodes, n_nodes)
+        Symmetric, zero row sums.
+
+    Examples
+    --------
+    >>> K = stiffness(np.array([[0., 0.], [1., 0.], [0., 1.]]), np.array([[0, 1, 2]]))
+    >>> K.toarray().tolist()
+    [[1.0, -0.5, -0.5], [-0.5, 0.5, 0.0], [-0.5, 0.0, 0.5]]
+    """
+    elems = np.asarray(elems, dtype=np.int64)
+    sig = np.broadcast_to(np.asarray(sigma), (elems.shape[0],))
+    return StiffnessPattern.build(nodes, elems).matrix(sig)

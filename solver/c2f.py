@@ -1,0 +1,422 @@
+"""Exact coarse-to-fine mapping between two tetrahedral meshes.
+
+``c2f[i, j]`` is the fraction of fine tetrahedron ``i`` that lies inside coarse
+tetrahedron ``j`` (EIDORS ``mk_coarse_fine_mapping``), computed exactly (up to rounding) by
+clipping polytopes, not by sampling points.
+
+Method, vectorised over tetrahedron pairs:
+
+1. Candidate pairs by a breadth-first search over coarse face neighbours, started from
+   the coarse tetrahedron that contains each fine centroid (a vectorised walk).  Fine
+   tetrahedra that the search leaves less than fully covered (near the boundary of the
+   coarse mesh) are re-examined against every coarse tetrahedron whose bounding box
+   overlaps theirs.
+2. Fine vertices are expressed in the barycentric coordinates ``lambda`` of the coarse
+   tetrahedron: this affine map turns the coarse tetrahedron into the standard simplex
+   ``lambda >= 0``.  Pairs separated by a coarse or a fine face plane are dropped, a fine
+   tetrahedron inside a coarse one gets fraction 1.
+3. Otherwise the fine tetrahedron is clipped by the coarse planes it crosses.  A
+   tetrahedron cut by a plane leaves a tetrahedron or a wedge (three tetrahedra), so all
+   pieces stay tetrahedra; the last plane needs no pieces at all: the part of a
+   tetrahedron where an affine function is non-negative has a closed-form volume.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from solver._util import sorted_unique
+from solver.assembly import p1_gradients
+from solver.errors import ModelError
+from solver.model import ForwardModel
+
+log = logging.getLogger(__name__)
+
+__all__ = ["coarse2fine", "positive_fraction", "tet_intersection_fractions"]
+
+# Barycentric tolerance: absorbs rounding for points on shared faces.
+_EPS = 1e-12
+_FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])  # face i omits vertex i
+
+
+def _barycentric_maps(nodes: np.ndarray, elems: np.ndarray):
+    """Affine maps ``lambda(x) = x @ g + h``: g (m, 3, 4), h (m, 4); and volumes."""
+    g, vol = p1_gradients(nodes, elems)
+    h = 1.0 - np.einsum("mid,mid->mi", g, nodes[elems])  # lambda_i(x_i) = 1
+    return np.ascontiguousarray(np.swapaxes(g, 1, 2)), h, vol
+
+
+def _face_neighbours(elems: np.ndarray) -> np.ndarray:
+    """``nb[k, i]``: element across the face opposite vertex ``i`` of ``k``, or -1."""
+    m = elems.shape[0]
+    faces = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
+    owner = np.repeat(np.arange(m), 4)
+    slot = np.tile(np.arange(4), m)
+    n = int(elems.max()) + 1
+    key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    same = np.flatnonzero(key[1:] == key[:-1])
+    nb = np.full((m, 4), -1, dtype=np.int64)
+    a, b = order[same], order[same + 1]
+    nb[owner[a], slot[a]] = owner[b]
+    nb[owner[b], slot[b]] = owner[a]
+    return nb
+
+
+def _locate(points: np.ndarray, centroids, g, h, nb, max_steps: int = 200) -> np.ndarray:
+    """Coarse tetrahedron containing each point (walk from the nearest centroid), -1 if
+    the walk leaves the mesh."""
+    cur = cKDTree(centroids).query(points)[1].astype(np.int64)
+    active = np.arange(points.shape[0])
+    found = np.full(points.shape[0], -1, dtype=np.int64)
+    for _ in range(max_steps):
+        if active.size == 0:
+            break
+        c = cur[active]
+        lam = np.einsum("pdi,pd->pi", g[c], points[active]) + h[c]
+        worst = lam.argmin(axis=1)
+        inside = lam[np.arange(active.size), worst] >= -_EPS
+        found[active[inside]] = c[inside]
+        step = nb[c, worst]
+        go = ~inside & (step >= 0)
+        cur[active[go]] = step[go]
+        active = active[go]
+    return found
+
+
+def _lam(xf: np.ndarray, gc: np.ndarray, hc: np.ndarray) -> np.ndarray:
+    """(p, 4 vertices, 4 planes) barycentric coordinates of fine vertices."""
+    out = np.matmul(xf, gc)
+    out += hc[:, None, :]
+    return out
+
+
+def _separated(lam: np.ndarray) -> np.ndarray:
+    """True where one plane has every vertex on or behind it (zero-volume overlap)."""
+    return np.any(np.all(lam <= _EPS, axis=1), axis=1)
+
+
+def _bfs_pairs(xf, gc, hc, nb, seeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(fine, coarse, lambda) for pairs not separated by a coarse plane, grown from seeds.
+
+    From an overlapping pair the search only steps across coarse faces whose plane the
+    fine tetrahedron crosses: a neighbour behind a face plane the fine tetrahedron does
+    not cross can only touch it in that plane (zero volume) or be reached another way.
+    """
+    n_c = gc.shape[0]
+    f = np.flatnonzero(seeds >= 0)
+    c = seeds[f]
+    visited = np.sort(f * n_c + c)
+    out_f, out_c, out_l = [], [], []
+    while f.size:
+        lam = _lam(xf[f], gc[c], hc[c])
+        ok = ~_separated(lam)
+        f, c, lam = f[ok], c[ok], lam[ok]
+        out_f.append(f)
+        out_c.append(c)
+        out_l.append(lam)
+        cross = np.any(lam < -_EPS, axis=1) & (nb[c] >= 0)  # (p, 4) faces to step over
+        pi, fj = np.nonzero(cross)
+        key = sorted_unique(f[pi] * n_c + nb[c[pi], fj])
+        pos = np.minimum(np.searchsorted(visited, key), visited.size - 1)
+        new = key[visited[pos] != key]
+        visited = np.sort(np.concatenate([visited, new]))
+        f, c = new // n_c, new % n_c
+    return np.concatenate(out_f), np.concatenate(out_c), np.concatenate(out_l)
+
+
+def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarray]:
+    """All (fine, coarse) pairs with overlapping bounding boxes, for ``fine_ids``.
+
+    Coarse boxes are sorted along x; each fine box scans the coarse boxes whose x range
+    can overlap.  Used only for the few fine tetrahedra near the coarse boundary.
+    """
+    order = np.argsort(lo_c[:, 0], kind="stable")
+    lo_sorted = lo_c[order, 0]
+    span = float(np.max(hi_c[:, 0] - lo_c[:, 0]))
+    first = np.searchsorted(lo_sorted, lo_f[fine_ids, 0] - span, side="left")
+    last = np.searchsorted(lo_sorted, hi_f[fine_ids, 0], side="right")
+    cnt = last - first
+    f = np.repeat(fine_ids, cnt)
+    start = np.cumsum(cnt) - cnt
+    c = order[np.arange(f.size) - np.repeat(start, cnt) + np.repeat(first, cnt)]
+    ok = np.all((lo_f[f] <= hi_c[c]) & (lo_c[c] <= hi_f[f]), axis=1)
+    return f[ok], c[ok]
+
+
+def positive_fraction(f: np.ndarray) -> np.ndarray:
+    """Volume fraction of a tetrahedron where an affine function is non-negative.
+
+    Parameters
+    ----------
+    f : ndarray of shape (n, 4)
+        Values of the affine function at the four vertices.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+
+    Examples
+    --------
+    >>> positive_fraction(np.array([[1.0, -1, -1, -1], [1, 1, -1, -1], [1, 1, 1, 1]])).tolist()
+    [0.125, 0.5, 1.0]
+    """
+    s = -np.sort(-f, axis=1)  # descending: s0 >= s1 >= s2 >= s3
+    a, b, c, d = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
+    n_in = (s >= 0).sum(axis=1)
+    out = np.where(n_in == 4, 1.0, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        one = a**3 / ((a - b) * (a - c) * (a - d))
+        two = (
+            a * a / ((a - c) * (a - d))
+            - a * b * c / ((a - c) * (a - d) * (b - c))
+            - b * b * d / ((a - d) * (b - c) * (b - d))
+        )
+        three = 1.0 - (-d) ** 3 / ((a - d) * (b - d) * (c - d))
+    out = np.where(n_in == 1, one, out)
+    out = np.where(n_in == 2, two, out)
+    out = np.where(n_in == 3, three, out)
+    return out
+
+
+def _patterns():
+    """Per inside-vertex bit mask: (inside vertices, outside vertices)."""
+    out = {}
+    for mask in range(1, 15):
+        ins = [v for v in range(4) if mask >> v & 1]
+        outs = [v for v in range(4) if not mask >> v & 1]
+        out[mask] = (ins, outs)
+    return out
+
+
+_PATTERNS = _patterns()
+
+
+def _split(tets, owner, rel, i):
+    """Keep the part of each tetrahedron with coordinate ``i >= 0``, as tetrahedra.
+
+    A cut leaves one tetrahedron (one vertex inside) or a wedge of three (two or three
+    inside).  ``rel`` is each piece's volume relative to its original tetrahedron;
+    children get their parent's ``rel`` times the closed-form share of their
+    sub-tetrahedron, so no determinants are needed.  Pieces are grouped by which vertices
+    are inside so that every group uses fixed vertex indices.
+    """
+    d = tets[:, :, i]
+    mask = (d >= 0.0) @ np.array([1, 2, 4, 8])
+    whole = mask == 15
+    cut = np.flatnonzero((mask > 0) & ~whole)
+    order = cut[np.argsort(mask[cut], kind="stable")]
+    ms = mask[order]
+    bounds = np.searchsorted(ms, np.arange(1, 16))
+    n_child = {1: 1, 2: 3, 3: 3}
+    sizes = {p: bounds[p] - bounds[p - 1] for p in range(1, 15)}
+    total = int(whole.sum()) + sum(n_child[len(_PATTERNS[p][0])] * sizes[p] for p in sizes)
+    out_t = np.empty((total, 4, 4))
+    out_o = np.empty(total, dtype=np.int64)
+    out_r = np.empty(total)
+    n0 = int(whole.sum())
+    out_t[:n0], out_o[:n0], out_r[:n0] = tets[whole], owner[whole], rel[whole]
+    pos = n0
+    src_t, src_o, src_r, src_d = tets[order], owner[order], rel[order], d[order]
+    for p in range(1, 15):
+        lo, hi = bounds[p - 1], bounds[p]
+        if hi == lo:
+            continue
+        ts, ds, o, r = src_t[lo:hi], src_d[lo:hi], src_o[lo:hi], src_r[lo:hi]
+        ins, outs = _PATTERNS[p]
+        n = hi - lo
+
+        def at(a, b, ts=ts, ds=ds):
+            w = ds[:, a] / (ds[:, a] - ds[:, b])
+            return ts[:, a] + w[:, None] * (ts[:, b] - ts[:, a])
+
+        if len(ins) == 1:
+            a, (b, c, e) = ins[0], outs
+            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
+            blk = out_t[pos : pos + n]
+            blk[:, 0], blk[:, 1], blk[:, 2], blk[:, 3] = ts[:, a], at(a, b), at(a, c), at(a, e)
+            out_o[pos : pos + n] = o
+            out_r[pos : pos + n] = r * (fa**3 / ((fa - fb) * (fa - fc) * (fa - fe)))
+            pos += n
+            continue
+        if len(ins) == 2:  # wedge (a, p_ac, p_ad) - (b, p_bc, p_bd)
+            (a, b), (c, e) = ins, outs
+            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
+            w = (ts[:, a], at(a, c), at(a, e), ts[:, b], at(b, c), at(b, e))
+            share = (
+                fa * fa / ((fa - fc) * (fa - fe)),
+                -fa * fb * fc / ((fa - fc) * (fa - fe) * (fb - fc)),
+                -fb * fb * fe / ((fa - fe) * (fb - fc) * (fb - fe)),
+            )
+        else:  # wedge (a, b, c) - (p_ad, p_bd, p_cd)
+            (a, b, c), (e,) = ins, outs
+            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
+            w = (ts[:, a], ts[:, b], ts[:, c], at(a, e), at(b, e), at(c, e))
+            share = (
+                fa / (fa - fe),
+                -fb * fe / ((fa - fe) * (fb - fe)),
+                fc * fe * fe / ((fa - fe) * (fb - fe) * (fc - fe)),
+            )
+        for verts, sh in zip(((0, 1, 2, 3), (1, 2, 3, 4), (2, 3, 4, 5)), share, strict=True):
+            blk = out_t[pos : pos + n]
+            for slot, v in enumerate(verts):
+                blk[:, slot] = w[v]
+            out_o[pos : pos + n] = o
+            out_r[pos : pos + n] = r * sh
+            pos += n
+    return out_t, out_o, out_r
+
+
+def _clipped_fractions(lam: np.ndarray) -> np.ndarray:
+    """Fraction of each tetrahedron (given in barycentric coordinates) inside the simplex.
+
+    Planes that cut off a single vertex (one piece, and a small one) go first; the plane
+    handled last costs nothing (closed form), so it is the one that would split most.
+    """
+    n_in = (lam >= 0.0).sum(axis=1)  # (n, 4) per plane
+    cutting = n_in < 4
+    perm = np.argsort(np.where(cutting, n_in, 9), axis=1, kind="stable")
+    lam = np.take_along_axis(lam, perm[:, None, :], axis=2)
+    n_cut = cutting.sum(axis=1)
+    frac = np.ones(lam.shape[0])
+    for k in range(1, 5):
+        idx = np.flatnonzero(n_cut == k)
+        if idx.size == 0:
+            continue
+        tets, owner, rel = lam[idx], np.arange(idx.size), np.ones(idx.size)
+        for i in range(k - 1):
+            tets, owner, rel = _split(tets, owner, rel, i)
+        v = rel * positive_fraction(tets[:, :, k - 1])
+        frac[idx] = np.bincount(owner, v, minlength=idx.size)
+    return frac
+
+
+def tet_intersection_fractions(
+    fine_nodes: np.ndarray,
+    fine_elems: np.ndarray,
+    coarse_nodes: np.ndarray,
+    coarse_elems: np.ndarray,
+) -> sp.csr_matrix:
+    """Fraction of every fine tetrahedron inside every coarse tetrahedron.
+
+    Parameters
+    ----------
+    fine_nodes, coarse_nodes : ndarray of shape (n, 3)
+        Node coordinates, metres (same frame).
+    fine_elems, coarse_elems : ndarray of shape (m, 4)
+        Tetrahedra, 0-based.
+
+    Returns
+    -------
+    csr_matrix of shape (n_fine, n_coarse)
+        ``vol(fine_i & coarse_j) / vol(fine_i)``; rows sum to 1 where the coarse mesh
+        covers the fine element, and ``c2f.T @ vol_fine`` equals the coarse volumes where
+        the fine mesh covers the coarse one.
+
+    Examples
+    --------
+    Two tetrahedra splitting the unit-cube corner, seen from a single coarse tetrahedron:
+
+    >>> nodes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0, 0]], float)
+    >>> fine = np.array([[0, 4, 2, 3], [4, 1, 2, 3]])
+    >>> c2f = tet_intersection_fractions(nodes, fine, nodes, np.array([[0, 1, 2, 3]]))
+    >>> c2f.toarray().ravel().tolist()
+    [1.0, 1.0]
+    """
+    t0 = time.perf_counter()
+    fine_nodes = np.asarray(fine_nodes, dtype=np.float64)
+    coarse_nodes = np.asarray(coarse_nodes, dtype=np.float64)
+    fine_elems = np.asarray(fine_elems, dtype=np.int64)
+    coarse_elems = np.asarray(coarse_elems, dtype=np.int64)
+    if fine_nodes.shape[1] != 3 or coarse_nodes.shape[1] != 3:
+        raise ModelError("coarse2fine is implemented for 3D tetrahedral meshes only")
+    m_f, m_c = fine_elems.shape[0], coarse_elems.shape[0]
+    xf = fine_nodes[fine_elems]
+    xc = coarse_nodes[coarse_elems]
+    gc, hc, _ = _barycentric_maps(coarse_nodes, coarse_elems)
+    gf, hf, _ = _barycentric_maps(fine_nodes, fine_elems)
+    nb = _face_neighbours(coarse_elems)
+    seeds = _locate(xf.mean(axis=1), xc.mean(axis=1), gc, hc, nb)
+    fi, ci, lam = _bfs_pairs(xf, gc, hc, nb, seeds)
+    t1 = time.perf_counter()
+    rows, cols, vals = _pair_fractions(fi, ci, lam, xc, gf, hf)
+    n_pairs = fi.size
+
+    # Fine elements not fully covered: compare against every overlapping bounding box.
+    cover = np.bincount(rows, vals, minlength=m_f)
+    short = np.flatnonzero(cover < 1.0 - 1e-9)
+    if short.size:
+        f2, c2 = _bbox_pairs(xf.min(axis=1), xf.max(axis=1), xc.min(axis=1), xc.max(axis=1), short)
+        seen = np.sort(fi * np.int64(m_c) + ci)
+        key = f2 * np.int64(m_c) + c2
+        pos = np.minimum(np.searchsorted(seen, key), seen.size - 1) if seen.size else key * 0
+        new = (seen[pos] != key) if seen.size else np.ones(key.size, bool)
+        f2, c2 = f2[new], c2[new]
+        lam2 = _lam(xf[f2], gc[c2], hc[c2])
+        live = ~_separated(lam2)
+        r2, k2, v2 = _pair_fractions(f2[live], c2[live], lam2[live], xc, gf, hf)
+        rows, cols, vals = (np.concatenate(z) for z in ((rows, r2), (cols, k2), (vals, v2)))
+        n_pairs += f2.size
+    c2f = sp.csr_matrix((vals, (rows, cols)), shape=(m_f, m_c))
+    log.info(
+        "coarse2fine %d x %d: %d pairs tested, %d fine elems rechecked, nnz %d, "
+        "search %.3f s, total %.3f s",
+        m_f,
+        m_c,
+        n_pairs,
+        short.size,
+        c2f.nnz,
+        t1 - t0,
+        time.perf_counter() - t0,
+    )
+    return c2f
+
+
+def _pair_fractions(fi, ci, lam, xc, gf, hf):
+    """(rows, cols, fractions) for candidate pairs with fine vertices ``lam``."""
+    full = np.all(lam >= -_EPS, axis=(1, 2))
+    part = np.flatnonzero(~full)
+    # Coarse vertices in fine barycentric coordinates: a fine face plane may separate.
+    mu = _lam(xc[ci[part]], gf[fi[part]], hf[fi[part]])
+    part = part[~_separated(mu)]
+    frac = _clipped_fractions(lam[part]) if part.size else np.zeros(0)
+    nz = frac > 0
+    part, frac = part[nz], frac[nz]
+    rows = np.concatenate([fi[full], fi[part]])
+    cols = np.concatenate([ci[full], ci[part]])
+    vals = np.concatenate([np.ones(int(full.sum())), frac])
+    return rows, cols, vals
+
+
+def coarse2fine(fine_model: ForwardModel, coarse_model: ForwardModel) -> sp.csr_matrix:
+    """Exact coarse-to-fine mapping between the tetrahedra of two models.
+
+    Parameters
+    ----------
+    fine_model : ForwardModel
+        The forward (fine) mesh.
+    coarse_model : ForwardModel
+        The reconstruction (coarse) mesh, in the same coordinate frame.
+
+    Returns
+    -------
+    csr_matrix of shape (fine_model.n_elems, coarse_model.n_elems)
+        ``c2f[i, j]`` = fraction of fine element ``i`` inside coarse element ``j``
+        (EIDORS ``fwd_model.coarse2fine``); ``c2f @ x_coarse`` gives fine values.
+
+    Raises
+    ------
+    ModelError
+        For 2D models or degenerate tetrahedra.
+    """
+    if fine_model.dim != 3 or coarse_model.dim != 3:
+        raise ModelError("coarse2fine is implemented for 3D tetrahedral meshes only")
+    return tet_intersection_fractions(
+        fine_model.nodes, fine_model.elems, coarse_model.nodes, coarse_model.elems
+    )

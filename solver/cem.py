@@ -1,0 +1,374 @@
+"""Complete electrode model (CEM) system matrix, with EIDORS's electrode semantics.
+
+EIDORS (``fwd_model_parameters``, ``system_mat_fields``, ``find_electrode_bdy``) decides
+per electrode:
+
+* non-empty ``faces``: a CEM electrode on exactly those faces;
+* a single node: a point electrode (current enters at that node);
+* several nodes: the boundary faces whose nodes all belong to the electrode make it a CEM
+  electrode; if no face is complete the nodes form a "set of point electrodes" weighted by
+  the boundary area around each node (a third of the touching face areas in 3D, half in
+  2D); a mix of complete faces and stray nodes is an error.
+
+Each CEM electrode adds one unknown (its voltage) after the FEM nodes, in electrode order.
+With face mass matrix ``M_f = |f| (1 + delta_ij) / (k (k + 1))`` (``k`` nodes per face)
+the contact term adds ``M_f / z`` to the node block, ``-|f| / (k z)`` between a face node
+and the electrode unknown and ``|f| / z`` on the electrode diagonal.  The ground node's row
+and column are removed and its potential is zero.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from solver.assembly import StiffnessPattern
+from solver.errors import ModelError
+from solver.linsolve import SymbolicCache
+from solver.model import ForwardModel
+
+log = logging.getLogger(__name__)
+
+__all__ = ["CemSystem", "ResolvedElectrode", "face_areas", "resolve_electrodes"]
+
+
+@dataclass(frozen=True, eq=False)
+class ResolvedElectrode:
+    """How the solver treats one electrode.
+
+    Attributes
+    ----------
+    kind : str
+        ``"cem"`` (faces with contact impedance) or ``"point"`` (node weights).
+    faces : ndarray of shape (f, dim)
+        Faces of a CEM electrode (empty for point electrodes).
+    nodes : ndarray of shape (k,)
+        Nodes carrying current: face nodes, or the point node(s).
+    weights : ndarray of shape (k,)
+        For point electrodes the share of the current at each node (sums to one).
+    z_contact : complex
+        Contact impedance (CEM only), ohm m^2 (ohm m in 2D).
+    """
+
+    kind: str
+    faces: np.ndarray
+    nodes: np.ndarray
+    weights: np.ndarray
+    z_contact: complex
+
+
+def face_areas(nodes: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area of boundary triangles (3D) or length of boundary segments (2D).
+
+    Examples
+    --------
+    >>> float(face_areas(np.eye(3), np.array([[0, 1, 2]]))[0])
+    0.8660254037844386
+    """
+    xyz = np.asarray(nodes, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    if xyz.shape[1] == 2:
+        return np.linalg.norm(xyz[:, 1] - xyz[:, 0], axis=1)
+    if xyz.shape[2] == 2:  # should not happen: a 3-node face in a 2D model
+        raise ModelError("3-node faces in a 2D model")
+    return 0.5 * np.linalg.norm(np.cross(xyz[:, 1] - xyz[:, 0], xyz[:, 2] - xyz[:, 0]), axis=1)
+
+
+def _face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
+    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    key = f[:, 0]
+    for j in range(1, f.shape[1]):
+        key = key * n_nodes + f[:, j]
+    return key
+
+
+def resolve_electrodes(model: ForwardModel) -> list[ResolvedElectrode]:
+    """Classify every electrode as EIDORS does (see the module docstring).
+
+    Raises
+    ------
+    ModelError
+        For faces not on the boundary, a mix of complete faces and stray nodes, electrode
+        nodes no element uses (a floating electrode), or a non-finite / zero contact
+        impedance.
+    """
+    n = model.n_nodes
+    bdy = model.boundary
+    bdy_keys = _face_keys(bdy, n) if bdy.size else np.zeros(0, np.int64)
+    order = np.argsort(bdy_keys)
+    sorted_keys = bdy_keys[order]
+    used = np.zeros(n, dtype=bool)
+    used[model.elems.ravel()] = True
+    out = []
+    for i, e in enumerate(model.electrodes):
+        label = f"electrode {i + 1}" + (f" ({e.name})" if e.name else "")
+        if not np.all(used[e.nodes]):
+            bad = e.nodes[~used[e.nodes]]
+            raise ModelError(
+                f"{label} is floating: node(s) {bad[:5].tolist()} belong to no element; "
+                "place electrodes on mesh nodes of the boundary"
+            )
+        z = complex(e.z_contact)
+        if e.faces.size:
+            faces = e.faces
+            pos = np.searchsorted(sorted_keys, _face_keys(faces, n))
+            pos = np.minimum(pos, max(sorted_keys.size - 1, 0))
+            on = sorted_keys.size > 0
+            hit = (sorted_keys[pos] == _face_keys(faces, n)) if on else np.zeros(len(faces), bool)
+            if not np.all(hit):
+                k = np.flatnonzero(~hit)
+                raise ModelError(
+                    f"{label}: {k.size} of its {len(faces)} faces are not boundary faces "
+                    f"(first: nodes {faces[k[0]].tolist()}); electrode faces must lie on "
+                    "the model boundary"
+                )
+            out.append(_cem(label, faces, z))
+            continue
+        nodes = np.unique(e.nodes)
+        if nodes.size == 1:
+            out.append(ResolvedElectrode("point", _empty_faces(model), nodes, np.ones(1), 0j))
+            continue
+        in_elec = np.zeros(n, dtype=bool)
+        in_elec[nodes] = True
+        complete = np.all(in_elec[bdy], axis=1) if bdy.size else np.zeros(0, bool)
+        if np.any(complete):
+            faces = bdy[complete]
+            stray = np.setdiff1d(nodes, faces.ravel())
+            if stray.size:
+                raise ModelError(
+                    f"{label} mixes {int(complete.sum())} complete boundary faces with "
+                    f"{stray.size} stray node(s) (e.g. node {stray[0]}); EIDORS cannot model "
+                    "this either: list only nodes of whole boundary faces, or give faces"
+                )
+            out.append(_cem(label, faces, z))
+            continue
+        # A set of point electrodes weighted by the boundary area around each node.
+        touches = np.isin(bdy, nodes)
+        areas = face_areas(model.nodes, bdy)
+        rows, cols = np.nonzero(touches)
+        node_area = np.zeros(n)
+        np.add.at(node_area, bdy[rows, cols], areas[rows])
+        w = node_area[nodes] / bdy.shape[1]
+        if w.sum() == 0:
+            raise ModelError(
+                f"{label}: its {nodes.size} nodes touch no boundary face (zero surface "
+                "area); is the boundary correct?"
+            )
+        out.append(ResolvedElectrode("point", _empty_faces(model), nodes, w / w.sum(), 0j))
+    return out
+
+
+def _empty_faces(model: ForwardModel) -> np.ndarray:
+    return np.zeros((0, model.dim), dtype=np.int64)
+
+
+def _cem(label: str, faces: np.ndarray, z: complex) -> ResolvedElectrode:
+    if not np.isfinite(z) or z == 0:
+        raise ModelError(
+            f"{label}: contact impedance z_contact={z} must be finite and non-zero "
+            "(use a single-node point electrode for an ideal contact)"
+        )
+    return ResolvedElectrode("cem", faces, np.unique(faces), np.zeros(0), z)
+
+
+@dataclass(frozen=True, eq=False)
+class CemSystem:
+    """Everything about a model's linear system that does not depend on conductivity.
+
+    Unknowns are the FEM nodes followed by one voltage per CEM electrode (``n_total``);
+    the ground node is removed in the *reduced* numbering used for the matrix.
+
+    Attributes
+    ----------
+    pattern : StiffnessPattern
+        Element gradients, volumes and local matrices.
+    n_nodes, n_cem, n_total : int
+        FEM nodes, CEM electrodes, all unknowns.
+    keep : ndarray of shape (n_total - 1,)
+        Full index of every reduced unknown.
+    n2e : csr_matrix of shape (n_elec, n_total)
+        Electrode voltage = ``n2e @ v`` (EIDORS ``N2E``); currents are ``n2e.T @ I``.
+    v2meas : csr_matrix of shape (n_meas, n_elec * n_stim)
+        Stacked measurement patterns acting on the electrode voltages, pattern-major.
+    """
+
+    pattern: StiffnessPattern
+    electrodes: tuple[ResolvedElectrode, ...]
+    n_nodes: int
+    n_cem: int
+    n_total: int
+    gnd: int
+    keep: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    elem_mask: np.ndarray
+    elem_slot: np.ndarray
+    cem_data: np.ndarray
+    n2e: sp.csr_matrix
+    v2meas: sp.csr_matrix
+    symbolic: SymbolicCache = field(default_factory=SymbolicCache, repr=False)
+
+    @property
+    def n_reduced(self) -> int:
+        """Size of the system matrix once the ground node is removed."""
+        return self.n_total - 1
+
+    @classmethod
+    def build(cls, model: ForwardModel) -> CemSystem:
+        """Resolve electrodes and precompute the sparse structure of ``model``."""
+        pattern = StiffnessPattern.build(model.nodes, model.elems)
+        elecs = tuple(resolve_electrodes(model))
+        n = model.n_nodes
+        n_cem = sum(e.kind == "cem" for e in elecs)
+        n_total = n + n_cem
+        full2red = np.arange(n_total, dtype=np.int64)
+        full2red[model.gnd_node] = -1
+        full2red[model.gnd_node + 1 :] -= 1
+        keep = np.flatnonzero(full2red >= 0)
+        nr = n_total - 1
+
+        # Contact-impedance triplets, all CEM electrodes at once.
+        n2e_r, n2e_c, n2e_v = [], [], []
+        cr, cc, cv = [], [], []
+        i_cem = 0
+        for i, e in enumerate(elecs):
+            if e.kind == "point":
+                n2e_r.append(np.full(e.nodes.size, i))
+                n2e_c.append(e.nodes)
+                n2e_v.append(e.weights)
+                continue
+            ci = n + i_cem
+            i_cem += 1
+            n2e_r.append(np.array([i]))
+            n2e_c.append(np.array([ci]))
+            n2e_v.append(np.ones(1))
+            f = e.faces
+            k = f.shape[1]
+            a = face_areas(model.nodes, f) / e.z_contact
+            loc = (np.ones((k, k)) + np.eye(k)) / (k * (k + 1))
+            cr.append(np.repeat(f, k, axis=1).ravel())
+            cc.append(np.tile(f, (1, k)).ravel())
+            cv.append((a[:, None, None] * loc).ravel())
+            off = np.repeat(-a / k, k)
+            cr += [f.ravel(), np.full(f.size, ci)]
+            cc += [np.full(f.size, ci), f.ravel()]
+            cv += [off, off]
+            cr.append(np.array([ci]))
+            cc.append(np.array([ci]))
+            cv.append(np.array([a.sum()]))
+
+        def cat(xs, dt):
+            return np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)
+
+        cr, cc = cat(cr, np.int64), cat(cc, np.int64)
+        cv = cat(cv, np.complex128)
+        if not np.any(cv.imag):
+            cv = cv.real.copy()
+
+        k = pattern.elems.shape[1]
+        er = full2red[np.repeat(pattern.elems, k, axis=1).ravel()]
+        ec = full2red[np.tile(pattern.elems, (1, k)).ravel()]
+        elem_mask = (er >= 0) & (ec >= 0)
+        rr, rc = full2red[cr], full2red[cc]
+        cmask = (rr >= 0) & (rc >= 0)
+        keys = np.concatenate([er[elem_mask] * nr + ec[elem_mask], rr[cmask] * nr + rc[cmask]])
+        uniq, inv = np.unique(keys, return_inverse=True)
+        n_el = int(elem_mask.sum())
+        elem_slot = inv[:n_el]
+        nnz = uniq.size
+        if np.iscomplexobj(cv):
+            cem_data = np.bincount(inv[n_el:], cv[cmask].real, nnz) + 1j * np.bincount(
+                inv[n_el:], cv[cmask].imag, nnz
+            )
+        else:
+            cem_data = np.bincount(inv[n_el:], cv[cmask], nnz)
+        indptr = np.zeros(nr + 1, dtype=np.int64)
+        np.add.at(indptr, uniq // nr + 1, 1)
+        np.cumsum(indptr, out=indptr)
+        indices = (uniq % nr).astype(np.int64)
+        if np.any(np.diff(indptr) == 0):
+            raise ModelError(
+                "the system matrix has an empty row: a node is used by no element; "
+                "remove unused nodes (EIDORS remove_unused_nodes)"
+            )
+
+        n_elec = len(elecs)
+        n2e = sp.csr_matrix(
+            (cat(n2e_v, np.float64), (cat(n2e_r, np.int64), cat(n2e_c, np.int64))),
+            shape=(n_elec, n_total),
+        )
+        v2meas = _v2meas(model)
+        log.debug("CEM system: %d nodes, %d CEM electrodes, nnz %d", n, n_cem, nnz)
+        return cls(
+            pattern=pattern,
+            electrodes=elecs,
+            n_nodes=n,
+            n_cem=n_cem,
+            n_total=n_total,
+            gnd=int(model.gnd_node),
+            keep=keep,
+            indptr=indptr,
+            indices=indices,
+            elem_mask=elem_mask,
+            elem_slot=elem_slot,
+            cem_data=cem_data,
+            n2e=n2e,
+            v2meas=v2meas,
+        )
+
+    def matrix(self, sigma: np.ndarray) -> sp.csc_matrix:
+        """Reduced system matrix (ground removed) for element conductivities ``sigma``.
+
+        Parameters
+        ----------
+        sigma : ndarray of shape (n_elems,)
+            Fine-element conductivity, S/m (complex allowed).
+
+        Returns
+        -------
+        csc_matrix of shape (n_reduced, n_reduced)
+            Symmetric (complex symmetric, not Hermitian, when complex).
+        """
+        vals = (self.pattern.local * np.asarray(sigma)[:, None, None]).ravel()[self.elem_mask]
+        nnz = self.indices.size
+        if np.iscomplexobj(vals):
+            data = np.bincount(self.elem_slot, vals.real, nnz) + 1j * np.bincount(
+                self.elem_slot, vals.imag, nnz
+            )
+        else:
+            data = np.bincount(self.elem_slot, vals, nnz)
+        data = data + self.cem_data
+        nr = self.n_reduced
+        # The matrix is symmetric, so its CSR arrays are also valid CSC arrays.
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(nr, nr))
+
+    def rhs(self, currents: np.ndarray) -> np.ndarray:
+        """Reduced right-hand sides for electrode currents ``(n_elec, k)`` (EIDORS ``QQ``)."""
+        qq = self.n2e.T @ np.asarray(currents)
+        return np.asarray(qq)[self.keep]
+
+    def expand(self, v_reduced: np.ndarray) -> np.ndarray:
+        """Full unknown vector(s), ground node set to zero."""
+        out = np.zeros((self.n_total, *v_reduced.shape[1:]), dtype=v_reduced.dtype)
+        out[self.keep] = v_reduced
+        return out
+
+
+def _v2meas(model: ForwardModel) -> sp.csr_matrix:
+    """Block matrix applying each pattern's ``meas_pattern`` to its electrode voltages."""
+    n_elec = model.n_elec
+    blocks = []
+    for j, s in enumerate(model.stimulation):
+        m = s.meas_pattern.tocoo()
+        blocks.append((m.row, m.col + j * n_elec, m.data, m.shape[0]))
+    if not blocks:
+        return sp.csr_matrix((0, 0))
+    offs = np.cumsum([0] + [b[3] for b in blocks])
+    rows = np.concatenate([b[0] + o for b, o in zip(blocks, offs[:-1], strict=True)])
+    cols = np.concatenate([b[1] for b in blocks])
+    data = np.concatenate([b[2] for b in blocks])
+    return sp.csr_matrix(
+        (data, (rows, cols)), shape=(int(offs[-1]), n_elec * len(model.stimulation))
+    )

@@ -1,0 +1,307 @@
+"""Forward solve: conductivity -> node voltages, electrode voltages, measurements.
+
+Matches EIDORS ``fwd_solve_1st_order`` (complete electrode model, ground node at zero,
+``meas`` stacked pattern after pattern).  The system is factorised once and every current
+pattern is a right-hand side.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from solver.cem import CemSystem
+from solver.errors import ConductivityError, ModelError
+from solver.linsolve import Factor, factorize
+from solver.model import ForwardModel
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ForwardResult",
+    "cem_system",
+    "element_conductivity",
+    "forward",
+    "sensitivity",
+    "solve_fields",
+]
+
+_SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def cem_system(model: ForwardModel) -> CemSystem:
+    """The conductivity-independent system of ``model`` (built once, then cached).
+
+    The cache is keyed by the model object (models are immutable); it is dropped when the
+    model is garbage collected.
+    """
+    sys = _SYSTEMS.get(model)
+    if sys is None:
+        t0 = time.perf_counter()
+        sys = CemSystem.build(model)
+        _SYSTEMS[model] = sys
+        log.info(
+            "built CEM system for %r: %d nodes, %d elems, %d CEM electrodes in %.3f s",
+            model.name,
+            model.n_nodes,
+            model.n_elems,
+            sys.n_cem,
+            time.perf_counter() - t0,
+        )
+    return sys
+
+
+def element_conductivity(
+    model: ForwardModel, conductivity: float | complex | np.ndarray
+) -> np.ndarray:
+    """Fine-element conductivity from a scalar, per-element or per-coarse-element value.
+
+    Parameters
+    ----------
+    model : ForwardModel
+        With ``coarse2fine`` when ``conductivity`` is per coarse element.
+    conductivity : scalar or ndarray of shape (n_elems,) or (n_coarse,)
+        S/m; complex admittivity allowed.
+
+    Returns
+    -------
+    ndarray of shape (n_elems,)
+
+    Raises
+    ------
+    ConductivityError
+        Wrong size, NaN/inf, or a real part that is not positive.
+
+    Examples
+    --------
+    >>> m = ForwardModel(nodes=np.eye(4, 3), elems=[[3, 0, 1, 2]])
+    >>> element_conductivity(m, 2.0).tolist()
+    [2.0]
+    """
+    c = np.asarray(conductivity)
+    if c.dtype.kind not in "biufc":
+        raise ConductivityError(f"conductivity must be numeric, got dtype {c.dtype}")
+    if c.ndim == 2 and 1 in c.shape:
+        c = c.ravel()
+    m = model.n_elems
+    if c.ndim == 0:
+        sigma = np.full(m, c.item(), dtype=np.result_type(c, np.float64))
+    elif c.ndim == 1 and c.size == m:
+        sigma = c.astype(np.result_type(c, np.float64))
+    elif c.ndim == 1 and model.coarse2fine is not None and c.size == model.coarse2fine.shape[1]:
+        if not np.all(np.isfinite(c)):
+            raise ConductivityError("coarse conductivity contains NaN or infinite values")
+        sigma = model.coarse2fine @ c.astype(np.result_type(c, np.float64))
+        bg = model.extra.get("background") if isinstance(model.extra, dict) else None
+        if bg is not None:
+            sigma = sigma + np.asarray(bg, dtype=float).ravel()
+    else:
+        n_c = model.coarse2fine.shape[1] if model.coarse2fine is not None else None
+        raise ConductivityError(
+            f"conductivity has shape {c.shape}; expected a scalar, ({m},) per element"
+            + (f" or ({n_c},) per coarse element" if n_c else "")
+        )
+    if not np.all(np.isfinite(sigma)):
+        raise ConductivityError("conductivity contains NaN or infinite values")
+    bad = ~(np.real(sigma) > 0)
+    if np.any(bad):
+        k = np.flatnonzero(bad)
+        raise ConductivityError(
+            f"{k.size} element(s) have zero or negative conductivity (first: element {k[0]}, "
+            f"value {sigma[k[0]]}); conductivity must be positive"
+            + (
+                " (with coarse2fine, fine elements outside the coarse mesh get zero)"
+                if c.ndim == 1 and c.size != m
+                else ""
+            )
+        )
+    return sigma
+
+
+def _check_stimulation(model: ForwardModel) -> None:
+    if not model.stimulation:
+        raise ModelError("the model has no stimulation patterns; use mk_stim_patterns")
+    if model.n_elec == 0:
+        raise ModelError("the model has no electrodes")
+    s = model.stim_matrix
+    tot = np.abs(s.sum(axis=0))
+    scale = np.abs(s).sum(axis=0)
+    bad = tot > 1e-9 * np.maximum(scale, np.finfo(float).tiny)
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        raise ModelError(
+            f"stimulation pattern {j + 1} injects a net current of {s[:, j].sum():.3g} A "
+            "(it must sum to zero, otherwise current flows through the ground node); "
+            "use balanced patterns, e.g. mk_stim_patterns(..., options=['balance_inj'])"
+        )
+
+
+def solve_fields(
+    model: ForwardModel, sigma: np.ndarray, currents: np.ndarray
+) -> tuple[np.ndarray, Factor]:
+    """Full unknown vectors (nodes then CEM electrodes) for electrode currents.
+
+    Parameters
+    ----------
+    model : ForwardModel
+    sigma : ndarray of shape (n_elems,)
+        Fine-element conductivity (already validated).
+    currents : ndarray of shape (n_elec, k)
+        Electrode currents, one column per right-hand side.
+
+    Returns
+    -------
+    v : ndarray of shape (n_total, k)
+    factor : Factor
+        The factorisation, for further solves.
+    """
+    sys = cem_system(model)
+    t0 = time.perf_counter()
+    a = sys.matrix(sigma)
+    f = factorize(a, cache=sys.symbolic)
+    t1 = time.perf_counter()
+    v = sys.expand(f.solve(sys.rhs(currents)))
+    log.info(
+        "factorised %d unknowns (%s) in %.3f s, %d solves in %.3f s",
+        a.shape[0],
+        f.method,
+        t1 - t0,
+        v.shape[1],
+        time.perf_counter() - t1,
+    )
+    return v, f
+
+
+@dataclass(frozen=True, eq=False)
+class ForwardResult:
+    """Result of :func:`forward`.
+
+    Attributes
+    ----------
+    meas : ndarray of shape (n_meas,)
+        Measurements in EIDORS order (pattern after pattern), volts.
+    node_voltages : ndarray of shape (n_nodes, n_stim)
+        FEM node potentials (EIDORS ``data.volt`` with ``get_all_meas``).
+    elec_voltages : ndarray of shape (n_elec, n_stim)
+        Electrode potentials.
+    cem_voltages : ndarray of shape (n_cem, n_stim)
+        Voltages of the CEM unknowns (EIDORS ``get_all_nodes`` rows after the nodes).
+    sigma : ndarray of shape (n_elems,)
+        Fine-element conductivity used.
+    model : ForwardModel
+    """
+
+    meas: np.ndarray
+    node_voltages: np.ndarray
+    elec_voltages: np.ndarray
+    cem_voltages: np.ndarray
+    sigma: np.ndarray
+    model: ForwardModel
+
+    def field_gradients(self) -> np.ndarray:
+        """Potential gradient per element, shape ``(n_elems, dim, n_stim)``, V/m."""
+        g = cem_system(self.model).pattern.grads  # (m, k, dim)
+        u = self.node_voltages[self.model.elems]  # (m, k, n_stim)
+        return np.einsum("mkd,mks->mds", g, u)
+
+    def current_density(self) -> np.ndarray:
+        """Current density ``-sigma grad u`` per element, ``(n_elems, dim, n_stim)``, A/m^2."""
+        return -self.sigma[:, None, None] * self.field_gradients()
+
+
+def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> ForwardResult:
+    """Solve the complete-electrode-model forward problem for every current pattern.
+
+    Parameters
+    ----------
+    model : ForwardModel
+        Mesh, electrodes and stimulation.
+    conductivity : scalar or ndarray of shape (n_elems,) or (n_coarse,)
+        S/m. A per-coarse-element vector is mapped through ``model.coarse2fine``.
+
+    Returns
+    -------
+    ForwardResult
+        ``.meas`` (EIDORS order), ``.node_voltages`` (nodes x patterns), ...
+
+    Raises
+    ------
+    ModelError
+        Inconsistent electrodes or stimulation (net current, floating electrode, ...).
+    ConductivityError
+        Wrong size or non-positive conductivity.
+
+    Examples
+    --------
+    A 1 x 1 x 1 m cube of 1 S/m between two plate electrodes has 1 ohm plus contact:
+
+    >>> from solver.examples import cube_resistor
+    >>> r = forward(cube_resistor(z_contact=0.5), 1.0)
+    >>> round(float(r.meas[0]), 9)
+    2.0
+    """
+    sigma = element_conductivity(model, conductivity)
+    _check_stimulation(model)
+    sys = cem_system(model)
+    v, _ = solve_fields(model, sigma, model.stim_matrix)
+    v_el = np.asarray(sys.n2e @ v)
+    meas = sys.v2meas @ v_el.reshape(-1, order="F")
+    n = model.n_nodes
+    return ForwardResult(
+        meas=np.asarray(meas).ravel(),
+        node_voltages=v[:n],
+        elec_voltages=v_el,
+        cem_voltages=v[n:],
+        sigma=sigma,
+        model=model,
+    )
+
+
+def sensitivity(
+    model: ForwardModel,
+    conductivity: float | complex | np.ndarray,
+    drive: Sequence[int],
+    pickup: Sequence[int],
+    *,
+    density: bool = False,
+) -> np.ndarray:
+    """Sensitivity of one tetrapolar measurement to each element (paper eq. 11).
+
+    ``d(V_m - V_n) / d sigma_k = - integral over element k of grad u_CC . grad u_PU``,
+    with ``u_CC`` the field for 1 A driven into electrode ``drive[0]`` and out of
+    ``drive[1]``, and ``u_PU`` the reciprocal field for 1 A into ``pickup[0]`` and out of
+    ``pickup[1]``.  Equal to the Jacobian row of that measurement.
+
+    Parameters
+    ----------
+    model : ForwardModel
+    conductivity : scalar or ndarray
+        As in :func:`forward`.
+    drive, pickup : pair of int
+        0-based electrode indices (source, sink) and (+, -).
+    density : bool
+        Divide by element volume (sensitivity per m^3, for plots).
+
+    Returns
+    -------
+    ndarray of shape (n_elems,)
+        V per (S/m), or V m^-3 per (S/m) with ``density``.
+    """
+    sigma = element_conductivity(model, conductivity)
+    n_elec = model.n_elec
+    cur = np.zeros((n_elec, 2))
+    for col, (p, q) in enumerate((drive, pickup)):
+        if not (0 <= p < n_elec and 0 <= q < n_elec) or p == q:
+            raise ModelError(f"electrode pair ({p}, {q}) invalid for {n_elec} electrodes")
+        cur[p, col], cur[q, col] = 1.0, -1.0
+    v, _ = solve_fields(model, sigma, cur)
+    pat = cem_system(model).pattern
+    u = v[: model.n_nodes][model.elems]  # (m, k, 2)
+    g = np.einsum("mkd,mks->mds", pat.grads, u)
+    s = -np.einsum("md,md->m", g[:, :, 0], g[:, :, 1])
+    return s if density else s * pat.vol

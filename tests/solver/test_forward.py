@@ -1,0 +1,192 @@
+"""Forward solver: analytic resistors, invariants, EIDORS references, error messages."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from solver import ConductivityError, Electrode, ModelError, Stimulation, forward
+from solver.cem import resolve_electrodes
+from solver.examples import box_ring_model, cube_resistor, grid_mesh
+from solver.forward import sensitivity
+from solver.model import ForwardModel, boundary_faces
+from solver.stim import stim_meas_list
+
+
+def _rel(a, b):
+    return np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(b))
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("z", [0.1, 0.05 + 0.02j])
+def test_cube_resistor_analytic(n, z):
+    sigma = 0.4 + 2j * np.pi * 10 if np.iscomplexobj(z) else 2.0
+    r = forward(cube_resistor(z_contact=z, n=n), sigma)
+    expected = 1.0 / sigma + 2 * z  # unit cube, 1 A
+    assert r.meas[0] == pytest.approx(expected, rel=1e-12)
+    # the potential is linear in z, the current density uniform 1 A/m^2 along -z ... +z
+    jd = r.current_density()[:, :, 0]
+    np.testing.assert_allclose(jd, np.broadcast_to([0.0, 0.0, 1.0], jd.shape), atol=1e-10)
+
+
+def test_resistor_2d():
+    nodes, elems = grid_mesh(np.linspace(0, 3, 4), np.linspace(0, 12, 5))
+    bdy = boundary_faces(elems)
+    y = nodes[:, 1][bdy]
+    z = 0.1
+    el = [
+        Electrode([], bdy[np.all(y == 0, axis=1)], z),
+        Electrode([], bdy[np.all(y == 12, axis=1)], z),
+    ]
+    m = ForwardModel(nodes, elems, el, stim_meas_list([[0, 1, 0, 1]], 2, amplitude=4.0))
+    r = forward(m, 0.4)
+    assert r.meas[0] == pytest.approx(4.0 * (12 / 3 / 0.4 + 2 * z / 3), rel=1e-12)
+
+
+def test_nodes_only_electrodes_equal_face_electrodes():
+    m = box_ring_model()
+    nodes_only = [Electrode(e.nodes, [], e.z_contact) for e in m.electrodes]
+    m2 = m.with_(electrodes=nodes_only)
+    assert all(e.kind == "cem" for e in resolve_electrodes(m2))
+    np.testing.assert_allclose(forward(m2, 1.0).meas, forward(m, 1.0).meas, rtol=1e-13)
+
+
+def test_reciprocity_and_ground_independence():
+    m = box_ring_model()
+    pairs = [[0, 5, 9, 12], [9, 12, 0, 5], [2, 3, 7, 14], [7, 14, 2, 3]]
+    mm = m.with_(stimulation=stim_meas_list(pairs, 16))
+    sig = np.random.default_rng(0).uniform(0.5, 2.0, m.n_elems)
+    v = forward(mm, sig).meas
+    assert v[0] == pytest.approx(v[1], rel=1e-10)
+    assert v[2] == pytest.approx(v[3], rel=1e-10)
+    v2 = forward(mm.with_(gnd_node=0), sig).meas
+    np.testing.assert_allclose(v2, v, rtol=1e-10)
+
+
+def test_electrode_currents_sum_to_pattern():
+    m = box_ring_model(z_contact=0.02)
+    r = forward(m, 1.0)
+    # current through electrode e = (1/z) * integral over e of (V_e - u)
+    from solver.cem import face_areas
+
+    stim = m.stim_matrix
+    for k, e in enumerate(m.electrodes[:4]):
+        a = face_areas(m.nodes, e.faces)
+        u_face = r.node_voltages[e.faces].mean(axis=1)  # P1 mean over a face is exact
+        cur = (a[:, None] * (r.elec_voltages[k] - u_face)).sum(axis=0) / e.z_contact
+        np.testing.assert_allclose(cur, stim[k], atol=1e-10)
+
+
+def test_point_electrodes():
+    m = box_ring_model()
+    pts = [Electrode([int(e.nodes[0])], [], 0.0) for e in m.electrodes]
+    mp = m.with_(electrodes=pts)
+    r = forward(mp, 1.0)
+    idx = [int(e.nodes[0]) for e in m.electrodes]
+    np.testing.assert_allclose(r.elec_voltages, r.node_voltages[idx], atol=1e-14)
+    assert r.cem_voltages.shape == (0, len(m.stimulation))
+
+
+def test_set_of_point_electrodes_weights():
+    m = box_ring_model()
+    bdy = m.boundary
+    # two nodes that share no boundary face -> a weighted set of point electrodes
+    e0 = m.electrodes[0].faces
+    n1, n2 = int(e0[0, 0]), int(m.electrodes[8].faces[0, 0])
+    el = list(m.electrodes)
+    el[0] = Electrode([n1, n2], [], 0.01)
+    res = resolve_electrodes(m.with_(electrodes=el))[0]
+    assert res.kind == "point" and res.weights.sum() == pytest.approx(1.0)
+    assert np.all(np.isin(res.nodes, bdy))
+
+
+def test_sensitivity_density_scales_with_volume():
+    m = box_ring_model()
+    s = sensitivity(m, 1.0, (0, 1), (4, 5))
+    d = sensitivity(m, 1.0, (0, 1), (4, 5), density=True)
+    from solver.assembly import elem_volumes
+
+    np.testing.assert_allclose(s, d * elem_volumes(m.nodes, m.elems), rtol=1e-12)
+
+
+# --- errors ---------------------------------------------------------------------------
+
+
+def test_bad_conductivity():
+    m = cube_resistor()
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ConductivityError):
+            forward(m, bad)
+    with pytest.raises(ConductivityError, match="shape"):
+        forward(m, np.ones(m.n_elems + 1))
+    sig = np.ones(m.n_elems)
+    sig[3] = -2
+    with pytest.raises(ConductivityError, match="element 3"):
+        forward(m, sig)
+
+
+def test_unbalanced_stimulation():
+    m = cube_resistor()
+    bad = [Stimulation([1.0, 0.0], sp.csr_matrix([[1.0, -1.0]]))]
+    with pytest.raises(ModelError, match="sum to zero"):
+        forward(m.with_(stimulation=bad), 1.0)
+
+
+def test_faces_not_on_boundary():
+    m = cube_resistor(n=2)
+    # any face through the centre node is interior
+    centre = int(np.argmin(np.linalg.norm(m.nodes - 0.5, axis=1)))
+    tet = m.elems[np.any(m.elems == centre, axis=1)][0]
+    face = np.array([sorted(tet[:3])]) if centre in tet[:3] else np.array([sorted(tet[1:])])
+    el = [Electrode([], face, 0.01), m.electrodes[1]]
+    with pytest.raises(ModelError, match="not boundary faces"):
+        forward(m.with_(electrodes=el), 1.0)
+
+
+def test_floating_electrode():
+    m = cube_resistor()
+    nodes = np.vstack([m.nodes, [[5.0, 5.0, 5.0]]])
+    el = [m.electrodes[0], Electrode([nodes.shape[0] - 1], [], 0.01)]
+    mm = ForwardModel(nodes, m.elems, el, m.stimulation, gnd_node=0)
+    with pytest.raises(ModelError, match="floating"):
+        forward(mm, 1.0)
+
+
+def test_mixed_electrode_rejected():
+    m = box_ring_model()
+    nodes = np.concatenate([m.electrodes[0].nodes, [m.electrodes[5].nodes[0]]])
+    el = list(m.electrodes)
+    el[0] = Electrode(nodes, [], 0.01)
+    with pytest.raises(ModelError, match="stray"):
+        forward(m.with_(electrodes=el), 1.0)
+
+
+def test_zero_contact_impedance_rejected():
+    m = cube_resistor(z_contact=0.0)
+    with pytest.raises(ModelError, match="z_contact"):
+        forward(m, 1.0)
+
+
+# --- EIDORS references ----------------------------------------------------------------
+
+
+@pytest.mark.data
+def test_n3r2_against_eidors(n3r2):
+    fwd, ref = n3r2["fwd"], n3r2["ref"]
+    vh = forward(fwd, 1.0)
+    assert _rel(vh.meas, ref["vh"].ravel()) <= 1e-9
+    vi = forward(fwd, ref["sigma"].ravel())
+    assert _rel(vi.meas, ref["vi"].ravel()) <= 1e-9
+    assert _rel(vi.node_voltages, ref["volt"]) <= 1e-9
+
+
+@pytest.mark.data
+def test_extruded_thorax_against_eidors(thorax):
+    fwd, ref = thorax["fwd"], thorax["ref"]
+    assert _rel(forward(fwd, 1.0).meas, ref["vh"].ravel()) <= 1e-8
+    sig = np.ones(fwd.n_elems)
+    lung = float(ref["lung_conductivity"].ravel()[0])
+    sig[fwd.regions["mat_idx2"]] = lung
+    sig[fwd.regions["mat_idx3"]] = lung
+    assert _rel(forward(fwd, sig).meas, ref["vi"].ravel()) <= 1e-8
