@@ -118,8 +118,13 @@ class Electrode:
 
     @property
     def is_point(self) -> bool:
-        """True for a point electrode (no faces)."""
-        return self.faces.shape[0] == 0
+        """True for a point electrode: a single node and no faces.
+
+        Several nodes without faces are resolved against the model boundary by the solver
+        (EIDORS semantics, :func:`solver.cem.resolve_electrodes`): complete boundary faces
+        make a CEM electrode, otherwise a weighted set of point contacts.
+        """
+        return self.faces.shape[0] == 0 and self.nodes.size == 1
 
 
 @dataclass(frozen=True, eq=False)

@@ -80,31 +80,51 @@ def fwd_from_struct(s) -> ForwardModel:
     )
 
 
-def _load(path):
+def _read(path) -> dict:
+    """All variables of an EIDORS file, structs converted to solver types."""
     try:
-        from eidors_bridge import matfile  # noqa: F401  (switch once it lands)
-    except ImportError:
-        pass
-    return sio.loadmat(path)
+        from eidors_bridge.matfile import read_mat
+    except ImportError:  # the bridge is optional for the solver tests
+        read_mat = None
+    if read_mat is not None:
+        return read_mat(path)
+    m = sio.loadmat(path)
+    out = {}
+    for k, v in m.items():
+        if k.startswith("__"):
+            continue
+        if k in ("fwd_model", "coarse_model"):
+            out[k] = fwd_from_struct(v)
+        elif k == "ref":
+            out[k] = {n: v[0, 0][n] for n in v.dtype.names}
+        elif k == "inv_model":
+            out[k] = v[0, 0]
+        else:
+            out[k] = v
+    return out
 
 
 @pytest.fixture(scope="session")
 def n3r2():
-    """dict: fwd (ForwardModel), ref (dict of EIDORS results), inv (raw inv_model record)."""
-    m = _load(data_file("eidors", "eidors_n3r2_reference.mat"))
-    ref = m["ref"][0, 0]
-    out = {k: ref[k] for k in ref.dtype.names}
-    return {"fwd": fwd_from_struct(m["fwd_model"]), "ref": out, "inv": m["inv_model"][0, 0]}
+    """dict: fwd (ForwardModel), ref (dict of EIDORS results, flattened vectors)."""
+    m = _read(data_file("eidors", "eidors_n3r2_reference.mat"))
+    ref = {
+        k: (np.asarray(v).ravel() if np.asarray(v).ndim == 2 and 1 in np.shape(v) else v)
+        for k, v in m["ref"].items()
+    }
+    return {"fwd": m["fwd_model"], "ref": ref}
 
 
 @pytest.fixture(scope="session")
 def thorax():
-    """dict: fwd, coarse (ForwardModel), ref, c2f_approx."""
-    m = _load(data_file("eidors", "eidors_extruded_thorax_reference.mat"))
-    ref = m["ref"][0, 0]
+    """dict: fwd, coarse (ForwardModel), ref, c2f_approx, lungs (element indices)."""
+    m = _read(data_file("eidors", "eidors_extruded_thorax_reference.mat"))
+    fwd = m["fwd_model"]
+    regions = list(fwd.regions.values())
     return {
-        "fwd": fwd_from_struct(m["fwd_model"]),
-        "coarse": fwd_from_struct(m["coarse_model"]),
-        "ref": {k: ref[k] for k in ref.dtype.names},
+        "fwd": fwd,
+        "coarse": m["coarse_model"],
+        "ref": {k: np.asarray(v).ravel() for k, v in m["ref"].items()},
         "c2f_approx": sp.csr_matrix(m["c2f_approx"]),
+        "lungs": np.concatenate(regions[1:3]),
     }

@@ -175,18 +175,16 @@ def test_zero_contact_impedance_rejected():
 def test_n3r2_against_eidors(n3r2):
     fwd, ref = n3r2["fwd"], n3r2["ref"]
     vh = forward(fwd, 1.0)
-    assert _rel(vh.meas, ref["vh"].ravel()) <= 1e-9
-    vi = forward(fwd, ref["sigma"].ravel())
-    assert _rel(vi.meas, ref["vi"].ravel()) <= 1e-9
+    assert _rel(vh.meas, ref["vh"]) <= 1e-9
+    vi = forward(fwd, ref["sigma"])
+    assert _rel(vi.meas, ref["vi"]) <= 1e-9
     assert _rel(vi.node_voltages, ref["volt"]) <= 1e-9
 
 
 @pytest.mark.data
 def test_extruded_thorax_against_eidors(thorax):
     fwd, ref = thorax["fwd"], thorax["ref"]
-    assert _rel(forward(fwd, 1.0).meas, ref["vh"].ravel()) <= 1e-8
+    assert _rel(forward(fwd, 1.0).meas, ref["vh"]) <= 1e-8
     sig = np.ones(fwd.n_elems)
-    lung = float(ref["lung_conductivity"].ravel()[0])
-    sig[fwd.regions["mat_idx2"]] = lung
-    sig[fwd.regions["mat_idx3"]] = lung
-    assert _rel(forward(fwd, sig).meas, ref["vi"].ravel()) <= 1e-8
+    sig[thorax["lungs"]] = float(ref["lung_conductivity"][0])
+    assert _rel(forward(fwd, sig).meas, ref["vi"]) <= 1e-8
