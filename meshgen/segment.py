@@ -157,6 +157,7 @@ def segment_ct(
     bone_quantile: float = 0.96,
     bone_cortex_hu: float | None = 700.0,
     bone_guard_mm: float = 6.0,
+    bone_low_hu: float | None = 150.0,
     min_bone_ml: float = 0.1,
 ) -> SegmentationResult:
     """Segment a chest CT into outside, soft tissue, right/left lung, bone and airways.
@@ -188,6 +189,9 @@ def segment_ct(
         ``None`` is the paper's plain quantile threshold.
     bone_guard_mm : float
         See ``bone_cortex_hu``.
+    bone_low_hu : float or None
+        Bone grows from the quantile threshold down to this HU (trabecular bone);
+        ``None``: the plain quantile threshold.
     min_bone_ml : float
         Bone pieces smaller than this are removed.
 
@@ -314,17 +318,15 @@ def segment_ct(
     # ---- bone
     bone, t_bone = bone_mask(
         hu,
-        hu_c,
         body,
         body_c,
         f,
         sp_c,
-        shape,
         quantile=bone_quantile,
         cortex_hu=bone_cortex_hu,
         guard_mm=bone_guard_mm,
+        low_hu=bone_low_hu,
         min_ml=min_bone_ml,
-        vox_c=vox_c,
     )
     clock.lap("bone")
 
@@ -345,6 +347,7 @@ def segment_ct(
         "bone_quantile": bone_quantile,
         "bone_quantile_of": "body voxels",
         "bone_cortex_hu": bone_cortex_hu,
+        "bone_low_hu": bone_low_hu,
         "airway_hu": t_air,
     }
     info = {"coarse_factor": f, "lung_split": split_info, "airway_seed_slice": seed_k}
