@@ -6,7 +6,6 @@ Everything works on plain ``points (n, 3)`` / ``faces (m, 3)`` arrays in metres.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = [
     "closest_point_on_surface",
@@ -137,31 +136,30 @@ def closest_point_on_surface(
         Index of the face each closest point lies on.
     distance : ndarray of shape (q,)
         Euclidean distance, metres.
+
+    Examples
+    --------
+    >>> pts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    >>> c, f, d = closest_point_on_surface(pts, np.array([[0, 1, 2]]), [[0.2, 0.2, 0.5]])
+    >>> c.round(6).tolist(), int(f[0]), round(float(d[0]), 6)
+    ([[0.2, 0.2, 0.0]], 0, 0.5)
     """
     points = np.asarray(points, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     queries = np.atleast_2d(np.asarray(queries, dtype=np.float64))
-    used = np.unique(faces)
-    tree = cKDTree(points[used])
     p = points[faces]
     max_edge = float(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max())
-    d0, _ = tree.query(queries)
-    # Vertex -> faces incidence, to turn nearby vertices into candidate faces.
-    order = np.argsort(faces.ravel(), kind="stable")
-    vert_sorted = faces.ravel()[order]
     out_q = np.empty_like(queries)
     out_f = np.empty(queries.shape[0], dtype=np.int64)
     out_d = np.empty(queries.shape[0])
     for i, q in enumerate(queries):  # loop over query points (electrodes), not faces
-        near = used[tree.query_ball_point(q, d0[i] + max_edge + 1e-12)]
-        lo = np.searchsorted(vert_sorted, near, side="left")
-        hi = np.searchsorted(vert_sorted, near, side="right")
-        idx = np.concatenate([order[s:e] for s, e in zip(lo, hi, strict=True)]) // 3
-        cand = np.unique(idx)
+        d = np.linalg.norm(points - q, axis=1)
+        # The closest face has a vertex within (nearest vertex distance + its diameter).
+        cand = np.flatnonzero((d[faces] <= d[faces].min() + max_edge + 1e-12).any(axis=1))
         tri = p[cand]
         qq = np.broadcast_to(q, (cand.size, 3))
         cp = closest_point_on_triangles(qq, tri[:, 0], tri[:, 1], tri[:, 2])
-        d = np.linalg.norm(cp - q, axis=1)
-        j = int(np.argmin(d))
-        out_q[i], out_f[i], out_d[i] = cp[j], cand[j], d[j]
+        dist = np.linalg.norm(cp - q, axis=1)
+        j = int(np.argmin(dist))
+        out_q[i], out_f[i], out_d[i] = cp[j], cand[j], dist[j]
     return out_q, out_f, out_d

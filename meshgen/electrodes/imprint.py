@@ -199,7 +199,9 @@ class _Patch:
 def _outside_neighbours(faces: np.ndarray, skip: np.ndarray, a: np.ndarray, b: np.ndarray):
     """Index of the face holding directed edge ``b -> a`` (the far side of ``a -> b``)."""
     n = int(faces.max()) + 1
-    f = np.flatnonzero(~skip)
+    # Candidates: faces outside ``skip`` holding one of the edge end points.
+    near = np.isin(faces, np.concatenate([a, b])).any(axis=1)
+    f = np.flatnonzero(~skip & near)
     fc = faces[f]
     keys = np.concatenate(
         [fc[:, 0] * n + fc[:, 1], fc[:, 1] * n + fc[:, 2], fc[:, 2] * n + fc[:, 0]]

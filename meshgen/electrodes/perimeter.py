@@ -56,8 +56,13 @@ def plane_loops(points: np.ndarray, faces: np.ndarray, z: float) -> list[np.ndar
         If the surface is open or non-manifold where the plane cuts it.
     """
     points = np.asarray(points, dtype=np.float64)
-    edges, face_edges = unique_edges(faces)
     above = points[:, 2] >= z
+    # Only triangles with vertices on both sides are cut; both triangles of a cut edge are.
+    fa = above[faces]
+    faces = faces[fa.any(axis=1) & ~fa.all(axis=1)]
+    if faces.shape[0] == 0:
+        return []
+    edges, face_edges = unique_edges(faces)
     crossing = above[edges[:, 0]] != above[edges[:, 1]]
     if not crossing.any():
         return []

@@ -76,6 +76,8 @@ def local_frame(
     normal, tangent : ndarray of shape (3,)
         ``tangent = normalize(z x normal)`` (x axis if the normal is vertical).
     """
+    dv = np.linalg.norm(points - centre, axis=1)
+    faces = faces[(dv[faces] <= max(radius, float(dv.min())) * 3.0 + 1e-12).any(axis=1)]
     nrm, area = face_normals(points, faces)
     cen = points[faces].mean(axis=1)
     d = np.linalg.norm(cen - centre, axis=1)

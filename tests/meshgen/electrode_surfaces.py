@@ -6,6 +6,7 @@ and by ``benchmarks/bench_electrodes.py``.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,7 @@ def icosphere(subdiv: int) -> tuple[np.ndarray, np.ndarray]:
     return p, f
 
 
+@functools.lru_cache(maxsize=8)
 def ellipsoid_surface(axes=(0.16, 0.11, 0.22), subdiv: int = 5) -> TriSurface:
     """An ellipsoid thorax stand-in, metres, centred at the origin."""
     p, f = icosphere(subdiv)
@@ -121,6 +123,7 @@ def _taubin(points: np.ndarray, faces: np.ndarray, n_iter: int = 20) -> np.ndarr
     return p
 
 
+@functools.lru_cache(maxsize=4)
 def lidc_thorax_surface(ct_path: Path, step: int = 1, smooth: int = 20) -> TriSurface:
     """Body surface of the 3 mm LIDC CT: HU > -500, largest component, holes filled.
 
@@ -153,3 +156,20 @@ def lidc_thorax_surface(ct_path: Path, step: int = 1, smooth: int = 20) -> TriSu
     if s.enclosed_volume < 0:
         s = TriSurface(xyz, f[:, ::-1], name="thorax")
     return s
+
+
+def two_ellipsoids() -> TriSurface:
+    """Two disjoint ellipsoids side by side: any plane through z = 0 cuts two loops."""
+    e = ellipsoid_surface(subdiv=3)
+    p2 = e.points + np.array([0.4, 0.0, 0.0])
+    return TriSurface(np.vstack([e.points, p2]), np.vstack([e.faces, e.faces + len(e.points)]))
+
+
+def is_closed_oriented(surface: TriSurface) -> bool:
+    """Every directed edge once and its reverse present: closed, consistently oriented."""
+    f = surface.faces
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    n = surface.points.shape[0]
+    key = half[:, 0] * n + half[:, 1]
+    rev = half[:, 1] * n + half[:, 0]
+    return bool(np.unique(key).size == key.size and np.isin(rev, key).all())

@@ -1,0 +1,73 @@
+"""Electrodes on the real LIDC chest-CT thorax (the issue's acceptance figures)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshgen.electrodes import (
+    ElectrodeShape,
+    Layout,
+    RingSpec,
+    add_electrodes,
+    default_layout,
+    electrode_report,
+    render_electrodes,
+)
+from meshgen.electrodes.tri2d import triangle_min_angles
+from tests.meshgen.electrode_surfaces import is_closed_oriented, lidc_thorax_surface
+
+pytestmark = [pytest.mark.data, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def thorax(shared_data_module):
+    return lidc_thorax_surface(shared_data_module("ct", "lidc_chest_ct_3mm.nii.gz"))
+
+
+@pytest.fixture(scope="module")
+def shared_data_module():
+    from tests.conftest import data_file
+
+    return data_file
+
+
+def _check(surface, out, infos):
+    rep = electrode_report(out, infos)
+    assert rep.spacing_max_rel_dev < 0.01  # centre spacing equal within 1 %
+    assert rep.area_max_rel_error < 0.02  # within 2 % of the requested area
+    assert rep.area_cv < 0.01  # and within 1 % of each other
+    assert rep.centre_max_distance < 1e-4  # centres on the surface (< 0.1 mm)
+    assert rep.shared_vertices == 0 and rep.min_gap > 0  # no overlaps
+    assert rep.all_simply_connected
+    assert is_closed_oriented(out)
+    ang = triangle_min_angles(out.points, out.faces)
+    assert ang.min() >= triangle_min_angles(surface.points, surface.faces).min() - 1.0
+    return rep
+
+
+def test_two_rings_of_sixteen(thorax, tmp_path):
+    out, infos = add_electrodes(thorax, default_layout(2, 16))
+    rep = _check(thorax, out, infos)
+    assert rep.n_electrodes == 32 and len(rep.spacing) == 2
+    assert rep.area_max_rel_error < 1e-3 and rep.area_cv < 1e-3  # in fact much better
+    # Electrode 1 on the anterior midline, electrode 2 towards the patient's right.
+    c = np.array([i.centre for i in infos])
+    assert c[0, 1] > c[:16, 1].mean() + 0.05 and c[1, 0] > c[0, 0]
+    png = render_electrodes(out, tmp_path / "lidc_2x16.png", infos)
+    assert png.stat().st_size > 50_000
+
+
+def test_one_ring_of_thirty_two(thorax):
+    out, infos = add_electrodes(thorax, default_layout(1, 32))
+    rep = _check(thorax, out, infos)
+    assert rep.n_electrodes == 32 and len(rep.spacing) == 1
+
+
+def test_rectangular_zigzag_belt(thorax):
+    lay = Layout(
+        rings=(RingSpec(16, z_fraction=0.5, z_offsets_mm=(-25, 25)),),
+        shape=ElectrodeShape.rect_mm(20, 30),
+    )
+    out, infos = add_electrodes(thorax, lay)
+    _check(thorax, out, infos)
