@@ -36,7 +36,7 @@ from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.segment_airway import find_trachea_seed, grow_airways
 from meshgen.segment_bone import bone_mask
-from meshgen.segment_lungs import split_lungs
+from meshgen.segment_lungs import assign_leftovers, split_lungs
 from meshgen.segment_morph import (
     CONN6,
     block_reduce_xy,
@@ -45,16 +45,15 @@ from meshgen.segment_morph import (
     disk_xy,
     fill_holes_inplane,
     largest_component,
+    refine_band,
     upsample_xy,
 )
-from meshgen.segment_threshold import HU_MAX, HU_MIN, isodata_threshold, slice_thresholds
+from meshgen.segment_threshold import HU_MAX, HU_MIN, ct_thresholds
 from meshgen.types import Volume
 
 log = logging.getLogger(__name__)
 
 __all__ = ["SegmentationResult", "body_mask", "label_volumes_ml", "segment_ct"]
-
-_XY3 = disk_xy(1.0)  # 3x3 in-plane cross
 
 
 @dataclass(frozen=True)
@@ -127,20 +126,6 @@ def _validate(volume: Volume) -> np.ndarray:
             lo,
         )
     return data
-
-
-def _thresholds(hu: np.ndarray, smoothing: int) -> tuple[np.ndarray, float, np.ndarray]:
-    raw = slice_thresholds(hu)
-    t_global = isodata_threshold(hu[::4, ::4, ::2])
-    if not np.isfinite(t_global):
-        raise SegmentationError("CT has no contrast: no threshold separates air and tissue")
-    # a slice without both air and tissue has a meaningless threshold: use the global one
-    ok = np.isfinite(raw) & (raw > -800) & (raw < -150)
-    t = np.where(ok, raw, t_global)
-    if smoothing > 1 and t.size > 2:
-        t = ndi.median_filter(t, size=min(smoothing, t.size), mode="nearest")
-    t = np.clip(t, t_global - 150.0, t_global + 150.0)
-    return t.astype(np.float32), float(t_global), raw
 
 
 def segment_ct(
@@ -217,7 +202,7 @@ def segment_ct(
     hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
     shape = hu.shape
     sp = volume.spacing
-    t_slice, t_global, t_raw = _thresholds(hu, slice_smoothing)
+    t_slice, t_global, t_raw = ct_thresholds(hu, slice_smoothing)
     clock.lap("thresholds")
 
     # ---- coarse grid: block means in-plane, slices kept
@@ -286,7 +271,7 @@ def segment_ct(
         lungs0, hu_c, x_of_i, voxel_ml=vox_c, min_lung_ml=min_lung_ml, body_mid_x=body_mid_x
     )
     # leftovers of the enclosed region (airway rim, bits cut off) join what they touch
-    right_c, left_c, airway_c = _assign_leftovers(cand, right_c, left_c, airway_c)
+    right_c, left_c, airway_c = assign_leftovers(cand, right_c, left_c, airway_c)
     # vessels and airways inside a lung are holes in its slices; the dome of the diaphragm
     # ringed by the lung base is a big hole that must stay out
     hole_px = max_hole_mm2 / (sp_c[0] * sp_c[1])
@@ -301,11 +286,11 @@ def segment_ct(
     # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band
     if f > 1:
         dense = hu > t_slice[None, None, :]
-        body = _refine(body_c, dense, f, shape)
+        body = refine_band(body_c, dense, f, shape)
         lung_band_ok = ~dense & body
-        right = _refine(right_c, lung_band_ok, f, shape)
-        left = _refine(left_c, lung_band_ok, f, shape) & ~right
-        airway = _refine(
+        right = refine_band(right_c, lung_band_ok, f, shape)
+        left = refine_band(left_c, lung_band_ok, f, shape) & ~right
+        airway = refine_band(
             airway_c, lung_band_ok & ~upsample_xy(right_c | left_c, f, shape), f, shape
         )
         del dense, lung_band_ok
@@ -405,13 +390,13 @@ def body_mask(
     """
     data = _validate(volume)
     hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
-    t_slice, t_global, _ = _thresholds(hu, slice_smoothing)
+    t_slice, t_global, _ = ct_thresholds(hu, slice_smoothing)
     f, hu_c, sp_c, vox_c = _coarse(hu, volume.spacing, coarse_mm)
     dense_c = hu_c > t_slice[None, None, :]
     body_c = _body_coarse(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
     if f == 1:
         return body_c
-    return _refine(body_c, hu > t_slice[None, None, :], f, hu.shape)
+    return refine_band(body_c, hu > t_slice[None, None, :], f, hu.shape)
 
 
 def _coarse(hu: np.ndarray, sp: np.ndarray, coarse_mm: float):
@@ -420,27 +405,3 @@ def _coarse(hu: np.ndarray, sp: np.ndarray, coarse_mm: float):
     hu_c = block_reduce_xy(hu, f, "mean")
     sp_c = np.array([sp[0] * f, sp[1] * f, sp[2]])
     return f, hu_c, sp_c, float(np.prod(sp_c)) / 1000.0
-
-
-def _refine(mask_c: np.ndarray, ok: np.ndarray, f: int, shape) -> np.ndarray:
-    """Fine mask: coarse interior, plus the voxels of the boundary band where ``ok``."""
-    inner = ndi.binary_erosion(mask_c, structure=_XY3)
-    outer = ndi.binary_dilation(mask_c, structure=_XY3)
-    return upsample_xy(inner, f, shape) | (upsample_xy(outer & ~inner, f, shape) & ok)
-
-
-def _assign_leftovers(cand, right, left, airway, passes: int = 3):
-    """Give enclosed low-density voxels outside every class to the class they touch."""
-    lab = np.zeros(cand.shape, dtype=np.uint8)
-    lab[right] = 1
-    lab[left] = 2
-    lab[airway] = 3
-    free = cand & (lab == 0)
-    for _ in range(passes):  # a few geodesic steps: only the thin rims and small bits
-        if not free.any():
-            break
-        grown = ndi.grey_dilation(lab, footprint=CONN6)
-        take = free & (grown > 0)
-        lab[take] = grown[take]
-        free &= ~take
-    return lab == 1, lab == 2, lab == 3

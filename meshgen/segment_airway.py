@@ -89,8 +89,9 @@ def find_trachea_seed(
         cx = np.asarray(ndi.mean(np.indices(lab.shape)[0], lab, idx))
         ok = (area >= a_min) & (area <= a_max) & (np.abs(cx - x_mid) < max_offset * width)
         if ok.any():
-            # the most central admissible blob in the first slice (from the top) with one
-            pick = idx[ok][np.argmin(np.abs(cx[ok] - x_mid))]
+            # the largest admissible blob (the trachea, not a smaller bubble of air in the
+            # oesophagus beside it) of the first slice from the top that has one
+            pick = idx[ok][np.argmax(area[ok])]
             return k, lab == pick
     return None
 

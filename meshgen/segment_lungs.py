@@ -19,7 +19,7 @@ from meshgen.segment_morph import CONN6, component_sizes
 
 log = logging.getLogger(__name__)
 
-__all__ = ["split_lungs"]
+__all__ = ["assign_leftovers", "split_lungs"]
 
 
 def split_lungs(
@@ -31,6 +31,7 @@ def split_lungs(
     min_lung_ml: float,
     max_erosions: int = 12,
     body_mid_x: float = 0.0,
+    min_piece_ml: float = 5.0,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Split a lung mask into (right, left).
 
@@ -49,6 +50,8 @@ def split_lungs(
         A piece smaller than this is not a lung.
     body_mid_x : float
         RAS x of the body's middle, used to side a single lung.
+    min_piece_ml : float
+        Further components at least this large join the lung whose side they are on.
 
     Returns
     -------
@@ -90,6 +93,21 @@ def split_lungs(
         return empty, empty, {"method": "none", "erosions": 0}
     xa = np.average(x_of_i, weights=a.sum(axis=(1, 2)))
     xb = np.average(x_of_i, weights=b.sum(axis=(1, 2)))
+    # further sizable pieces (a lung cut in two by a bulla or a consolidation) join the
+    # lung on their side
+    used = set(np.unique(lab[a | b]).tolist())
+    for c in order[1:]:  # sorted by size, largest first
+        if sizes[c] * voxel_ml < min_piece_ml:
+            break
+        if int(c) in used:
+            continue
+        piece = lab == c
+        xc = np.average(x_of_i, weights=piece.sum(axis=(1, 2)))
+        if abs(xc - xa) < abs(xc - xb):
+            a |= piece
+        else:
+            b |= piece
+        info["extra_pieces"] = info.get("extra_pieces", 0) + 1
     return (a, b, info) if xa > xb else (b, a, info)
 
 
@@ -114,3 +132,20 @@ def _erode_apart(
             markers[lab == o[1]] = 2
             return markers, it
     return None
+
+
+def assign_leftovers(cand, right, left, airway, passes: int = 3):
+    """Give enclosed low-density voxels outside every class to the class they touch."""
+    lab = np.zeros(cand.shape, dtype=np.uint8)
+    lab[right] = 1
+    lab[left] = 2
+    lab[airway] = 3
+    free = cand & (lab == 0)
+    for _ in range(passes):  # a few geodesic steps: only the thin rims and small bits
+        if not free.any():
+            break
+        grown = ndi.grey_dilation(lab, footprint=CONN6)
+        take = free & (grown > 0)
+        lab[take] = grown[take]
+        free &= ~take
+    return lab == 1, lab == 2, lab == 3

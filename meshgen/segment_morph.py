@@ -18,6 +18,7 @@ __all__ = [
     "fill_holes_inplane",
     "keep_large_components",
     "largest_component",
+    "refine_band",
     "upsample_xy",
 ]
 
@@ -120,3 +121,22 @@ def fill_holes_inplane(mask: np.ndarray, max_area: float | None = None) -> np.nd
     small = component_sizes(lab, n) <= max_area
     small[0] = False
     return mask | small[lab]
+
+
+def refine_band(mask_c: np.ndarray, ok: np.ndarray, f: int, shape) -> np.ndarray:
+    """Bring a coarse mask to the fine grid, refining its boundary.
+
+    The coarse interior (eroded by one coarse voxel in-plane) is kept whole; in the
+    one-coarse-voxel band around the boundary a fine voxel belongs to the mask where
+    ``ok`` (e.g. the fine-grid threshold) says so.
+
+    Parameters
+    ----------
+    mask_c : ndarray of bool
+        Mask on the coarse grid (``f`` x ``f`` in-plane blocks).
+    ok : ndarray of bool of shape ``shape``
+        Fine-grid criterion used in the band.
+    """
+    inner = ndi.binary_erosion(mask_c, structure=CROSS_XY)
+    outer = ndi.binary_dilation(mask_c, structure=CROSS_XY)
+    return upsample_xy(inner, f, shape) | (upsample_xy(outer & ~inner, f, shape) & ok)

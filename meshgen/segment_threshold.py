@@ -9,8 +9,11 @@ once (one ``bincount``), so the cost does not grow with the number of iterations
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage as ndi
 
-__all__ = ["isodata_threshold", "slice_thresholds"]
+from meshgen.errors import SegmentationError
+
+__all__ = ["ct_thresholds", "isodata_threshold", "slice_thresholds"]
 
 #: CT numbers are clipped to this range before any histogram (the scanner's own range;
 #: values below -1024 are out-of-field padding and count as air).
@@ -107,3 +110,38 @@ def slice_thresholds(hu: np.ndarray, *, step: int = 2) -> np.ndarray:
     q += (np.arange(nz, dtype=np.int64) * nb)[None, None, :]
     hist = np.bincount(q.ravel(), minlength=nz * nb).reshape(nz, nb)
     return _isodata_rows(hist, np.arange(HU_MIN, HU_MAX + 1, dtype=np.float64))
+
+
+def ct_thresholds(hu: np.ndarray, smoothing: int = 5) -> tuple[np.ndarray, float, np.ndarray]:
+    """Per-slice thresholds made safe and smooth along ``k``.
+
+    A slice without both air and tissue (all air above the head, all tissue in a
+    cropped volume) has a meaningless isodata threshold; it gets the global one. The
+    series is then median-filtered over ``smoothing`` slices and kept within 150 HU of
+    the global threshold, so the body outline does not flicker from slice to slice.
+
+    Returns
+    -------
+    thresholds : ndarray of shape (nz,)
+        Used per slice (HU, float32).
+    global : float
+        Isodata threshold of the whole volume.
+    raw : ndarray of shape (nz,)
+        The plain per-slice isodata thresholds (NaN for a constant slice).
+
+    Raises
+    ------
+    SegmentationError
+        No threshold separates anything (constant volume).
+    """
+    raw = slice_thresholds(hu)
+    t_global = isodata_threshold(hu[::4, ::4, ::2])
+    if not np.isfinite(t_global):
+        raise SegmentationError("CT has no contrast: no threshold separates air and tissue")
+    # a slice without both air and tissue has a meaningless threshold: use the global one
+    ok = np.isfinite(raw) & (raw > -800) & (raw < -150)
+    t = np.where(ok, raw, t_global)
+    if smoothing > 1 and t.size > 2:
+        t = ndi.median_filter(t, size=min(smoothing, t.size), mode="nearest")
+    t = np.clip(t, t_global - 150.0, t_global + 150.0)
+    return t.astype(np.float32), float(t_global), raw

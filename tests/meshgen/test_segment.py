@@ -163,3 +163,17 @@ def test_no_lungs():
     a[5:35, 5:35, :] = 40.0  # a block of soft tissue, nothing inside
     with pytest.raises(SegmentationError, match="no lungs found"):
         segment_ct(_vol(a))
+
+
+def test_lung_cut_in_two_keeps_both_pieces(ph):
+    """A band of consolidation (soft tissue) across the right lung splits it in two."""
+    z = ph.ct.index_to_ras(
+        np.c_[np.zeros(ph.ct.shape[2]), np.zeros(ph.ct.shape[2]), np.arange(ph.ct.shape[2])]
+    )[:, 2]
+    band = (ph.labels.data == L.RIGHT_LUNG) & ((z > 20) & (z < 35))[None, None, :]
+    ct = ph.ct.with_data(np.where(band, np.float32(40.0), ph.ct.data))
+    res = segment_ct(ct)
+    gt_right = (ph.labels.data == L.RIGHT_LUNG) & ~band
+    assert res.info["lung_split"].get("extra_pieces", 0) >= 1
+    assert dice(res.labels.data == L.RIGHT_LUNG, gt_right) >= 0.97
+    assert dice(res.labels.data == L.LEFT_LUNG, ph.labels.data == L.LEFT_LUNG) >= 0.98

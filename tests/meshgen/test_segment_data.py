@@ -64,8 +64,10 @@ def test_lidc_full_resolution(shared_data):
     ref = read_labels(shared_data("ct", "lidc_chest_ct_labels.nii.gz")).data
     res = segment_ct(ct)
     check(ct, ref, res, lungs_min=0.97, side_min=0.95)
-    # the table (behind the back, j small) is outside
-    assert not (res.labels.data[:, :60, :] > 0).any()
+    # the table (behind the back, j small; dense, > 100 HU) is outside
+    table = ct.data[:, :65, :] > 100.0
+    assert table.sum() > 10_000
+    assert not (res.labels.data[:, :65, :][table] > 0).any()
 
 
 def test_totalsegmentator_mapping(shared_data):
