@@ -27,25 +27,35 @@ __all__ = ["read"]
 _GAP_TOLERANCE = 0.05
 
 
-def _headers(folder: Path) -> list[tuple[Path, pydicom.Dataset]]:
-    """Every DICOM file in ``folder`` with pixel data (headers only, pixels deferred)."""
+def _headers(folder: Path) -> tuple[list[tuple[Path, pydicom.Dataset]], int]:
+    """DICOM single-slice image files in ``folder`` (headers only), and the number of
+    multi-frame files seen."""
     found = []
+    n_multiframe = 0
     for f in sorted(p for p in folder.iterdir() if p.is_file()):
         try:
             ds = pydicom.dcmread(f, stop_before_pixels=True)
         except (InvalidDicomError, OSError, EOFError, ValueError):
-            continue  # DICOMDIR-free folders often hold notes, thumbnails, ...
-        if "ImagePositionPatient" in ds and "Rows" in ds:
+            continue  # folders often hold notes, thumbnails, a DICOMDIR ...
+        if int(ds.get("NumberOfFrames", 1) or 1) > 1:
+            n_multiframe += 1
+        elif "ImagePositionPatient" in ds and "Rows" in ds:
             found.append((f, ds))
-    return found
+    return found, n_multiframe
 
 
 def _series(folder: Path, want_uid: str | None) -> list[tuple[Path, pydicom.Dataset]]:
-    entries = _headers(folder)
+    entries, n_multiframe = _headers(folder)
     if not entries:
+        hint = (
+            f"; {n_multiframe} multi-frame (enhanced) DICOM file(s) found, which this "
+            "reader does not take: convert them to NIfTI first (e.g. with dcm2niix)"
+            if n_multiframe
+            else ""
+        )
         raise CTReadError(
-            f"{folder}: no DICOM image files found (need files with ImagePositionPatient "
-            "and pixel data)"
+            f"{folder}: no DICOM image files found (need single-slice files with "
+            f"ImagePositionPatient and pixel data){hint}"
         )
     by_uid: dict[str, list] = {}
     for f, ds in entries:

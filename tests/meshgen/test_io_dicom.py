@@ -133,3 +133,21 @@ def test_pydicom_reads_what_we_wrote(tmp_path):
     _write_series(tmp_path / "s")
     f = next((tmp_path / "s").glob("*.dcm"))
     assert pydicom.dcmread(f).pixel_array.shape == (ROWS, COLS)
+
+
+def test_multiframe_file_gets_a_hint(tmp_path):
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = CTImageStorage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = CTImageStorage
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.SeriesInstanceUID = generate_uid()
+    ds.NumberOfFrames = 3
+    ds.Rows, ds.Columns = 2, 2
+    (tmp_path / "mf").mkdir()
+    ds.save_as(tmp_path / "mf" / "enhanced.dcm", enforce_file_format=True)
+    with pytest.raises(CTReadError, match="multi-frame"):
+        read_ct(tmp_path / "mf")
