@@ -137,6 +137,8 @@ def segment_ct(
     min_lung_ml: float = 30.0,
     slice_smoothing: int = 5,
     max_hole_mm2: float = 600.0,
+    lung_midpoint: bool = True,
+    lung_closing_mm: float = 4.0,
     airways: bool = True,
     intrapulmonary_airways: bool = False,
     bone_quantile: float = 0.96,
@@ -162,6 +164,11 @@ def segment_ct(
         Median window (slices) applied to the per-slice thresholds.
     max_hole_mm2 : float
         Largest in-slice hole of a lung that is filled (vessels, bronchi, nodules), mm^2.
+    lung_midpoint : bool
+        Put the lung surface at the HU halfway between parenchyma and soft tissue
+        (partial-volume midpoint of that interface); False keeps the isodata threshold.
+    lung_closing_mm : float
+        Radius of the in-plane closing of each lung (juxtapleural vessels, nodules).
     airways : bool
         Separate trachea and bronchi (label 5); if False they stay in the lungs.
     intrapulmonary_airways : bool
@@ -275,27 +282,31 @@ def segment_ct(
     # vessels and airways inside a lung are holes in its slices; the dome of the diaphragm
     # ringed by the lung base is a big hole that must stay out
     hole_px = max_hole_mm2 / (sp_c[0] * sp_c[1])
-    right_c = fill_holes_inplane(right_c, hole_px)
-    left_c = fill_holes_inplane(left_c, hole_px) & ~right_c
+    right_c = _smooth_lung(right_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
+    left_c = _smooth_lung(left_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
+    left_c &= ~right_c
     if not intrapulmonary_airways:
         airway_c &= ~(right_c | left_c)
     right_c &= ~airway_c
     left_c &= ~airway_c
     clock.lap("lungs")
 
-    # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band
+    # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band. The lung
+    # surface is a lung/tissue interface, so its partial-volume midpoint is halfway
+    # between parenchyma and soft tissue, not the air/tissue isodata threshold
+    t_lung = _lung_boundary_hu(hu_c, right_c | left_c, body_c & dense_c, t_global, lung_midpoint)
     if f > 1:
         dense = hu > t_slice[None, None, :]
         body = refine_band(body_c, dense, f, shape)
-        lung_band_ok = ~dense & body
-        right = refine_band(right_c, lung_band_ok, f, shape)
-        left = refine_band(left_c, lung_band_ok, f, shape) & ~right
-        airway = refine_band(
-            airway_c, lung_band_ok & ~upsample_xy(right_c | left_c, f, shape), f, shape
-        )
-        del dense, lung_band_ok
+        del dense
     else:
-        body, right, left, airway = body_c, right_c, left_c, airway_c
+        body = body_c
+    lung_ok = (hu < t_lung) & body
+    right = refine_band(right_c, lung_ok, f, shape)
+    left = refine_band(left_c, lung_ok, f, shape) & ~right
+    airway_ok = lung_ok & ~upsample_xy(right_c | left_c, f, shape)
+    airway = refine_band(airway_c, airway_ok, f, shape) if f > 1 else airway_c
+    del lung_ok, airway_ok
     right &= ~airway
     left &= ~airway
     clock.lap("refine")
@@ -328,6 +339,7 @@ def segment_ct(
         "isodata_global_hu": round(t_global, 1),
         "isodata_slice_hu": [round(float(v), 1) for v in t_slice],
         "isodata_slice_raw_hu": [None if not np.isfinite(v) else round(float(v), 1) for v in t_raw],
+        "lung_boundary_hu": round(t_lung, 1),
         "bone_hu": round(float(t_bone), 1),
         "bone_quantile": bone_quantile,
         "bone_quantile_of": "body voxels",
@@ -345,6 +357,36 @@ def segment_ct(
         sum(clock.times.values()),
     )
     return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
+
+
+def _smooth_lung(lung, hole_px, r_close, body) -> np.ndarray:
+    """Fill a lung's small in-slice holes, then close its outline in-plane.
+
+    The closing takes in the vessels and nodules that touch the pleura (juxtapleural),
+    which a threshold leaves as notches, and gives the mesher a smoother surface.
+    """
+    out = fill_holes_inplane(lung, hole_px)
+    if r_close >= 0.5 and out.any():
+        box = ndi.find_objects(out.astype(np.uint8))[0]
+        pad = int(np.ceil(r_close)) + 1
+        box = tuple(
+            slice(max(0, b.start - pad), min(n, b.stop + pad)) if ax < 2 else b
+            for ax, (b, n) in enumerate(zip(box, out.shape, strict=True))
+        )
+        out[box] |= ndi.binary_closing(out[box], structure=disk_xy(r_close)) & body[box]
+    return out
+
+
+def _lung_boundary_hu(hu_c, lungs_c, tissue_c, t_global, enabled) -> float:
+    """HU halfway between lung parenchyma and soft tissue (or ``t_global`` if disabled)."""
+    if not enabled or not lungs_c.any():
+        return float(t_global)
+    core = ndi.binary_erosion(lungs_c, structure=CONN6, iterations=2)
+    lung_hu = float(np.median(hu_c[core if core.any() else lungs_c]))
+    soft = tissue_c & (hu_c > -200) & (hu_c < 200)
+    soft_hu = float(np.median(hu_c[soft])) if soft.any() else 40.0
+    # stay near the isodata value whatever the medians say (e.g. a white-out lung)
+    return float(np.clip(0.5 * (lung_hu + soft_hu), t_global - 50.0, t_global + 200.0))
 
 
 def _body_coarse(dense_c, sp_c, vox_c, opening_mm, min_body_ml, t_global) -> np.ndarray:
