@@ -1,8 +1,26 @@
 """thoraxmesh.eidors_bridge: EIDORS .mat structs both ways, GNU Octave + EIDORS cross-checks,
 and the ``thoraxmesh`` command line.
 
->>> from eidors_bridge import read_mat, write_mat  # doctest: +SKIP
->>> variables = read_mat("model.mat")  # doctest: +SKIP
+Reading and writing EIDORS files::
+
+    from eidors_bridge import read_mat, write_mat
+    v = read_mat("model.mat")          # {"fwd_model": ForwardModel, "inv_model": ..., ...}
+    fmdl = v["fwd_model"]              # solver.model.ForwardModel, 0-based indices
+    write_mat("out.mat", fwd_model=fmdl, inv_model=v["inv_model"])   # EIDORS loads it
+
+EIDORS ``fwd_model`` / ``inv_model`` structs become :class:`solver.model.ForwardModel` /
+:class:`solver.model.InverseModel`, ``image`` and ``data`` structs
+:class:`~eidors_bridge.types.Image` / :class:`~eidors_bridge.types.Data`; other variables
+stay plain (numpy arrays, dicts, :class:`~eidors_bridge.types.StructArray`). Files are
+MATLAB v7 (scipy) or, for variables over 2 GB, v7.3 (HDF5, h5py): MATLAB reads both,
+GNU Octave 7 cannot read structs from v7.3 files.
+
+Other mesh formats: :func:`eidors_bridge.meshio_io.read_mesh` (VTU, Gmsh, ... with region
+ids) and :func:`eidors_bridge.meshio_io.mesh_to_forward_model`.
+
+Cross-checks (GNU Octave + EIDORS, found through ``OCTAVE_EXECUTABLE`` and ``EIDORS_DIR``):
+:func:`eidors_bridge.crosscheck.crosscheck`, ``thoraxmesh crosscheck MODEL_DIR``; without
+EIDORS, :func:`eidors_bridge.octave.check_file` checks a written file in Octave.
 """
 
 from eidors_bridge.errors import BridgeError, FormatError, OctaveError
