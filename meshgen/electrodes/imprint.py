@@ -70,6 +70,8 @@ class ElectrodeInfo:
     outline_error : float
         Largest distance of the outline's vertices and edge midpoints from the requested
         shape's outline, measured in the chart (chord distances), metres.
+    arc_fraction, start_angle_deg, direction
+        Ring placement (see :class:`~meshgen.electrodes.placement.ElectrodeSite`).
     """
 
     number: int
@@ -82,6 +84,9 @@ class ElectrodeInfo:
     area: float
     n_faces: int
     outline_error: float
+    arc_fraction: float | None = None
+    start_angle_deg: float = 0.0
+    direction: str = "right"
 
     @property
     def requested_area(self) -> float:
@@ -230,7 +235,7 @@ def local_edge_length(
 
 
 def _imprint_one(
-    pts, faces, markers, site: ElectrodeSite, h_s, mesh_size, growth, area_tol, others
+    pts, faces, markers, site: ElectrodeSite, h_s, mesh_size, growth, area_tol, others, pending
 ):
     shape = site.shape
     k = site.number
@@ -279,7 +284,9 @@ def _imprint_one(
     n_grow = 0
     for _ in range(8):  # scale the outline until the area on the surface is exact
         try:
-            res = _remesh(patch, pts, shape, s, h_e, h_max, growth, margin + h_max, site, k)
+            res = _remesh(
+                patch, pts, shape, s, h_e, h_max, growth, margin + h_max, site, k, pending
+            )
         except UnsplittableSegments as exc:
             # A plain-skin boundary edge would need splitting (bisecting its outer
             # triangle): take that triangle into the patch instead and try again.
@@ -318,7 +325,7 @@ def _in_domain(xy: np.ndarray, tri: np.ndarray, patch: _Patch) -> np.ndarray:
     return tri[where >= 0]
 
 
-def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k):
+def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pending=()):
     kind, a, b = _shape_params(shape, s)
     # Spacing scales with the outline, so point counts (and the electrode's triangulation)
     # do not jump while the area is being matched.
@@ -335,12 +342,30 @@ def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k):
     if ring.shape[0]:
         dist, j = _seg_distance(ring, ba, bb)
         ok = (dist >= 0.55 * spacing) & (dist >= 0.4 * seg_len[j])
-        ring = ring[ok]
+        ring, spacing = ring[ok], spacing[ok]
+    # Centres of electrodes still to come stay vertices (at their exact position), so a
+    # patch never moves them off the surface or out of their ring plane.
+    prot_xyz = np.zeros((0, 3))
+    prot = np.zeros((0, 2))
+    if len(pending):
+        pend = np.asarray(pending, dtype=np.float64)
+        uv = _chart(pend, site.centre, site.tangent, site.bitangent)
+        where, _ = locate(uv, patch.tri_xy)
+        dseg, _ = _seg_distance(uv, ba, bb)
+        ok = (where >= 0) & (dseg > 0.05 * h_e)
+        ok &= signed_distance(kind, a, b, uv) > 0.25 * h_e
+        prot, prot_xyz = uv[ok], pend[ok]
+        if prot.shape[0] and ring.shape[0]:
+            dr = np.linalg.norm(ring[:, None] - prot[None], axis=2).min(axis=1)
+            ring = ring[dr >= 0.5 * spacing]
     nB, nO, nI = B.shape[0], outline.shape[0], interior.shape[0]
-    xy = np.vstack([B, outline, interior, ring])
+    xy = np.vstack([B, outline, interior, ring, prot])
     free = np.ones(xy.shape[0], dtype=bool)
     free[: nB + nO] = False
     free[nB + nO] = False  # the centre point stays: it becomes the centre vertex
+    n_prot = prot.shape[0]
+    i_prot = xy.shape[0] - n_prot + np.arange(n_prot)
+    free[i_prot] = False
     remap = np.full(patch.uv.shape[0], -1, dtype=np.int64)
     remap[bdy_verts] = np.arange(nB)
     o_ids = nB + np.arange(nO)
@@ -424,6 +449,8 @@ def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k):
     lift = np.ones(xy.shape[0], dtype=bool)
     lift[:nB] = False
     lift[bp] = False
+    lift[i_prot] = False
+    xyz[i_prot] = prot_xyz
     lift &= active
     li = np.flatnonzero(lift)
     tl, bary = locate(xy[li], patch.tri_xy)
@@ -517,6 +544,9 @@ def _commit(pts, faces, markers, patch: _Patch, res, site: ElectrodeSite):
         area=res["area"],
         n_faces=res["n_faces"],
         outline_error=res["outline_error"],
+        arc_fraction=site.arc_fraction,
+        start_angle_deg=site.start_angle_deg,
+        direction=site.direction,
     )
     return pts, faces, markers, info
 
@@ -566,9 +596,10 @@ def imprint_electrodes(
     # are finer and would shrink the patch).
     h_s = [local_edge_length(pts, faces, st.centre, st.shape.circumradius) for st in sites]
     done: list[tuple[np.ndarray, float]] = []
-    for site, h in zip(sites, h_s, strict=True):  # one electrode at a time, own patch
+    for j, (site, h) in enumerate(zip(sites, h_s, strict=True)):  # one at a time
+        pending = [st.centre for st in sites[j + 1 :]]
         pts, faces, markers, info = _imprint_one(
-            pts, faces, markers, site, h, mesh_size, growth, area_tol, done
+            pts, faces, markers, site, h, mesh_size, growth, area_tol, done, pending
         )
         infos.append(info)
         done.append((info.centre, site.shape.circumradius))

@@ -88,6 +88,9 @@ def _info_dict(i: ElectrodeInfo) -> dict[str, Any]:
         "contact_impedance_ohm_m2": [zc.real, zc.imag] if isinstance(zc, complex) else float(zc),
         "shape": i.shape.to_json(),
         "outline_error_m": float(i.outline_error),
+        "arc_fraction": None if i.arc_fraction is None else float(i.arc_fraction),
+        "start_angle_deg": float(i.start_angle_deg),
+        "direction": i.direction,
     }
 
 
@@ -142,6 +145,9 @@ def read_electrodes_json(path: str | os.PathLike) -> list[ElectrodeInfo]:
                     area=float(d["area_m2"]),
                     n_faces=int(d["n_faces"]),
                     outline_error=float(d.get("outline_error_m", 0.0)),
+                    arc_fraction=d.get("arc_fraction"),
+                    start_angle_deg=float(d.get("start_angle_deg", 0.0)),
+                    direction=d.get("direction", "right"),
                 )
             )
         return out

@@ -93,4 +93,7 @@ def _as_site(s: ElectrodeSite | ElectrodeInfo) -> ElectrodeSite:
         tangent=s.tangent,
         shape=s.shape,
         z_contact=s.z_contact,
+        arc_fraction=s.arc_fraction,
+        start_angle_deg=s.start_angle_deg,
+        direction=s.direction,
     )

@@ -48,6 +48,14 @@ class ElectrodeSite:
     shape : ElectrodeShape
     z_contact : float
         Contact impedance, ohm m^2.
+    arc_fraction : float, optional
+        Ring electrodes: position along the ring plane's perimeter as a fraction of its
+        length from the start point (what :func:`project_sites` re-uses on another
+        surface); None for explicit electrodes.
+    start_angle_deg : float
+        Ring electrodes: clinical angle of the ring's start point.
+    direction : {"right", "left"}
+        Ring electrodes: numbering direction.
     """
 
     number: int
@@ -57,6 +65,9 @@ class ElectrodeSite:
     tangent: np.ndarray
     shape: ElectrodeShape
     z_contact: float
+    arc_fraction: float | None = None
+    start_angle_deg: float = 0.0
+    direction: str = "right"
 
     @property
     def bitangent(self) -> np.ndarray:
@@ -243,9 +254,22 @@ def place_electrodes(
                 per.length * 1000,
                 int(on.sum()),
             )
-        for c in centres:
+        for j, c in enumerate(centres):
             n, t = local_frame(pts, tri, c, shape.circumradius)
-            sites.append(ElectrodeSite(len(sites) + 1, ri, c, n, t, shape, zc_for(ring.z_contact)))
+            sites.append(
+                ElectrodeSite(
+                    len(sites) + 1,
+                    ri,
+                    c,
+                    n,
+                    t,
+                    shape,
+                    zc_for(ring.z_contact),
+                    arc_fraction=j / ring.n_elec,
+                    start_angle_deg=ring.start_angle_deg,
+                    direction=ring.direction,
+                )
+            )
 
     for pi, spec in enumerate(layout.points, start=1):
         shape = spec.shape or layout.shape
@@ -274,24 +298,46 @@ def place_electrodes(
 def project_sites(
     surface: TriSurface, sites: Sequence[ElectrodeSite], max_distance: float = 0.01
 ) -> list[ElectrodeSite]:
-    """The same sites on another surface (e.g. the coarse inverse mesh's).
+    """The same layout on another surface of the same body (e.g. the inverse mesh's).
 
-    Each centre moves to the closest point of ``surface``; the frame is recomputed there.
+    Ring electrodes are placed again on ``surface`` with their ring plane's height, start
+    angle, direction and arc fractions, so rings keep their heights and equal spacing on
+    the new perimeter; explicit electrodes move to the closest point of ``surface``.
+    Frames are recomputed on ``surface`` and overlaps are checked again.
 
     Raises
     ------
     ElectrodeError
-        If a centre is farther than ``max_distance`` (metres) from ``surface``.
+        If a centre moves farther than ``max_distance`` (metres), or the ring plane does
+        not cut ``surface`` in one loop.
     """
     c = np.array([s.centre for s in sites])
-    cp, _, dist = closest_point_on_surface(surface.points, surface.faces, c)
+    new = np.empty_like(c)
+    ring = np.array([s.ring > 0 and s.arc_fraction is not None for s in sites])
+    if (~ring).any():
+        new[~ring] = closest_point_on_surface(surface.points, surface.faces, c[~ring])[0]
+    keys = [(round(float(s.centre[2]), 9), s.start_angle_deg, s.direction) for s in sites]
+    for key in sorted({k for k, r in zip(keys, ring, strict=True) if r}):  # per ring plane
+        on = np.array([k == key and r for k, r in zip(keys, ring, strict=True)])
+        z, angle, direction = float(c[on][0, 2]), key[1], key[2]
+        per = perimeter_at(surface.points, surface.faces, z, direction)
+        fr = np.array([s.arc_fraction for s, o in zip(sites, on, strict=True) if o])
+        new[on] = ring_centres(per, int(on.sum()), angle, fractions=fr)
+    dist = np.linalg.norm(new - c, axis=1)
     out = []
-    for s, q, d in zip(sites, cp, dist, strict=True):
+    for s, q, d in zip(sites, new, dist, strict=True):
         if d > max_distance:
             raise ElectrodeError(
-                f"electrode {s.number} is {d * 1000:.1f} mm from the other surface (limit "
-                f"{max_distance * 1000:.1f} mm): the two surfaces do not describe the same body"
+                f"electrode {s.number} lands {d * 1000:.1f} mm from its place on the other "
+                f"surface (limit {max_distance * 1000:.1f} mm): the two surfaces do not "
+                "describe the same body"
             )
         n, t = local_frame(surface.points, surface.faces, q, s.shape.circumradius)
         out.append(replace(s, centre=q, normal=n, tangent=t))
+    check_overlaps(out)
+    log.info(
+        "electrodes on %s: moved at most %.2f mm from the other surface",
+        surface.name or "the surface",
+        float(dist.max(initial=0.0)) * 1000,
+    )
     return out

@@ -124,6 +124,9 @@ def test_second_surface_gets_the_same_layout(ellipsoid, two_rings):
     assert moved.max() < 3e-3  # the coarse facets lie up to a few mm inside
     rep = electrode_report(out, inv)
     assert rep.area_max_rel_error < 2e-4 and rep.shared_vertices == 0
+    # Ring electrodes keep their ring heights, hence equal spacing on the coarse cut too.
+    np.testing.assert_allclose([i.centre[2] for i in inv], [i.centre[2] for i in infos], atol=1e-12)
+    assert len(rep.spacing) == 2 and rep.spacing_max_rel_dev < 0.01
 
 
 def test_explicit_points_and_per_electrode_impedance(ellipsoid):
