@@ -1,0 +1,186 @@
+"""What the 3D figures need of a mesh, from either a ``TetMesh`` or a ``ForwardModel``.
+
+Both carry the same geometry under different names: :class:`meshgen.types.TetMesh` has
+``elem_regions`` (label ids) and ``boundary_markers``; :class:`solver.model.ForwardModel`
+has named ``regions`` and :class:`~solver.model.Electrode` faces. :func:`mesh_data`
+brings either to one small record.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from eidors_bridge.figures._output import FigureError
+from meshgen import labels as L
+from meshgen.types import TetMesh
+from solver.model import ForwardModel
+
+__all__ = ["MeshData", "electrode_frames", "face_keys", "mesh_data", "subset_boundary"]
+
+# Faces of a positively oriented tet, each listed counter-clockwise seen from outside.
+_TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+
+
+@dataclass(frozen=True, eq=False)
+class MeshData:
+    """Geometry, regions and electrodes of a tet mesh (metres, 0-based).
+
+    ``regions`` holds label ids (:mod:`meshgen.labels`), ``markers`` the electrode number
+    (1-based) of each boundary face or 0, ``electrodes`` the faces of electrode ``k + 1``
+    at position ``k``.
+    """
+
+    nodes: np.ndarray
+    elems: np.ndarray
+    regions: np.ndarray
+    boundary: np.ndarray
+    markers: np.ndarray
+    electrodes: tuple[np.ndarray, ...]
+
+    @property
+    def centroids(self) -> np.ndarray:
+        """Tet centroids ``(n_elems, 3)``, metres."""
+        return self.nodes[self.elems].mean(axis=1)
+
+
+def face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
+    """One int64 key per triangle, independent of vertex order."""
+    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    n = np.int64(max(int(n_nodes), 1))
+    if float(n) ** 3 >= 2.0**62:
+        raise FigureError(f"{n_nodes} nodes is too many for the figure face keys")
+    return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
+
+
+def subset_boundary(
+    elems: np.ndarray, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles that bound a set of tets, and the tet each belongs to.
+
+    Parameters
+    ----------
+    elems : ndarray of shape (n_elems, 4)
+    mask : ndarray of bool, shape (n_elems,), optional
+        Tets of the set; default all.
+
+    Returns
+    -------
+    faces : ndarray of shape (k, 3)
+        Outward for positively oriented tets.
+    owner : ndarray of shape (k,)
+        Index of the tet each face belongs to.
+
+    Examples
+    --------
+    >>> faces, owner = subset_boundary(np.array([[0, 1, 2, 3], [1, 2, 3, 4]]))
+    >>> faces.shape, sorted(set(owner.tolist()))
+    ((6, 3), [0, 1])
+    """
+    elems = np.asarray(elems, dtype=np.int64)
+    idx = np.arange(elems.shape[0]) if mask is None else np.flatnonzero(mask)
+    if idx.size == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    faces = elems[idx][:, _TET_FACES].reshape(-1, 3)
+    owner = np.repeat(idx, 4)
+    keys = face_keys(faces, int(elems.max()) + 1)
+    _, first, counts = np.unique(keys, return_index=True, return_counts=True)
+    once = first[counts == 1]
+    return faces[once], owner[once]
+
+
+def _region_ids(model: ForwardModel) -> np.ndarray:
+    by_name = {v: k for k, v in L.NAMES.items()}
+    out = np.full(model.n_elems, L.SOFT_TISSUE, dtype=np.int64)
+    for i, (name, idx) in enumerate(model.regions.items()):
+        m = re.fullmatch(r"region_(\d+)", name)
+        out[idx] = int(m.group(1)) if m else by_name.get(name, i + 1)
+    return out
+
+
+def mesh_data(mesh: TetMesh | ForwardModel | MeshData) -> MeshData:
+    """Normalise a ``TetMesh`` or a 3D ``ForwardModel`` to :class:`MeshData`.
+
+    Raises
+    ------
+    FigureError
+        For a 2D model or another type.
+    """
+    if isinstance(mesh, MeshData):
+        return mesh
+    if isinstance(mesh, TetMesh):
+        nodes, elems = mesh.nodes, mesh.elems
+        regions = mesh.elem_regions
+        boundary, markers = mesh.boundary, mesh.boundary_markers
+        if boundary.size == 0:
+            boundary, _ = subset_boundary(elems)
+            markers = np.zeros(boundary.shape[0], dtype=np.int64)
+        n_el = int(markers.max(initial=0))
+        electrodes = tuple(boundary[markers == k] for k in range(1, n_el + 1))
+    elif isinstance(mesh, ForwardModel):
+        if mesh.dim != 3:
+            raise FigureError(f"figures need a 3D model, got a {mesh.dim}D one")
+        nodes, elems, boundary = mesh.nodes, mesh.elems, mesh.boundary
+        regions = _region_ids(mesh)
+        electrodes = tuple(e.faces for e in mesh.electrodes)
+        markers = np.zeros(boundary.shape[0], dtype=np.int64)
+        keys = face_keys(boundary, mesh.n_nodes)
+        order = np.argsort(keys)
+        for k, faces in enumerate(electrodes, start=1):
+            if faces.size == 0:
+                continue
+            pos = np.searchsorted(keys, face_keys(faces, mesh.n_nodes), sorter=order)
+            pos = order[np.minimum(pos, order.size - 1)]
+            hit = keys[pos] == face_keys(faces, mesh.n_nodes)
+            markers[pos[hit]] = k
+    else:
+        raise FigureError(
+            f"expected a meshgen TetMesh or a solver ForwardModel, got {type(mesh).__name__}"
+        )
+    if elems.ndim != 2 or elems.shape[1] != 4:
+        raise FigureError(f"elems must be tetrahedra (n, 4), got shape {elems.shape}")
+    return MeshData(nodes, elems, np.asarray(regions, dtype=np.int64), boundary, markers,
+                    electrodes)  # fmt: skip
+
+
+def electrode_frames(md: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre, outward unit normal and area of every electrode.
+
+    Returns
+    -------
+    centres : ndarray of shape (n_elec, 3)
+        Area-weighted centroid of the electrode's faces, metres (NaN for point electrodes).
+    normals : ndarray of shape (n_elec, 3)
+        Mean outward normal (away from the tets that own the faces).
+    areas : ndarray of shape (n_elec,)
+        m^2.
+    """
+    n = len(md.electrodes)
+    centres = np.full((n, 3), np.nan)
+    normals = np.full((n, 3), np.nan)
+    areas = np.zeros(n)
+    if n == 0:
+        return centres, normals, areas
+    faces, owner = subset_boundary(md.elems)
+    keys = face_keys(faces, md.nodes.shape[0])
+    order = np.argsort(keys)
+    cent = md.centroids
+    for k, ef in enumerate(md.electrodes):
+        if ef.size == 0:
+            continue
+        p = md.nodes[ef]
+        fc = p.mean(axis=1)
+        av = 0.5 * np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        ek = face_keys(ef, md.nodes.shape[0])
+        pos = order[np.minimum(np.searchsorted(keys, ek, sorter=order), order.size - 1)]
+        inward = np.where((keys[pos] == ek)[:, None], cent[owner[pos]] - fc, 0.0)
+        # Flip each face's area vector so that it points away from its own tet.
+        av *= np.where(np.einsum("ij,ij->i", av, inward) > 0, -1.0, 1.0)[:, None]
+        a = np.linalg.norm(av, axis=1)
+        areas[k] = a.sum()
+        centres[k] = (fc * a[:, None]).sum(axis=0) / max(a.sum(), 1e-300)
+        nv = av.sum(axis=0)
+        normals[k] = nv / max(np.linalg.norm(nv), 1e-300)
+    return centres, normals, areas

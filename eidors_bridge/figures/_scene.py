@@ -1,0 +1,333 @@
+"""A tiny 3D scene description rendered by pyvista (VTK through EGL) or matplotlib.
+
+Figures build :class:`Layer` lists with colours already applied (RGB per face or per
+point, via :func:`colours`), pick a :class:`View`, and call :func:`render`, which returns
+an RGB image that the figure composes with matplotlib (titles, colour bars, legends).
+Keeping colour mapping out of the renderers makes both back ends draw the same picture.
+
+Coordinates in a scene are RAS millimetres. The views are fixed (see :data:`VIEWS`):
+the camera direction is where the camera sits, seen from the model centre.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from eidors_bridge.figures._output import FigureError
+
+__all__ = ["VIEWS", "Layer", "View", "colours", "render", "render_many", "rendering_backend"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class View:
+    """A fixed camera: ``direction`` from the focal point to the camera, ``up`` on screen."""
+
+    name: str
+    direction: tuple[float, float, float]
+    up: tuple[float, float, float]
+    caption: str
+
+
+#: Camera set-ups in patient RAS (+x right, +y anterior, +z head).
+_RIGHT_LEFT = "patient's right on the left"
+VIEWS: dict[str, View] = {
+    "anterior": View("anterior", (0, 1, 0), (0, 0, 1), f"anterior view ({_RIGHT_LEFT})"),
+    "posterior": View("posterior", (0, -1, 0), (0, 0, 1),
+                      "dorsal view (patient's right on the right)"),
+    "left": View("left", (-1, 0, 0), (0, 0, 1), "left lateral view (anterior on the left)"),
+    "right": View("right", (1, 0, 0), (0, 0, 1), "right lateral view (anterior on the right)"),
+    "superior": View("superior", (0, 0, 1), (0, 1, 0),
+                     "top view from the head (anterior up, patient's right on the right)"),
+    "inferior": View("inferior", (0, 0, -1), (0, 1, 0),
+                     f"axial view from the feet (anterior up, {_RIGHT_LEFT})"),
+    "oblique": View("oblique", (-0.55, 0.75, 0.37), (0, 0, 1), "oblique view from the front left"),
+    "left_oblique": View("left_oblique", (-0.87, 0, 0.5), (0, 0, 1),
+                         "side view from the patient's left and above"),
+    "posterior_oblique": View("posterior_oblique", (0, -0.87, 0.5), (0, 0, 1),
+                              "dorsal view from behind and above"),
+    "cut": View("cut", (-0.25, 0.45, 0.86), (0, 0, 1), "oblique view from above and in front"),
+}  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class Layer:
+    """One thing to draw.
+
+    ``kind`` is ``"mesh"`` (triangles ``faces``), ``"points"``, ``"lines"`` (polylines
+    ``lines``, a list of index arrays into ``points``) or ``"labels"`` (``texts`` at
+    ``points``). Colour is one of ``color`` (RGB), ``face_rgb`` ``(n_faces, 3)`` or
+    ``point_rgb`` ``(n_points, 3)``, all in 0..1. Data colours should be drawn with
+    ``lit=False`` so that shading does not shift them away from the colour bar.
+    """
+
+    kind: str
+    points: np.ndarray
+    faces: np.ndarray | None = None
+    lines: list[np.ndarray] = field(default_factory=list)
+    texts: list[str] = field(default_factory=list)
+    color: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    face_rgb: np.ndarray | None = None
+    point_rgb: np.ndarray | None = None
+    opacity: float = 1.0
+    size: float = 3.0
+    show_edges: bool = False
+    lit: bool = True
+
+
+def colours(values: np.ndarray, cmap: str, clim: tuple[float, float], log_scale: bool = False):
+    """Map values to RGB (``(n, 3)``, 0..1) with a matplotlib colour map; NaN -> light grey."""
+    from matplotlib import colormaps
+    from matplotlib.colors import LogNorm, Normalize
+
+    v = np.asarray(values, dtype=np.float64)
+    norm = LogNorm(*clim) if log_scale else Normalize(*clim)
+    rgb = colormaps[cmap](norm(np.where(np.isfinite(v), v, clim[0])))[..., :3]
+    rgb[~np.isfinite(v)] = 0.85
+    return rgb
+
+
+_PROBE = """
+import os, sys
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+import pyvista as pv
+pl = pv.Plotter(off_screen=True, window_size=(64, 48))
+pl.add_mesh(pv.Sphere(), color="red")
+img = pl.screenshot(return_img=True)
+pl.close()
+sys.exit(0 if img.std() > 1 else 3)
+"""
+
+
+@functools.lru_cache(maxsize=1)
+def _probe_opengl() -> str:
+    """Empty string when an off-screen OpenGL context works, else the reason.
+
+    Runs in a child process because a broken EGL/OSMesa set-up can abort the process
+    instead of raising.
+    """
+    env = dict(os.environ)
+    env.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    try:
+        r = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                           text=True, timeout=120)  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"probe failed to run: {exc}"
+    if r.returncode == 0:
+        return ""
+    tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
+    return f"exit code {r.returncode}: {' | '.join(tail)}"
+
+
+def rendering_backend(backend: str = "auto") -> str:
+    """Resolve ``"auto"`` to ``"pyvista"`` or ``"matplotlib"``.
+
+    Raises
+    ------
+    FigureError
+        ``backend="pyvista"`` without a working off-screen OpenGL context, or an unknown
+        name.
+    """
+    if backend not in ("auto", "pyvista", "matplotlib"):
+        raise FigureError(f"backend must be 'auto', 'pyvista' or 'matplotlib', got {backend!r}")
+    if backend == "matplotlib":
+        return backend
+    why = _probe_opengl()
+    if not why:
+        return "pyvista"
+    msg = (
+        f"off-screen OpenGL rendering with pyvista failed ({why}); set "
+        "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow (GPU/EGL) or vtkOSMesaRenderWindow "
+        "(software), or use backend='matplotlib'"
+    )
+    if backend == "pyvista":
+        raise FigureError(msg)
+    log.warning("%s; drawing 3D views with matplotlib instead", msg)
+    return "matplotlib"
+
+
+def _bounds(layers: list[Layer]) -> tuple[np.ndarray, np.ndarray]:
+    pts = [ly.points for ly in layers if len(ly.points)]
+    if not pts:
+        raise FigureError("nothing to draw: every layer of the view is empty")
+    allp = np.concatenate(pts)
+    return allp.min(axis=0), allp.max(axis=0)
+
+
+def _add_layers(pl, layers: list[Layer]) -> None:
+    import pyvista as pv
+
+    for ly in layers:
+        if len(ly.points) == 0:
+            continue
+        kw: dict = {"opacity": ly.opacity, "lighting": ly.lit}
+        if ly.kind == "labels":
+            pl.add_point_labels(ly.points, ly.texts, font_size=max(int(ly.size), 8),
+                                point_size=1, shape_opacity=0.5, always_visible=True,
+                                text_color="black", shape_color="white")  # fmt: skip
+            continue
+        if ly.kind == "mesh":
+            cells = np.hstack([np.full((len(ly.faces), 1), 3), ly.faces]).ravel()
+            obj = pv.PolyData(ly.points, cells)
+            kw.update(show_edges=ly.show_edges, edge_color=(0.25, 0.25, 0.25),
+                      line_width=0.5, smooth_shading=False)  # fmt: skip
+        elif ly.kind == "points":
+            obj = pv.PolyData(ly.points)
+            kw.update(point_size=ly.size, render_points_as_spheres=True)
+        elif ly.kind == "lines":
+            cells = np.concatenate([np.r_[len(ln), ln] for ln in ly.lines]).astype(np.int64)
+            obj = pv.PolyData(ly.points, lines=cells)
+            kw.update(line_width=ly.size)
+        else:
+            raise FigureError(f"unknown layer kind {ly.kind!r}")
+        if ly.face_rgb is not None:
+            obj.cell_data["rgb"] = (np.clip(ly.face_rgb, 0, 1) * 255).astype(np.uint8)
+            kw.update(scalars="rgb", rgb=True)
+        elif ly.point_rgb is not None:
+            obj.point_data["rgb"] = (np.clip(ly.point_rgb, 0, 1) * 255).astype(np.uint8)
+            kw.update(scalars="rgb", rgb=True)
+        else:
+            kw.update(color=ly.color)
+        pl.add_mesh(obj, **kw)
+
+
+def _set_camera(pl, layers: list[Layer], view: View, size: tuple[int, int]) -> None:
+    lo, hi = _bounds(layers)
+    centre = 0.5 * (lo + hi)
+    d = np.asarray(view.direction, float)
+    d /= np.linalg.norm(d)
+    dist = 4.0 * float(np.max(hi - lo)) + 1.0
+    pl.camera_position = [tuple(centre + dist * d), tuple(centre), view.up]
+    pl.enable_parallel_projection()
+    pl.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
+    # Fit the projected box exactly (reset_camera fits a bounding sphere, too loose).
+    up = np.asarray(view.up, float)
+    up = up - (up @ d) * d
+    up /= np.linalg.norm(up)
+    right = np.cross(-d, up)
+    ext = hi - lo
+    half_w = 0.5 * float(np.abs(right) @ ext)
+    half_h = 0.5 * float(np.abs(up) @ ext)
+    pl.camera.parallel_scale = 1.04 * max(half_h, half_w * size[1] / size[0], 1e-9)
+
+
+def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int]):
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    # One plotter (one OpenGL context) for all views of a figure: contexts are costly.
+    pl = pv.Plotter(off_screen=True, window_size=list(size))
+    out = []
+    try:
+        for layers, view in scenes:
+            pl.clear()
+            pl.set_background("white")
+            _add_layers(pl, layers)
+            _set_camera(pl, layers, view, size)
+            out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])
+    except FigureError:
+        raise
+    except Exception as exc:  # VTK reports context problems as assorted exceptions
+        raise FigureError(f"pyvista rendering failed: {exc}") from exc
+    finally:
+        pl.close()
+    return out
+
+
+def _render_matplotlib(layers: list[Layer], view: View, size: tuple[int, int]) -> np.ndarray:
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    from eidors_bridge.figures._output import new_figure
+
+    fig = new_figure(size)
+    ax = fig.add_axes((0, 0, 1, 1), projection="3d", proj_type="ortho")
+    for ly in layers:
+        if len(ly.points) == 0:
+            continue
+        if ly.kind == "mesh":
+            fc = ly.face_rgb if ly.face_rgb is not None else [ly.color]
+            if ly.face_rgb is None and ly.point_rgb is not None:
+                fc = ly.point_rgb[ly.faces].mean(axis=1)
+            ax.add_collection3d(Poly3DCollection(
+                ly.points[ly.faces], facecolors=fc, alpha=ly.opacity, linewidths=0.2,
+                edgecolors=(0.25, 0.25, 0.25, 0.5) if ly.show_edges else "none"))  # fmt: skip
+        elif ly.kind == "points":
+            c = ly.point_rgb if ly.point_rgb is not None else [ly.color]
+            ax.scatter(*ly.points.T, c=c, s=ly.size**2 / 2, alpha=ly.opacity, depthshade=False)
+        elif ly.kind == "lines":
+            segs = [ly.points[ln] for ln in ly.lines if len(ln) > 1]
+            cols = [ly.point_rgb[ln].mean(axis=0) for ln in ly.lines if len(ln) > 1] \
+                if ly.point_rgb is not None else [ly.color]  # fmt: skip
+            ax.add_collection3d(Line3DCollection(segs, colors=cols, linewidths=ly.size / 2,
+                                                 alpha=ly.opacity))  # fmt: skip
+        elif ly.kind == "labels":
+            for p, t in zip(ly.points, ly.texts, strict=True):
+                ax.text(*p, t, fontsize=max(ly.size * 0.6, 6), ha="center", va="center")
+    lo, hi = _bounds(layers)
+    for setter, a, b in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), lo, hi, strict=True):
+        setter(a, b if b > a else a + 1e-9)
+    ax.set_box_aspect(tuple(np.maximum(hi - lo, 1e-9)))
+    d = np.asarray(view.direction, float)
+    d /= np.linalg.norm(d)
+    elev = float(np.degrees(np.arcsin(np.clip(d[2], -1, 1))))
+    if abs(d[2]) > 0.99:  # looking along z: orient by the requested screen-up vector
+        up = np.asarray(view.up, float)
+        azim = float(np.degrees(np.arctan2(-up[1], -up[0]))) if d[2] > 0 else \
+            float(np.degrees(np.arctan2(up[1], up[0])))  # fmt: skip
+        ax.view_init(elev=elev, azim=azim, roll=0 if d[2] > 0 else 180)
+    else:
+        ax.view_init(elev=elev, azim=float(np.degrees(np.arctan2(d[1], d[0]))))
+    ax.set_axis_off()
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    return img
+
+
+def render_many(
+    scenes: list[tuple[list[Layer], View | str]],
+    size: tuple[int, int] = (600, 600),
+    backend: str = "auto",
+) -> list[np.ndarray]:
+    """Render several ``(layers, view)`` scenes at one size; see :func:`render`."""
+    resolved = []
+    for layers, view in scenes:
+        if isinstance(view, str):
+            if view not in VIEWS:
+                raise FigureError(f"unknown view {view!r}; choose one of {', '.join(VIEWS)}")
+            view = VIEWS[view]
+        resolved.append((layers, view))
+    if rendering_backend(backend) == "pyvista":
+        return _render_pyvista(resolved, size)
+    return [_render_matplotlib(layers, view, size) for layers, view in resolved]
+
+
+def render(
+    layers: list[Layer], view: View | str, size: tuple[int, int] = (600, 600), backend: str = "auto"
+) -> np.ndarray:
+    """Render ``layers`` from a fixed view to an RGB image ``(height, width, 3)`` uint8.
+
+    Parameters
+    ----------
+    layers : list of Layer
+        Points in RAS millimetres.
+    view : View or str
+        One of :data:`VIEWS` or its name.
+    size : (int, int)
+        Width and height in pixels.
+    backend : {"auto", "pyvista", "matplotlib"}
+        See :func:`rendering_backend`.
+
+    Raises
+    ------
+    FigureError
+        Nothing to draw, unknown view, or no OpenGL context with ``backend="pyvista"``.
+    """
+    return render_many([(layers, view)], size, backend)[0]

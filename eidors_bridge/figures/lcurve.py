@@ -1,0 +1,91 @@
+"""The L-curve of a regularised reconstruction with its chosen corner (cf. Fig. 9b)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from eidors_bridge.figures._output import FigureError, new_figure, save_figure
+
+__all__ = ["plot_lcurve"]
+
+
+def plot_lcurve(
+    residual_norms: np.ndarray,
+    seminorms: np.ndarray,
+    hyperparameters: np.ndarray,
+    chosen: int,
+    path: str | os.PathLike,
+    *,
+    n_labels: int = 6,
+    residual_label: str = "residual norm ‖J x − y‖",
+    seminorm_label: str = "semi-norm ‖R x‖",
+    size: tuple[int, int] = (760, 620),
+) -> Path:
+    """Log-log plot of semi-norm against residual norm over the hyperparameter.
+
+    Parameters
+    ----------
+    residual_norms, seminorms, hyperparameters : ndarray of shape (k,)
+        One entry per hyperparameter value (any order; sorted by hyperparameter here).
+    chosen : int
+        Index (into the given arrays) of the selected hyperparameter, e.g. the corner.
+    path : path-like
+        Output PNG, written atomically.
+    n_labels : int
+        How many other points get their hyperparameter written next to them.
+    residual_label, seminorm_label : str
+        Axis labels.
+    size : (int, int)
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    FigureError
+        Arrays of different lengths, non-positive norms, or ``chosen`` out of range.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> lam = np.logspace(-4, 0, 9)
+    >>> out = plot_lcurve(1 + lam, 1 / lam, lam, 4, pathlib.Path(tempfile.mkdtemp()) / "l.png")
+    >>> out.stat().st_size > 0
+    True
+    """
+    r = np.asarray(residual_norms, dtype=np.float64).ravel()
+    s = np.asarray(seminorms, dtype=np.float64).ravel()
+    lam = np.asarray(hyperparameters, dtype=np.float64).ravel()
+    if not (r.size == s.size == lam.size) or r.size == 0:
+        raise FigureError(f"L-curve arrays differ in length: {r.size} residuals, {s.size} "
+                          f"semi-norms, {lam.size} hyperparameters")  # fmt: skip
+    if not 0 <= int(chosen) < r.size:
+        raise FigureError(f"chosen index {chosen} is outside 0..{r.size - 1}")
+    if np.any(~np.isfinite(r) | ~np.isfinite(s)) or np.any(r <= 0) or np.any(s <= 0):
+        raise FigureError("L-curve norms must be finite and > 0 for a log-log plot")
+    order = np.argsort(lam)
+    fig = new_figure(size)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.loglog(r[order], s[order], "-o", color="0.25", markersize=3.5, linewidth=1.2)
+    step = max(1, r.size // max(n_labels, 1))
+    for i in order[::step]:
+        if i == chosen:
+            continue
+        ax.annotate(f"λ={lam[i]:.2g}", (r[i], s[i]), textcoords="offset points", xytext=(6, 4),
+                    fontsize=7, color="0.3")  # fmt: skip
+    c = int(chosen)
+    ax.loglog([r[c]], [s[c]], "o", color="tab:red", markersize=9, markerfacecolor="none",
+              markeredgewidth=2)  # fmt: skip
+    ax.annotate(f"chosen λ = {lam[c]:.3g}", (r[c], s[c]), textcoords="offset points",
+                xytext=(12, 12), fontsize=10, color="tab:red",
+                arrowprops={"arrowstyle": "->", "color": "tab:red"})  # fmt: skip
+    ax.set_xlabel(residual_label)
+    ax.set_ylabel(seminorm_label)
+    ax.set_title(f"L-curve over {r.size} hyperparameters ({lam.min():.2g} .. {lam.max():.2g})")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    return save_figure(fig, path)

@@ -1,0 +1,338 @@
+"""Figures: every PNG exists at its size and is not blank; the slice sampler is exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eidors_bridge.figures import (
+    FigureError,
+    TetLocator,
+    animate_time_series,
+    axial_slice,
+    interpolate_nodes,
+    plot_current_streamlines,
+    plot_electrodes,
+    plot_forward_mesh,
+    plot_lcurve,
+    plot_quality_histograms,
+    plot_reconstruction,
+    plot_segmentation,
+    plot_sensitivity,
+    plot_time_series,
+    rendering_backend,
+    sample_elements,
+)
+from eidors_bridge.figures._meshdata import electrode_frames, mesh_data, subset_boundary
+from eidors_bridge.figures._scene import render
+from meshgen.phantom import make_phantom
+from meshgen.types import TetMesh
+from solver.examples import grid_mesh
+from solver.model import Electrode, ForwardModel, boundary_faces
+from solver.stim import mk_stim_patterns
+
+PIL = pytest.importorskip("PIL.Image")
+
+A, B, H = 0.15, 0.10, 0.2  # thorax semi-axes and height, metres
+LUNGS = ((0.06, 0.0, 0.0), (-0.06, 0.0, 0.0))  # right (+x), left lung centres
+LUNG_AXES = (0.04, 0.06, 0.07)
+
+
+def _thorax_mesh(maxvol: float = 6e-6, n_elec: int = 16) -> TetMesh:
+    """An elliptic cylinder with two ellipsoidal lungs (regions 2, 3), a ring of electrodes."""
+    import pyvista as pv
+    import tetgen
+
+    nt, nz = 48, 9
+    t = 2 * np.pi * np.arange(nt) / nt
+    z = np.linspace(-H / 2, H / 2, nz)
+    ring = np.column_stack([A * np.cos(t), B * np.sin(t)])
+    pts = np.vstack([np.column_stack([np.tile(ring, (nz, 1)), np.repeat(z, nt)]),
+                     [[0, 0, -H / 2], [0, 0, H / 2]]])  # fmt: skip
+    i, k = np.meshgrid(np.arange(nt), np.arange(nz - 1), indexing="ij")
+    a, b = (k * nt + i).ravel(), (k * nt + (i + 1) % nt).ravel()
+    side = np.concatenate([np.column_stack([a, b, b + nt]), np.column_stack([a, b + nt, a + nt])])
+    bot = np.column_stack([np.full(nt, nz * nt), (np.arange(nt) + 1) % nt, np.arange(nt)])
+    top = np.column_stack([np.full(nt, nz * nt + 1), (nz - 1) * nt + np.arange(nt),
+                           (nz - 1) * nt + (np.arange(nt) + 1) % nt])  # fmt: skip
+    outer = pv.PolyData(pts, np.hstack([np.full((len(side) + 2 * nt, 1), 3),
+                                        np.vstack([side, bot, top])]).ravel())  # fmt: skip
+    surf = outer
+    for c in LUNGS:
+        s = pv.Sphere(radius=1.0, theta_resolution=14, phi_resolution=10)
+        s.points[:] = s.points * LUNG_AXES + c
+        surf = surf.merge(s)
+    tg = tetgen.TetGen(np.asarray(surf.points, float), surf.faces.reshape(-1, 4)[:, 1:])
+    tg.add_region(1, (0.0, 0.085, 0.0), maxvol)
+    tg.add_region(2, LUNGS[0], maxvol)
+    tg.add_region(3, LUNGS[1], maxvol)
+    nodes, elems, attr, _ = tg.tetrahedralize(switches=f"pq1.4Aa{maxvol}Q")
+    elems = np.asarray(elems, np.int64)
+    bdy = boundary_faces(elems)
+    c = np.asarray(nodes)[bdy].mean(axis=1)
+    ang = np.arctan2(c[:, 1] / B, c[:, 0] / A)
+    band = (np.abs(c[:, 2]) < 0.02) & (np.abs(np.hypot(c[:, 0] / A, c[:, 1] / B) - 1) < 0.05)
+    markers = np.zeros(len(bdy), np.int64)
+    for k in range(n_elec):
+        d = np.angle(np.exp(1j * (ang - (np.pi / 2 - 2 * np.pi * k / n_elec))))
+        markers[band & (np.abs(d) < 0.12)] = k + 1
+    return TetMesh(nodes, elems, np.asarray(attr).astype(np.int64).ravel(), bdy, markers)
+
+
+def _model(tm: TetMesh) -> ForwardModel:
+    n = int(tm.boundary_markers.max())
+    el = [Electrode([], tm.boundary[tm.boundary_markers == k]) for k in range(1, n + 1)]
+    stim, sel = mk_stim_patterns(n, 1, "{ad}", "{ad}", (), 1.0)
+    regions = {"soft_tissue": np.flatnonzero(tm.elem_regions == 1),
+               "right_lung": np.flatnonzero(tm.elem_regions == 2),
+               "region_3": np.flatnonzero(tm.elem_regions == 3)}  # fmt: skip
+    return ForwardModel(tm.nodes, tm.elems, el, stim, regions=regions, boundary=tm.boundary,
+                        meas_select=sel)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def thorax():
+    tm = _thorax_mesh()
+    assert set(np.unique(tm.elem_regions)) == {1, 2, 3}
+    assert tm.boundary_markers.max() == 16
+    return tm, _model(tm)
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return make_phantom(spacing_mm=8.0)
+
+
+def assert_picture(path, size, min_colours=8, min_std=8.0):
+    """The PNG exists, has ``size`` (w, h), and is not blank."""
+    assert path.is_file()
+    with PIL.open(path) as im:
+        assert im.size == tuple(size)
+        rgb = np.asarray(im.convert("RGB"))
+    assert rgb.std() > min_std
+    assert np.unique(rgb.reshape(-1, 3), axis=0).shape[0] >= min_colours
+    assert not list(path.parent.glob(".*.tmp*")), "temporary file left behind"
+
+
+# ---------------------------------------------------------------- sampling
+
+
+def _box(n=4):
+    ax = np.linspace(0.0, 1.0, n + 1)
+    return grid_mesh(ax, ax * 0.8, ax * 0.6)
+
+
+def test_interpolate_linear_field_is_exact():
+    nodes, elems = _box()
+    rng = np.random.default_rng(0)
+    nodes = nodes + rng.normal(0, 0.01, nodes.shape) * (nodes > 0) * (nodes < [1, 0.8, 0.6])
+    grad, c0 = np.array([2.0, -3.0, 0.5]), 1.25
+    pts = rng.uniform([0.05, 0.05, 0.05], [0.95, 0.75, 0.55], (2000, 3))
+    got = interpolate_nodes(nodes, elems, nodes @ grad + c0, pts)
+    np.testing.assert_allclose(got, pts @ grad + c0, atol=1e-12)
+
+
+def test_located_tets_contain_the_points_and_match_brute_force():
+    nodes, elems = _box(3)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-0.2, 1.2, (600, 3))
+    elem, bary = TetLocator.from_mesh(nodes, elems).locate(pts)
+    p = nodes[elems]
+    # Brute force: barycentric coordinates of every point in every tet.
+    t = np.linalg.inv(np.transpose(p[:, 1:] - p[:, :1], (0, 2, 1)))
+    b = np.einsum("mij,pmj->pmi", t, pts[:, None] - p[None, :, 0])
+    b = np.concatenate([1 - b.sum(axis=2, keepdims=True), b], axis=2)
+    inside_any = (b.min(axis=2) >= -1e-9).any(axis=1)
+    np.testing.assert_array_equal(elem >= 0, inside_any)
+    hit = elem >= 0
+    assert hit.sum() > 100 and (~hit).sum() > 100
+    np.testing.assert_allclose(np.einsum("pk,pkd->pd", bary[hit], p[elem[hit]]), pts[hit],
+                               atol=1e-12)  # fmt: skip
+    assert bary[hit].min() >= -1e-9
+
+
+def test_non_convex_mesh_leaves_the_notch_empty():
+    nodes, elems = grid_mesh(*(np.linspace(0, 1, 5),) * 3)
+    cen = nodes[elems].mean(axis=1)
+    keep = ~((cen[:, 0] > 0.5) & (cen[:, 1] > 0.5))  # an L-shaped prism
+    elems = elems[keep]
+    pts = np.array([[0.75, 0.75, 0.5], [0.25, 0.75, 0.5], [0.75, 0.25, 0.5], [0.6, 0.6, 0.1]])
+    v = sample_elements(nodes, elems, np.arange(len(elems), dtype=float), pts)
+    assert np.isnan(v[0]) and np.isnan(v[3])
+    assert np.isfinite(v[1]) and np.isfinite(v[2])
+
+
+def test_axial_slice_of_a_linear_field():
+    nodes, elems = _box(8)
+    cen = nodes[elems].mean(axis=1)
+    f = lambda x, y: 3.0 * x - 2.0 * y  # noqa: E731
+    sl = axial_slice(nodes, elems, f(cen[:, 0], cen[:, 1]), 0.3, n_pixels=50)
+    gx, gy = np.meshgrid(sl.x, sl.y)
+    assert sl.data.shape == (40, 50) and np.isfinite(sl.data).all()
+    # Piecewise-constant element values: error at most |grad| times a tet's size.
+    h = 1.0 / 8 * np.sqrt(3)
+    assert np.abs(sl.data - f(gx, gy)).max() <= np.hypot(3, 2) * h
+    assert np.abs(sl.data - f(gx, gy)).mean() < 0.25 * np.hypot(3, 2) * h
+    frames = np.stack([f(cen[:, 0], cen[:, 1]), -f(cen[:, 0], cen[:, 1])], axis=1)
+    sl2 = axial_slice(nodes, elems, frames, 0.3, n_pixels=50)
+    np.testing.assert_allclose(sl2.data[..., 1], -sl.data)
+
+
+def test_sample_elements_rejects_wrong_length():
+    nodes, elems = _box(2)
+    with pytest.raises(FigureError, match="element values"):
+        sample_elements(nodes, elems, np.zeros(3), np.zeros((1, 3)))
+
+
+# ---------------------------------------------------------------- mesh helpers
+
+
+def test_mesh_data_agrees_for_tetmesh_and_model(thorax):
+    tm, fm = thorax
+    a, b = mesh_data(tm), mesh_data(fm)
+    np.testing.assert_array_equal(a.regions, b.regions)
+    assert len(a.electrodes) == len(b.electrodes) == 16
+    ka = {tuple(sorted(f)): m for f, m in zip(a.boundary.tolist(), a.markers, strict=True)}
+    kb = {tuple(sorted(f)): m for f, m in zip(b.boundary.tolist(), b.markers, strict=True)}
+    assert ka == kb
+    centres, normals, areas = electrode_frames(b)
+    # Outward normals on a cylinder around the z axis point away from it.
+    assert np.all(np.einsum("ij,ij->i", normals[:, :2], centres[:, :2]) > 0)
+    assert np.all(areas > 0)
+
+
+def test_subset_boundary_of_whole_mesh_is_the_boundary(thorax):
+    tm, _ = thorax
+    faces, owner = subset_boundary(tm.elems)
+    assert {tuple(sorted(f)) for f in faces.tolist()} == {
+        tuple(sorted(f)) for f in tm.boundary.tolist()
+    }
+    assert np.all(np.isin(faces, tm.elems[owner]).all(axis=1))
+
+
+def test_backend_and_view_errors():
+    with pytest.raises(FigureError, match="backend"):
+        rendering_backend("opengl")
+    with pytest.raises(FigureError, match="unknown view"):
+        render([], "sideways", backend="matplotlib")
+
+
+# ---------------------------------------------------------------- figures
+
+
+def test_segmentation(tmp_path, phantom):
+    out = plot_segmentation(phantom.ct, phantom.labels, tmp_path / "seg.png", size=(900, 360))
+    assert_picture(out, (900, 360))
+    bad = phantom.labels.with_data(phantom.labels.data[:-1])
+    with pytest.raises(FigureError, match="grid"):
+        plot_segmentation(phantom.ct, bad, tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_forward_mesh_both_inputs_and_backends(tmp_path, thorax):
+    tm, fm = thorax
+    assert_picture(plot_forward_mesh(tm, tmp_path / "a.png", size=(900, 340)), (900, 340))
+    out = plot_forward_mesh(fm, tmp_path / "b.png", size=(600, 260), backend="matplotlib")
+    assert_picture(out, (600, 260))
+
+
+def test_electrodes(tmp_path, thorax):
+    _, fm = thorax
+    assert_picture(plot_electrodes(fm, tmp_path / "e.png", size=(640, 320)), (640, 320))
+
+
+def test_sensitivity(tmp_path, thorax):
+    from solver.forward import sensitivity
+
+    _, fm = thorax
+    s = sensitivity(fm, 1.0, (5, 6), (13, 14))
+    out = plot_sensitivity(fm, s, tmp_path / "s.png", drive=(5, 6), pickup=(13, 14),
+                           size=(700, 320))  # fmt: skip
+    assert_picture(out, (700, 320))
+    with pytest.raises(FigureError, match="two different"):
+        plot_sensitivity(fm, s, tmp_path / "x.png", drive=(5, 5), pickup=(13, 14))
+    with pytest.raises(FigureError, match="values for"):
+        plot_sensitivity(fm, s[:-1], tmp_path / "x.png", drive=(5, 6), pickup=(13, 14))
+
+
+def test_current_streamlines(tmp_path, thorax, phantom):
+    from solver.forward import forward
+
+    _, fm = thorax
+    j = forward(fm, 1.0).current_density()[:, :, 5]  # pattern 6: into electrode 7, out of 6
+    out = plot_current_streamlines(fm, j, tmp_path / "j.png", source=6, sink=5, ct=phantom.ct,
+                                   size=(700, 320))  # fmt: skip
+    assert_picture(out, (700, 320))
+    with pytest.raises(FigureError, match="swap source and sink"):
+        plot_current_streamlines(fm, j, tmp_path / "x.png", source=5, sink=6)
+    with pytest.raises(FigureError, match=r"\(n_elems, 3\)"):
+        plot_current_streamlines(fm, j[:, :2], tmp_path / "x.png", source=6, sink=5)
+
+
+def test_lcurve(tmp_path):
+    lam = np.logspace(-6, 1, 25)
+    r = 1e-3 * np.sqrt(1 + (lam / 1e-2) ** 2)
+    s = 1e2 / (1 + lam / 1e-4)
+    assert_picture(plot_lcurve(r, s, lam, 11, tmp_path / "l.png", size=(500, 400)), (500, 400))
+    with pytest.raises(FigureError, match="outside"):
+        plot_lcurve(r, s, lam, 25, tmp_path / "x.png")
+    with pytest.raises(FigureError, match="> 0"):
+        plot_lcurve(r - 1, s, lam, 3, tmp_path / "x.png")
+
+
+def _lung_image(tm: TetMesh) -> np.ndarray:
+    cen = tm.nodes[tm.elems].mean(axis=1)
+    d = ((np.abs(cen[:, 0]) - 0.06) / 0.04) ** 2 + (cen[:, 1] / 0.06) ** 2 + (cen[:, 2] / 0.07) ** 2
+    return -np.exp(-d) + 0.02 * np.random.default_rng(0).normal(size=len(cen))
+
+
+def test_reconstruction_with_truth_mesh_and_mask(tmp_path, thorax):
+    tm, fm = thorax
+    img = _lung_image(tm)
+    out = plot_reconstruction(fm, img, tmp_path / "r.png", true_lungs=tm, size=(900, 600))
+    assert_picture(out, (900, 600))
+    mask = np.isin(tm.elem_regions, (2, 3))
+    out = plot_reconstruction(tm, img, tmp_path / "r2.png", true_lungs=mask, z_slices=[0.0],
+                              threshold=-0.4, size=(900, 330), backend="matplotlib")  # fmt: skip
+    assert_picture(out, (900, 330))
+    with pytest.raises(FigureError, match="threshold"):
+        plot_reconstruction(tm, img, tmp_path / "x.png", threshold=-5.0)
+
+
+def test_quality_histograms(tmp_path, thorax):
+    from meshgen.quality import quality_report
+
+    tm, _ = thorax
+    reps = {"forward": quality_report(tm), "inverse": quality_report(tm).to_dict(), "note": 1}
+    out = plot_quality_histograms(reps, tmp_path / "q.png", size=(900, 320))
+    assert_picture(out, (900, 320))
+    with pytest.raises(FigureError, match="no quality report"):
+        plot_quality_histograms({"x": {"aspect_hist": [1]}}, tmp_path / "x.png")
+
+
+def test_time_series_png_and_gif(tmp_path, thorax):
+    tm, fm = thorax
+    img = _lung_image(tm)
+    frames = [img * np.sin(np.pi * k / 6) for k in range(6)]
+    out = plot_time_series(fm, frames, tmp_path / "t.png", z=[-0.03, 0.0], tile_px=120)
+    assert_picture(out, (6 * 120 + 120, int(2 * 120 * 0.8 + 60)))
+    gif = animate_time_series(fm, np.array(frames), tmp_path / "t.gif", tile_px=150)
+    with PIL.open(gif) as im:
+        assert im.n_frames == 6
+    with pytest.raises(FigureError, match="labels"):
+        plot_time_series(fm, frames, tmp_path / "x.png", labels=["a"])
+
+
+def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    def broken(self, fname, **kw):
+        with open(fname, "wb") as fh:
+            fh.write(b"\x89PNG partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(Figure, "savefig", broken)
+    lam = np.logspace(-3, 0, 5)
+    with pytest.raises(OSError, match="disk full"):
+        plot_lcurve(1 + lam, 1 / lam, lam, 2, tmp_path / "l.png")
+    assert list(tmp_path.iterdir()) == []
