@@ -1,10 +1,10 @@
 """PNG pictures of electrodes on a thorax surface (cf. the paper's Fig. 6).
 
-Panel (a) shows the whole surface from the front with every electrode coloured and
-numbered; panel (b) zooms on electrode 1 with the triangle edges, to show that an
-electrode is a set of whole, small triangles. Rendering uses pyvista/VTK off screen through
-EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` is set before VTK loads); if that
-fails, matplotlib's 3D axes draw the same panels.
+Panels (a) and (b) show the whole surface from the front and the back with every
+electrode coloured and numbered; panel (c) zooms on electrode 1 with the triangle edges, to
+show that an electrode is a set of whole, small triangles. Rendering uses pyvista/VTK off
+screen through EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` is set before VTK
+loads); if that fails, matplotlib's 3D axes draw a front view and the zoom.
 """
 
 from __future__ import annotations
@@ -48,19 +48,20 @@ def _render_pyvista(
     skin = mesh.extract_cells(np.flatnonzero(surface.markers == 0))
     n = int(surface.markers.max(initial=0))
     cols = _colours(max(n, 1))
-    pl = pv.Plotter(off_screen=True, shape=(1, 2), window_size=size)
+    pl = pv.Plotter(off_screen=True, shape=(1, 3), window_size=size)
     centre = pts.mean(axis=0)
     extent = float(np.ptp(pts, axis=0).max())
-    for col in range(2):
+    for col in range(3):
         pl.subplot(0, col)
         pl.set_background("white")
+        zoom = col == 2
         pl.add_mesh(
             skin,
             color=(0.93, 0.86, 0.80),
-            show_edges=col == 1,
+            show_edges=zoom,
             edge_color=(0.55, 0.5, 0.45),
             line_width=0.5,
-            smooth_shading=col == 0,
+            smooth_shading=not zoom,
         )
         for k in range(1, n + 1):
             ids = np.flatnonzero(surface.markers == k)
@@ -68,29 +69,27 @@ def _render_pyvista(
                 pl.add_mesh(
                     mesh.extract_cells(ids),
                     color=cols[k - 1],
-                    show_edges=col == 1,
+                    show_edges=zoom,
                     edge_color="black",
                     line_width=0.8,
                 )
-    pl.subplot(0, 0)
-    if infos:
-        c = np.array([i.centre for i in infos]) * 1000.0
-        nrm = np.array([i.normal for i in infos])
-        pl.add_point_labels(
-            c + 12.0 * nrm,
-            [str(i.number) for i in infos],
-            font_size=14,
-            point_size=1,
-            shape_opacity=0.6,
-            always_visible=False,
-        )
-    pl.add_text("(a) electrodes, anterior view", font_size=10, color="black")
-    pl.camera_position = [
-        (centre[0], centre[1] + 3.2 * extent, centre[2] + 0.6 * extent),
-        tuple(centre),
-        (0.0, 0.0, 1.0),
-    ]
-    pl.subplot(0, 1)
+    for col, (side, title) in enumerate(((1.0, "(a) anterior view"), (-1.0, "(b) posterior view"))):
+        pl.subplot(0, col)
+        if infos:
+            c = np.array([i.centre for i in infos]) * 1000.0
+            nrm = np.array([i.normal for i in infos])
+            front = nrm[:, 1] * side > -0.2
+            pl.add_point_labels(
+                c[front] + 12.0 * nrm[front],
+                [str(i.number) for i, f in zip(infos, front, strict=True) if f],
+                font_size=14,
+                point_size=1,
+                shape_opacity=0.6,
+            )
+        pl.add_text(title, font_size=10, color="black")
+        eye = (centre[0], centre[1] + side * 3.2 * extent, centre[2] + 0.6 * extent)
+        pl.camera_position = [eye, tuple(centre), (0.0, 0.0, 1.0)]
+    pl.subplot(0, 2)
     if infos:
         i1 = infos[0]
         c1 = i1.centre * 1000.0
@@ -101,7 +100,7 @@ def _render_pyvista(
             tuple(np.cross(i1.normal, i1.tangent)),
         ]
         pl.add_text(
-            f"(b) zoom on electrode {i1.number}: {i1.n_faces} triangles, {i1.area * 1e6:.1f} mm^2",
+            f"(c) electrode {i1.number}: {i1.n_faces} triangles, {i1.area * 1e6:.1f} mm^2",
             font_size=10,
             color="black",
         )
@@ -173,7 +172,7 @@ def render_electrodes(
     surface: TriSurface,
     path: str | os.PathLike,
     infos: Sequence[ElectrodeInfo] = (),
-    size: tuple[int, int] = (1600, 800),
+    size: tuple[int, int] = (2100, 700),
     backend: str = "auto",
 ) -> Path:
     """Write a PNG of the electrodes on the surface.
