@@ -4,8 +4,12 @@ Public API (names fixed; users' scripts rely on them):
 
 * :func:`forward` - complete-electrode-model forward solve (``.meas`` in EIDORS order,
   ``.node_voltages`` nodes x patterns, ``.elec_voltages``, current density);
-* :func:`mk_stim_patterns` - EIDORS stimulation / measurement patterns;
-* :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions.
+* :func:`jacobian` - adjoint Jacobian (EIDORS sign and order; coarse columns for a dual
+  model);
+* :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions;
+* :func:`reconstruct` - one-step Gauss-Newton difference images (EIDORS
+  ``inv_solve_diff_GN_one_step``), :func:`reconstruction_matrix` for real-time frames;
+* :func:`mk_stim_patterns` - EIDORS stimulation / measurement patterns.
 
 The model types live in :mod:`solver.model`.
 """
@@ -13,6 +17,8 @@ The model types live in :mod:`solver.model`.
 from solver.c2f import coarse2fine
 from solver.errors import ConductivityError, ModelError, SolverError
 from solver.forward import ForwardResult, forward, sensitivity
+from solver.inverse import ReconstructionMatrix, reconstruct, reconstruction_matrix
+from solver.jacobian import jacobian
 from solver.model import Electrode, ForwardModel, InverseModel, Stimulation, boundary_faces
 from solver.stim import mk_stim_patterns, stim_meas_list, trig_patterns
 
@@ -23,12 +29,16 @@ __all__ = [
     "ForwardResult",
     "InverseModel",
     "ModelError",
+    "ReconstructionMatrix",
     "SolverError",
     "Stimulation",
     "boundary_faces",
     "coarse2fine",
     "forward",
+    "jacobian",
     "mk_stim_patterns",
+    "reconstruct",
+    "reconstruction_matrix",
     "sensitivity",
     "stim_meas_list",
     "trig_patterns",

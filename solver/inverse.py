@@ -1,0 +1,292 @@
+"""Reconstruction: one-step Gauss-Newton difference imaging and absolute Gauss-Newton.
+
+Difference imaging follows EIDORS ``inv_solve_diff_GN_one_step``:
+``x = RM dv`` with ``RM = (J^H W J + hp^2 RtR)^-1 J^H W`` (the hyperparameter is squared),
+``dv = v_data - v_ref`` (``v_data / v_ref - 1`` when the model normalises measurements),
+``W`` the identity (``diag(vh^2)`` with normalisation, ``vh`` at conductivity 1), ``J`` at
+``inv_model.jacobian_bkgnd``.  Data of the full measurement set are reduced by the model's
+``meas_select``.  ``RM`` is built in parameter space when there are fewer parameters than
+measurements, else in measurement space (Woodbury, kept factored); the two agree to
+rounding.  Parameters are the elements of the reconstruction mesh (coarse elements of a
+dual model); coarse cells that no fine element touches are left out and reported as 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from solver.errors import ModelError
+from solver.forward import forward
+from solver.jacobian import PairJacobian, n_parameters, pair_jacobian
+from solver.model import InverseModel
+from solver.priors import active_parameters, laplace_prior, noser_prior, tikhonov_prior
+from solver.regularised import MeasurementSpace, ParameterSpace
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ReconstructionMatrix",
+    "difference_data",
+    "prior_matrix",
+    "reconstruct",
+    "reconstruction_matrix",
+]
+
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _as_frames(v: np.ndarray, name: str) -> np.ndarray:
+    v = np.asarray(v)
+    if v.ndim == 1:
+        return v[:, None]
+    if v.ndim != 2:
+        raise ModelError(f"{name} must be a vector or a (n_meas, n_frames) array, got {v.shape}")
+    return v
+
+
+def _select(model, v: np.ndarray, name: str) -> np.ndarray:
+    n = model.n_meas
+    sel = model.meas_select
+    if v.shape[0] == n:
+        return v
+    if sel is not None and v.shape[0] == sel.size and int(sel.sum()) == n:
+        return v[sel]
+    raise ModelError(
+        f"{name} has {v.shape[0]} measurements; the model makes {n}"
+        + (f" (or {sel.size} before meas_select)" if sel is not None else "")
+    )
+
+
+def difference_data(inv_model: InverseModel, v_ref, v_data) -> np.ndarray:
+    """EIDORS ``calc_difference_data``: shape (n_meas, n_frames).
+
+    ``v_ref`` and ``v_data`` are vectors or ``(n_meas, n_frames)`` arrays (a single reference
+    is used for every frame), of the model's measurements or of the full set before
+    ``meas_select``.
+    """
+    fm = inv_model.fwd_model
+    ref = _select(fm, _as_frames(v_ref, "v_ref"), "v_ref")
+    dat = _select(fm, _as_frames(v_data, "v_data"), "v_data")
+    if ref.shape[1] not in (1, dat.shape[1]):
+        raise ModelError(f"v_ref has {ref.shape[1]} frames but v_data has {dat.shape[1]}")
+    if fm.normalize_measurements:
+        return dat / ref - 1.0
+    return dat - ref
+
+
+def prior_matrix(inv_model: InverseModel, pj: PairJacobian, active: np.ndarray) -> sp.csr_matrix:
+    """``RtR`` on the active parameters for ``inv_model.prior`` (see :mod:`solver.priors`)."""
+    fm = inv_model.fwd_model
+    prior = inv_model.prior
+    n_act = int(active.sum())
+    if isinstance(prior, str):
+        name = prior.lower()
+        if name == "tikhonov":
+            return tikhonov_prior(n_act)
+        if name == "noser":
+            return noser_prior(pj.dense()[:, active])
+        rec = inv_model.reconstruction_model
+        if rec.n_elems != n_parameters(fm):
+            raise ModelError(
+                f"rec_model has {rec.n_elems} elements but the Jacobian has "
+                f"{n_parameters(fm)} parameters; set fwd_model.coarse2fine (solver.coarse2fine)"
+            )
+        return laplace_prior(rec, active)
+    r = sp.csr_matrix(prior)
+    n_par = n_parameters(fm)
+    if fm.coarse2fine is not None and r.shape == (fm.n_elems, fm.n_elems):
+        c2f = sp.csr_matrix(fm.coarse2fine)
+        r = sp.csr_matrix(c2f.T @ r @ c2f)  # EIDORS c2f_RtR_prior
+    if r.shape != (n_par, n_par):
+        raise ModelError(f"prior matrix has shape {r.shape}; expected ({n_par}, {n_par})")
+    return r[active][:, active]
+
+
+@dataclass(frozen=True, eq=False)
+class ReconstructionMatrix:
+    """A precomputed one-step reconstruction, ``x = RM @ dv``, for real-time frames.
+
+    Attributes
+    ----------
+    f1, f2 : ndarray
+        ``RM = f1 @ f2`` (measurement-space form: ``(n_active, r)`` and ``(r, n_meas)``);
+        in parameter-space form ``f1`` is the whole matrix and ``f2`` is ``None``.
+    active : ndarray of bool, shape (n_params,)
+        Parameters solved for; the others are reported as 0.
+    hyperparameter : float
+        ``hp`` (EIDORS squares it).
+    form : str
+        ``"parameter"`` or ``"measurement"``.
+    """
+
+    f1: np.ndarray
+    f2: np.ndarray | None
+    active: np.ndarray
+    hyperparameter: float
+    form: str
+    inv_model: InverseModel = field(repr=False)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_params, n_meas)``."""
+        m = self.f1.shape[1] if self.f2 is None else self.f2.shape[1]
+        return (self.active.size, m)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The explicit matrix ``(n_params, n_meas)`` (rows of inactive parameters 0)."""
+        rm = self.f1 if self.f2 is None else self.f1 @ self.f2
+        out = np.zeros((self.active.size, rm.shape[1]), dtype=rm.dtype)
+        out[self.active] = rm
+        return out
+
+    def solve(self, dv: np.ndarray) -> np.ndarray:
+        """Image(s) from difference data ``dv`` (n_meas,) or (n_meas, n_frames)."""
+        d = np.asarray(dv)
+        x = self.f1 @ d if self.f2 is None else self.f1 @ (self.f2 @ d)
+        out = np.zeros((self.active.size, *d.shape[1:]), dtype=x.dtype)
+        out[self.active] = x
+        return out
+
+    def __call__(self, v_ref, v_data) -> np.ndarray:
+        """Image(s) from reference and data measurements (see :func:`difference_data`)."""
+        dv = difference_data(self.inv_model, v_ref, v_data)
+        x = self.solve(dv)
+        return x[:, 0] if np.asarray(v_data).ndim == 1 else x
+
+
+@dataclass(frozen=True, eq=False)
+class _Linearisation:
+    """Everything about an inverse model that does not depend on the hyperparameter."""
+
+    pj: PairJacobian
+    active: np.ndarray
+    rtr: sp.csr_matrix
+    w: np.ndarray
+    systems: dict = field(default_factory=dict)
+
+    def system(self, form: str):
+        sysm = self.systems.get(form)
+        if sysm is None:
+            cls = ParameterSpace if form == "parameter" else MeasurementSpace
+            t0 = time.perf_counter()
+            sysm = cls.build(self.pj.p_t[self.active], self.pj.a, self.w, self.rtr)
+            log.info("%s-space system in %.3f s", form, time.perf_counter() - t0)
+            self.systems[form] = sysm
+        return sysm
+
+
+def _linearise(inv_model: InverseModel) -> _Linearisation:
+    lin = _CACHE.get(inv_model)
+    if lin is not None:
+        return lin
+    fm = inv_model.fwd_model
+    bg = inv_model.jacobian_bkgnd
+    pj = pair_jacobian(fm, bg)
+    active = active_parameters(fm)
+    rtr = prior_matrix(inv_model, pj, active)
+    if fm.normalize_measurements:
+        vh1 = pj.vh if np.isscalar(bg) and bg == 1 else forward(fm, 1.0).meas
+        w = np.abs(vh1) ** 2
+    else:
+        w = np.ones(fm.n_meas)
+    lin = _Linearisation(pj, active, rtr, w)
+    _CACHE[inv_model] = lin
+    return lin
+
+
+def _choose_form(lin: _Linearisation, form: str) -> str:
+    if form == "auto":
+        return "parameter" if int(lin.active.sum()) <= lin.pj.a.shape[0] else "measurement"
+    if form not in ("parameter", "measurement"):
+        raise ModelError(f"form must be 'auto', 'parameter' or 'measurement', got {form!r}")
+    return form
+
+
+def reconstruction_matrix(
+    inv_model: InverseModel,
+    *,
+    hyperparameter: float | None = None,
+    form: str = "auto",
+) -> ReconstructionMatrix:
+    """Precompute the one-step Gauss-Newton reconstruction matrix.
+
+    Parameters
+    ----------
+    inv_model : InverseModel
+        Forward model (dual with ``coarse2fine``), prior, background, hyperparameter.
+    hyperparameter : float, optional
+        Overrides ``inv_model.hyperparameter`` (``hp``; ``hp**2`` multiplies ``RtR``).
+    form : {"auto", "parameter", "measurement"}
+        ``"auto"``: parameter space when there are no more parameters than measurements.
+
+    Returns
+    -------
+    ReconstructionMatrix
+        Call it with ``(v_ref, v_data)`` or use ``.solve(dv)``.
+    """
+    hp = float(inv_model.hyperparameter if hyperparameter is None else hyperparameter)
+    if not hp > 0:
+        raise ModelError(f"hyperparameter must be positive, got {hp}")
+    if inv_model.reconst_type != "difference":
+        raise ModelError(
+            f"reconst_type is {inv_model.reconst_type!r}; a reconstruction matrix is for "
+            "difference imaging (use solver.gauss_newton for absolute imaging)"
+        )
+    lin = _linearise(inv_model)
+    kind = _choose_form(lin, form)
+    sysm = lin.system(kind)
+    lam = hp * hp
+    if kind == "parameter":
+        return ReconstructionMatrix(sysm.matrix(lam), None, lin.active, hp, kind, inv_model)
+    return ReconstructionMatrix(sysm.f1(lam), sysm.f2, lin.active, hp, kind, inv_model)
+
+
+def reconstruct(
+    inv_model: InverseModel,
+    v_ref,
+    v_data,
+    *,
+    hyperparameter: float | str | None = None,
+    form: str = "auto",
+) -> np.ndarray:
+    """One-step Gauss-Newton difference image(s), as EIDORS ``inv_solve``.
+
+    Parameters
+    ----------
+    inv_model : InverseModel
+    v_ref, v_data : ndarray of shape (n_meas,) or (n_meas, n_frames)
+        Reference and data measurements (full sets are reduced by ``meas_select``).
+    hyperparameter : float or {"lcurve", "gcv"}, optional
+        A value overriding ``inv_model.hyperparameter``, or a selection rule applied to
+        these data (:func:`solver.hyperparameter.select_hyperparameter`).
+    form : {"auto", "parameter", "measurement"}
+
+    Returns
+    -------
+    ndarray of shape (n_params,) or (n_params, n_frames)
+        Conductivity change per element of the reconstruction mesh (S/m).
+
+    Examples
+    --------
+    >>> from solver.examples import box_ring_model
+    >>> from solver import InverseModel, forward
+    >>> m = box_ring_model()
+    >>> sig = np.ones(m.n_elems); sig[:40] = 1.5
+    >>> imdl = InverseModel(m, hyperparameter=0.05, prior="noser")
+    >>> x = reconstruct(imdl, forward(m, 1.0).meas, forward(m, sig).meas)
+    >>> x.shape, bool(x[:40].mean() > x[40:].mean())
+    ((1458,), True)
+    """
+    if isinstance(hyperparameter, str):
+        from solver.hyperparameter import select_hyperparameter
+
+        hyperparameter = select_hyperparameter(inv_model, v_ref, v_data, method=hyperparameter).hp
+    rm = reconstruction_matrix(inv_model, hyperparameter=hyperparameter, form=form)
+    return rm(v_ref, v_data)
