@@ -8,7 +8,7 @@ patient's right, ``+y`` anterior, ``+z`` head), sampled on a regular grid:
 - two lungs (-850 HU with a mild texture and small vessels): rounded apices, diaphragm
   domes at the bottom (the right one higher, over a liver), the left lung smaller with a
   cardiac notch around the heart (40 HU), a mediastinum between them;
-- the spine (vertebral bodies, pedicles, laminae, discs; 900 HU cortex, 250 HU
+- the spine (vertebral bodies, pedicles, laminae, discs; 1200 HU cortex, 250 HU
   trabecular bone), eleven pairs of ribs descending anteriorly, the sternum;
 - trachea and main bronchi (-1000 HU lumen, soft-tissue wall), descending aorta,
   a stomach gas bubble under the left dome (air that is *not* lung);
@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 __all__ = ["Phantom", "make_phantom"]
 
 AIR, FAT, MUSCLE, SOFT, BLOOD, LIVER = -1000.0, -100.0, 45.0, 35.0, 40.0, 60.0
-LUNG, CORTEX, TRABECULAR = -850.0, 900.0, 250.0
+LUNG, CORTEX, TRABECULAR = -850.0, 1200.0, 250.0
 
 
 @dataclass(frozen=True)

@@ -89,9 +89,10 @@ def find_trachea_seed(
         cx = np.asarray(ndi.mean(np.indices(lab.shape)[0], lab, idx))
         ok = (area >= a_min) & (area <= a_max) & (np.abs(cx - x_mid) < max_offset * width)
         if ok.any():
-            # the largest admissible blob (the trachea, not a smaller bubble of air in the
-            # oesophagus beside it) of the first slice from the top that has one
-            pick = idx[ok][np.argmax(area[ok])]
+            # the darkest admissible blob of the first slice (from the top) that has one:
+            # the lumen is air (~-1000 HU), a lung tip seen alone in a slice is parenchyma
+            dark = np.asarray(ndi.mean(hu[:, :, k], lab, idx))
+            pick = idx[ok][np.argmin(dark[ok])]
             return k, lab == pick
     return None
 
@@ -137,10 +138,11 @@ def grow_airways(
     # so that "within tolerance" means "below the threshold"
     base = -4096.0
     img = np.where(allowed, hu, 4096.0).astype(np.float32)
-    seeds = np.argwhere(seed & (hu[:, :, seed_k] < start_hu + 60))
-    if seeds.size == 0:
-        seeds = np.argwhere(seed)
-    s = (int(seeds[len(seeds) // 2][0]), int(seeds[len(seeds) // 2][1]), int(seed_k))
+    # start from the darkest voxel of the blob: the middle of the lumen, never the
+    # parenchyma a blob may have swallowed through a partial-volume wall
+    sl = np.where(seed, hu[:, :, seed_k], np.inf)
+    i0, j0 = np.unravel_index(int(np.argmin(sl)), sl.shape)
+    s = (int(i0), int(j0), int(seed_k))
     img[s] = base
     steps: list[tuple[float, float]] = []
     masks: list[np.ndarray] = []
