@@ -1,0 +1,494 @@
+"""Tet-mesh improvement after TetGen: smart smoothing, edge removal, 2-3 flips, cap removal.
+
+TetGen's own optimiser only acts on dihedral angles above ~172 degrees; this pass drives
+every tet to the report's targets (dihedral angles in [10.7, 164.8], aspect ratio <= 10),
+measured by :func:`meshgen.improve_ops.tet_quality` (``q >= 1`` = on target).
+
+Rules that keep the mesh valid:
+
+* nodes on the outer boundary or on a region interface never move, so surfaces, electrode
+  facets and region volumes are untouched by smoothing;
+* faces on the boundary or an interface are never flipped; an edge is removed only when
+  the tets around it form a closed ring of one region;
+* a flat "cap" tet lying on two faces of the outer boundary with the same marker is cut
+  off (the boundary takes its two inner faces: a surface edge flip of sub-mm height); a cap
+  on an interface joins the region on the other side inside the edge removal that fixes it;
+* every operation is accepted only when it raises the worst quality of the tets it
+  touches, and no operation creates a tet of non-positive volume.
+
+All operations of one pass act on disjoint sets of tets (or non-adjacent nodes), chosen
+deterministically (worst first, index tie-break), so the result depends only on the input.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from meshgen.improve_ops import _EDGES, _FACES, TetTopology, tet_quality
+from meshgen.types import TetMesh
+
+__all__ = ["ImproveStats", "improve_mesh", "orient_positive"]
+
+log = logging.getLogger(__name__)
+
+# For local edge (i, j) of a tet, the other two local vertices (k, l) ordered so that
+# (i, j, k, l) is an even permutation of (0, 1, 2, 3): then (a, b, p, q) is positive.
+_EDGE_OTHERS = np.array([[2, 3], [3, 1], [1, 2], [0, 3], [2, 0], [0, 1]])
+
+
+@dataclass(frozen=True)
+class ImproveStats:
+    """What the improvement did: counts of operations and bad tets before/after."""
+
+    bad_before: int
+    bad_after: int
+    moved_nodes: int
+    edge_removals: int
+    face_flips: int
+    caps_removed: int
+    rounds: int
+
+
+def orient_positive(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
+    """``elems`` with the last two nodes swapped wherever the volume is negative."""
+    p = nodes[elems]
+    vol = np.linalg.det(p[:, 1:] - p[:, :1])
+    out = elems.copy()
+    neg = vol < 0
+    out[neg, 2], out[neg, 3] = elems[neg, 3], elems[neg, 2]
+    return out
+
+
+def _node_min(values: np.ndarray, elems: np.ndarray, n: int) -> np.ndarray:
+    out = np.full(n, np.inf)
+    np.minimum.at(out, elems.ravel(), np.repeat(values, 4))
+    return out
+
+
+def _smooth_pass(nodes, elems, topo: TetTopology, q, goal):
+    """Move an independent set of free nodes of bad tets to a better position."""
+    n = nodes.shape[0]
+    bad = q < goal
+    cand = np.zeros(n, dtype=bool)
+    cand[elems[bad].ravel()] = True
+    cand &= ~topo.fixed
+    if not cand.any():
+        return nodes, q, 0
+    nq = _node_min(q, elems, n)
+    order = np.lexsort((np.arange(n), nq))
+    key = np.empty(n, dtype=np.float64)
+    key[order] = np.arange(n)
+    key[~cand] = np.inf
+    # A tet may hold one moving node: the candidate with the smallest key in it.
+    tkey = key[elems].min(axis=1)
+    blocked = np.zeros(n, dtype=bool)
+    np.logical_or.at(blocked, elems.ravel(), np.repeat(tkey, 4) < key[elems].ravel())
+    move = cand & ~blocked
+    mv = np.flatnonzero(move)
+    sub = topo.incidence[mv].tocoo()
+    pair_node, pair_tet = sub.row, sub.col  # local node index into mv, tet index
+    pair_j = np.argmax(elems[pair_tet] == mv[pair_node][:, None], axis=1)
+    base = nodes[elems[pair_tet]]
+    k = mv.size
+
+    def min_q(pos: np.ndarray) -> np.ndarray:
+        p = base.copy()
+        p[np.arange(pair_tet.size), pair_j] = pos[pair_node]
+        qq = tet_quality(p)
+        out = np.full(k, np.inf)
+        np.minimum.at(out, pair_node, qq)
+        return out
+
+    def soft_min(pos: np.ndarray, tau: float = 0.05) -> np.ndarray:
+        p = base.copy()
+        p[np.arange(pair_tet.size), pair_j] = pos[pair_node]
+        qq = np.maximum(tet_quality(p), -1.0)
+        w = np.zeros(k)
+        np.add.at(w, pair_node, np.exp(-qq / tau))
+        return -tau * np.log(w)
+
+    x0 = nodes[mv]
+    current = min_q(x0)
+    # Neighbour centroid (every other corner of every incident tet).
+    others = base.sum(axis=1) - base[np.arange(pair_tet.size), pair_j]
+    csum = np.zeros((k, 3))
+    np.add.at(csum, pair_node, others)
+    cnt = np.bincount(pair_node, minlength=k)
+    centroid = csum / (3.0 * cnt)[:, None]
+    scale = np.zeros(k)
+    np.add.at(scale, pair_node, np.linalg.norm(base - x0[pair_node][:, None], axis=2).sum(1) / 3)
+    scale /= cnt
+    # Gradient of the soft minimum by central differences.
+    h = 1e-3 * scale
+    grad = np.zeros((k, 3))
+    for axis in range(3):
+        d = np.zeros((k, 3))
+        d[:, axis] = h
+        grad[:, axis] = (soft_min(x0 + d) - soft_min(x0 - d)) / (2.0 * h)
+    gdir = grad / np.maximum(np.linalg.norm(grad, axis=1), 1e-300)[:, None]
+    cands = [x0 + t * (centroid - x0) for t in (1.0, 0.5, 0.25)]
+    cands += [x0 + (s * scale)[:, None] * gdir for s in (0.2, 0.1, 0.05, 0.02, 0.005)]
+    best = x0.copy()
+    best_q = current.copy()
+    for c in cands:
+        cq = min_q(c)
+        better = cq > best_q + 1e-9
+        best[better] = c[better]
+        best_q[better] = cq[better]
+    moved = best_q > current + 1e-9
+    nodes = nodes.copy()
+    nodes[mv[moved]] = best[moved]
+    touched = np.unique(pair_tet[moved[pair_node]])
+    q = q.copy()
+    q[touched] = tet_quality(nodes[elems[touched]])
+    return nodes, q, int(moved.sum())
+
+
+def _edge_rings(elems: np.ndarray, n_nodes: int, tets: np.ndarray):
+    """Closed rings around the edges of ``tets``.
+
+    Returns ``{ring size: (edge endpoints (k, 2), ring tets (k, size), ring vertices
+    (k, size))}``; ring vertex ``s`` is the link ``p -> q`` of ring tet ``s``, so that
+    ``(a, b, ring[s], ring[s + 1])`` is a positive tet.
+    """
+    m = elems.shape[0]
+    a = elems[:, _EDGES[:, 0]]
+    b = elems[:, _EDGES[:, 1]]
+    p = elems[:, _EDGE_OTHERS[:, 0]]
+    qv = elems[:, _EDGE_OTHERS[:, 1]]
+    swap = a > b
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    p, qv = np.where(swap, qv, p), np.where(swap, p, qv)
+    key = (a * n_nodes + b).ravel()
+    want = np.unique(key.reshape(m, 6)[tets].ravel())
+    sel = np.flatnonzero(np.isin(key, want))
+    key_s = key[sel]
+    tet_s = sel // 6
+    p_s, q_s = p.ravel()[sel], qv.ravel()[sel]
+    order = np.lexsort((p_s, key_s))
+    key_s, tet_s, p_s, q_s = key_s[order], tet_s[order], p_s[order], q_s[order]
+    ukey, start, count = np.unique(key_s, return_index=True, return_counts=True)
+    out = {}
+    for size in range(3, 8):
+        ed = np.flatnonzero(count == size)
+        if ed.size == 0:
+            continue
+        st = start[ed]
+        # Walk the ring: from link p -> q find the link starting at q (links sorted by p).
+        ring = np.empty((ed.size, size), dtype=np.int64)
+        ring_t = np.empty((ed.size, size), dtype=np.int64)
+        ok = np.ones(ed.size, dtype=bool)
+        cur = np.zeros(ed.size, dtype=np.int64)  # offset of the current link in the group
+        for s in range(size):
+            ring[:, s] = p_s[st + cur]
+            ring_t[:, s] = tet_s[st + cur]
+            nxt_vertex = q_s[st + cur]
+            grp_p = p_s[st[:, None] + np.arange(size)]
+            hit = grp_p == nxt_vertex[:, None]
+            ok &= hit.sum(axis=1) == 1
+            cur = np.argmax(hit, axis=1)
+        ok &= cur == 0  # back at the first link after `size` steps
+        srt = np.sort(ring, axis=1)
+        ok &= (np.diff(srt, axis=1) != 0).all(axis=1)  # one cycle, not two shorter ones
+        ab = np.stack([ukey[ed] // n_nodes, ukey[ed] % n_nodes], axis=1)
+        out[size] = (ab[ok], ring_t[ok], ring[ok])
+    return out
+
+
+def _choose_independent(op_tets: np.ndarray, gains: np.ndarray, m: int) -> np.ndarray:
+    """Indices of operations (rows of ``op_tets``, -1 padded) no better operation overlaps."""
+    if gains.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort((np.arange(gains.size), -gains))
+    rank = np.empty(gains.size, dtype=np.int64)
+    rank[order] = np.arange(gains.size)
+    valid = op_tets >= 0
+    best = np.full(m, np.iinfo(np.int64).max)
+    r2 = np.broadcast_to(rank[:, None], op_tets.shape)
+    np.minimum.at(best, op_tets[valid], r2[valid])
+    mine = np.where(valid, best[np.maximum(op_tets, 0)] == r2, True)
+    return np.flatnonzero(mine.all(axis=1))
+
+
+def _edge_removal_pass(nodes, elems, regions, topo: TetTopology, q, goal, con_edges):
+    """Remove interior edges of bad tets, re-triangulating their ring with the best fan."""
+    n = nodes.shape[0]
+    bad = np.flatnonzero(q < goal)
+    if bad.size == 0:
+        return elems, regions, q, 0
+    rings = _edge_rings(elems, n, bad)
+    ops_tets, ops_new, ops_region, gains = [], [], [], []
+    for size, (ab, ring_t, ring) in rings.items():
+        reg = regions[ring_t]
+        same = (reg == reg[:, :1]).all(axis=1)
+        # An interface cap: one tet of another region whose two faces at the edge are
+        # interfaces; it may join the ring's region.
+        major = np.where((reg == reg[:, 1:2]).sum(axis=1) >= size - 1, reg[:, 1], reg[:, 0])
+        n_other = (reg != major[:, None]).sum(axis=1)
+        ok = same | (n_other == 1)
+        if not ok.any():
+            continue
+        ab, ring_t, ring, major = ab[ok], ring_t[ok], ring[ok], major[ok]
+        old_q = q[ring_t].min(axis=1)
+        a, b = ab[:, 0], ab[:, 1]
+        best_q = np.full(ab.shape[0], -np.inf)
+        best_tets = np.zeros((ab.shape[0], 2 * (size - 2), 4), dtype=np.int64)
+        for k0 in range(size if size > 3 else 1):
+            idx = [(k0, (k0 + i) % size, (k0 + i + 1) % size) for i in range(1, size - 1)]
+            tb = [np.stack([ring[:, x], ring[:, y], ring[:, z], b], 1) for x, y, z in idx]
+            ta = [np.stack([ring[:, x], ring[:, z], ring[:, y], a], 1) for x, y, z in idx]
+            new = np.stack(tb + ta, axis=1)
+            nq = tet_quality(nodes[new.reshape(-1, 4)]).reshape(new.shape[0], -1).min(axis=1)
+            better = nq > best_q
+            best_q[better] = nq[better]
+            best_tets[better] = new[better]
+        gain = best_q - old_q
+        good = (gain > 1e-6) & (best_q > 0)
+        # A cap joining another region moves an interface onto its edge cd, which must not
+        # be on an interface or the boundary already (that would pinch the surface).
+        odd = reg[ok] != major[:, None]
+        ci = np.flatnonzero(odd.any(axis=1) & good)
+        if ci.size:
+            t_cap = ring_t[ci, np.argmax(odd[ci], axis=1)]
+            e4 = elems[t_cap]
+            at_ab = (e4 == a[ci, None]) | (e4 == b[ci, None])
+            cd = np.sort(np.where(at_ab, -1, e4), axis=1)[:, 2:]
+            good[ci[np.isin(cd[:, 0] * n + cd[:, 1], con_edges)]] = False
+        g = np.flatnonzero(good)
+        pad = np.full((g.size, 7), -1, dtype=np.int64)
+        pad[:, :size] = ring_t[g]
+        ops_tets.append(pad)
+        ops_new.append(best_tets[g].reshape(-1, 4))
+        ops_region.append(np.repeat(major[g], 2 * (size - 2)))
+        gains.append(gain[g])
+    if not ops_tets:
+        return elems, regions, q, 0
+    op_tets = np.concatenate(ops_tets)
+    n_new = 2 * ((op_tets >= 0).sum(axis=1) - 2)
+    new_all = np.concatenate(ops_new)
+    reg_all = np.concatenate(ops_region)
+    chosen = _choose_independent(op_tets, np.concatenate(gains), elems.shape[0])
+    if chosen.size == 0:
+        return elems, regions, q, 0
+    start = np.r_[0, np.cumsum(n_new)[:-1]]
+    cnt = n_new[chosen]
+    take = np.repeat(start[chosen] - np.r_[0, np.cumsum(cnt)[:-1]], cnt) + np.arange(cnt.sum())
+    drop = op_tets[chosen]
+    keep = np.ones(elems.shape[0], dtype=bool)
+    keep[drop[drop >= 0]] = False
+    new = new_all[take]
+    elems = np.concatenate([elems[keep], new])
+    regions = np.concatenate([regions[keep], reg_all[take]])
+    q = np.concatenate([q[keep], tet_quality(nodes[new])])
+    return elems, regions, q, int(chosen.size)
+
+
+def _face_flip_pass(nodes, elems, regions, topo: TetTopology, q, goal):
+    """2-3 flips of interior, same-region faces of bad tets."""
+    bad = np.flatnonzero(q < goal)
+    if bad.size == 0:
+        return elems, regions, q, 0
+    t_idx, k_idx = np.nonzero(~topo.constrained_face[bad])
+    t1 = bad[t_idx]
+    t2 = topo.neighbor[t1, k_idx]
+    face = elems[t1[:, None], _FACES[k_idx]]
+    p = elems[t1, k_idx]
+    qv = elems[t2].sum(axis=1) - face.sum(axis=1)
+    u, v, w = face[:, 0], face[:, 1], face[:, 2]
+    new = np.stack(
+        [np.stack([u, v, p, qv], 1), np.stack([v, w, p, qv], 1), np.stack([w, u, p, qv], 1)], 1
+    )
+    nq = tet_quality(nodes[new.reshape(-1, 4)]).reshape(-1, 3)
+    # (u, v, w) is outward from t1, so p lies behind it and q in front: the three tets
+    # are positive exactly when the segment p-q crosses the face.
+    new_q = nq.min(axis=1)
+    old_q = np.minimum(q[t1], q[t2])
+    gain = new_q - old_q
+    good = np.flatnonzero((gain > 1e-6) & (new_q > 0))
+    # Each face may appear from both sides; keep one.
+    pair = np.stack([np.minimum(t1, t2), np.maximum(t1, t2)], 1)[good]
+    _, first = np.unique(pair, axis=0, return_index=True)
+    good = good[np.sort(first)]
+    ops = np.stack([t1[good], t2[good]], axis=1)
+    chosen = _choose_independent(ops, gain[good], elems.shape[0])
+    if chosen.size == 0:
+        return elems, regions, q, 0
+    gi = good[chosen]
+    keep = np.ones(elems.shape[0], dtype=bool)
+    keep[t1[gi]] = False
+    keep[t2[gi]] = False
+    new_e = new[gi].reshape(-1, 4)
+    new_r = np.repeat(regions[t1[gi]], 3)
+    q = np.concatenate([q[keep], nq[gi].ravel()])
+    return (
+        np.concatenate([elems[keep], new_e]),
+        np.concatenate([regions[keep], new_r]),
+        q,
+        int(gi.size),
+    )
+
+
+def _face_keys(tri: np.ndarray, n: int) -> np.ndarray:
+    s = np.sort(tri, axis=1)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
+    """Cut off bad tets lying on two (or three) outer-boundary faces of one marker.
+
+    Two faces: the boundary takes the tet's two inner faces (an edge flip of the surface).
+    Three faces: their common vertex, used by no other tet, leaves the mesh with it.
+    """
+    n = nodes.shape[0]
+    on_bdy = topo.neighbor < 0
+    n_bdy = on_bdy.sum(axis=1)
+    cand = np.flatnonzero(((n_bdy == 2) | (n_bdy == 3)) & (q < goal))
+    if cand.size == 0:
+        return elems, regions, q, bkeys, bmarks, 0
+    order = np.argsort(bkeys)
+    sk = bkeys[order]
+    tri = elems[cand][:, _FACES]  # (k, 4, 3)
+    keys = _face_keys(tri.reshape(-1, 3), n)
+    pos = np.clip(np.searchsorted(sk, keys), 0, sk.size - 1)
+    mark = np.where(sk[pos] == keys, bmarks[order[pos]], -999).reshape(-1, 4)
+    cb = on_bdy[cand]
+    first = np.where(cb, mark, np.iinfo(np.int64).max).min(axis=1)
+    same_marker = np.all(~cb | (mark == first[:, None]), axis=1) & (first != -999)
+    # The inner faces must be plain interior faces (not interfaces to another region).
+    plain = topo.constrained_face[cand].sum(axis=1) == n_bdy[cand]
+    ok = same_marker & plain
+    two = n_bdy[cand] == 2
+    # Two faces: the edge cd joining the vertices opposite them must not be on the
+    # boundary already (the surface would pinch there).
+    bl = np.argsort(~cb, axis=1, kind="stable")
+    c = elems[cand, bl[:, 0]]
+    d = elems[cand, bl[:, 1]]
+    bi, bk = np.nonzero(on_bdy)
+    btri = elems[bi[:, None], _FACES[bk]]
+    e = np.sort(np.concatenate([btri[:, [0, 1]], btri[:, [1, 2]], btri[:, [2, 0]]]), axis=1)
+    bedges = np.unique(e[:, 0] * n + e[:, 1])
+    cdk = np.minimum(c, d) * n + np.maximum(c, d)
+    ok &= ~two | ~np.isin(cdk, bedges)
+    # Three faces: their common vertex (opposite the inner face) must be in no other tet.
+    apex = elems[cand, bl[:, 3]]
+    uses = np.bincount(elems.ravel(), minlength=n)
+    ok &= two | (uses[apex] == 1)
+    # Two caps sharing a face would both expose it; keep caps not adjacent to another.
+    sel = cand[ok]
+    lonely = ~np.isin(topo.neighbor[sel], sel).any(axis=1)
+    sel, mk = sel[lonely], first[ok][lonely]
+    if sel.size == 0:
+        return elems, regions, q, bkeys, bmarks, 0
+    ti, kk = np.nonzero(~on_bdy[sel])
+    new_tri = elems[sel[ti][:, None], _FACES[kk]]
+    oi, ok_ = np.nonzero(on_bdy[sel])
+    old_tri = elems[sel[oi][:, None], _FACES[ok_]]
+    drop = np.isin(bkeys, _face_keys(old_tri, n))
+    bkeys = np.concatenate([bkeys[~drop], _face_keys(new_tri, n)])
+    bmarks = np.concatenate([bmarks[~drop], mk[ti]])
+    keep = np.ones(elems.shape[0], dtype=bool)
+    keep[sel] = False
+    return elems[keep], regions[keep], q[keep], bkeys, bmarks, int(sel.size)
+
+
+def _constrained_edges(elems: np.ndarray, topo: TetTopology, n: int) -> np.ndarray:
+    ti, kk = np.nonzero(topo.constrained_face)
+    tri = elems[ti[:, None], _FACES[kk]]
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    return np.unique(e[:, 0] * n + e[:, 1])
+
+
+def improve_mesh(
+    mesh: TetMesh, *, goal: float = 1.25, max_rounds: int = 12, smooth_passes: int = 4
+) -> tuple[TetMesh, ImproveStats]:
+    """Improve ``mesh`` until every tet has quality ``q >= goal`` or nothing helps.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Tets of either orientation; regions and boundary markers are kept.
+    goal : float
+        Target quality (``1`` = on the report's bounds; a little above leaves margin).
+    max_rounds : int
+        Rounds of (smoothing passes, edge removal, 2-3 flips, cap removal).
+    smooth_passes : int
+        Smoothing passes per round.
+
+    Returns
+    -------
+    TetMesh, ImproveStats
+        Positively oriented mesh (unused nodes dropped) and what was done.
+    """
+    nodes = mesh.nodes.copy()
+    n = nodes.shape[0]
+    elems = orient_positive(nodes, mesh.elems)
+    regions = mesh.elem_regions.copy()
+    bkeys = _face_keys(mesh.boundary, n)
+    bmarks = mesh.boundary_markers.copy()
+    q = tet_quality(nodes[elems])
+    bad_before = int((q < 1.0).sum())
+    moved = removals = flips = caps = 0
+    rounds = 0
+    for rounds in range(1, max_rounds + 1):
+        topo = TetTopology(elems, regions, n)
+        before = int((q < goal).sum())
+        for _ in range(smooth_passes):
+            nodes, q, k = _smooth_pass(nodes, elems, topo, q, goal)
+            moved += k
+            if k == 0:
+                break
+        con = _constrained_edges(elems, topo, n)
+        elems, regions, q, k1 = _edge_removal_pass(nodes, elems, regions, topo, q, goal, con)
+        topo = TetTopology(elems, regions, n)
+        elems, regions, q, k2 = _face_flip_pass(nodes, elems, regions, topo, q, goal)
+        topo = TetTopology(elems, regions, n)
+        elems, regions, q, bkeys, bmarks, k3 = _cap_pass(
+            nodes, elems, regions, topo, q, goal, bkeys, bmarks
+        )
+        removals, flips, caps = removals + k1, flips + k2, caps + k3
+        after = int((q < goal).sum())
+        log.debug(
+            "improve round %d: %d -> %d below goal (%d edge removals, %d flips, %d caps)",
+            rounds,
+            before,
+            after,
+            k1,
+            k2,
+            k3,
+        )
+        if after == 0 or (k1 + k2 + k3 == 0 and after >= before):
+            break
+    topo = TetTopology(elems, regions, n)
+    ti, kk = np.nonzero(topo.neighbor < 0)
+    boundary = elems[ti[:, None], _FACES[kk]]
+    order = np.argsort(bkeys)
+    sk = bkeys[order]
+    keys = _face_keys(boundary, n)
+    pos = np.clip(np.searchsorted(sk, keys), 0, max(sk.size - 1, 0))
+    if sk.size == 0 or np.any(sk[pos] != keys):
+        raise RuntimeError("mesh improvement lost track of boundary faces (internal error)")
+    markers = bmarks[order[pos]]
+    used = np.zeros(n, dtype=bool)
+    used[elems.ravel()] = True
+    new_index = np.cumsum(used) - 1
+    out = TetMesh(
+        nodes=nodes[used],
+        elems=new_index[elems],
+        elem_regions=regions,
+        boundary=new_index[boundary],
+        boundary_markers=markers,
+        meta=dict(mesh.meta),
+    )
+    stats = ImproveStats(
+        bad_before=bad_before,
+        bad_after=int((q < 1.0).sum()),
+        moved_nodes=moved,
+        edge_removals=removals,
+        face_flips=flips,
+        caps_removed=caps,
+        rounds=rounds,
+    )
+    return out, stats

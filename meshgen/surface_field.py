@@ -1,0 +1,275 @@
+"""Smooth implicit surfaces from a label volume.
+
+A binary organ mask is block-averaged to a working grid (partial-volume fractions), then
+Gaussian-smoothed with width ``sigma`` (mm). For a smoothed half-space the value is
+``Phi(d / sigma)`` with ``d`` the signed distance (inside positive) and ``Phi`` the normal
+CDF, so ``sigma * Phi^-1(value)`` is a *pseudo-distance* in mm: zero on the organ surface
+(the 0.5 level, which keeps the voxel volume of flat and gently curved parts), of unit
+gradient near it, and usable for offsets such as "at least 3 mm inside the skin".
+
+An :class:`ImplicitSurface` is the minimum of several such terms (a CSG intersection):
+the lungs are intersected with the thorax eroded by a clearance and with the outside of the
+other lung, which nests them with a guaranteed gap before any triangle exists.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage as ndi
+from scipy.special import ndtri
+
+from meshgen.types import Volume
+
+__all__ = ["ImplicitSurface", "SmoothedMask", "smoothed_mask"]
+
+#: Fractions are clipped to [EPS, 1 - EPS] before Phi^-1, which bounds |d| to 4.75 sigma.
+_EPS = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothedMask:
+    """A Gaussian-smoothed mask on a grid, read as a pseudo-distance.
+
+    Attributes
+    ----------
+    values : ndarray of shape (nx, ny, nz), float32
+        Smoothed fractions in [0, 1].
+    affine : ndarray of shape (4, 4)
+        Voxel index to RAS mm of ``values``.
+    sigma : float
+        Gaussian width in mm.
+    volume_ml : float
+        Volume of the (cleaned) binary mask in millilitres.
+    """
+
+    values: np.ndarray
+    affine: np.ndarray
+    sigma: float
+    volume_ml: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_inv", np.linalg.inv(self.affine))
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Pseudo signed distance (mm, inside positive) at ``points`` (n, 3) in RAS mm."""
+        inv = self._inv  # type: ignore[attr-defined]
+        ijk = points @ inv[:3, :3].T + inv[:3, 3]
+        v = ndi.map_coordinates(self.values, ijk.T, order=1, mode="constant", cval=0.0)
+        return self.sigma * ndtri(np.clip(v.astype(np.float64), _EPS, 1.0 - _EPS))
+
+    def bounds(self, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """RAS-mm box ``(lo, hi)`` of the voxels above ``threshold``."""
+        idx = np.argwhere(self.values > threshold)
+        if idx.size == 0:
+            raise ValueError("empty mask")
+        corners = np.array(
+            [[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.float64
+        )
+        lo, hi = idx.min(axis=0) - 1.0, idx.max(axis=0) + 1.0
+        pts = lo + corners * (hi - lo)
+        ras = pts @ self.affine[:3, :3].T + self.affine[:3, 3]
+        return ras.min(axis=0), ras.max(axis=0)
+
+
+@dataclass(frozen=True, eq=False)
+class ImplicitSurface:
+    """The surface ``f(x) = 0`` of ``f = min_k (sign_k * d_k(x) - offset_k)``; inside f > 0.
+
+    Attributes
+    ----------
+    terms : sequence of (SmoothedMask, sign, offset)
+        ``sign = +1`` keeps the inside of the mask, ``-1`` its outside; ``offset`` (mm)
+        moves the boundary inwards by that much.
+    name : str
+        What the surface bounds.
+    """
+
+    terms: Sequence[tuple[SmoothedMask, float, float]]
+    name: str = ""
+
+    @property
+    def primary(self) -> SmoothedMask:
+        return self.terms[0][0]
+
+    def value(self, points: np.ndarray) -> np.ndarray:
+        """``f`` (mm) at ``points`` of shape (n, 3) in RAS mm."""
+        points = np.asarray(points, dtype=np.float64)
+        out = np.full(points.shape[0], np.inf)
+        for mask, sign, offset in self.terms:
+            np.minimum(out, sign * mask.distance(points) - offset, out=out)
+        return out
+
+    def gradient(self, points: np.ndarray, step: float | None = None) -> np.ndarray:
+        """Central-difference gradient of ``f``, shape (n, 3), per mm."""
+        h = 0.5 * float(np.abs(self.primary.affine[:3, :3]).max()) if step is None else step
+        offsets = np.concatenate([np.eye(3), -np.eye(3)]) * h
+        v = self.value((points[None, :, :] + offsets[:, None, :]).reshape(-1, 3))
+        v = v.reshape(6, -1)
+        return ((v[:3] - v[3:]) / (2.0 * h)).T
+
+    def project(self, points: np.ndarray, iterations: int = 4, max_step: float = 2.0) -> np.ndarray:
+        """Move ``points`` (n, 3) onto ``f = 0`` by damped Newton steps along the gradient.
+
+        Steps are capped at ``max_step`` mm so a point in a flat (saturated) part of the
+        field cannot jump across the organ.
+        """
+        x = np.array(points, dtype=np.float64)
+        for _ in range(iterations):
+            f = self.value(x)
+            if np.abs(f).max() < 1e-3:
+                break
+            g = self.gradient(x)
+            gg = np.einsum("ij,ij->i", g, g)
+            ok = gg > 1e-8
+            step = np.zeros_like(x)
+            step[ok] = -(f[ok] / gg[ok])[:, None] * g[ok]
+            length = np.linalg.norm(step, axis=1)
+            scale = np.minimum(1.0, max_step / np.maximum(length, 1e-300))
+            x += step * scale[:, None]
+        return x
+
+    def sample_grid(self, spacing: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """``f`` on an axis-aligned RAS grid over the primary mask's box.
+
+        Returns ``(values, origin)`` with ``values`` of shape (nx, ny, nz) at points
+        ``origin + spacing * (i, j, k)`` (mm).
+        """
+        lo, hi = self.primary.bounds()
+        lo = lo - margin
+        hi = hi + margin
+        n = np.ceil((hi - lo) / spacing).astype(int) + 1
+        axes = [lo[a] + spacing * np.arange(n[a]) for a in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        return self.value(grid).reshape(tuple(n)), lo
+
+
+def _block_mean(mask: np.ndarray, factors: tuple[int, int, int]) -> np.ndarray:
+    """Mean over ``factors``-sized blocks (zero-padded to a multiple), float32."""
+    pad = [(0, (-s) % f) for s, f in zip(mask.shape, factors, strict=True)]
+    m = np.pad(mask.astype(np.float32), pad)
+    fx, fy, fz = factors
+    sx, sy, sz = (m.shape[0] // fx, m.shape[1] // fy, m.shape[2] // fz)
+    return m.reshape(sx, fx, sy, fy, sz, fz).mean(axis=(1, 3, 5), dtype=np.float32)
+
+
+def _opening(mask: np.ndarray, radius: float, spacing: np.ndarray) -> np.ndarray:
+    """Morphological opening by a ball of ``radius`` mm (two exact distance transforms)."""
+    idx = np.argwhere(mask)
+    m = int(np.ceil(radius / spacing.min())) + 2
+    lo = np.maximum(idx.min(axis=0) - m, 0)
+    hi = np.minimum(idx.max(axis=0) + 1 + m, mask.shape)
+    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+    sub = mask[box]
+    eroded = ndi.distance_transform_edt(sub, sampling=spacing) > radius
+    opened = ndi.distance_transform_edt(~eroded, sampling=spacing) <= radius
+    out = np.zeros_like(mask)
+    out[box] = opened & sub
+    return out
+
+
+def _ball(radius: float, spacing: np.ndarray) -> np.ndarray:
+    n = np.ceil(radius / spacing).astype(int)
+    g = np.meshgrid(
+        *[np.arange(-k, k + 1) * h for k, h in zip(n, spacing, strict=True)], indexing="ij"
+    )
+    return (g[0] ** 2 + g[1] ** 2 + g[2] ** 2) <= radius * radius
+
+
+def _closing(mask: np.ndarray, radius: float, spacing: np.ndarray) -> np.ndarray:
+    """Morphological closing by a ball of ``radius`` mm, padded so borders stay put."""
+    ball = _ball(radius, spacing)
+    pad = [(k + 1, k + 1) for k in np.asarray(ball.shape) // 2]
+    m = np.pad(mask, pad)
+    closed = ndi.binary_closing(m, structure=ball)
+    return closed[tuple(slice(a, -b) for a, b in pad)] | mask
+
+
+def smoothed_mask(
+    labels: Volume,
+    members: Sequence[int] | None,
+    *,
+    sigma: float,
+    work_spacing: float,
+    crop: tuple[np.ndarray, np.ndarray] | None = None,
+    keep_largest: bool = True,
+    open_radius: float = 0.0,
+    close_radius: float = 0.0,
+) -> SmoothedMask:
+    """Smooth the mask ``labels in members`` (``None``: every label >= 1).
+
+    Parameters
+    ----------
+    labels : Volume
+        Label volume (mm affine).
+    members : sequence of int or None
+        Label values that make the mask.
+    sigma : float
+        Gaussian width in mm.
+    work_spacing : float
+        Target voxel size in mm of the working grid; each axis is block-averaged by the
+        integer factor closest to ``work_spacing / spacing`` (at least 1).
+    crop : (lo, hi) index arrays, optional
+        Sub-box of the label grid to use (voxel indices, ``hi`` exclusive).
+    keep_largest : bool
+        Keep only the largest connected component, with its cavities filled.
+    open_radius : float
+        Radius (mm) of a morphological opening (ball, exact distances): removes parts
+        thinner than twice the radius, such as razor-thin lung margins, which no
+        triangulation at the target edge length could follow without folding.
+    close_radius : float
+        Radius (mm) of a morphological closing (ball): fills gaps and clefts narrower
+        than twice the radius, such as a skin fold between chin and chest.
+
+    Returns
+    -------
+    SmoothedMask
+        Padded by ``4 sigma`` of zeros on every side so the smoothing sees the outside.
+    """
+    data = np.asarray(labels.data)
+    lo = np.zeros(3, dtype=int) if crop is None else np.asarray(crop[0], dtype=int)
+    hi = np.asarray(data.shape[:3]) if crop is None else np.asarray(crop[1], dtype=int)
+    sub = data[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+    binary = sub >= 1 if members is None else np.isin(sub, np.asarray(members))
+    spacing = labels.spacing
+    factors = tuple(int(max(1, round(work_spacing / s))) for s in spacing)
+    frac = _block_mean(binary, factors)  # type: ignore[arg-type]
+    volume_ml = float(binary.sum()) * labels.voxel_volume_ml
+    if keep_largest and frac.max() > 0.5:
+        inside = frac > 0.5
+        comp, n = ndi.label(inside)
+        if n > 1:
+            sizes = np.bincount(comp.ravel())
+            sizes[0] = 0
+            keep = comp == int(np.argmax(sizes))
+            dropped = inside & ~keep
+            frac[dropped] = 0.0
+            volume_ml -= float(dropped.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+            inside = keep
+        filled = ndi.binary_fill_holes(inside)
+        volume_ml += float((filled & ~inside).sum()) * labels.voxel_volume_ml * np.prod(factors)
+        frac[filled & ~inside] = 1.0
+    work = spacing * np.asarray(factors)
+    if close_radius > 0 and frac.max() > 0.5:
+        inside = frac > 0.5
+        closed = _closing(inside, close_radius, work)
+        added = closed & ~inside
+        volume_ml += float(added.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+        frac[added] = 1.0
+    if open_radius > 0 and frac.max() > 0.5:
+        opened = _opening(frac > 0.5, open_radius, work)
+        removed = (frac > 0.5) & ~opened
+        volume_ml -= float(removed.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+        frac[removed] = 0.0
+    pad = int(np.ceil(4.0 * sigma / work.min())) + 2
+    frac = np.pad(frac, pad)
+    smooth = ndi.gaussian_filter(frac, sigma / work, mode="constant", truncate=4.0)
+    # Voxel index of the working grid -> label-grid index -> RAS mm. A block of f voxels
+    # starting at label index 0 has its centre at (f - 1) / 2.
+    to_label = np.eye(4)
+    to_label[:3, :3] = np.diag(factors).astype(np.float64)
+    to_label[:3, 3] = lo + (np.asarray(factors) - 1) / 2.0 - pad * np.asarray(factors)
+    affine = labels.affine @ to_label
+    return SmoothedMask(values=smooth, affine=affine, sigma=float(sigma), volume_ml=volume_ml)

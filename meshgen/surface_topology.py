@@ -1,0 +1,195 @@
+"""Connectivity of triangle surfaces: edges, adjacency, components, manifold checks.
+
+All functions take ``faces`` of shape ``(n_faces, 3)`` (0-based vertex indices) and work
+on whole arrays; local edge ``j`` of face ``f`` is ``(faces[f, j], faces[f, (j + 1) % 3])``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+__all__ = [
+    "EdgeTable",
+    "edge_table",
+    "face_components",
+    "manifold_problems",
+    "remove_unused_points",
+    "vertex_normals",
+]
+
+
+@dataclass(frozen=True)
+class EdgeTable:
+    """Undirected edges of a triangle mesh and how faces use them.
+
+    Attributes
+    ----------
+    edges : ndarray of shape (n_edges, 2)
+        Vertex pairs with ``edges[:, 0] < edges[:, 1]``, sorted by (first, second).
+    face_edges : ndarray of shape (n_faces, 3)
+        Edge index of local edge ``j`` of every face.
+    counts : ndarray of shape (n_edges,)
+        Number of faces using each edge (2 on a closed manifold).
+    """
+
+    edges: np.ndarray
+    face_edges: np.ndarray
+    counts: np.ndarray
+
+    def edge_faces(self) -> np.ndarray:
+        """The two faces of every edge, shape ``(n_edges, 2)``; needs ``counts == 2``.
+
+        The two faces of an edge are in increasing face order.
+        """
+        if not np.all(self.counts == 2):
+            raise ValueError("edge_faces needs every edge shared by exactly two faces")
+        fe = self.face_edges.ravel()
+        order = np.argsort(fe, kind="stable")
+        return (order // 3).reshape(-1, 2)
+
+    def edge_local(self) -> np.ndarray:
+        """Local edge slot (0..2) of each entry of :meth:`edge_faces`, shape ``(n_edges, 2)``."""
+        fe = self.face_edges.ravel()
+        order = np.argsort(fe, kind="stable")
+        return (order % 3).reshape(-1, 2)
+
+
+def edge_table(faces: np.ndarray) -> EdgeTable:
+    """Undirected edges of ``faces`` and the face-to-edge map.
+
+    Examples
+    --------
+    >>> t = edge_table(np.array([[0, 1, 2], [0, 2, 3]]))
+    >>> t.edges.tolist()
+    [[0, 1], [0, 2], [0, 3], [1, 2], [2, 3]]
+    >>> t.counts.tolist()
+    [1, 2, 1, 1, 1]
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    lo = half.min(axis=1)
+    hi = half.max(axis=1)
+    n = int(faces.max()) + 1 if faces.size else 1
+    key = lo * n + hi
+    ukey, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    edges = np.stack([ukey // n, ukey % n], axis=1)
+    return EdgeTable(edges=edges, face_edges=inverse.reshape(-1, 3), counts=counts)
+
+
+def face_components(faces: np.ndarray) -> np.ndarray:
+    """Edge-connected component id of every face, shape ``(n_faces,)``, ids by first face."""
+    faces = np.asarray(faces, dtype=np.int64)
+    nf = faces.shape[0]
+    if nf == 0:
+        return np.zeros(0, dtype=np.int64)
+    table = edge_table(faces)
+    fe = table.face_edges.ravel()
+    face_of = np.repeat(np.arange(nf), 3)
+    inc = sparse.coo_matrix(
+        (np.ones(fe.size), (face_of, fe)), shape=(nf, table.edges.shape[0])
+    ).tocsr()
+    adj = inc @ inc.T
+    _, labels = csgraph.connected_components(adj, directed=False)
+    # Renumber by first appearance so that the result does not depend on scipy's order.
+    _, first = np.unique(labels, return_index=True)
+    rank = np.empty_like(first)
+    rank[np.argsort(first)] = np.arange(first.size)
+    return rank[labels]
+
+
+def remove_unused_points(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop points no face uses; returns ``(points, faces)`` renumbered, order kept."""
+    used = np.zeros(points.shape[0], dtype=bool)
+    used[faces.ravel()] = True
+    new_index = np.cumsum(used) - 1
+    return points[used], new_index[faces]
+
+
+def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, shape ``(n_points, 3)`` (zero for unused points)."""
+    p = points[faces]
+    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    vn = np.zeros_like(points)
+    for j in range(3):
+        np.add.at(vn, faces[:, j], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
+
+
+def manifold_problems(faces: np.ndarray, n_points: int | None = None) -> list[str]:
+    """Why ``faces`` is not a closed, oriented 2-manifold; empty list when it is.
+
+    Checks degenerate faces (repeated vertex), duplicated faces, edges not shared by exactly
+    two faces, edges used twice in the same direction (inconsistent orientation) and
+    vertices whose incident faces form more than one fan (pinched vertices).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    problems: list[str] = []
+    if faces.shape[0] < 4:
+        return [f"only {faces.shape[0]} faces; a closed surface needs at least 4"]
+    degenerate = (
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    )
+    if degenerate.any():
+        problems.append(
+            f"{int(degenerate.sum())} faces repeat a vertex (first: face "
+            f"{int(np.flatnonzero(degenerate)[0])})"
+        )
+    sorted_faces = np.sort(faces, axis=1)
+    _, counts = np.unique(sorted_faces, axis=0, return_counts=True)
+    if (counts > 1).any():
+        problems.append(f"{int((counts > 1).sum())} faces are duplicated")
+    table = edge_table(faces)
+    bad = table.counts != 2
+    if bad.any():
+        e = table.edges[np.flatnonzero(bad)[0]]
+        n_open = int((table.counts == 1).sum())
+        n_multi = int((table.counts > 2).sum())
+        problems.append(
+            f"{n_open} boundary (open) edges and {n_multi} edges with more than two faces "
+            f"(first: vertices {int(e[0])}-{int(e[1])})"
+        )
+        return problems
+    half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    forward = (half[:, 0] < half[:, 1]).astype(np.int64)
+    per_edge = np.bincount(table.face_edges.ravel(), weights=forward)
+    if np.any(per_edge != 1):
+        problems.append(
+            f"{int((per_edge != 1).sum())} edges are used twice in the same "
+            "direction (faces not consistently oriented)"
+        )
+    n = int(faces.max()) + 1 if n_points is None else int(n_points)
+    pinched = _pinched_vertices(faces, table, n)
+    if pinched.size:
+        problems.append(f"{pinched.size} pinched (non-manifold) vertices, first: {int(pinched[0])}")
+    return problems
+
+
+def _pinched_vertices(faces: np.ndarray, table: EdgeTable, n_points: int) -> np.ndarray:
+    """Vertices whose face fan splits into more than one edge-connected group."""
+    nf = faces.shape[0]
+    corner_vertex = faces.ravel()  # corner c = 3 f + j sits at vertex faces[f, j]
+    # Two corners at the same vertex are linked when their faces share an edge through it:
+    # the edge (f, j) joins corners (f, j) and (f, j+1) with the corners of the twin face.
+    ef = table.edge_faces()
+    el = table.edge_local()
+    f0, f1, j0, j1 = ef[:, 0], ef[:, 1], el[:, 0], el[:, 1]
+    a = faces[f0, j0]
+    c0a = 3 * f0 + j0
+    c0b = 3 * f0 + (j0 + 1) % 3
+    # In the twin face the same edge is (b, a) for a consistent orientation; locate by vertex.
+    c1_at_a = np.where(faces[f1, j1] == a, 3 * f1 + j1, 3 * f1 + (j1 + 1) % 3)
+    c1_at_b = np.where(faces[f1, j1] == a, 3 * f1 + (j1 + 1) % 3, 3 * f1 + j1)
+    rows = np.concatenate([c0a, c0b])
+    cols = np.concatenate([c1_at_a, c1_at_b])
+    g = sparse.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * nf, 3 * nf))
+    n_comp, labels = csgraph.connected_components(g, directed=False)
+    fans = np.zeros(n_points, dtype=np.int64)
+    comp_vertex = np.zeros(n_comp, dtype=np.int64)
+    comp_vertex[labels] = corner_vertex
+    np.add.at(fans, comp_vertex, 1)
+    return np.flatnonzero(fans > 1)

@@ -1,0 +1,419 @@
+"""Forward and inverse tetrahedral meshes through TetGen (the ``tetgen`` package).
+
+* :func:`tetrahedralize` meshes a thorax surface with inner organ surfaces as regions:
+  region id per tet (the label values), facet markers carried to the boundary faces
+  (skin 0, electrode ``k``), per-region maximum volume, TetGen's quality bounds.
+* :func:`build_forward_mesh` = that + :func:`meshgen.improve.improve_mesh`;
+  :func:`build_inverse_mesh` does the same for the thorax alone; :func:`build_meshes`
+  makes both from :class:`~meshgen.surface.ThoraxSurfaces`.
+
+TetGen runs in a forked child process: on some invalid inputs it corrupts its heap and
+aborts, which would otherwise kill the caller. The child's C-level stdout (TetGen's
+``-V`` report) is captured through a file descriptor and returned.
+
+TetGen is AGPL-licensed; it is used through the separately installed ``tetgen`` package.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+import tetgen
+
+from meshgen import labels as L
+from meshgen.errors import SurfaceError, TetgenError
+from meshgen.improve import improve_mesh, orient_positive
+from meshgen.improve_ops import _FACES, TetTopology
+from meshgen.surface_check import closest_distance, winding_number
+from meshgen.surface_topology import face_components, vertex_normals
+from meshgen.tetra_sizes import MeshSizes, get_sizes
+from meshgen.types import TetMesh, TriSurface
+
+__all__ = [
+    "build_forward_mesh",
+    "build_inverse_mesh",
+    "build_meshes",
+    "capture_c_stdout",
+    "interior_point",
+    "tetrahedralize",
+]
+
+log = logging.getLogger(__name__)
+
+ML = 1e-6  # cubic metres per millilitre
+#: TetGen facet marker = surface marker + offset (TetGen's 0 means "no marker").
+SKIN_OFFSET = 1
+#: Facet marker of an organ surface = offset + region id.
+ORGAN_OFFSET = 1000
+#: Refuse runs that would make more tets than this (memory and time guard).
+MAX_TETS = 5_000_000
+
+
+@contextlib.contextmanager
+def capture_c_stdout() -> Iterator[list[str]]:
+    """Capture what C code writes to file descriptor 1; the text is in ``result[0]``."""
+    result: list[str] = [""]
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 1)
+        try:
+            yield result
+        finally:
+            libc.fflush(None)
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+            tmp.seek(0)
+            result[0] = tmp.read().decode(errors="replace")
+
+
+def _run_tetgen(points, faces, markers, regions, switches):
+    with capture_c_stdout() as out:
+        tg = tetgen.TetGen(points, faces.astype(np.int32), markers.astype(np.int32))
+        for rid, point, vol in regions:
+            tg.add_region(int(rid), point, float(vol))
+        nodes, elems, attr, _ = tg.tetrahedralize(switches=switches)
+        tri = np.asarray(tg.trifaces, dtype=np.int64)
+        tri_m = np.asarray(tg.triface_markers, dtype=np.int64)
+    return (
+        np.asarray(nodes, dtype=np.float64),
+        np.asarray(elems, dtype=np.int64),
+        np.asarray(attr, dtype=np.float64).reshape(-1),
+        tri,
+        tri_m,
+        out[0],
+    )
+
+
+def _child(conn, args):  # pragma: no cover - runs in the forked process
+    try:
+        conn.send(("ok", _run_tetgen(*args)))
+    except BaseException as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def _tetgen_isolated(*args):
+    """Run TetGen in a forked child; returns its outputs or raises :class:`TetgenError`."""
+    if "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        return _run_tetgen(*args)
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, args))
+    proc.start()
+    child.close()
+    try:
+        status, payload = parent.recv()
+    except EOFError:
+        proc.join()
+        raise TetgenError(
+            f"TetGen crashed (exit code {proc.exitcode}) on the input surfaces: usually "
+            "intersecting or overlapping facets; run meshgen.surface.check_surfaces on them"
+        ) from None
+    proc.join()
+    if status != "ok":
+        raise TetgenError(f"TetGen failed on the input surfaces: {payload}")
+    return payload
+
+
+def interior_point(surface: TriSurface, outside: Sequence[TriSurface] = ()) -> np.ndarray:
+    """A point well inside ``surface`` and outside every surface in ``outside`` (metres).
+
+    Candidates lie a fraction of an edge behind evenly spread faces; the one farthest
+    from all surfaces wins (deterministic).
+    """
+    p = surface.points
+    f = surface.faces
+    n = vertex_normals(p, f)
+    edge = float(np.median(np.linalg.norm(p[f[:, 1]] - p[f[:, 0]], axis=1)))
+    picks = f[np.linspace(0, f.shape[0] - 1, min(16, f.shape[0])).astype(int)]
+    base = p[picks].mean(axis=1)
+    nrm = n[picks].mean(axis=1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    cand = np.concatenate([base - t * edge * nrm for t in (0.4, 1.0, 2.5)])
+    ok = winding_number(cand, p, f) > 0.5
+    gap = closest_distance(cand, p, f)
+    for o in outside:
+        ok &= winding_number(cand, o.points, o.faces) < 0.5
+        gap = np.minimum(gap, closest_distance(cand, o.points, o.faces))
+    if not ok.any():
+        raise TetgenError(
+            f"found no point inside the {surface.name} surface region to seed "
+            "TetGen with; the surfaces may overlap"
+        )
+    gap[~ok] = -np.inf
+    return cand[int(np.argmax(gap))]
+
+
+def _components(surface: TriSurface) -> list[TriSurface]:
+    comp = face_components(surface.faces)
+    if comp.max() == 0:
+        return [surface]
+    out = []
+    for c in range(int(comp.max()) + 1):
+        sel = comp == c
+        out.append(
+            TriSurface(
+                surface.points,
+                surface.faces[sel],
+                surface.markers[sel],
+                name=f"{surface.name}[{c}]",
+            )
+        )
+    return out
+
+
+def tetrahedralize(
+    thorax: TriSurface,
+    organs: Sequence[TriSurface] = (),
+    organ_regions: Sequence[int] | None = None,
+    *,
+    max_volume: dict[int, float] | None = None,
+    radius_edge: float = 1.4,
+    min_dihedral: float = 15.0,
+    tissue_region: int = L.SOFT_TISSUE,
+    verbose_report: bool = False,
+) -> tuple[TetMesh, str]:
+    """Tetrahedralise the thorax with the organs as regions.
+
+    Parameters
+    ----------
+    thorax : TriSurface
+        Closed outer surface (metres); its ``markers`` (0 skin, k electrode k) are carried
+        to ``TetMesh.boundary_markers``.
+    organs : sequence of TriSurface
+        Closed surfaces strictly inside the thorax, not touching each other.
+    organ_regions : sequence of int, optional
+        Region id of each organ; by default from the surface names
+        (``"right_lung"`` -> 2, ``"left_lung"`` -> 3, ``"bone"`` -> 4).
+    max_volume : dict, optional
+        Maximum tet volume in m^3 per region id; regions not listed are unconstrained.
+    radius_edge, min_dihedral : float
+        TetGen's ``-q`` bounds (ratio, degrees).
+    tissue_region : int
+        Region id of the space between the thorax and the organs.
+    verbose_report : bool
+        Run TetGen with ``V`` and return its full report (otherwise ``Q``).
+
+    Returns
+    -------
+    TetMesh, str
+        The mesh (positively oriented tets, outer boundary with markers) and TetGen's
+        console output.
+
+    Raises
+    ------
+    TetgenError
+        TetGen failed or crashed, a region got no tets, or the sizes ask for too many tets.
+    """
+    if organ_regions is None:
+        by_name = {v: k for k, v in L.NAMES.items()}
+        try:
+            organ_regions = [by_name[s.name] for s in organs]
+        except KeyError as exc:
+            raise TetgenError(f"no region id for organ surface {exc}; pass organ_regions") from None
+    organ_regions = [int(r) for r in organ_regions]
+    if len(organ_regions) != len(organs):
+        raise TetgenError(f"{len(organs)} organ surfaces but {len(organ_regions)} region ids")
+    max_volume = dict(max_volume or {})
+    total = abs(thorax.enclosed_volume)
+    min_vol = min(max_volume.values(), default=np.inf)
+    if total / min_vol > MAX_TETS:
+        raise TetgenError(
+            f"a maximum tet volume of {min_vol / ML:.3g} mL would give more than "
+            f"{total / min_vol:.3g} tets for a {total / ML:.0f} mL thorax (limit {MAX_TETS}); "
+            "use larger volumes"
+        )
+    surfaces = [thorax, *organs]
+    offsets = np.cumsum([0] + [s.points.shape[0] for s in surfaces])
+    points = np.concatenate([s.points for s in surfaces])
+    faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
+    markers = np.concatenate(
+        [thorax.markers + SKIN_OFFSET]
+        + [
+            np.full(s.faces.shape[0], ORGAN_OFFSET + r)
+            for s, r in zip(organs, organ_regions, strict=True)
+        ]
+    )
+    pieces = [(p, r) for s, r in zip(organs, organ_regions, strict=True) for p in _components(s)]
+    regions = [
+        (r, interior_point(p, [q for q, _ in pieces if q is not p]), max_volume.get(r, 0.0))
+        for p, r in pieces
+    ]
+    regions.append(
+        (
+            tissue_region,
+            interior_point(thorax, [p for p, _ in pieces]),
+            max_volume.get(tissue_region, 0.0),
+        )
+    )
+    switches = f"pq{radius_edge:g}/{min_dihedral:g}aA" + ("V" if verbose_report else "Q")
+    t0 = time.perf_counter()
+    nodes, elems, attr, tri, tri_m, text = _tetgen_isolated(
+        points, faces, markers, regions, switches
+    )
+    log.info(
+        "TetGen -%s: %d nodes, %d tets in %.2f s",
+        switches,
+        nodes.shape[0],
+        elems.shape[0],
+        time.perf_counter() - t0,
+    )
+    if elems.shape[0] == 0:
+        raise TetgenError(f"TetGen made no tets from the surfaces: {text.strip()[-300:]}")
+    elem_regions = np.rint(attr).astype(np.int64)
+    expected = {r for r, _, _ in regions}
+    got = set(np.unique(elem_regions).tolist())
+    if got != expected:
+        raise TetgenError(
+            f"TetGen regions {sorted(got)} differ from the seeded regions "
+            f"{sorted(expected)}: a surface is not closed or surfaces overlap"
+        )
+    elems = orient_positive(nodes, elems)
+    topo = TetTopology(elems, elem_regions, nodes.shape[0])
+    ti, kk = np.nonzero(topo.neighbor < 0)
+    boundary = elems[ti[:, None], _FACES[kk]]
+    n = nodes.shape[0]
+    key = _tri_keys(boundary, n)
+    tkey = _tri_keys(tri, n)
+    order = np.argsort(tkey)
+    pos = np.clip(np.searchsorted(tkey[order], key), 0, tkey.size - 1)
+    found = tkey[order][pos] == key
+    bmark = tri_m[order][pos] - SKIN_OFFSET
+    if not found.all() or np.any(bmark < 0) or np.any(bmark >= ORGAN_OFFSET - SKIN_OFFSET):
+        raise TetgenError(
+            "TetGen's boundary faces do not all come from the thorax surface; "
+            "an organ surface probably touches the skin"
+        )
+    mesh = TetMesh(nodes, elems, elem_regions, boundary, bmark, meta={"tetgen_switches": switches})
+    return mesh, text
+
+
+def _tri_keys(tri: np.ndarray, n: int) -> np.ndarray:
+    s = np.sort(tri, axis=1)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+def _region_volumes(sizes: MeshSizes, organ_regions: Sequence[int]) -> dict[int, float]:
+    vol = {L.SOFT_TISSUE: sizes.tissue_volume * ML}
+    for r in organ_regions:
+        vol[int(r)] = sizes.lung_volume * ML
+    return vol
+
+
+def build_forward_mesh(
+    thorax: TriSurface,
+    organs: Sequence[TriSurface],
+    organ_regions: Sequence[int] | None = None,
+    *,
+    sizes: str | MeshSizes = "default",
+    improve: bool = True,
+) -> TetMesh:
+    """The forward mesh: thorax with the organs (lungs) as regions, improved.
+
+    Parameters
+    ----------
+    thorax : TriSurface
+        Skin (metres), markers 0 or electrode numbers.
+    organs : sequence of TriSurface
+        Lung surfaces (and any other inner region).
+    organ_regions : sequence of int, optional
+        Region ids; by default from the names.
+    sizes : str or MeshSizes
+        Preset name or sizes (volumes and TetGen bounds are used here).
+    improve : bool
+        Run :func:`meshgen.improve.improve_mesh` after TetGen.
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> def sphere(r, c=(0, 0, 0), name=""):
+    ...     s = pv.Icosphere(radius=r, center=c, nsub=3)
+    ...     return TriSurface(s.points, s.faces.reshape(-1, 4)[:, 1:], name=name)
+    >>> outer = sphere(0.1, name="thorax")
+    >>> lungs = [sphere(0.03, (0.04, 0, 0), "right_lung"), sphere(0.03, (-0.04, 0, 0), "left_lung")]
+    >>> m = build_forward_mesh(outer, lungs, sizes="coarse")
+    >>> sorted(set(m.elem_regions.tolist()))
+    [1, 2, 3]
+    """
+    sizes = get_sizes(sizes)
+    organs = list(organs)
+    if organ_regions is None:
+        by_name = {v: k for k, v in L.NAMES.items()}
+        organ_regions = [by_name.get(s.name, -1) for s in organs]
+        if -1 in organ_regions:
+            raise TetgenError("organ surfaces need names from meshgen.labels or organ_regions")
+    mesh, _ = tetrahedralize(
+        thorax, organs, organ_regions,
+        max_volume=_region_volumes(sizes, organ_regions),
+        radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+    )  # fmt: skip
+    return _improved(mesh, improve, "forward")
+
+
+def build_inverse_mesh(
+    thorax: TriSurface, *, sizes: str | MeshSizes = "default", improve: bool = True
+) -> TetMesh:
+    """The inverse (reconstruction) mesh: the thorax alone, coarse, one region (soft tissue)."""
+    sizes = get_sizes(sizes)
+    mesh, _ = tetrahedralize(
+        thorax, [], [], max_volume={L.SOFT_TISSUE: sizes.inverse_volume * ML},
+        radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+    )  # fmt: skip
+    return _improved(mesh, improve, "inverse")
+
+
+def _improved(mesh: TetMesh, improve: bool, what: str) -> TetMesh:
+    if not improve:
+        return mesh
+    t0 = time.perf_counter()
+    out, stats = improve_mesh(mesh)
+    log.info(
+        "%s mesh improved in %.2f s: %d -> %d tets off target (%d nodes moved, "
+        "%d edge removals, %d face flips, %d caps)",
+        what,
+        time.perf_counter() - t0,
+        stats.bad_before,
+        stats.bad_after,
+        stats.moved_nodes,
+        stats.edge_removals,
+        stats.face_flips,
+        stats.caps_removed,
+    )
+    return TetMesh(
+        out.nodes,
+        out.elems,
+        out.elem_regions,
+        out.boundary,
+        out.boundary_markers,
+        meta={**out.meta, "improve": stats.__dict__},
+    )
+
+
+def build_meshes(surfaces, *, sizes: str | MeshSizes = "default", improve: bool = True):
+    """Forward and inverse meshes from :class:`~meshgen.surface.ThoraxSurfaces`.
+
+    Returns
+    -------
+    (TetMesh, TetMesh)
+        ``(forward, inverse)``.
+    """
+    if not surfaces.organs:
+        raise SurfaceError("no organ surfaces: the forward mesh needs the lungs")
+    fwd = build_forward_mesh(
+        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
+    )
+    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
+    return fwd, inv

@@ -1,0 +1,122 @@
+"""Mesh size presets shared by the surface and the tetrahedralisation stages.
+
+A preset fixes the target surface edge lengths (the forward thorax and lungs, and the
+coarser inverse thorax), the lung-to-skin clearance, and TetGen's per-region maximum
+tet volumes and quality bounds. Sizes in millimetres / millilitres here; the meshes
+themselves are in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from meshgen.errors import TetgenError
+
+__all__ = ["PRESETS", "MeshSizes", "get_sizes"]
+
+
+@dataclass(frozen=True)
+class MeshSizes:
+    """Sizes of the forward and inverse meshes.
+
+    Attributes
+    ----------
+    thorax_edge : float
+        Target edge length (mm) of the forward thorax surface.
+    lung_edge : float
+        Target edge length (mm) of the lung surfaces.
+    inverse_edge : float
+        Target edge length (mm) of the inverse thorax surface.
+    tissue_volume : float
+        Maximum tet volume (mL) of soft tissue in the forward mesh.
+    lung_volume : float
+        Maximum tet volume (mL) inside the lungs.
+    inverse_volume : float
+        Maximum tet volume (mL) of the inverse mesh.
+    clearance : float
+        Minimum gap (mm) between a lung and the skin, and between the two lungs.
+    radius_edge : float
+        TetGen's radius-edge bound (``-q``).
+    min_dihedral : float
+        TetGen's minimum dihedral angle bound in degrees (``-q.../d``).
+    sigma : float
+        Gaussian smoothing of the masks (mm) before the surfaces are extracted.
+    work_spacing : float
+        Voxel size (mm) of the working grid the masks are block-averaged to.
+    open_radius : float
+        Radius (mm) of the morphological opening of the body and organ masks (removes
+        parts thinner than twice this, e.g. a chin cut by the top slice; 0 keeps all).
+    close_radius : float
+        Radius (mm) of the morphological closing of the body mask (fills skin folds
+        narrower than twice this).
+    """
+
+    thorax_edge: float = 15.0
+    lung_edge: float = 11.0
+    inverse_edge: float = 22.0
+    tissue_volume: float = 3.0
+    lung_volume: float = 2.0
+    inverse_volume: float = 12.0
+    clearance: float = 4.0
+    radius_edge: float = 1.4
+    min_dihedral: float = 15.0
+    sigma: float = 2.0
+    work_spacing: float = 1.5
+    open_radius: float = 2.5
+    close_radius: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "thorax_edge", "lung_edge", "inverse_edge", "tissue_volume", "lung_volume",
+            "inverse_volume", "clearance", "sigma", "work_spacing",
+        ):  # fmt: skip
+            value = getattr(self, name)
+            if not value > 0:
+                raise TetgenError(f"mesh size {name}={value!r} must be positive")
+        if not 1.0 < self.radius_edge:
+            raise TetgenError(
+                f"radius_edge={self.radius_edge} must be above 1 "
+                "(TetGen cannot guarantee less; 1.4 is the paper's value)"
+            )
+        if not 0.0 <= self.min_dihedral <= 20.0:
+            raise TetgenError(
+                f"min_dihedral={self.min_dihedral} must be in [0, 20] degrees; "
+                "TetGen does not terminate reliably above 20"
+            )
+        if min(self.thorax_edge, self.lung_edge) < 2.0 * self.work_spacing:
+            raise TetgenError(
+                f"surface edges of {min(self.thorax_edge, self.lung_edge)} mm are finer than "
+                f"twice the working grid ({self.work_spacing} mm): lower work_spacing too"
+            )
+
+    def with_(self, **changes: float) -> MeshSizes:
+        """A copy with some sizes changed."""
+        return replace(self, **changes)
+
+
+PRESETS: dict[str, MeshSizes] = {
+    # Fast, for tests and previews (a few thousand tets).
+    "coarse": MeshSizes(
+        thorax_edge=20.0, lung_edge=15.0, inverse_edge=30.0, tissue_volume=20.0,
+        lung_volume=15.0, inverse_volume=40.0, clearance=5.0, sigma=3.0, work_spacing=3.0,
+    ),
+    # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets.
+    "default": MeshSizes(),
+    # About 250 k forward tets (the paper's Fig. 7 mesh).
+    "ultra-fine": MeshSizes(
+        thorax_edge=7.0, lung_edge=5.5, inverse_edge=20.0, tissue_volume=0.6,
+        lung_volume=0.4, inverse_volume=8.0, clearance=3.0, work_spacing=1.2,
+    ),
+}  # fmt: skip
+
+
+def get_sizes(preset: str | MeshSizes) -> MeshSizes:
+    """The sizes of a named preset (or ``preset`` itself when it already is one)."""
+    if isinstance(preset, MeshSizes):
+        return preset
+    try:
+        return PRESETS[preset]
+    except KeyError:
+        raise TetgenError(
+            f"unknown mesh preset {preset!r}; choose one of {sorted(PRESETS)}"
+        ) from None
