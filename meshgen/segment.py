@@ -277,6 +277,11 @@ def segment_ct(
     right_c, left_c, split_info = split_lungs(
         lungs0, hu_c, x_of_i, voxel_ml=vox_c, min_lung_ml=min_lung_ml, body_mid_x=body_mid_x
     )
+    if not (right_c.any() or left_c.any()):
+        raise SegmentationError(
+            f"no lungs found: nothing of at least {min_lung_ml:g} mL is left once the airways "
+            "are taken out; is this a chest CT?"
+        )
     # leftovers of the enclosed region (airway rim, bits cut off) join what they touch
     right_c, left_c, airway_c = assign_leftovers(cand, right_c, left_c, airway_c)
     # vessels and airways inside a lung are holes in its slices; the dome of the diaphragm
