@@ -9,24 +9,30 @@ Public API (names fixed; users' scripts rely on them):
 * :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions;
 * :func:`reconstruct` - one-step Gauss-Newton difference images (EIDORS
   ``inv_solve_diff_GN_one_step``), :func:`reconstruction_matrix` for real-time frames;
+* :func:`select_hyperparameter` - L-curve corner or GCV minimum;
+* :func:`gauss_newton` - iterative absolute Gauss-Newton with line search;
 * :func:`mk_stim_patterns` - EIDORS stimulation / measurement patterns.
 
 The model types live in :mod:`solver.model`.
 """
 
+from solver.absolute import AbsoluteResult, gauss_newton
 from solver.c2f import coarse2fine
 from solver.errors import ConductivityError, ModelError, SolverError
 from solver.forward import ForwardResult, forward, sensitivity
+from solver.hyperparameter import HyperparameterChoice, select_hyperparameter
 from solver.inverse import ReconstructionMatrix, reconstruct, reconstruction_matrix
 from solver.jacobian import jacobian
 from solver.model import Electrode, ForwardModel, InverseModel, Stimulation, boundary_faces
 from solver.stim import mk_stim_patterns, stim_meas_list, trig_patterns
 
 __all__ = [
+    "AbsoluteResult",
     "ConductivityError",
     "Electrode",
     "ForwardModel",
     "ForwardResult",
+    "HyperparameterChoice",
     "InverseModel",
     "ModelError",
     "ReconstructionMatrix",
@@ -35,10 +41,12 @@ __all__ = [
     "boundary_faces",
     "coarse2fine",
     "forward",
+    "gauss_newton",
     "jacobian",
     "mk_stim_patterns",
     "reconstruct",
     "reconstruction_matrix",
+    "select_hyperparameter",
     "sensitivity",
     "stim_meas_list",
     "trig_patterns",

@@ -215,7 +215,7 @@ def _blocks(model: ForwardModel, zn: np.ndarray):
             yield params[lo:hi], h.reshape(hi - lo, ne * ne)
 
 
-def _setup(model: ForwardModel, conductivity, full: bool = False):
+def _setup(model: ForwardModel, conductivity, full: bool = False, normalize: bool | None = None):
     sigma = element_conductivity(model, conductivity)
     _check_stimulation(model)
     sys = cem_system(model)
@@ -223,7 +223,7 @@ def _setup(model: ForwardModel, conductivity, full: bool = False):
     v_el = np.asarray(sys.n2e @ (z @ model.stim_matrix))
     vh = np.asarray(sys.v2meas @ v_el.reshape(-1, order="F")).ravel()
     a = _pair_combination(model, full)
-    if model.normalize_measurements:
+    if model.normalize_measurements if normalize is None else normalize:
         a = sp.csr_matrix(sp.diags(1.0 / vh) @ a)
     return z[: model.n_nodes], a, vh
 
@@ -234,14 +234,18 @@ def n_parameters(model: ForwardModel) -> int:
 
 
 def pair_jacobian(
-    model: ForwardModel, conductivity: float | complex | np.ndarray = 1.0
+    model: ForwardModel,
+    conductivity: float | complex | np.ndarray = 1.0,
+    *,
+    normalize: bool | None = None,
 ) -> PairJacobian:
     """The Jacobian in factored form (see :class:`PairJacobian`), for reconstruction.
 
-    Parameters and conventions as :func:`jacobian`.
+    Parameters and conventions as :func:`jacobian`; ``normalize`` overrides
+    ``model.normalize_measurements`` (absolute imaging uses raw voltages).
     """
     t0 = time.perf_counter()
-    zn, a, vh = _setup(model, conductivity)
+    zn, a, vh = _setup(model, conductivity, normalize=normalize)
     t1 = time.perf_counter()
     iu, ju, _ = _pair_index(model.n_elec)
     upper = iu * model.n_elec + ju
