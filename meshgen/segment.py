@@ -84,9 +84,11 @@ class SegmentationResult:
 
 def label_volumes_ml(labels: Volume) -> dict[str, float]:
     """Volume in mL of every label of :mod:`meshgen.labels` in ``labels``."""
-    counts = np.bincount(np.asarray(labels.data).ravel(), minlength=len(L.NAMES))
+    data = np.asarray(labels.data)
+    # one comparison per label: cheaper than bincount, which casts every voxel to intp
     return {
-        name: round(float(counts[v]) * labels.voxel_volume_ml, 3) for v, name in L.NAMES.items()
+        name: round(np.count_nonzero(data == v) * labels.voxel_volume_ml, 3)
+        for v, name in L.NAMES.items()
     }
 
 
@@ -331,7 +333,7 @@ def segment_ct(
     )
     clock.lap("bone")
 
-    out = np.zeros(shape, dtype=np.uint8)
+    out = np.zeros(shape, dtype=np.uint8)  # later classes win, all inside the body
     out[body] = L.SOFT_TISSUE
     out[bone & body] = L.BONE
     out[right & body] = L.RIGHT_LUNG
