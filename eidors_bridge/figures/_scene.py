@@ -81,6 +81,7 @@ class Layer:
     size: float = 3.0
     show_edges: bool = False
     lit: bool = True
+    smooth: bool = False
 
 
 def colours(values: np.ndarray, cmap: str, clim: tuple[float, float], log_scale: bool = False):
@@ -171,14 +172,14 @@ def _add_layers(pl, layers: list[Layer]) -> None:
         kw: dict = {"opacity": ly.opacity, "lighting": ly.lit}
         if ly.kind == "labels":
             pl.add_point_labels(ly.points, ly.texts, font_size=max(int(ly.size), 8),
-                                point_size=1, shape_opacity=0.5, always_visible=True,
+                                show_points=False, shape_opacity=0.5, always_visible=True,
                                 text_color="black", shape_color="white")  # fmt: skip
             continue
         if ly.kind == "mesh":
             cells = np.hstack([np.full((len(ly.faces), 1), 3), ly.faces]).ravel()
             obj = pv.PolyData(ly.points, cells)
             kw.update(show_edges=ly.show_edges, edge_color=(0.25, 0.25, 0.25),
-                      line_width=0.5, smooth_shading=False)  # fmt: skip
+                      line_width=0.5, smooth_shading=ly.smooth)  # fmt: skip
         elif ly.kind == "points":
             obj = pv.PolyData(ly.points)
             kw.update(point_size=ly.size, render_points_as_spheres=True)
@@ -194,8 +195,8 @@ def _add_layers(pl, layers: list[Layer]) -> None:
         elif ly.point_rgb is not None:
             obj.point_data["rgb"] = (np.clip(ly.point_rgb, 0, 1) * 255).astype(np.uint8)
             kw.update(scalars="rgb", rgb=True)
-        else:
-            kw.update(color=ly.color)
+        else:  # floats: pyvista reads an all-int tuple such as (1, 0, 0) as 0..255
+            kw.update(color=tuple(float(c) for c in ly.color))
         pl.add_mesh(obj, **kw)
 
 
@@ -228,7 +229,9 @@ def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int
     out = []
     try:
         for layers, view in scenes:
-            pl.clear()
+            # clear_actors keeps the light kit (clear() would remove the lights too).
+            pl.renderer.clear_actors()
+            pl.renderer.RemoveAllViewProps()
             pl.set_background("white")
             _add_layers(pl, layers)
             _set_camera(pl, layers, view, size)
@@ -282,7 +285,7 @@ def _render_matplotlib(layers: list[Layer], view: View, size: tuple[int, int]) -
         up = np.asarray(view.up, float)
         azim = float(np.degrees(np.arctan2(-up[1], -up[0]))) if d[2] > 0 else \
             float(np.degrees(np.arctan2(up[1], up[0])))  # fmt: skip
-        ax.view_init(elev=elev, azim=azim, roll=0 if d[2] > 0 else 180)
+        ax.view_init(elev=elev, azim=azim)
     else:
         ax.view_init(elev=elev, azim=float(np.degrees(np.arctan2(d[1], d[0]))))
     ax.set_axis_off()

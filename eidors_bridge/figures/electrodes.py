@@ -60,10 +60,10 @@ def plot_electrodes(
     mesh: TetMesh | ForwardModel,
     path: str | os.PathLike,
     *,
-    size: tuple[int, int] = (1600, 800),
+    size: tuple[int, int] = (2100, 700),
     backend: str = "auto",
 ) -> Path:
-    """Numbered electrodes on the surface, anterior view, and a zoom on electrode 1.
+    """Numbered electrodes on the surface (front and back views) and a zoom on electrode 1.
 
     Parameters
     ----------

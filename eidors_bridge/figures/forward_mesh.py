@@ -14,6 +14,7 @@ import numpy as np
 
 from eidors_bridge.figures._compose import Panel, compose, panel_pixels
 from eidors_bridge.figures._meshdata import MeshData, mesh_data, subset_boundary
+from eidors_bridge.figures._output import FigureError
 from eidors_bridge.figures._scene import VIEWS, Layer, render_many
 from eidors_bridge.figures._style import region_colour, region_name
 from meshgen import labels as L
@@ -26,7 +27,7 @@ __all__ = ["organ_layers", "plot_forward_mesh", "skin_layer"]
 def skin_layer(md: MeshData, opacity: float = 0.2) -> Layer:
     """The outer boundary, translucent, in millimetres."""
     return Layer("mesh", md.nodes * 1000.0, md.boundary, color=region_colour(L.SOFT_TISSUE),
-                 opacity=opacity)  # fmt: skip
+                 opacity=opacity, smooth=True)  # fmt: skip
 
 
 def organ_layers(md: MeshData, opacity: float = 1.0) -> list[Layer]:
@@ -37,7 +38,7 @@ def organ_layers(md: MeshData, opacity: float = 1.0) -> list[Layer]:
             continue
         faces, _ = subset_boundary(md.elems, md.regions == r)
         out.append(Layer("mesh", md.nodes * 1000.0, faces, color=region_colour(int(r)),
-                         opacity=opacity))  # fmt: skip
+                         opacity=opacity, smooth=True))  # fmt: skip
     return out
 
 
@@ -46,6 +47,7 @@ def plot_forward_mesh(
     path: str | os.PathLike,
     *,
     cut_z: float | None = None,
+    views: tuple[str, str] = ("anterior", "left"),
     size: tuple[int, int] = (1650, 620),
     backend: str = "auto",
 ) -> Path:
@@ -61,6 +63,8 @@ def plot_forward_mesh(
     cut_z : float, optional
         Height of the axial cut, metres; default the middle of the non-soft-tissue regions
         (the lungs), else of the mesh.
+    views : (str, str)
+        Cameras of panels (a) and (b), names in :data:`~eidors_bridge.figures.VIEWS`.
     size : (int, int)
         Image size in pixels.
     backend : {"auto", "pyvista", "matplotlib"}
@@ -90,11 +94,14 @@ def plot_forward_mesh(
     cut = Layer("mesh", md.nodes * 1000.0, faces, face_rgb=rgb, show_edges=True)
     present = np.unique(md.regions)
     legend = tuple((region_name(int(r)), region_colour(int(r))) for r in present)
-    imgs = render_many([([skin, *inner], "anterior"), ([skin, *inner], "left"), ([cut], "cut")],
-                       px, backend)  # fmt: skip
+    va, vb = views
+    for v in views:
+        if v not in VIEWS:
+            raise FigureError(f"unknown view {v!r}; choose one of {', '.join(VIEWS)}")
+    imgs = render_many([([skin, *inner], va), ([skin, *inner], vb), ([cut], "cut")], px, backend)
     panels = [
-        Panel(f"(a) surface, {VIEWS['anterior'].caption}", imgs[0], legend=legend),
-        Panel(f"(b) side, {VIEWS['left'].caption}", imgs[1]),
+        Panel(f"(a) surface, {VIEWS[va].caption}", imgs[0], legend=legend),
+        Panel(f"(b) {VIEWS[vb].caption}", imgs[1]),
         Panel(f"(c) tets below z = {cut_z * 1000:.0f} mm, coloured by region", imgs[2]),
     ]
     title = (f"Forward mesh: {md.nodes.shape[0]} nodes, {md.elems.shape[0]} tets, "

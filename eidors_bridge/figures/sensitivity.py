@@ -117,12 +117,11 @@ def plot_sensitivity(
         rng = np.random.default_rng(0)
         show = np.sort(rng.choice(show, max_points, replace=False))
     cen = md.centroids[show] * 1000.0
-    extent = float(np.ptp(md.nodes, axis=0).max()) * 1000.0
     pts = Layer(
         "points",
         cen,
         point_rgb=colours(v[show], DIVERGING_CMAP, (-vmax, vmax)),
-        size=max(2.0, min(8.0, 600.0 / max(show.size, 1) ** (1 / 3) * 40 / extent)),
+        size=float(np.clip(1.2 * panel_pixels(size, 2)[0] / np.sqrt(show.size), 2.0, 10.0)),
         lit=False,
     )
     texts = [f"I+ {d[0] + 1}", f"I- {d[1] + 1}", f"V+ {p[0] + 1}", f"V- {p[1] + 1}"]

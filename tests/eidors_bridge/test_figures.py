@@ -24,7 +24,7 @@ from eidors_bridge.figures import (
     sample_elements,
 )
 from eidors_bridge.figures._meshdata import electrode_frames, mesh_data, subset_boundary
-from eidors_bridge.figures._scene import render
+from eidors_bridge.figures._scene import render, render_many
 from meshgen.phantom import make_phantom
 from meshgen.types import TetMesh
 from solver.examples import grid_mesh
@@ -208,6 +208,44 @@ def test_subset_boundary_of_whole_mesh_is_the_boundary(thorax):
         tuple(sorted(f)) for f in tm.boundary.tolist()
     }
     assert np.all(np.isin(faces, tm.elems[owner]).all(axis=1))
+
+
+def _centre(img, rgb):
+    near = np.all(np.abs(img.astype(int) - np.array(rgb) * 255) < 60, axis=2)
+    assert near.sum() > 10, f"colour {rgb} not in the picture"
+    r, c = np.nonzero(near)
+    return r.mean() / img.shape[0], c.mean() / img.shape[1]
+
+
+@pytest.mark.parametrize("backend", ["pyvista", "matplotlib"])
+def test_views_follow_ras(backend):
+    """Patient's right (+x) where each view's caption says; the anterior (+y) side up in the
+    axial views; the head (+z) up otherwise."""
+    from eidors_bridge.figures._scene import Layer
+
+    if backend == "pyvista" and rendering_backend("auto") != "pyvista":
+        pytest.skip("no off-screen OpenGL here")
+    red, green, blue = (1.0, 0.0, 0.0), (0.0, 0.8, 0.0), (0.0, 0.0, 1.0)
+    box = np.array(np.meshgrid(*[[-150.0, 150.0]] * 3)).reshape(3, -1).T
+    layers = [
+        Layer("points", box, color=(1.0, 1.0, 1.0), size=1),
+        Layer("points", np.array([[100.0, 0, 0]]), color=red, size=25, lit=False),
+        Layer("points", np.array([[0, 100.0, 0]]), color=green, size=25, lit=False),
+        Layer("points", np.array([[0, 0, 100.0]]), color=blue, size=25, lit=False),
+    ]
+    views = ("anterior", "posterior", "superior", "inferior", "left")
+    imgs = dict(zip(views, render_many([(layers, v) for v in views], (160, 160), backend),
+                    strict=True))  # fmt: skip
+    right = {"anterior": "left", "posterior": "right", "superior": "right", "inferior": "left"}
+    for view, side in right.items():
+        col = _centre(imgs[view], red)[1]
+        assert (col < 0.45) if side == "left" else (col > 0.55), view
+    for view in ("superior", "inferior"):
+        assert _centre(imgs[view], green)[0] < 0.45, view
+    for view in ("anterior", "posterior", "left"):
+        assert _centre(imgs[view], blue)[0] < 0.45, view
+    # Left lateral: anterior on the image left.
+    assert _centre(imgs["left"], green)[1] < 0.45
 
 
 def test_backend_and_view_errors():
