@@ -27,6 +27,7 @@ def _write_series(
     intercept=-1024.0,
     prefix="img",
     positions=None,
+    iop=(1, 0, 0, 0, 1, 0),
 ):
     """Axial series; stored value of pixel (row r, col c) of slice s is 10*s + c + 100*r."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -48,7 +49,7 @@ def _write_series(
         ds.PatientPosition = "FFS" if feet_first else "HFS"
         ds.InstanceNumber = n + 1
         ds.ImagePositionPatient = [-50.0, -40.0, float(zs[s])]
-        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+        ds.ImageOrientationPatient = list(iop)
         ds.PixelSpacing = [0.5, 0.75]  # row spacing (down a column), column spacing
         ds.Rows, ds.Columns = ROWS, COLS
         ds.SamplesPerPixel = 1
@@ -151,3 +152,15 @@ def test_multiframe_file_gets_a_hint(tmp_path):
     ds.save_as(tmp_path / "mf" / "enhanced.dcm", enforce_file_format=True)
     with pytest.raises(CTReadError, match="multi-frame"):
         read_ct(tmp_path / "mf")
+
+
+def test_rotated_in_plane_orientation_keeps_world_positions(tmp_path):
+    """Rows running towards the patient's right and columns anterior (e.g. prone)."""
+    _write_series(tmp_path / "p", iop=(-1, 0, 0, 0, -1, 0), feet_first=False)
+    vol = read_ct(tmp_path / "p")
+    assert np.all(np.diag(vol.affine)[:3] > 0)
+    assert vol.meta["orientation"] == "RAS"  # LPS axes flipped in both: already RAS
+    want = 2.0 * (10 * 2 + 5 + 100 * 1) - 1024.0  # row 1, col 5, slice 2
+    ijk = np.argwhere(vol.data == want)[0]
+    lps = np.array([-50.0 - 5 * 0.75, -40.0 - 1 * 0.5, -100.0 + 2 * 2.5])
+    np.testing.assert_allclose(vol.index_to_ras(ijk), [-lps[0], -lps[1], lps[2]])
