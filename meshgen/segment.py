@@ -9,13 +9,18 @@ Follows the paper's section 3.1, in 3D and with its known gaps closed:
    non-body component touching the in-plane border of the volume, the body is the rest
    (the paper's "inverted, holes filled"). Only the four side faces count as border, so a
    CT that starts or ends inside the lungs keeps them enclosed.
-3. **Lungs and airways.** The enclosed low-density components large enough to be lungs;
-   the trachea is found in the top slices and grown at strict thresholds with leak
-   control (:mod:`meshgen.segment_airway`); what remains is split into right and left
-   (:mod:`meshgen.segment_lungs`) and filled slice by slice (vessels, nodules).
+3. **Lungs and airways.** The enclosed low-density components large enough to be lungs
+   (a stomach or bowel gas bubble is not: too small or pure air); the trachea is found in
+   the top slices and grown at strict thresholds with leak control
+   (:mod:`meshgen.segment_airway`); what remains is split into right and left
+   (:mod:`meshgen.segment_lungs`), its small in-slice holes filled (vessels, nodules,
+   intrapulmonary bronchi; not the diaphragm dome a lung base rings) and closed in-plane
+   (juxtapleural vessels). The lung surface sits at the HU halfway between parenchyma
+   and soft tissue.
 4. **Bone.** The paper's 0.96 quantile threshold, taken over the **body voxels** of the
-   whole volume, kept only near cortical bone (``> bone_cortex_hu``) so contrast-filled
-   heart and vessels are not bone, holes filled slice by slice, isolated bits removed.
+   whole volume, grown into trabecular bone, kept near thin cortical shells so
+   contrast-filled heart and vessels are mostly not bone (:mod:`meshgen.segment_bone`),
+   holes filled slice by slice, isolated bits removed.
 
 Topology decisions run on a coarse grid (about ``coarse_mm`` in-plane, block means);
 the boundaries are then refined on the CT's own grid in a one-coarse-voxel band, which
