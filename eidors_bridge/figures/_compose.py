@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,5 +84,7 @@ def compose(
             handles = [Patch(facecolor=c, edgecolor="k", linewidth=0.3, label=lab)
                        for lab, c in p.legend]  # fmt: skip
             ax.legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.8)
-    fig.tight_layout(rect=(0, 0, 1, 0.95 if title else 1))
+    with warnings.catch_warnings():  # a crowded layout is still better than none
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout(rect=(0, 0, 1, 0.95 if title else 1))
     return save_figure(fig, path)

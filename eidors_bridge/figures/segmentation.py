@@ -23,6 +23,7 @@ __all__ = ["plot_segmentation"]
 
 #: Overlay opacity per label; soft tissue faint so the CT stays readable.
 _ALPHA = {L.SOFT_TISSUE: 0.12}
+_MAX_LEGEND = 8
 
 
 def _axis_coords(vol: Volume) -> list[np.ndarray]:
@@ -130,7 +131,9 @@ def plot_segmentation(
          f"sagittal x = {x[i]:.0f} mm (seen from the left, anterior on image left)"),
     ]  # fmt: skip
     present = [] if lab is None else [int(v) for v in np.unique(lab) if v != L.OUTSIDE]
-    legend = tuple((region_name(v), region_colour(v)) for v in present)
+    # A thoraxmesh label map has at most 5 labels; a foreign one (e.g. 100+ organ labels)
+    # gets the first few named.
+    legend = tuple((region_name(v), region_colour(v)) for v in present[:_MAX_LEGEND])
 
     def drawer(sl, hc, vc, flip, letters):
         def draw(ax):

@@ -248,6 +248,17 @@ def test_views_follow_ras(backend):
     assert _centre(imgs["left"], green)[1] < 0.45
 
 
+def test_no_opengl_falls_back_or_raises(monkeypatch, caplog):
+    from eidors_bridge.figures import _scene
+
+    monkeypatch.setattr(_scene, "_probe_opengl", lambda: "exit code 1: no EGL device")
+    with caplog.at_level("WARNING"):
+        assert rendering_backend("auto") == "matplotlib"
+    assert "no EGL device" in caplog.text
+    with pytest.raises(FigureError, match="VTK_DEFAULT_OPENGL_WINDOW"):
+        rendering_backend("pyvista")
+
+
 def test_backend_and_view_errors():
     with pytest.raises(FigureError, match="backend"):
         rendering_backend("opengl")
