@@ -47,12 +47,16 @@ class MeshData:
 
 
 def face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
-    """One int64 key per triangle, independent of vertex order."""
+    """One sortable key per triangle, independent of vertex order.
+
+    int64 keys for up to ~1.6 million nodes, else fixed-width byte strings (same use:
+    equality, sorting, ``searchsorted``).
+    """
     f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
     n = np.int64(max(int(n_nodes), 1))
-    if float(n) ** 3 >= 2.0**62:
-        raise FigureError(f"{n_nodes} nodes is too many for the figure face keys")
-    return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
+    if float(n) ** 3 < 2.0**62:
+        return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
+    return np.ascontiguousarray(f).view(np.dtype((np.void, 24))).ravel()
 
 
 def subset_boundary(

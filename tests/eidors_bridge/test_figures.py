@@ -259,6 +259,15 @@ def test_no_opengl_falls_back_or_raises(monkeypatch, caplog):
         rendering_backend("pyvista")
 
 
+def test_face_keys_ignore_vertex_order_at_any_mesh_size():
+    from eidors_bridge.figures._meshdata import face_keys
+
+    f = np.array([[3, 1, 2], [0, 1, 2], [2, 3, 1]])
+    for n in (4, 10**7):  # int64 keys, and byte-string keys past ~1.6 M nodes
+        k = face_keys(f, n)
+        assert k[0] == k[2] and k[0] != k[1] and np.unique(k).size == 2
+
+
 def test_backend_and_view_errors():
     with pytest.raises(FigureError, match="backend"):
         rendering_backend("opengl")
