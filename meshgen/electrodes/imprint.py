@@ -39,6 +39,7 @@ from meshgen.electrodes.tri2d import (
     shape_outline,
     signed_distance,
     smooth_points,
+    triangle_min_angles,
 )
 from meshgen.errors import ElectrodeError
 from meshgen.types import TriSurface
@@ -160,7 +161,11 @@ class _Patch:
             - (p2[:, 1, 1] - p2[:, 0, 1]) * (p2[:, 2, 0] - p2[:, 0, 0])
         )
         _, area3 = face_normals(pts, fc)
-        ok = area2 > 0.05 * area3  # drop folded / steep faces; they become holes
+        # Drop folded faces and steep ones (they become holes): near the electrode, steeper
+        # than 75 degrees to its normal (the chart would squash them 4x); farther out,
+        # where only the graded ring lives, steeper than 87 degrees.
+        near_e = dist[fc].min(axis=1) <= site.shape.circumradius + keep_near / 2
+        ok = area2 > np.where(near_e, 0.25, 0.05) * area3
         # Keep the edge-connected component holding the centre face.
         _edges, fe = unique_edges(loc)
         use = np.flatnonzero(ok)
@@ -180,6 +185,8 @@ class _Patch:
                 "nearly parallel to the electrode normal; smooth the surface"
             )
         keep = ok & (comp == comp[i0])
+        self.rejected = np.zeros(faces.shape[0], dtype=bool)
+        self.rejected[cand[~ok]] = True  # steep or folded as seen from the electrode
         self.faces_idx = cand[keep]
         loc = loc[keep]
         used, inv2 = np.unique(loc, return_inverse=True)
@@ -198,7 +205,10 @@ class _Patch:
         self.bdy_nb, _ = _outside_neighbours(
             faces, in_patch, self.verts[self.bdy[:, 0]], self.verts[self.bdy[:, 1]]
         )
-        self.bdy_other = markers[self.bdy_nb] > 0
+        # Boundary edges that may be split (bisecting the triangle beyond): next to another
+        # electrode (same area and marker afterwards) or to a steep face the patch cannot
+        # grow into.
+        self.bdy_other = (markers[self.bdy_nb] > 0) | self.rejected[self.bdy_nb]
 
 
 def _outside_neighbours(faces: np.ndarray, skip: np.ndarray, a: np.ndarray, b: np.ndarray):
@@ -261,14 +271,21 @@ def _imprint_one(
         sd = signed_distance(kind, a0 * 1.01, b0 * 1.01, samples.reshape(-1, 2))
         sd = sd.reshape(-1, 5).min(axis=1)
         nb = patch.bdy_nb
-        other = (markers[nb] > 0) | patch.ceded[nb]
+        other = (markers[nb] > 0) | patch.ceded[nb] | patch.rejected[nb]
         # Beside another electrode the outlines only must not touch (placement has checked
         # the gap); plain skin must leave room for a graded ring of triangles.
         if np.any(sd[other] <= 0.02 * h_e):
-            j = int(markers[nb[other][np.argmin(sd[other])]])
+            f = nb[other][np.argmin(sd[other])]
+            if markers[f] > 0 or patch.ceded[f]:
+                j = int(markers[f]) or "placed before it"
+                raise ElectrodeError(
+                    f"electrode {k} overlaps or touches electrode {j}: use smaller electrodes "
+                    "or move them apart"
+                )
             raise ElectrodeError(
-                f"electrode {k} overlaps or touches electrode {j or 'placed before it'}: "
-                "use smaller electrodes or move them apart"
+                f"electrode {k} at {np.round(c * 1000, 1).tolist()} mm: the surface folds "
+                "(turns by more than ~75 degrees) inside the electrode, e.g. at a cut edge of "
+                "the scan; move it or use a smaller electrode"
             )
         if not np.any(sd[~other] < max(h_e, 0.5 * h_s)):
             break
@@ -281,23 +298,51 @@ def _imprint_one(
         )
     s = 1.0
     target = shape.area
-    n_grow = 0
-    for _ in range(8):  # scale the outline until the area on the surface is exact
+    n_grow = n_scale = n_qgrow = 0
+    res = None
+    while n_scale < 8:  # scale the outline until the area on the surface is exact
         try:
             res = _remesh(
-                patch, pts, shape, s, h_e, h_max, growth, margin + h_max, site, k, pending
+                patch,
+                pts,
+                shape,
+                s,
+                h_e,
+                h_max,
+                growth,
+                margin + h_max,
+                site,
+                k,
+                pending,
+                grow_on_bad=n_qgrow < 6,
             )
         except UnsplittableSegments as exc:
             # A plain-skin boundary edge would need splitting (bisecting its outer
-            # triangle): take that triangle into the patch instead and try again.
+            # triangle), or holds a poor triangle: take that outer triangle into the patch
+            # and try again.
+            grow = np.setdiff1d(patch.bdy_nb[exc.parents], patch.faces_idx)
+            if exc.quality:
+                n_qgrow = n_qgrow + 1 if grow.size else 6
+                if grow.size:
+                    extra = np.union1d(extra, grow)
+                    patch = _Patch(
+                        pts, faces, markers, site, f0, R + margin, others, 2.0 * h_max, extra
+                    )
+                continue
             n_grow += 1
-            if n_grow > 12:
+            if n_grow > 12 or grow.size == 0:
                 raise ElectrodeError(
-                    f"electrode {k}: could not fit its outline into the surface mesh"
+                    f"electrode {k} at {np.round(c * 1000, 1).tolist()} mm: the surface there "
+                    "is too curved or folded to hold it (e.g. close to a cut edge of the "
+                    "scan); move it, use a smaller electrode, or smooth the surface"
                 ) from None
-            extra = np.union1d(extra, patch.bdy_nb[exc.parents])
+            extra = np.union1d(extra, grow)
+            n_before = patch.faces_idx.size
             patch = _Patch(pts, faces, markers, site, f0, R + margin, others, 2.0 * h_max, extra)
+            if patch.faces_idx.size <= n_before:  # the new faces were rejected (folded)
+                n_grow = 13
             continue
+        n_scale += 1
         err = res["area"] / target - 1.0
         if abs(err) <= area_tol:
             break
@@ -318,6 +363,23 @@ def _with_centre(site: ElectrodeSite, c: np.ndarray) -> ElectrodeSite:
 #: Triangles outside the electrode with a smaller angle (degrees) get refined.
 MIN_ANGLE = 28.0
 REFINE_ROUNDS = 6
+#: Triangles on the patch boundary still below this angle make the patch grow there.
+GROW_ANGLE = 20.0
+
+
+def _raise_for_bad_boundary_triangles(xy, tri, sg, n_bdy_seg, no_grow):
+    """Ask for a larger patch where a poor triangle sits on a plain-skin boundary edge."""
+    bad = tri[triangle_min_angles(xy, tri) < GROW_ANGLE]
+    if bad.size == 0:
+        return
+    n = xy.shape[0]
+    e = np.sort(np.concatenate([bad[:, [0, 1]], bad[:, [1, 2]], bad[:, [2, 0]]]), axis=1)
+    seg = np.sort(sg.ends, axis=1)
+    on = np.isin(seg[:, 0] * n + seg[:, 1], e[:, 0] * n + e[:, 1])
+    par = sg.parent[on & (sg.parent < n_bdy_seg)]
+    par = par[~no_grow[par]]
+    if par.size:
+        raise UnsplittableSegments(np.unique(par), quality=True)
 
 
 def _in_domain(xy: np.ndarray, tri: np.ndarray, patch: _Patch) -> np.ndarray:
@@ -325,7 +387,9 @@ def _in_domain(xy: np.ndarray, tri: np.ndarray, patch: _Patch) -> np.ndarray:
     return tri[where >= 0]
 
 
-def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pending=()):
+def _remesh(
+    patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pending=(), grow_on_bad=True
+):
     kind, a, b = _shape_params(shape, s)
     # Spacing scales with the outline, so point counts (and the electrode's triangulation)
     # do not jump while the area is being matched.
@@ -375,7 +439,9 @@ def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pe
     # triangle is bisected: same area, same marker); others make the patch grow.
     splittable = np.concatenate([patch.bdy_other, np.ones(nO, dtype=bool)])
     try:
-        xy, active, tri, sg = conforming_delaunay(xy, segs, free, splittable=splittable)
+        xy, active, tri, sg = conforming_delaunay(
+            xy, segs, free, splittable=splittable, min_length=0.2 * h_e
+        )
     except UnsplittableSegments:
         raise
     except RuntimeError:
@@ -401,7 +467,7 @@ def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pe
         active = np.concatenate([active, np.ones(m, dtype=bool)])
         try:
             xy, active, tri, sg = conforming_delaunay(
-                xy, sg, free, active=active, splittable=splittable
+                xy, sg, free, active=active, splittable=splittable, min_length=0.2 * h_e
             )
         except UnsplittableSegments:
             raise
@@ -414,6 +480,8 @@ def _remesh(patch: _Patch, pts, shape, s, h_e, h_max, growth, d_max, site, k, pe
     # Smooth the annulus points (outside the electrode); the domain and all constraint
     # edges stay as they are, since only free points move and no triangle inverts.
     xy = smooth_points(xy, tri, annulus & active)
+    if grow_on_bad:
+        _raise_for_bad_boundary_triangles(xy, tri, sg, n_bdy_seg, patch.bdy_other)
     p = xy[tri]
     a2 = 0.5 * (
         (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1])

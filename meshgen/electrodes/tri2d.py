@@ -182,8 +182,11 @@ def _rounded_rect(a: float, b: float, d: float, s: float, shift: float) -> np.nd
     return out
 
 
-def locate(xy: np.ndarray, tri_xy: np.ndarray, chunk: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+def locate(xy: np.ndarray, tri_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Triangle containing each point and its barycentric coordinates.
+
+    Triangles are binned on a uniform grid by their bounding boxes; each point is tested
+    only against the triangles of its grid cell (all pairs at once).
 
     Parameters
     ----------
@@ -197,28 +200,61 @@ def locate(xy: np.ndarray, tri_xy: np.ndarray, chunk: int = 2048) -> tuple[np.nd
         Index of the containing triangle (the one with the largest smallest barycentric
         coordinate), -1 if the point lies outside all of them (tolerance 1e-9).
     bary : ndarray of shape (q, 3)
+
+    Examples
+    --------
+    >>> t = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
+    >>> i, b = locate(np.array([[0.2, 0.2], [0.9, 0.9], [2.0, 0.0]]), t)
+    >>> i.tolist(), b[0].round(2).tolist()
+    ([0, 1, -1], [0.6, 0.2, 0.2])
     """
-    a, b, c = tri_xy[:, 0], tri_xy[:, 1], tri_xy[:, 2]
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    out_t = np.full(xy.shape[0], -1, dtype=np.int64)
-    out_b = np.zeros((xy.shape[0], 3))
-    for s in range(0, xy.shape[0], chunk):  # chunks bound memory at (chunk x t)
-        p = xy[s : s + chunk, None, :]
-        l1 = (
-            (b[:, 0] - p[..., 0]) * (c[:, 1] - p[..., 1])
-            - (b[:, 1] - p[..., 1]) * (c[:, 0] - p[..., 0])
-        ) / det
-        l2 = (
-            (c[:, 0] - p[..., 0]) * (a[:, 1] - p[..., 1])
-            - (c[:, 1] - p[..., 1]) * (a[:, 0] - p[..., 0])
-        ) / det
-        l3 = 1.0 - l1 - l2
-        mn = np.minimum(np.minimum(l1, l2), l3)
-        j = np.argmax(mn, axis=1)
-        r = np.arange(j.size)
-        ok = mn[r, j] > -1e-9
-        out_t[s : s + chunk] = np.where(ok, j, -1)
-        out_b[s : s + chunk] = np.stack([l1[r, j], l2[r, j], l3[r, j]], axis=1)
+    xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+    nq, nt = xy.shape[0], tri_xy.shape[0]
+    out_t = np.full(nq, -1, dtype=np.int64)
+    out_b = np.zeros((nq, 3))
+    if nq == 0 or nt == 0:
+        return out_t, out_b
+    lo, hi = tri_xy.min(axis=1), tri_xy.max(axis=1)
+    h = float(np.median(np.max(hi - lo, axis=1))) or 1.0
+    origin = lo.min(axis=0)
+    i0 = np.floor((lo - origin) / h).astype(np.int64)
+    i1 = np.floor((hi - origin) / h).astype(np.int64)
+    ncell = int(i1[:, 1].max()) + 1
+    span = i1 - i0 + 1
+    cnt = span[:, 0] * span[:, 1]
+    t_idx = np.repeat(np.arange(nt), cnt)
+    off = np.arange(t_idx.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    w = span[t_idx, 0]
+    cell = (i0[t_idx, 0] + off % w) * ncell + (i0[t_idx, 1] + off // w)
+    order = np.argsort(cell, kind="stable")
+    cell, t_idx = cell[order], t_idx[order]
+    qi = np.floor((xy - origin) / h).astype(np.int64)
+    inside = (qi >= 0).all(axis=1) & (qi <= i1.max(axis=0)).all(axis=1)
+    qcell = np.where(inside, qi[:, 0] * ncell + qi[:, 1], -1)
+    a = np.searchsorted(cell, qcell, side="left")
+    b = np.searchsorted(cell, qcell, side="right")
+    nc = np.where(inside, b - a, 0)
+    q_idx = np.repeat(np.arange(nq), nc)
+    cand = t_idx[np.repeat(a, nc) + np.arange(q_idx.size) - np.repeat(np.cumsum(nc) - nc, nc)]
+    p = xy[q_idx]
+    ta, tb, tc = tri_xy[cand, 0], tri_xy[cand, 1], tri_xy[cand, 2]
+    det = (tb[:, 0] - ta[:, 0]) * (tc[:, 1] - ta[:, 1]) - (tb[:, 1] - ta[:, 1]) * (
+        tc[:, 0] - ta[:, 0]
+    )
+    l1 = (
+        (tb[:, 0] - p[:, 0]) * (tc[:, 1] - p[:, 1]) - (tb[:, 1] - p[:, 1]) * (tc[:, 0] - p[:, 0])
+    ) / det
+    l2 = (
+        (tc[:, 0] - p[:, 0]) * (ta[:, 1] - p[:, 1]) - (tc[:, 1] - p[:, 1]) * (ta[:, 0] - p[:, 0])
+    ) / det
+    l3 = 1.0 - l1 - l2
+    mn = np.minimum(np.minimum(l1, l2), l3)
+    best = np.lexsort((-mn, q_idx))  # per query, the best candidate first
+    first = best[np.unique(q_idx[best], return_index=True)[1]]
+    ok = mn[first] > -1e-9
+    sel = first[ok]
+    out_t[q_idx[sel]] = cand[sel]
+    out_b[q_idx[sel]] = np.stack([l1[sel], l2[sel], l3[sel]], axis=1)
     return out_t, out_b
 
 
@@ -228,9 +264,11 @@ class UnsplittableSegments(RuntimeError):
     ``parents`` holds their input segment indices.
     """
 
-    def __init__(self, parents: np.ndarray):
+    def __init__(self, parents: np.ndarray, quality: bool = False):
         super().__init__(f"{parents.size} constraint segments cannot be recovered")
         self.parents = parents
+        #: True when raised for poor triangles on the segments rather than missing ones.
+        self.quality = quality
 
 
 @dataclass
@@ -261,6 +299,7 @@ def conforming_delaunay(
     max_rounds: int = 40,
     active: np.ndarray | None = None,
     splittable: np.ndarray | None = None,
+    min_length: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Segments]:
     """Delaunay triangulation that contains every constraint segment as an edge.
 
@@ -281,6 +320,9 @@ def conforming_delaunay(
         Points to use (default all).
     splittable : ndarray of bool, shape (s,), optional
         Per input segment (``parent``): may it be split? Default all.
+    min_length : float
+        Segments shorter than twice this are never split (no slivers from repeated
+        splitting next to a small input angle).
 
     Returns
     -------
@@ -327,7 +369,8 @@ def conforming_delaunay(
             if near.any():
                 active &= ~near
                 continue
-            if splittable is not None and not splittable[segs.parent[i]]:
+            too_short = 2.0 * rad < 2.0 * min_length
+            if too_short or (splittable is not None and not splittable[segs.parent[i]]):
                 stuck.append(segs.parent[i])
                 continue
             m_id = n + len(new_pts)
