@@ -39,7 +39,7 @@ from scipy import ndimage as ndi
 
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
-from meshgen.segment_airway import find_trachea_seed, grow_airways
+from meshgen.segment_airway import find_trachea_seeds, grow_airways
 from meshgen.segment_bone import bone_mask
 from meshgen.segment_lungs import assign_leftovers, split_lungs
 from meshgen.segment_morph import (
@@ -260,13 +260,14 @@ def segment_ct(
     t_air = None
     seed_k = None
     if airways:
-        seed = find_trachea_seed(hu_c, low_big, body_c, sp_c)
-        if seed is None:
+        seeds = find_trachea_seeds(hu_c, low_big, body_c, sp_c)
+        grown = [grow_airways(hu_c, low_big, k, m, vox_c) for k, m in seeds]
+        if not grown:
             log.warning("no trachea found in the top slices; airways stay in the lungs")
         else:
-            seed_k, seed_mask = seed
-            res = grow_airways(hu_c, low_big, seed_k, seed_mask, vox_c)
-            airway_c, t_air = res.mask, res.threshold
+            best = max(range(len(grown)), key=lambda i: grown[i].volume_ml)
+            res = grown[best]
+            airway_c, t_air, seed_k = res.mask, res.threshold, res.seed_slice
             log.info("airways: seed slice %d, %.1f mL at %s HU", seed_k, res.volume_ml, t_air)
     clock.lap("airways")
 

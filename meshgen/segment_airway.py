@@ -18,7 +18,7 @@ from skimage.segmentation import flood
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AirwayResult", "find_trachea_seed", "grow_airways"]
+__all__ = ["AirwayResult", "find_trachea_seeds", "grow_airways"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,7 @@ class AirwayResult:
     steps: list[tuple[float, float]]  # (threshold HU, grown volume mL) per step
 
 
-def find_trachea_seed(
+def find_trachea_seeds(
     hu: np.ndarray,
     low: np.ndarray,
     body: np.ndarray,
@@ -43,8 +43,9 @@ def find_trachea_seed(
     min_diam_mm: float = 6.0,
     max_diam_mm: float = 32.0,
     max_offset: float = 0.12,
-) -> tuple[int, np.ndarray] | None:
-    """Find the trachea as a small, round-ish, central air blob in the top slices.
+    max_candidates: int = 3,
+) -> list[tuple[int, np.ndarray]]:
+    """Candidate trachea cross-sections: small, central air blobs in the top slices.
 
     Parameters
     ----------
@@ -62,15 +63,19 @@ def find_trachea_seed(
         How far below the top of ``low`` to look.
     max_offset : float
         Largest distance of the blob from the body's middle, as a fraction of its width.
+    max_candidates : int
+        At most this many blobs, darkest first, from the first slice (from the top)
+        that has any. Near the carina a main bronchus can look like the trachea: the
+        caller grows each and keeps the one that grows into the longest tube.
 
     Returns
     -------
-    (k, seed) or None
-        Slice index and boolean in-plane mask of the seed blob.
+    list of (k, seed)
+        Slice index and boolean in-plane mask of each candidate; empty if none.
     """
     ks = np.flatnonzero(low.any(axis=(0, 1)))
     if ks.size == 0:
-        return None
+        return []
     top = int(ks[-1])
     n_search = max(1, round(search_mm / spacing[2]))
     area_px = spacing[0] * spacing[1]
@@ -89,12 +94,12 @@ def find_trachea_seed(
         cx = np.asarray(ndi.mean(np.indices(lab.shape)[0], lab, idx))
         ok = (area >= a_min) & (area <= a_max) & (np.abs(cx - x_mid) < max_offset * width)
         if ok.any():
-            # the darkest admissible blob of the first slice (from the top) that has one:
-            # the lumen is air (~-1000 HU), a lung tip seen alone in a slice is parenchyma
+            # darkest first: the lumen is air (~-1000 HU), a lung tip seen alone in a
+            # slice is parenchyma (~-850 HU)
             dark = np.asarray(ndi.mean(hu[:, :, k], lab, idx))
-            pick = idx[ok][np.argmin(dark[ok])]
-            return k, lab == pick
-    return None
+            picks = idx[ok][np.argsort(dark[ok])][:max_candidates]
+            return [(k, lab == p) for p in picks]
+    return []
 
 
 def grow_airways(
