@@ -76,3 +76,24 @@ def test_totalsegmentator_mapping(shared_data):
     assert set(np.unique(ours)) == {0, 1, 2, 3, 4, 5}
     np.testing.assert_array_equal(ours == L.RIGHT_LUNG, np.isin(ts.data, RIGHT_LOBES))
     np.testing.assert_array_equal(ours == L.AIRWAY, ts.data == TRACHEA)
+
+
+@pytest.mark.parametrize("k0,k1", [(30, 80), (60, 100), (0, 60)])
+def test_lidc_3mm_cut_inside_the_lungs(shared_data, k0, k1):
+    """A CT that starts and/or ends inside the lungs (and near the carina)."""
+    from meshgen.types import Volume
+
+    ct = read_ct(shared_data("ct", "lidc_chest_ct_3mm.nii.gz"))
+    ref = read_labels(shared_data("ct", "lidc_chest_ct_3mm_labels.nii.gz")).data[:, :, k0:k1]
+    aff = ct.affine.copy()
+    aff[:3, 3] = ct.index_to_ras([0, 0, k0])
+    s = segment_ct(Volume(ct.data[:, :, k0:k1].copy(), aff)).labels.data
+    assert np.isin(ref[:, :, [0, -1]], LEFT_LOBES + RIGHT_LOBES).any()  # lungs cut
+    assert (
+        dice(np.isin(s, [L.RIGHT_LUNG, L.LEFT_LUNG]), np.isin(ref, LEFT_LOBES + RIGHT_LOBES))
+        >= 0.97
+    )
+    assert dice(s == L.RIGHT_LUNG, np.isin(ref, RIGHT_LOBES)) >= 0.95
+    trachea = ref == TRACHEA
+    if trachea.any():
+        assert np.isin(s[trachea], [L.RIGHT_LUNG, L.LEFT_LUNG]).mean() < 0.05
