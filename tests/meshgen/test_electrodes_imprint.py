@@ -177,3 +177,26 @@ def test_mesh_size_option_controls_electrode_triangles(ellipsoid):
     assert a[0].n_faces > 3 * b[0].n_faces
     for info in (*a, *b):
         assert info.area == pytest.approx(info.shape.area, rel=2e-4)
+
+
+def test_electrode_over_a_fold_is_refused():
+    pv = pytest.importorskip("pyvista")
+    from meshgen.types import TriSurface
+
+    # A 15 mm thin slab: a 20 mm electrode on its narrow face would wrap over 90-degree
+    # edges onto the side faces.
+    box = pv.Box(bounds=(-0.0075, 0.0075, -0.1, 0.1, -0.15, 0.15), level=12, quads=False)
+    box = box.clean()
+    f = box.faces.reshape(-1, 4)[:, 1:]
+    s = TriSurface(box.points, f)
+    if s.enclosed_volume < 0:
+        s = TriSurface(box.points, f[:, ::-1])
+    assert is_closed_oriented(s)
+    with pytest.raises(ElectrodeError, match="the surface folds"):
+        add_electrodes(s, Layout(points=(PointSpec(xyz_mm=(0.0, 100.0, 0.0)),)))
+    # A smaller electrode fits on the face.
+    out, infos = add_electrodes(
+        s, Layout(points=(PointSpec(xyz_mm=(0.0, 100.0, 0.0)),), shape=ElectrodeShape.circle_mm(5))
+    )
+    assert infos[0].area == pytest.approx(np.pi * 25e-6, rel=2e-4)
+    assert is_closed_oriented(out)
