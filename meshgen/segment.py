@@ -336,6 +336,7 @@ def segment_ct(
         guard_mm=bone_guard_mm,
         low_hu=bone_low_hu,
         min_ml=min_bone_ml,
+        lungs_c=(right_c, left_c),
     )
     clock.lap("bone")
 

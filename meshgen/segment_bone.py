@@ -10,6 +10,9 @@ trabecular bone (~150-300 HU). So, beyond the paper:
   bright blob (a vein full of undiluted contrast) is not cortex;
 - **hysteresis**: from the quantile-threshold voxels, bone grows into voxels above
   ``low_hu`` (trabecular bone, partial-volume cortex) that touch them;
+- **mediastinum**: a piece lying almost wholly between the two lungs is contrast in the
+  heart or great vessels (or a calcification), not bone; vertebrae and sternum reach
+  outside that region;
 - holes are filled slice by slice (marrow), pieces below ``min_ml`` dropped.
 
 Components and holes are decided on the coarse grid ("any bone in the block"), the
@@ -48,6 +51,8 @@ def bone_mask(
     min_ml: float = 0.1,
     max_hole_mm2: float = 2500.0,
     thick_mm: float = 3.0,
+    lungs_c: tuple[np.ndarray, np.ndarray] | None = None,
+    mediastinal_fraction: float = 0.8,
 ) -> tuple[np.ndarray, float]:
     """Bone on the CT grid.
 
@@ -65,6 +70,9 @@ def bone_mask(
         Guard against contrast-filled vessels (``cortex_hu=None`` switches it off).
     thick_mm : float
         Bright regions thicker than about twice this (in-plane) are contrast, not cortex.
+    lungs_c : (right, left) coarse masks, optional
+        With them, a bone piece of which more than ``mediastinal_fraction`` lies between
+        the lungs (row by row, in the mediastinum) is dropped.
     low_hu : float or None
         Hysteresis floor; ``None`` keeps the plain quantile threshold.
     min_ml : float
@@ -108,11 +116,33 @@ def bone_mask(
     filled_c = fill_holes_inplane(any_c, max_hole_mm2 / (sp_c[0] * sp_c[1]))
     lab, n = ndi.label(filled_c, structure=_CONN26)
     if n:
-        small = component_sizes(lab, n) * (float(np.prod(sp_c)) / 1000.0) < min_ml
-        small[0] = True
-        filled_c &= ~small[lab]
+        drop = component_sizes(lab, n) * (float(np.prod(sp_c)) / 1000.0) < min_ml
+        if lungs_c is not None:
+            # a piece lying (almost) wholly between the lungs is a contrast-filled heart
+            # chamber or vessel, or a calcification; spine and sternum reach outside
+            med = _between_lungs(*lungs_c)
+            inside = ndi.sum_labels(med, lab, np.arange(n + 1)) / np.maximum(
+                component_sizes(lab, n), 1
+            )
+            drop |= inside > mediastinal_fraction
+        drop[0] = True
+        filled_c &= ~drop[lab]
     if f == 1:
         return filled_c, t_bone
     holes_c = filled_c & ~any_c
     bone = (cand & upsample_xy(filled_c, f, shape)) | upsample_xy(holes_c, f, shape)
     return bone, t_bone
+
+
+def _between_lungs(right: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """Voxels between the two lungs along ``i`` (left-right), in rows holding both."""
+    if not (right.any() and left.any()):
+        return np.zeros_like(right)
+    n = right.shape[0]
+    ii = np.arange(n)[:, None, None]
+    w_r, w_l = right.sum(axis=(1, 2)), left.sum(axis=(1, 2))
+    if np.average(np.arange(n), weights=w_r) < np.average(np.arange(n), weights=w_l):
+        right, left = left, right  # i grows towards the patient's left on this grid
+    lo = np.where(left, ii, -1).max(axis=0)  # inner edge of the lung at low i
+    hi = np.where(right, ii, n).min(axis=0)  # inner edge of the lung at high i
+    return (ii > lo[None]) & (ii < hi[None]) & (lo[None] >= 0) & (hi[None] < n)
