@@ -88,6 +88,39 @@ def bench_crosscheck(tmp: Path) -> None:
         print(crosscheck(folder, timeout=3600, name=inv.name).table())
 
 
+def bench_phantom_model(tmp: Path) -> None:
+    """A thoraxmesh-built dual model (phantom, default sizes, 2 x 16 electrodes)."""
+    from eidors_bridge.meshio_io import mesh_to_forward_model
+    from meshgen.electrodes import add_electrodes, default_layout
+    from meshgen.labels import NAMES
+    from meshgen.phantom import make_phantom
+    from meshgen.surface import extract_surfaces
+    from meshgen.tetra import build_forward_mesh, build_inverse_mesh
+    from solver.c2f import coarse2fine
+    from solver.stim import mk_stim_patterns
+
+    t0 = time.perf_counter()
+    surf = extract_surfaces(make_phantom(3.0).labels, "default")
+    thorax, _ = add_electrodes(surf.thorax, default_layout(2, 16))
+    fine = build_forward_mesh(thorax, surf.organs, surf.organ_regions, sizes="default")
+    coarse = build_inverse_mesh(surf.inverse_thorax, sizes="default")
+    stim, _ = mk_stim_patterns(16, 2, "{ad}", "{ad}", ["no_meas_current"], 0.01)
+    fwd = mesh_to_forward_model(fine, region_names=NAMES).with_(stimulation=stim)
+    rec = mesh_to_forward_model(coarse, region_names=NAMES)
+    inv = InverseModel(
+        fwd_model=fwd.with_(coarse2fine=coarse2fine(fwd, rec)),
+        rec_model=rec,
+        hyperparameter=0.03,
+        prior="laplace",
+        name="thoraxmesh phantom, dual",
+    )
+    folder = tmp / "phantom"
+    folder.mkdir()
+    write_mat(folder / "inv_model.mat", inv_model=inv)
+    print(f"\nphantom model built in {time.perf_counter() - t0:.1f} s")
+    print(crosscheck(folder, timeout=3600, name=inv.name).table())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--no-crosscheck", action="store_true")
@@ -97,6 +130,7 @@ def main() -> None:
         if not args.no_crosscheck:
             try:
                 bench_crosscheck(Path(tmp))
+                bench_phantom_model(Path(tmp))
             except OctaveError as exc:
                 print(f"cross-check skipped: {exc}")
 

@@ -7,6 +7,10 @@ quantity, the maximum relative difference ``max|python - eidors| / max|eidors|``
 sides' times. EIDORS times are measured inside Octave with its cache off; Python times
 are the first call (no warm cache).
 
+With an inverse model, everything is solved on its ``fwd_model`` (a stand-alone
+``fwd_model`` given beside it is not used); without one, the forward model's Jacobian is
+taken at 1 S/m and there is no reconstruction.
+
 The test conductivities: ``sigma_h`` is the inverse model's background (else 1 S/m);
 ``sigma_i`` multiplies every region after the first by 0.3 (lungs in a thorax model) or,
 for a one-region model, doubles a ball off the centre (radius a fifth of the size).

@@ -75,3 +75,37 @@ def test_crosscheck_extruded_thorax_dual(tmp_path):
     report = crosscheck(tmp_path, timeout=1200)
     assert report.sizes["rec_elems"] == 8196
     _assert_agrees(report)
+
+
+@pytest.mark.slow
+def test_crosscheck_thoraxmesh_built_phantom_model(tmp_path):
+    """The whole pipeline: phantom labels -> surfaces -> 2 x 16 electrodes -> TetGen fine
+    and coarse meshes -> exact coarse2fine -> EIDORS files -> EIDORS agrees."""
+    from eidors_bridge.meshio_io import mesh_to_forward_model
+    from meshgen.electrodes import add_electrodes, default_layout
+    from meshgen.labels import NAMES
+    from meshgen.phantom import make_phantom
+    from meshgen.surface import extract_surfaces
+    from meshgen.tetra import build_forward_mesh, build_inverse_mesh
+    from solver.c2f import coarse2fine
+    from solver.stim import mk_stim_patterns
+
+    surf = extract_surfaces(make_phantom(3.0).labels, "default")
+    thorax, _ = add_electrodes(surf.thorax, default_layout(2, 16))
+    fine = build_forward_mesh(thorax, surf.organs, surf.organ_regions, sizes="default")
+    coarse = build_inverse_mesh(surf.inverse_thorax, sizes="default")
+    stim, _ = mk_stim_patterns(16, 2, "{ad}", "{ad}", ["no_meas_current"], 0.01)
+    fwd = mesh_to_forward_model(fine, region_names=NAMES).with_(stimulation=stim)
+    rec = mesh_to_forward_model(coarse, region_names=NAMES)
+    inv = InverseModel(
+        fwd_model=fwd.with_(coarse2fine=coarse2fine(fwd, rec)),
+        rec_model=rec,
+        hyperparameter=0.03,
+        prior="laplace",
+        name="thoraxmesh phantom, dual",
+    )
+    write_mat(tmp_path / "inv_model.mat", inv_model=inv)
+    report = crosscheck(tmp_path, timeout=1800)
+    assert list(fwd.regions) == ["soft_tissue", "right_lung", "left_lung"]
+    assert report.sizes["electrodes"] == 32 and report.sizes["meas"] == 928
+    _assert_agrees(report)
