@@ -121,7 +121,7 @@ def gauss_newton(
     >>> m = box_ring_model()
     >>> v = forward(m, 2.5).meas
     >>> r = gauss_newton(InverseModel(m, prior="tikhonov", hyperparameter=1e-3), v, sigma0="fit")
-    >>> bool(abs(np.median(r.sigma) - 2.5) < 0.05), bool(r.objective[-1] < r.objective[0])
+    >>> bool(np.allclose(r.sigma, 2.5)), r.converged
     (True, True)
     """
     if parametrization not in ("log", "conductivity"):

@@ -119,12 +119,16 @@ class StiffnessPattern:
     vol: np.ndarray
 
     @classmethod
-    def build(cls, nodes: np.ndarray, elems: np.ndarray) -> StiffnessPattern:
-        """Precompute gradients, local matrices and the CSR structure."""
+    def build(cls, nodes: np.ndarray, elems: np.ndarray, csr: bool = True) -> StiffnessPattern:
+        """Precompute gradients, local matrices and (with ``csr``) the CSR structure."""
         elems = np.asarray(elems, dtype=np.int64)
         grads, vol = p1_gradients(nodes, elems)
-        local = np.einsum("kid,kjd->kij", grads, grads) * vol[:, None, None]
+        local = np.matmul(grads, np.swapaxes(grads, 1, 2))
+        local *= vol[:, None, None]
         n = int(np.asarray(nodes).shape[0])
+        if not csr:
+            empty = np.zeros(0, dtype=np.int64)
+            return cls(n, elems, empty, empty, empty, local, grads, vol)
         k = elems.shape[1]
         rows = np.repeat(elems, k, axis=1).ravel()
         cols = np.tile(elems, (1, k)).ravel()

@@ -218,7 +218,7 @@ class CemSystem:
     @classmethod
     def build(cls, model: ForwardModel) -> CemSystem:
         """Resolve electrodes and precompute the sparse structure of ``model``."""
-        pattern = StiffnessPattern.build(model.nodes, model.elems)
+        pattern = StiffnessPattern.build(model.nodes, model.elems, csr=False)
         elecs = tuple(resolve_electrodes(model))
         n = model.n_nodes
         n_cem = sum(e.kind == "cem" for e in elecs)

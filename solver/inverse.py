@@ -115,7 +115,8 @@ class ReconstructionMatrix:
     Attributes
     ----------
     f1, f2 : ndarray
-        ``RM = f1 @ f2`` (measurement-space form: ``(n_active, r)`` and ``(r, n_meas)``);
+        ``RM = f1 @ f2`` (measurement-space form: ``(n_active, q)`` and ``(q, n_meas)``, ``q``
+        the number of electrode pairs);
         in parameter-space form ``f1`` is the whole matrix and ``f2`` is ``None``.
     active : ndarray of bool, shape (n_params,)
         Parameters solved for; the others are reported as 0.
@@ -245,7 +246,8 @@ def reconstruction_matrix(
     lam = hp * hp
     if kind == "parameter":
         return ReconstructionMatrix(sysm.matrix(lam), None, lin.active, hp, kind, inv_model)
-    return ReconstructionMatrix(sysm.f1(lam), sysm.f2, lin.active, hp, kind, inv_model)
+    f1, f2 = sysm.factors(lam)
+    return ReconstructionMatrix(f1, f2, lin.active, hp, kind, inv_model)
 
 
 def reconstruct(

@@ -145,16 +145,25 @@ def factorize(
     return Factor("superlu", a.shape, lu)
 
 
+def _analyze(a: sp.csc_matrix):
+    """Symbolic analysis; METIS nested dissection gives ~25% less fill than AMD on 3D P1
+    matrices (measured: 1.48 M vs 2.00 M entries of L for the 12 k-node thorax)."""
+    try:
+        return _cholmod.analyze(a, mode="supernodal", ordering_method="metis")
+    except _cholmod.CholmodError:  # CHOLMOD built without METIS
+        return _cholmod.analyze(a, mode="supernodal")
+
+
 def _factor_cholmod(a: sp.csc_matrix, cache: SymbolicCache | None) -> Factor:
     key = (a.shape, a.indptr.size, a.indices.size)
     try:
         if cache is not None:
             if cache.symbolic is None or cache.pattern_key != key:
-                cache.symbolic = _cholmod.analyze(a, mode="supernodal")
+                cache.symbolic = _analyze(a)
                 cache.pattern_key = key
             f = cache.symbolic.cholesky(a)
         else:
-            f = _cholmod.cholesky(a, mode="supernodal")
+            f = _analyze(a).cholesky(a)
     except _cholmod.CholmodNotPositiveDefiniteError as exc:
         raise SolverError(
             "system matrix is not positive definite: a conductivity or contact impedance "

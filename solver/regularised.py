@@ -74,12 +74,17 @@ class ParameterSpace:
 
 @dataclass(frozen=True, eq=False)
 class MeasurementSpace:
-    """Woodbury form (see the module docstring); everything independent of ``lam``."""
+    """Woodbury form (see the module docstring); everything independent of ``lam``.
 
-    y0: np.ndarray  # (n, r + k)  R_g^-1 U
+    With ``Z = R_g^-1 [P^H, G]`` (``n x (q + k)``) and ``T = blockdiag(V L^(1/2), I_k)``,
+    ``Y = Z T`` is never formed: the reconstruction matrix is ``Z @ small``.
+    """
+
+    z: np.ndarray  # (n, q + k)  R_g^-1 [P^H, G]
+    t: np.ndarray  # (q + k, r + k)
     k0: np.ndarray  # (r + k, r + k)  U^H R_g^-1 U
     f2: np.ndarray  # (r, m)
-    py0: np.ndarray  # (q, r + k)  P @ y0, for residuals
+    py0: np.ndarray  # (q, r + k)  P R_g^-1 U, for residuals
     f2a: np.ndarray  # (r, q)  F2 @ A, for the trace of the influence matrix
     r: int
     tau: float
@@ -90,34 +95,30 @@ class MeasurementSpace:
     def build(cls, p_t: np.ndarray, a: sp.csr_matrix, w: np.ndarray, rtr) -> MeasurementSpace:
         """From the factored Jacobian ``J = a @ p_t.T``, weights ``w`` and prior ``rtr``."""
         rtr = sp.csr_matrix(rtr)
-        n = p_t.shape[0]
-        gw = np.asarray((a.conj().T @ sp.diags(w) @ a).todense())
-        lam_g, v = la.eigh(_hermitian_part(gw))
-        keep = lam_g > lam_g.max() * 1e-13 if lam_g.size else np.zeros(0, bool)
-        lam_g, v = lam_g[keep], v[:, keep]
-        sq = np.sqrt(lam_g)
-        u1 = p_t.conj() @ (v * sq[None, :])  # (n, r)
+        n, q = p_t.shape
+        v, sq = _pattern_basis(a, w)
+        r = sq.size
         aw = (a.conj().T @ sp.diags(w)).toarray()  # (q, m)
         f2 = (v.conj().T / sq[:, None]) @ aw
-        # prior: diagonal, positive definite sparse, or singular (ground components)
         d = rtr.diagonal()
         off = rtr - sp.diags(d)
         tau = 0.0
-        if off.nnz == 0 or not np.any(off.data):
-            if np.any(d.real <= 0):
+        if off.nnz == 0 or not np.any(off.data):  # diagonal prior: no solves at all
+            if np.any(np.real(d) <= 0):
                 raise SolverError("diagonal prior has non-positive entries")
-            y0 = u1 / d[:, None]
-            u = u1
+            xs = p_t / np.sqrt(d)[:, None]
+            kq = _hermitian_part(xs.T @ xs.conj())  # P D^-1 P^H, (q, q)
+            z = p_t.conj() / d[:, None]
+            t = v * sq[None, :]
 
             def rg_solve(b, d=d):
                 return b / (d[:, None] if b.ndim == 2 else d)
 
+            kfull = kq
         else:
             g = _grounding(rtr)
             tau = float(np.mean(np.abs(d)))
-            rg = rtr
-            if g.shape[1]:
-                rg = rtr + tau * sp.csr_matrix(g @ g.T)
+            rg = rtr + tau * sp.csr_matrix(g @ g.T) if g.shape[1] else rtr
             try:
                 f = factorize(rg)
             except SolverError as exc:
@@ -125,55 +126,81 @@ class MeasurementSpace:
                     "the prior is singular beyond constants per connected region; use the "
                     "parameter-space form"
                 ) from exc
-            u = np.concatenate([u1, g.astype(u1.dtype)], axis=1) if g.shape[1] else u1
-            y0 = f.solve(u)
-            if y0.ndim == 1:
-                y0 = y0[:, None]
+            ufull = np.concatenate([p_t.conj(), g.astype(p_t.dtype)], axis=1)
+            z = f.solve(ufull)
+            if z.ndim == 1:
+                z = z[:, None]
+            kfull = _hermitian_part(ufull.conj().T @ z)
+            k = g.shape[1]
+            t = np.zeros((q + k, r + k), dtype=v.dtype)
+            t[:q, :r] = v * sq[None, :]
+            t[q:, r:] = np.eye(k)
             rg_solve = f.solve
-        k0 = _hermitian_part(u.conj().T @ y0)
-        py0 = p_t.T @ y0
-        log.info(
-            "measurement-space system: n=%d, r=%d, grounded %d",
-            n,
-            u1.shape[1],
-            u.shape[1] - u1.shape[1],
-        )
+        k0 = _hermitian_part(t.conj().T @ kfull @ t)
+        py0 = kfull[:q] @ t
         f2a = np.asarray(a.T @ f2.T).T  # (r, q)
-        return cls(y0, k0, f2, py0, f2a, u1.shape[1], tau, rtr, rg_solve)
+        log.info("measurement-space system: n=%d, q=%d, r=%d, grounded %d", n, q, r, t.shape[1] - r)
+        return cls(z, t, k0, f2, py0, f2a, r, tau, rtr, rg_solve)
 
     def _s(self, lam: float) -> np.ndarray:
         cinv = np.ones(self.k0.shape[0], dtype=self.k0.dtype)
         cinv[self.r :] = -1.0 / (lam * self.tau) if self.tau else 0.0
         return np.diag(cinv) + self.k0 / lam
 
-    def f1(self, lam: float) -> np.ndarray:
-        """``F1 = (lam R + U1 U1^H)^-1 U1``, shape (n, r)."""
-        s = self._s(lam)
-        rhs = np.zeros((s.shape[0], self.r), dtype=s.dtype)
-        rhs[: self.r] = np.eye(self.r)
-        return self.y0 @ la.solve(s, rhs, assume_a="her" if self.tau else "pos") / lam
+    def _solve_s(self, lam: float, rhs: np.ndarray) -> np.ndarray:
+        return la.solve(self._s(lam), rhs, assume_a="her" if self.tau else "pos")
+
+    def _first_r(self) -> np.ndarray:
+        e = np.zeros((self.k0.shape[0], self.r), dtype=self.k0.dtype)
+        e[: self.r] = np.eye(self.r)
+        return e
+
+    def factors(self, lam: float) -> tuple[np.ndarray, np.ndarray]:
+        """``RM = f1 @ f2`` with ``f1`` of shape (n, q + k) and ``f2`` (q + k, m)."""
+        small = self.t @ self._solve_s(lam, self._first_r()) / lam  # (q + k, r)
+        return self.z, small @ self.f2
 
     def apply(self, dv: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """Solution ``x`` (n, F) and ``P x`` (q, F) for data ``dv`` (m, F)."""
-        s = self._s(lam)
-        b = np.zeros((s.shape[0], dv.shape[1]), dtype=np.result_type(s, dv, self.f2))
+        b = np.zeros((self.k0.shape[0], dv.shape[1]), dtype=np.result_type(self.k0, dv, self.f2))
         b[: self.r] = self.f2 @ dv
-        c = la.solve(s, b, assume_a="her" if self.tau else "pos") / lam
-        return self.y0 @ c, self.py0 @ c
+        c = self._solve_s(lam, b) / lam
+        return self.z @ (self.t @ c), self.py0 @ c
 
     def solve(self, b: np.ndarray, lam: float) -> np.ndarray:
         """``(J^H W J + lam RtR)^-1 b`` (Woodbury), for Gauss-Newton steps."""
-        s = self._s(lam)
-        c = la.solve(s, self.y0.conj().T @ b, assume_a="her" if self.tau else "pos")
-        return (self.rg_solve(b) - self.y0 @ c / lam) / lam
+        yb = self.t.conj().T @ (self.z.conj().T @ b)
+        c = self._solve_s(lam, yb)
+        return (self.rg_solve(b) - self.z @ (self.t @ c) / lam) / lam
 
     def hat_trace(self, lam: float) -> float:
         """Trace of the influence matrix ``J RM`` (for GCV)."""
-        s = self._s(lam)
-        rhs = np.zeros((s.shape[0], self.r), dtype=s.dtype)
-        rhs[: self.r] = np.eye(self.r)
-        sr = la.solve(s, rhs, assume_a="her" if self.tau else "pos")
+        sr = self._solve_s(lam, self._first_r())
         return float(np.real(np.trace(self.f2a @ (self.py0 @ sr)))) / lam
+
+
+_BASES: dict = {}
+
+
+def _pattern_basis(a: sp.csr_matrix, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``V`` and ``L^(1/2)`` of ``A^H W A = V L V^H`` (positive part), cached.
+
+    It depends only on the stimulation / measurement patterns and the weights (with
+    normalised measurements ``A`` carries ``1 / vh`` and ``W = vh^2``, which cancel), so
+    reconstructions on the same model reuse it.
+    """
+    gw = _hermitian_part((a.conj().T @ sp.diags(w) @ a).toarray())
+    key = (gw.shape, hash(np.round(gw, 12).tobytes()))
+    hit = _BASES.get(key)
+    if hit is not None:
+        return hit
+    lam_g, v = la.eigh(gw, driver="evd")
+    keep = lam_g > lam_g.max() * 1e-13 if lam_g.size else np.zeros(0, bool)
+    out = (v[:, keep], np.sqrt(lam_g[keep]))
+    if len(_BASES) > 16:
+        _BASES.clear()
+    _BASES[key] = out
+    return out
 
 
 def _grounding(rtr: sp.csr_matrix) -> np.ndarray:

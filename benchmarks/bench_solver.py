@@ -1,0 +1,354 @@
+"""Solver benchmarks on the EIDORS extruded thorax model, side by side with EIDORS.
+
+Run ``python benchmarks/bench_solver.py`` (add ``--no-eidors`` to skip Octave, ``--big``
+for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that).
+
+Reported: sizes, the best of ``--repeat`` wall-clock times for warm calls (the model's
+conductivity-independent structure already built) and the first, cold call on a fresh
+model object; EIDORS times are measured in the same run with ``eidors_cache('off')``.
+EIDORS's ``mk_approx_c2f`` is not rerun: it took 663 s on this machine and the exact
+mapping crashes under Octave.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import scipy.io as sio
+import scipy.sparse as sp
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from solver import (  # noqa: E402
+    Electrode,
+    ForwardModel,
+    InverseModel,
+    coarse2fine,
+    forward,
+    jacobian,
+    mk_stim_patterns,
+    reconstruct,
+    reconstruction_matrix,
+)
+from solver.assembly import elem_volumes  # noqa: E402
+
+DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data"))
+THORAX = DATA / "eidors" / "eidors_extruded_thorax_reference.mat"
+EIDORS_C2F_SECONDS = 663.0  # mk_approx_c2f, 58,474 x 8,196, measured once on this machine
+
+
+def best(fn, repeat):
+    """(best wall time, last result) over ``repeat`` calls."""
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def load_thorax():
+    from eidors_bridge.matfile import read_mat
+
+    v = read_mat(THORAX)
+    fwd, coarse = v["fwd_model"], v["coarse_model"]
+    regions = list(fwd.regions.values())
+    lungs = np.concatenate(regions[1:3])
+    return fwd, coarse, lungs, sp.csr_matrix(v["c2f_approx"]), v["ref"]
+
+
+def fresh(model: ForwardModel, **changes) -> ForwardModel:
+    """A new model object (so no cached structure is reused)."""
+    return model.with_(**changes)
+
+
+# --- EIDORS ---------------------------------------------------------------------------
+
+_EIDORS = r"""
+run('{startup}'); eidors_cache('off');
+load('{src}');
+fmdl = fwd_model;
+img = mk_image(fmdl, 1);
+img.elem_data([fmdl.mat_idx{{2}}; fmdl.mat_idx{{3}}]) = 0.3;
+vh = fwd_solve(mk_image(fmdl, 1));
+t = zeros(1, {rep});
+for k = 1:{rep}; tic; vi = fwd_solve(img); t(k) = toc; end; t_fwd = min(t);
+dual = fmdl; dual.coarse2fine = c2f_approx;
+imgd = mk_image(dual, ones(size(c2f_approx, 2), 1));
+for k = 1:{rep}; tic; J = calc_jacobian(imgd); t(k) = toc; end; t_jac = min(t);
+imdl = eidors_obj('inv_model', 'bench');
+imdl.fwd_model = dual; imdl.solve = 'inv_solve_diff_GN_one_step';
+imdl.reconst_type = 'difference'; imdl.hyperparameter.value = 0.03;
+imdl.RtR_prior = 'prior_noser'; imdl.jacobian_bkgnd.value = 1;
+for k = 1:{rep}; tic; rec = inv_solve(imdl, vh, vi); t(k) = toc; end; t_gn = min(t);
+rec = rec.elem_data; vi = vi.meas; vh = vh.meas;
+save('-v7', '{out}', 't_fwd', 't_jac', 't_gn', 'J', 'rec', 'vi', 'vh');
+"""
+
+
+def eidors_dir() -> Path | None:
+    for d in (os.environ.get("EIDORS_DIR"), "~/eidors/eidors", "/opt/eidors/eidors"):
+        if d and (Path(d).expanduser() / "startup.m").exists():
+            return Path(d).expanduser()
+    return None
+
+
+def run_eidors(repeat: int) -> dict | None:
+    edir = eidors_dir()
+    exe = os.environ.get("OCTAVE_EXECUTABLE") or shutil.which("octave-cli")
+    if edir is None or exe is None:
+        print("EIDORS or octave-cli not found: EIDORS column skipped")
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "eidors_times.mat"
+        script = Path(tmp) / "bench.m"
+        script.write_text(
+            _EIDORS.format(startup=edir / "startup.m", src=THORAX, out=out, rep=repeat)
+        )
+        t0 = time.perf_counter()
+        subprocess.run([exe, "--no-gui", "--quiet", str(script)], capture_output=True, timeout=3600)
+        print(f"(EIDORS run took {time.perf_counter() - t0:.0f} s)")
+        if not out.exists():
+            print("EIDORS run failed: EIDORS column skipped")
+            return None
+        r = sio.loadmat(out)
+    return {k: (float(r[k].ravel()[0]) if k.startswith("t_") else r[k]) for k in r if k[0] != "_"}
+
+
+# --- thorax benchmarks ----------------------------------------------------------------
+
+
+def bench_thorax(repeat: int, with_eidors: bool) -> None:
+    fwd, coarse, lungs, c2f_approx, ref = load_thorax()
+    sig = np.ones(fwd.n_elems)
+    sig[lungs] = 0.3
+    print(
+        f"extruded thorax: {fwd.n_nodes} nodes, {fwd.n_elems} tets, {fwd.n_elec} electrodes, "
+        f"{len(fwd.stimulation)} patterns, {fwd.n_meas} measurements; coarse "
+        f"{coarse.n_nodes} nodes, {coarse.n_elems} tets"
+    )
+    rows = []
+
+    # forward
+    t0 = time.perf_counter()
+    r = forward(fresh(fwd), sig)
+    cold = time.perf_counter() - t0
+    warm, r = best(lambda: forward(fwd, sig), repeat)
+    err = np.max(np.abs(r.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
+    rows.append(("forward, 32 patterns", warm, cold, "t_fwd", f"vi rel err {err:.1e}"))
+
+    # coarse2fine
+    t_c2f, c2f = best(lambda: coarse2fine(fwd, coarse), repeat)
+    vf, vc = elem_volumes(fwd.nodes, fwd.elems), elem_volumes(coarse.nodes, coarse.elems)
+    col = np.max(np.abs(c2f.T @ vf - vc) / vc)
+    rows.append(("coarse2fine 58k -> 8k (exact)", t_c2f, t_c2f, None, f"col-sum rel err {col:.1e}"))
+
+    # Jacobian on the dual model
+    dual = fwd.with_(coarse2fine=c2f)
+    t0 = time.perf_counter()
+    jacobian(fresh(fwd, coarse2fine=c2f), 1.0)
+    cold = time.perf_counter() - t0
+    warm, jd = best(lambda: jacobian(dual, 1.0), repeat)
+    rows.append((f"Jacobian {jd.shape[0]} x {jd.shape[1]} (dual)", warm, cold, "t_jac", ""))
+
+    # one-step GN including the Jacobian (NOSER, hp 0.03)
+    vh = forward(fwd, 1.0).meas
+    vi = r.meas
+
+    def gn(model):
+        return reconstruct(InverseModel(model, hyperparameter=0.03, prior="noser"), vh, vi)
+
+    t0 = time.perf_counter()
+    gn(fresh(fwd, coarse2fine=c2f))
+    cold = time.perf_counter() - t0
+    warm, _x = best(lambda: gn(dual), repeat)
+    rows.append(
+        ("one-step GN incl. Jacobian (NOSER)", warm, cold, "t_gn", "measurement-space form")
+    )
+
+    # frames per second from the precomputed matrix
+    rm = reconstruction_matrix(InverseModel(dual, hyperparameter=0.03, prior="noser"))
+    rng = np.random.default_rng(0)
+    frames = vh[:, None] + 1e-3 * rng.standard_normal((vh.size, 2000))
+    t_batch, _ = best(lambda: rm(vh, frames), repeat)
+    dv1 = frames[:, 0] - vh
+    t_one, _ = best(lambda: [rm.solve(dv1) for _ in range(200)], repeat)
+    t_dense = None
+    m_full = rm.matrix
+    t_dense, _ = best(lambda: [m_full @ dv1 for _ in range(200)], repeat)
+
+    eid = run_eidors(max(1, min(repeat, 2))) if with_eidors else None
+    print()
+    print(
+        f"{'benchmark':40s} {'warm s':>9s} {'cold s':>9s} {'EIDORS s':>9s}"
+        f" {'x warm':>8s} {'x cold':>8s}"
+    )
+    for name, w, c, key, note in rows:
+        e = EIDORS_C2F_SECONDS if key is None and "coarse2fine" in name else None
+        if eid is not None and key is not None:
+            e = eid[key]
+        es = f"{e:9.3f}" if e is not None else f"{'-':>9s}"
+        xw = f"{e / w:8.1f}" if e is not None else f"{'-':>8s}"
+        xc = f"{e / c:8.1f}" if e is not None else f"{'-':>8s}"
+        print(f"{name:40s} {w:9.3f} {c:9.3f} {es} {xw} {xc}  {note}")
+    print(
+        f"reconstruction frames/s: batch of 2000 frames {2000 / t_batch:,.0f}/s; one frame at "
+        f"a time {200 / t_one:,.0f}/s (factored {rm.f1.shape} x {rm.f2.shape}), "
+        f"{200 / t_dense:,.0f}/s with the explicit {m_full.shape} matrix"
+    )
+    if eid is not None:
+        # the same mapping as EIDORS, to compare results rather than times
+        dual_a = fwd.with_(coarse2fine=c2f_approx)
+        ja = jacobian(dual_a, 1.0)
+        rel_j = np.max(np.abs(ja - eid["J"])) / np.max(np.abs(eid["J"]))
+        xa = reconstruct(
+            InverseModel(dual_a, hyperparameter=0.03, prior="noser"),
+            eid["vh"].ravel(),
+            eid["vi"].ravel(),
+        )
+        rec = eid["rec"].ravel()
+        rel_x = np.max(np.abs(xa - rec)) / np.max(np.abs(rec))
+        print(
+            f"agreement with EIDORS on its own c2f: Jacobian {rel_j:.1e}, "
+            f"one-step GN image {rel_x:.1e}"
+        )
+    print(f"EIDORS mk_approx_c2f (not rerun): {EIDORS_C2F_SECONDS:.0f} s")
+
+
+# --- 1 M tetrahedra -------------------------------------------------------------------
+
+
+def cylinder_mesh(max_volume: float, cache: Path | None = None):
+    """TetGen mesh of a unit-radius, unit-height cylinder (cached as .npz)."""
+    if cache is not None and cache.exists():
+        d = np.load(cache)
+        return d["nodes"], d["elems"]
+    import warnings
+
+    import pyvista as pv
+    import tetgen
+
+    warnings.filterwarnings("ignore")
+    surf = (
+        pv.Cylinder(
+            center=(0, 0, 0.5),
+            direction=(0, 0, 1),
+            radius=1.0,
+            height=1.0,
+            resolution=64,
+            capping=True,
+        )
+        .triangulate()
+        .clean()
+    )
+    out = tetgen.TetGen(surf).tetrahedralize(switches=f"pq1.4a{max_volume:g}Q")
+    nodes, elems = np.asarray(out[0], float), np.asarray(out[1], np.int64)
+    if cache is not None:
+        np.savez(cache, nodes=nodes, elems=elems)
+    return nodes, elems
+
+
+def cylinder_model(nodes, elems) -> ForwardModel:
+    """Two rings of 16 square-ish CEM electrodes on the side wall."""
+    from solver.model import boundary_faces
+
+    bdy = boundary_faces(elems)
+    c = nodes[bdy].mean(axis=1)
+    r = np.hypot(c[:, 0], c[:, 1])
+    side = r > 0.98
+    ang = np.arctan2(c[:, 1], c[:, 0])
+    electrodes = []
+    for z in (0.35, 0.65):
+        for k in range(16):
+            a = 2 * np.pi * k / 16
+            d = np.angle(np.exp(1j * (ang - a)))
+            sel = side & (np.abs(d) < 0.07) & (np.abs(c[:, 2] - z) < 0.07)
+            electrodes.append(Electrode([], bdy[sel], 0.01))
+    stim, sel = mk_stim_patterns(16, 2, "{ad}", "{ad}", [], 1.0)
+    gnd = int(np.argmin(np.linalg.norm(nodes - [0, 0, 0.5], axis=1)))
+    return ForwardModel(
+        nodes, elems, electrodes, stim, gnd_node=gnd, meas_select=sel, name="cylinder"
+    )
+
+
+def peak(stage: str, t: float, rss0: int):
+    _cur, pk = tracemalloc.get_traced_memory()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"  {stage:38s} {t:8.2f} s   numpy peak {pk / 2**20:8.0f} MiB"
+        f"   process max RSS {rss:8.0f} MiB"
+    )
+    tracemalloc.reset_peak()
+
+
+def bench_big(max_volume: float, coarse_volume: float) -> None:
+    cache = Path(tempfile.gettempdir())
+    t0 = time.perf_counter()
+    nodes, elems = cylinder_mesh(max_volume, cache / f"thoraxmesh_cyl_{max_volume:g}.npz")
+    cn, ce = cylinder_mesh(coarse_volume, cache / f"thoraxmesh_cyl_{coarse_volume:g}.npz")
+    t_mesh = time.perf_counter() - t0
+    print(
+        f"\ncylinder: {nodes.shape[0]} nodes, {elems.shape[0]} tets (coarse {ce.shape[0]} tets); "
+        f"meshing/loading {t_mesh:.1f} s"
+    )
+    tracemalloc.start()
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    model = cylinder_model(nodes, elems)
+    peak("model + electrodes", time.perf_counter() - t0, rss0)
+    t0 = time.perf_counter()
+    r = forward(model, 1.0)
+    peak(f"forward, {len(model.stimulation)} patterns (cold)", time.perf_counter() - t0, rss0)
+    t0 = time.perf_counter()
+    r = forward(model, 1.0)
+    peak("forward (warm)", time.perf_counter() - t0, rss0)
+    coarse = ForwardModel(cn, ce)
+    t0 = time.perf_counter()
+    c2f = coarse2fine(model, coarse)
+    peak(f"coarse2fine {elems.shape[0]} -> {ce.shape[0]}", time.perf_counter() - t0, rss0)
+    dual = model.with_(coarse2fine=c2f)
+    t0 = time.perf_counter()
+    jd = jacobian(dual, 1.0)
+    peak(f"Jacobian {jd.shape[0]} x {jd.shape[1]} (cold)", time.perf_counter() - t0, rss0)
+    t0 = time.perf_counter()
+    jd = jacobian(dual, 1.0)
+    peak("Jacobian (warm)", time.perf_counter() - t0, rss0)
+    t0 = time.perf_counter()
+    x = reconstruct(InverseModel(dual, hyperparameter=0.03, prior="noser"), r.meas, r.meas * 1.001)
+    peak("one-step GN incl. Jacobian", time.perf_counter() - t0, rss0)
+    tracemalloc.stop()
+    assert np.all(np.isfinite(x)) and np.all(np.isfinite(jd))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-eidors", action="store_true")
+    ap.add_argument("--big", action="store_true", help="also the 1 M-tet cylinder")
+    ap.add_argument("--big-only", action="store_true")
+    ap.add_argument("--big-volume", type=float, default=5.5e-6, help="TetGen max tet volume")
+    ap.add_argument("--coarse-volume", type=float, default=3e-4)
+    args = ap.parse_args(argv)
+    if not args.big_only:
+        if not THORAX.exists():
+            print(f"{THORAX} not found (set THORAXMESH_DATA)")
+            return 1
+        bench_thorax(args.repeat, not args.no_eidors)
+    if args.big or args.big_only:
+        bench_big(args.big_volume, args.coarse_volume)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
