@@ -1,4 +1,5 @@
-"""Tet-mesh improvement after TetGen: smart smoothing, edge removal, 2-3 flips, cap removal.
+"""Tet-mesh improvement after TetGen: smart smoothing, edge collapse and removal, 2-3 flips,
+cap removal.
 
 TetGen's own optimiser only acts on dihedral angles above ~172 degrees; this pass drives
 every tet to the report's targets (dihedral angles in [10.7, 164.8], aspect ratio <= 10),
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshgen.improve_collapse import collapse_pass
 from meshgen.improve_ops import _EDGES, _FACES, TetTopology, tet_quality
 from meshgen.types import TetMesh
 
@@ -46,6 +48,7 @@ class ImproveStats:
     bad_before: int
     bad_after: int
     moved_nodes: int
+    edge_collapses: int
     edge_removals: int
     face_flips: int
     caps_removed: int
@@ -130,7 +133,7 @@ def _smooth_pass(nodes, elems, topo: TetTopology, q, goal):
         grad[:, axis] = (soft_min(x0 + d) - soft_min(x0 - d)) / (2.0 * h)
     gdir = grad / np.maximum(np.linalg.norm(grad, axis=1), 1e-300)[:, None]
     cands = [x0 + t * (centroid - x0) for t in (1.0, 0.5, 0.25)]
-    cands += [x0 + (s * scale)[:, None] * gdir for s in (0.2, 0.1, 0.05, 0.02, 0.005)]
+    cands += [x0 + (s * scale)[:, None] * gdir for s in (0.5, 0.3, 0.2, 0.1, 0.05, 0.02, 0.005)]
     best = x0.copy()
     best_q = current.copy()
     for c in cands:
@@ -413,7 +416,8 @@ def improve_mesh(
     goal : float
         Target quality (``1`` = on the report's bounds; a little above leaves margin).
     max_rounds : int
-        Rounds of (smoothing passes, edge removal, 2-3 flips, cap removal).
+        Rounds of (smoothing passes, interior edge collapses, edge removals, 2-3 flips,
+        cap removals).
     smooth_passes : int
         Smoothing passes per round.
 
@@ -430,7 +434,7 @@ def improve_mesh(
     bmarks = mesh.boundary_markers.copy()
     q = tet_quality(nodes[elems])
     bad_before = int((q < 1.0).sum())
-    moved = removals = flips = caps = 0
+    moved = removals = flips = caps = collapses = 0
     rounds = 0
     for rounds in range(1, max_rounds + 1):
         topo = TetTopology(elems, regions, n)
@@ -440,6 +444,9 @@ def improve_mesh(
             moved += k
             if k == 0:
                 break
+        nodes, elems, regions, q, k0 = collapse_pass(nodes, elems, regions, topo, q, goal)
+        if k0:
+            topo = TetTopology(elems, regions, n)
         con = _constrained_edges(elems, topo, n)
         elems, regions, q, k1 = _edge_removal_pass(nodes, elems, regions, topo, q, goal, con)
         topo = TetTopology(elems, regions, n)
@@ -449,17 +456,20 @@ def improve_mesh(
             nodes, elems, regions, topo, q, goal, bkeys, bmarks
         )
         removals, flips, caps = removals + k1, flips + k2, caps + k3
+        collapses += k0
         after = int((q < goal).sum())
         log.debug(
-            "improve round %d: %d -> %d below goal (%d edge removals, %d flips, %d caps)",
+            "improve round %d: %d -> %d below goal (%d collapses, %d edge removals, "
+            "%d flips, %d caps)",
             rounds,
             before,
             after,
+            k0,
             k1,
             k2,
             k3,
         )
-        if after == 0 or (k1 + k2 + k3 == 0 and after >= before):
+        if after == 0 or (k0 + k1 + k2 + k3 == 0 and after >= before):
             break
     topo = TetTopology(elems, regions, n)
     ti, kk = np.nonzero(topo.neighbor < 0)
@@ -486,6 +496,7 @@ def improve_mesh(
         bad_before=bad_before,
         bad_after=int((q < 1.0).sum()),
         moved_nodes=moved,
+        edge_collapses=collapses,
         edge_removals=removals,
         face_flips=flips,
         caps_removed=caps,

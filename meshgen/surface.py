@@ -10,7 +10,8 @@ Pipeline per surface (see :mod:`meshgen.surface_field` and :mod:`meshgen.surface
 3. marching cubes on a grid of 0.4 (lungs) or 0.5 (skin) times the target edge gives a
    first triangulation, isotropically remeshed to the target edge length (shorter where
    the organ or the gap next to it is thin) with every vertex projected back onto the
-   reference surface, smoothing moves that would fold the surface undone;
+   reference surface, smoothing moves that would fold the surface undone, and a final
+   common offset along the normals restores the enclosed volume (chords cut inside);
 4. the result is checked: closed 2-manifold, outward orientation, no self-intersections,
    no intersections between surfaces, the clearance met.
 
@@ -70,7 +71,8 @@ class ThoraxSurfaces:
     inverse_thorax : TriSurface
         The same skin remeshed at the inverse-mesh resolution.
     segmented_volumes : dict
-        Volume (mL) of each cleaned mask: ``"thorax"`` and the organ names.
+        Volume (mL) of each label in the input (``"thorax"``: every label >= 1, and the
+        organ names), before smoothing and cleaning: what the meshes are compared with.
     implicit : dict
         The reference :class:`~meshgen.surface_field.ImplicitSurface` of each surface
         (mm), e.g. to project electrode outlines onto the smooth skin.
@@ -102,6 +104,7 @@ def surface_from_implicit(
     refine_levels: int = 3,
     min_edge: float | None = None,
     grid_ratio: float = 2.5,
+    preserve_volume: bool = True,
 ) -> TriSurface:
     """Triangulate ``implicit`` (mm) with target edge ``edge`` (mm); the result is in metres.
 
@@ -120,6 +123,9 @@ def surface_from_implicit(
         Shortest edge (mm) the thickness adaptation may use; default a quarter of ``edge``.
     grid_ratio : float
         Target edge over the marching-cubes grid step (larger follows thin parts better).
+    preserve_volume : bool
+        Offset the vertices along the normals (by a fraction of a mm) so that the
+        triangulation encloses the volume of the smooth surface.
 
     Raises
     ------
@@ -189,7 +195,28 @@ def surface_from_implicit(
         )
     if _signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
         faces = faces[:, ::-1]
+    if preserve_volume:
+        points = _match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_edge)
     return TriSurface(points=points * MM, faces=faces, name=name)
+
+
+def _match_volume(
+    points: np.ndarray, faces: np.ndarray, target: float, max_shift: float
+) -> np.ndarray:
+    """Shift every vertex along its normal by one common distance so that the enclosed
+    volume is ``target``: triangles whose corners lie on a convex surface cut inside it,
+    which would make every organ a little too small (by about h^2 / 8R)."""
+    vol = _signed_volume(points, faces)
+    p = points[faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    shift = float(np.clip((target - vol) / area, -max_shift, max_shift))
+    out = points + shift * vertex_normals(points, faces)
+    # Normals are not exact offsets; one secant step on the volume is enough.
+    vol2 = _signed_volume(out, faces)
+    if vol2 != vol:
+        shift2 = float(np.clip(shift * (target - vol) / (vol2 - vol), -max_shift, max_shift))
+        out = points + shift2 * vertex_normals(points, faces)
+    return out
 
 
 def feature_sizing(
@@ -428,8 +455,17 @@ def extract_surfaces(
     check_surfaces(thorax, organ_surfs, clearance=c)
     check_surfaces(inverse, [])
     log.info("surfaces checked in %.2f s", time.perf_counter() - t2)
-    volumes = {"thorax": body.volume_ml}
-    volumes.update({L.NAMES.get(o, f"label_{o}"): masks[o].volume_ml for o in organs})
+    # The segmentation's own volumes (before smoothing, opening, clearances), to compare
+    # the meshes with.
+    vox = labels.voxel_volume_ml
+    volumes = {"thorax": float(present[1:].sum()) * vox}
+    volumes.update({L.NAMES.get(o, f"label_{o}"): float(present[o]) * vox for o in organs})
+    log.info(
+        "segmented volumes (mL): %s; after cleaning: thorax %.1f, %s",
+        ", ".join(f"{k} {v:.1f}" for k, v in volumes.items()),
+        body.volume_ml,
+        ", ".join(f"{L.NAMES.get(o, o)} {masks[o].volume_ml:.1f}" for o in organs),
+    )
     return ThoraxSurfaces(
         thorax=thorax,
         organs=tuple(organ_surfs),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage as ndi
-from scipy.special import ndtri
+from scipy.special import ndtr, ndtri
 
 from meshgen.types import Volume
 
@@ -131,6 +131,19 @@ class ImplicitSurface:
             x += step * scale[:, None]
         return x
 
+    def volume(self) -> float:
+        """Enclosed volume (mm^3): voxels of the primary mask's grid where ``f > 0``."""
+        m = self.primary
+        voxel = abs(float(np.linalg.det(m.affine[:3, :3])))
+        if len(self.terms) == 1 and self.terms[0][1] > 0:
+            offset = self.terms[0][2]
+            level = 0.5 if offset == 0 else float(ndtr(offset / m.sigma))
+            return float(np.count_nonzero(m.values > level)) * voxel
+        # Every term is at most the primary one, so only voxels inside it can count.
+        idx = np.argwhere(m.values > 0.5).astype(np.float64)
+        pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+        return float(np.count_nonzero(self.value(pts) > 0)) * voxel
+
     def sample_grid(self, spacing: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
         """``f`` on an axis-aligned RAS grid over the primary mask's box.
 
@@ -149,25 +162,24 @@ class ImplicitSurface:
 def _block_mean(mask: np.ndarray, factors: tuple[int, int, int]) -> np.ndarray:
     """Mean over ``factors``-sized blocks (zero-padded to a multiple), float32."""
     pad = [(0, (-s) % f) for s, f in zip(mask.shape, factors, strict=True)]
-    m = np.pad(mask.astype(np.float32), pad)
+    m = np.pad(mask, pad) if any(p for _, p in pad) else mask
     fx, fy, fz = factors
     sx, sy, sz = (m.shape[0] // fx, m.shape[1] // fy, m.shape[2] // fz)
-    return m.reshape(sx, fx, sy, fy, sz, fz).mean(axis=(1, 3, 5), dtype=np.float32)
+    counts = m.reshape(sx, fx, sy, fy, sz, fz).sum(axis=(1, 3, 5), dtype=np.uint16)
+    return counts.astype(np.float32) / np.float32(fx * fy * fz)
 
 
-def _opening(mask: np.ndarray, radius: float, spacing: np.ndarray) -> np.ndarray:
-    """Morphological opening by a ball of ``radius`` mm (two exact distance transforms)."""
-    idx = np.argwhere(mask)
-    m = int(np.ceil(radius / spacing.min())) + 2
-    lo = np.maximum(idx.min(axis=0) - m, 0)
-    hi = np.minimum(idx.max(axis=0) + 1 + m, mask.shape)
-    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
-    sub = mask[box]
-    eroded = ndi.distance_transform_edt(sub, sampling=spacing) > radius
-    opened = ndi.distance_transform_edt(~eroded, sampling=spacing) <= radius
-    out = np.zeros_like(mask)
-    out[box] = opened & sub
-    return out
+def _fill_cavities(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with every background component that does not touch the border filled."""
+    comp, n = ndi.label(~mask)
+    if n <= 1:
+        return mask
+    border = np.unique(
+        np.concatenate(
+            [comp[[0, -1]].ravel(), comp[:, [0, -1]].ravel(), comp[..., [0, -1]].ravel()]
+        )
+    )
+    return mask | ~np.isin(comp, border)
 
 
 def _ball(radius: float, spacing: np.ndarray) -> np.ndarray:
@@ -185,6 +197,19 @@ def _closing(mask: np.ndarray, radius: float, spacing: np.ndarray) -> np.ndarray
     m = np.pad(mask, pad)
     closed = ndi.binary_closing(m, structure=ball)
     return closed[tuple(slice(a, -b) for a, b in pad)] | mask
+
+
+def _opening(mask: np.ndarray, radius: float, spacing: np.ndarray) -> np.ndarray:
+    """Morphological opening by a ball of ``radius`` mm (on the mask's box, padded)."""
+    ball = _ball(radius, spacing)
+    idx = [np.flatnonzero(mask.any(axis=tuple(b for b in range(3) if b != a))) for a in range(3)]
+    box = tuple(slice(i[0], i[-1] + 1) for i in idx)
+    pad = [(k + 1, k + 1) for k in np.asarray(ball.shape) // 2]
+    sub = np.pad(mask[box], pad)
+    opened = ndi.binary_opening(sub, structure=ball)
+    out = np.zeros_like(mask)
+    out[box] = opened[tuple(slice(a, -b) for a, b in pad)] & mask[box]
+    return out
 
 
 def smoothed_mask(
@@ -216,7 +241,7 @@ def smoothed_mask(
     keep_largest : bool
         Keep only the largest connected component, with its cavities filled.
     open_radius : float
-        Radius (mm) of a morphological opening (ball, exact distances): removes parts
+        Radius (mm) of a morphological opening (ball): removes parts
         thinner than twice the radius, such as razor-thin lung margins, which no
         triangulation at the target edge length could follow without folding.
     close_radius : float
@@ -248,7 +273,7 @@ def smoothed_mask(
             frac[dropped] = 0.0
             volume_ml -= float(dropped.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
             inside = keep
-        filled = ndi.binary_fill_holes(inside)
+        filled = _fill_cavities(inside)
         volume_ml += float((filled & ~inside).sum()) * labels.voxel_volume_ml * np.prod(factors)
         frac[filled & ~inside] = 1.0
     work = spacing * np.asarray(factors)

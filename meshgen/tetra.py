@@ -25,6 +25,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import tetgen
@@ -36,15 +37,18 @@ from meshgen.improve_ops import _FACES, TetTopology
 from meshgen.surface_check import closest_distance, winding_number
 from meshgen.surface_topology import face_components, vertex_normals
 from meshgen.tetra_sizes import MeshSizes, get_sizes
-from meshgen.types import TetMesh, TriSurface
+from meshgen.types import TetMesh, TriSurface, Volume
 
 __all__ = [
+    "ThoraxMeshes",
     "build_forward_mesh",
     "build_inverse_mesh",
     "build_meshes",
     "capture_c_stdout",
     "interior_point",
+    "mesh_labels",
     "tetrahedralize",
+    "volume_comparison",
 ]
 
 log = logging.getLogger(__name__)
@@ -320,6 +324,7 @@ def build_forward_mesh(
     *,
     sizes: str | MeshSizes = "default",
     improve: bool = True,
+    check: bool = True,
 ) -> TetMesh:
     """The forward mesh: thorax with the organs (lungs) as regions, improved.
 
@@ -335,6 +340,16 @@ def build_forward_mesh(
         Preset name or sizes (volumes and TetGen bounds are used here).
     improve : bool
         Run :func:`meshgen.improve.improve_mesh` after TetGen.
+    check : bool
+        Check the surfaces first (:func:`meshgen.surface.check_surfaces`): TetGen
+        crashes or fails on intersecting surfaces, this says which and where.
+
+    Raises
+    ------
+    SurfaceError
+        A surface is open, inside out, self-intersecting, or the surfaces intersect.
+    TetgenError
+        TetGen failed, or the sizes cannot be met.
 
     Examples
     --------
@@ -355,6 +370,10 @@ def build_forward_mesh(
         organ_regions = [by_name.get(s.name, -1) for s in organs]
         if -1 in organ_regions:
             raise TetgenError("organ surfaces need names from meshgen.labels or organ_regions")
+    if check:
+        from meshgen.surface import check_surfaces
+
+        check_surfaces(thorax, organs)
     mesh, _ = tetrahedralize(
         thorax, organs, organ_regions,
         max_volume=_region_volumes(sizes, organ_regions),
@@ -364,10 +383,23 @@ def build_forward_mesh(
 
 
 def build_inverse_mesh(
-    thorax: TriSurface, *, sizes: str | MeshSizes = "default", improve: bool = True
+    thorax: TriSurface,
+    *,
+    sizes: str | MeshSizes = "default",
+    improve: bool = True,
+    check: bool = True,
 ) -> TetMesh:
-    """The inverse (reconstruction) mesh: the thorax alone, coarse, one region (soft tissue)."""
+    """The inverse (reconstruction) mesh: the thorax alone, coarse, one region (soft tissue).
+
+    ``thorax`` should be a remeshing of the forward skin at the inverse resolution
+    (:attr:`ThoraxSurfaces.inverse_thorax`), not the forward surface itself, so that the
+    two meshes share no nodes (no inverse crime). Raises as :func:`build_forward_mesh`.
+    """
     sizes = get_sizes(sizes)
+    if check:
+        from meshgen.surface import check_surfaces
+
+        check_surfaces(thorax, [])
     mesh, _ = tetrahedralize(
         thorax, [], [], max_volume={L.SOFT_TISSUE: sizes.inverse_volume * ML},
         radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
@@ -382,12 +414,13 @@ def _improved(mesh: TetMesh, improve: bool, what: str) -> TetMesh:
     out, stats = improve_mesh(mesh)
     log.info(
         "%s mesh improved in %.2f s: %d -> %d tets off target (%d nodes moved, "
-        "%d edge removals, %d face flips, %d caps)",
+        "%d edge collapses, %d edge removals, %d face flips, %d caps)",
         what,
         time.perf_counter() - t0,
         stats.bad_before,
         stats.bad_after,
         stats.moved_nodes,
+        stats.edge_collapses,
         stats.edge_removals,
         stats.face_flips,
         stats.caps_removed,
@@ -417,3 +450,84 @@ def build_meshes(surfaces, *, sizes: str | MeshSizes = "default", improve: bool 
     )
     inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
     return fwd, inv
+
+
+@dataclass(frozen=True, eq=False)
+class ThoraxMeshes:
+    """Everything :func:`mesh_labels` makes.
+
+    Attributes
+    ----------
+    surfaces : ThoraxSurfaces
+        The surfaces both meshes were built from.
+    forward, inverse : TetMesh
+        Forward mesh (lungs as regions 2 and 3) and inverse mesh (region 1 only), metres.
+    timings : dict
+        Seconds per stage (``surfaces``, ``forward``, ``inverse``).
+    """
+
+    surfaces: object
+    forward: TetMesh
+    inverse: TetMesh
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def mesh_labels(
+    labels: Volume, sizes: str | MeshSizes = "default", *, improve: bool = True
+) -> ThoraxMeshes:
+    """Label volume to forward and inverse tet meshes (surfaces, TetGen, improvement).
+
+    Parameters
+    ----------
+    labels : Volume
+        :mod:`meshgen.labels` values, voxel-to-RAS-mm affine.
+    sizes : str or MeshSizes
+        Preset name (``"coarse"``, ``"default"``, ``"ultra-fine"``) or sizes.
+    improve : bool
+        Run the mesh improvement after TetGen.
+
+    Raises
+    ------
+    SurfaceError, TetgenError
+        Missing lungs, surfaces that cannot be made valid, sizes TetGen cannot meet.
+    """
+    from meshgen.surface import extract_surfaces
+
+    sizes = get_sizes(sizes)
+    t0 = time.perf_counter()
+    surfaces = extract_surfaces(labels, sizes)
+    t1 = time.perf_counter()
+    fwd = build_forward_mesh(
+        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
+    )
+    t2 = time.perf_counter()
+    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
+    t3 = time.perf_counter()
+    timings = {"surfaces": t1 - t0, "forward": t2 - t1, "inverse": t3 - t2}
+    return ThoraxMeshes(surfaces=surfaces, forward=fwd, inverse=inv, timings=timings)
+
+
+def volume_comparison(meshes: ThoraxMeshes) -> dict[str, dict[str, float]]:
+    """Mesh volumes against the segmented ones (mL and relative difference).
+
+    Returns ``{name: {"segmented_ml", "mesh_ml", "relative"}}`` for ``thorax`` (forward
+    mesh), ``inverse_thorax`` and each organ region of the forward mesh.
+    """
+    seg = meshes.surfaces.segmented_volumes  # type: ignore[attr-defined]
+    fwd, inv = meshes.forward, meshes.inverse
+    vol_f = np.abs(fwd.volumes)
+    out: dict[str, dict[str, float]] = {}
+
+    def entry(name: str, segmented: float, mesh_ml: float) -> None:
+        out[name] = {
+            "segmented_ml": round(float(segmented), 3),
+            "mesh_ml": round(float(mesh_ml), 3),
+            "relative": round(float(mesh_ml / segmented - 1.0), 5),
+        }
+
+    entry("thorax", seg["thorax"], vol_f.sum() / ML)
+    entry("inverse_thorax", seg["thorax"], np.abs(inv.volumes).sum() / ML)
+    for name, region in zip(L.NAMES.values(), L.NAMES.keys(), strict=True):
+        if name in seg and region != L.SOFT_TISSUE:
+            entry(name, seg[name], vol_f[fwd.elem_regions == region].sum() / ML)
+    return out
