@@ -123,3 +123,12 @@ def test_report_table_and_verdict():
     assert not r.ok
     r.rows = rows[:1]
     assert r.ok and text.endswith("NOT within tolerance")
+
+
+@pytest.mark.octave
+def test_crosscheck_command_says_what_is_missing(tmp_path, monkeypatch, capsys):
+    write_mat(tmp_path / "fwd_model.mat", fwd_model=cube_model())
+    monkeypatch.setenv("EIDORS_DIR", str(tmp_path / "no_eidors"))
+    assert main(["crosscheck", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no startup.m" in err and "eidors.org" in err
