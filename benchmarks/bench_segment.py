@@ -31,17 +31,18 @@ DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data")) 
 
 
 def timed_segment(ct, repeat: int):
-    times = []
+    times, cpu = [], []
     res = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = segment_ct(ct)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     tracemalloc.start()
     segment_ct(ct)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return res, times, peak
+    return res, times, cpu, peak
 
 
 def report_lidc(name: str, ct_file: Path, lab_file: Path, repeat: int) -> None:
@@ -49,7 +50,7 @@ def report_lidc(name: str, ct_file: Path, lab_file: Path, repeat: int) -> None:
     ct = read_ct(ct_file)
     t_read = time.perf_counter() - t0
     ts = read_labels(lab_file).data
-    res, times, peak = timed_segment(ct, repeat)
+    res, times, cpu, peak = timed_segment(ct, repeat)
     s = res.labels.data
     right, left = np.isin(ts, TOTALSEG[L.RIGHT_LUNG]), np.isin(ts, TOTALSEG[L.LEFT_LUNG])
     trachea = np.isin(ts, TOTALSEG[L.AIRWAY])
@@ -59,7 +60,11 @@ def report_lidc(name: str, ct_file: Path, lab_file: Path, repeat: int) -> None:
         f"{'x'.join(f'{v:.3g}' for v in ct.spacing)} mm ({ct.data.size / 1e6:.1f} M voxels)"
     )
     print(f"read                 {t_read:7.2f} s")
-    print(f"segment (x{repeat})       {min(times):7.2f} s best, {np.mean(times):.2f} s mean")
+    print(
+        f"segment (x{repeat})       {min(times):7.2f} s best, {np.mean(times):.2f} s mean wall; "
+        f"{min(cpu):.2f} s CPU (wall > CPU when other jobs share the cores; "
+        f"load {os.getloadavg()[0]:.1f})"
+    )
     print("stages (last run)    " + ", ".join(f"{k} {v:.2f}" for k, v in res.timings.items()))
     print(f"peak numpy memory    {peak / 2**20:7.0f} MiB (segmentation only)")
     print(f"Dice lungs (10-14)   {dice(np.isin(s, [2, 3]), right | left):7.4f}")
@@ -83,7 +88,7 @@ def report_lidc(name: str, ct_file: Path, lab_file: Path, repeat: int) -> None:
 
 def report_phantom(repeat: int) -> None:
     ph = make_phantom()
-    res, times, peak = timed_segment(ph.ct, repeat)
+    res, times, _cpu, peak = timed_segment(ph.ct, repeat)
     s, g = res.labels.data, ph.labels.data
     print(f"\n== phantom: {'x'.join(map(str, ph.ct.shape))} voxels at 3 mm")
     print(f"segment (x{repeat})       {min(times):7.2f} s best, peak numpy {peak / 2**20:.0f} MiB")

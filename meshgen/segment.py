@@ -92,7 +92,7 @@ def label_volumes_ml(labels: Volume) -> dict[str, float]:
     data = np.asarray(labels.data)
     # one comparison per label: cheaper than bincount, which casts every voxel to intp
     return {
-        name: round(np.count_nonzero(data == v) * labels.voxel_volume_ml, 3)
+        name: round(float(np.count_nonzero(data == v)) * labels.voxel_volume_ml, 3)
         for v, name in L.NAMES.items()
     }
 
@@ -309,17 +309,30 @@ def segment_ct(
     # between parenchyma and soft tissue, not the air/tissue isodata threshold
     t_lung = _lung_boundary_hu(hu_c, right_c | left_c, body_c & dense_c, t_global, lung_midpoint)
     if f > 1:
-        dense = hu > t_slice[None, None, :]
-        body = refine_band(body_c, dense, f, shape)
-        del dense
+        body = refine_band(body_c, lambda b: hu[b] > t_slice[None, None, b[2]], f, shape)
     else:
         body = body_c
-    lung_ok = (hu < t_lung) & body
+
+    def lung_ok(b):
+        return (hu[b] < t_lung) & body[b]
+
     right = refine_band(right_c, lung_ok, f, shape)
     left = refine_band(left_c, lung_ok, f, shape) & ~right
-    airway_ok = lung_ok & ~upsample_xy(right_c | left_c, f, shape)
-    airway = refine_band(airway_c, airway_ok, f, shape) if f > 1 else airway_c
-    del lung_ok, airway_ok
+    if f > 1:
+        lungs_c = right_c | left_c
+
+        def airway_ok(b):  # fine boxes from refine_band start on coarse block edges
+            bc = (
+                slice(b[0].start // f, -(-b[0].stop // f)),
+                slice(b[1].start // f, -(-b[1].stop // f)),
+                b[2],
+            )
+            sub = tuple(x.stop - x.start for x in b)
+            return lung_ok(b) & ~upsample_xy(lungs_c[bc], f, sub)
+
+        airway = refine_band(airway_c, airway_ok, f, shape)
+    else:
+        airway = airway_c
     right &= ~airway
     left &= ~airway
     clock.lap("refine")

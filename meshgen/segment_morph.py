@@ -57,7 +57,9 @@ def upsample_xy(m: np.ndarray, f: int, shape: tuple[int, int, int]) -> np.ndarra
     """Inverse of :func:`block_reduce_xy` for masks: repeat each block, crop to ``shape``."""
     if f == 1:
         return m
-    up = np.repeat(np.repeat(m, f, axis=0), f, axis=1)
+    nx, ny, nz = m.shape
+    # one copy through a broadcast view (two np.repeat calls would copy twice)
+    up = np.broadcast_to(m[:, None, :, None, :], (nx, f, ny, f, nz)).reshape(nx * f, ny * f, nz)
     return up[: shape[0], : shape[1], : shape[2]]
 
 
@@ -123,20 +125,35 @@ def fill_holes_inplane(mask: np.ndarray, max_area: float | None = None) -> np.nd
     return mask | small[lab]
 
 
-def refine_band(mask_c: np.ndarray, ok: np.ndarray, f: int, shape) -> np.ndarray:
+def refine_band(mask_c: np.ndarray, ok, f: int, shape) -> np.ndarray:
     """Bring a coarse mask to the fine grid, refining its boundary.
 
     The coarse interior (eroded by one coarse voxel in-plane) is kept whole; in the
     one-coarse-voxel band around the boundary a fine voxel belongs to the mask where
-    ``ok`` (e.g. the fine-grid threshold) says so.
+    ``ok`` (e.g. the fine-grid threshold) says so. Work is confined to the mask's
+    bounding box.
 
     Parameters
     ----------
     mask_c : ndarray of bool
         Mask on the coarse grid (``f`` x ``f`` in-plane blocks).
-    ok : ndarray of bool of shape ``shape``
-        Fine-grid criterion used in the band.
+    ok : ndarray of bool of shape ``shape``, or callable
+        Fine-grid criterion used in the band; a callable gets the fine-grid box (a tuple
+        of slices) and returns the criterion there, so it is only computed where needed.
+    shape : tuple of int
+        Fine grid shape.
     """
-    inner = ndi.binary_erosion(mask_c, structure=CROSS_XY)
+    out = np.zeros(shape, dtype=bool)
+    if not mask_c.any():
+        return out
     outer = ndi.binary_dilation(mask_c, structure=CROSS_XY)
-    return upsample_xy(inner, f, shape) | (upsample_xy(outer & ~inner, f, shape) & ok)
+    inner = ndi.binary_erosion(mask_c, structure=CROSS_XY)
+    bc = ndi.find_objects(outer.view(np.uint8))[0]
+    bf = tuple(
+        slice(b.start * g, min(b.stop * g, n)) for b, g, n in zip(bc, (f, f, 1), shape, strict=True)
+    )
+    sub_shape = tuple(b.stop - b.start for b in bf)
+    band = upsample_xy((outer & ~inner)[bc], f, sub_shape)
+    crit = ok(bf) if callable(ok) else ok[bf]
+    out[bf] = upsample_xy(inner[bc], f, sub_shape) | (band & crit)
+    return out
