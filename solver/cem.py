@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
@@ -293,6 +294,7 @@ class CemSystem:
                 "the system matrix has an empty row: a node is used by no element; "
                 "remove unused nodes (EIDORS remove_unused_nodes)"
             )
+        _check_connected(indptr, indices, nr, keep, n)
 
         n_elec = len(elecs)
         n2e = sp.csr_matrix(
@@ -354,6 +356,22 @@ class CemSystem:
         out = np.zeros((self.n_total, *v_reduced.shape[1:]), dtype=v_reduced.dtype)
         out[self.keep] = v_reduced
         return out
+
+
+def _check_connected(indptr, indices, nr, keep, n_nodes) -> None:
+    """Every unknown must reach the ground through the mesh or an electrode contact."""
+    graph = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(nr, nr))
+    n_comp, labels = connected_components(graph, directed=False)
+    if n_comp > 1:
+        sizes = np.bincount(labels)
+        part = np.flatnonzero(labels != np.argmax(sizes))
+        first = int(keep[part[0]])
+        what = f"node {first}" if first < n_nodes else f"CEM electrode {first - n_nodes + 1}"
+        raise ModelError(
+            f"the model falls apart into {n_comp} unconnected pieces ({part.size} unknowns, "
+            f"e.g. {what}, are not connected to the rest); such a floating part has no "
+            "defined potential - remove it or connect it to the mesh"
+        )
 
 
 def _v2meas(model: ForwardModel) -> sp.csr_matrix:

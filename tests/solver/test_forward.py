@@ -188,3 +188,13 @@ def test_extruded_thorax_against_eidors(thorax):
     sig = np.ones(fwd.n_elems)
     sig[thorax["lungs"]] = float(ref["lung_conductivity"][0])
     assert _rel(forward(fwd, sig).meas, ref["vi"]) <= 1e-8
+
+
+def test_disconnected_mesh_piece_rejected():
+    m = cube_resistor()
+    far = m.nodes[m.elems[:6]].reshape(-1, 3) + 10.0  # six detached tetrahedra
+    nodes = np.vstack([m.nodes, far])
+    extra = np.arange(24).reshape(6, 4) + m.n_nodes
+    mm = ForwardModel(nodes, np.vstack([m.elems, extra]), m.electrodes, m.stimulation)
+    with pytest.raises(ModelError, match="unconnected"):
+        forward(mm, 1.0)

@@ -86,3 +86,24 @@ def test_n3r2_jacobian_against_eidors(n3r2):
     jac = jacobian(n3r2["fwd"], 1.0)
     ref = n3r2["ref"]["J"]
     assert np.max(np.abs(jac - ref)) / np.max(np.abs(ref)) <= 1e-8
+
+
+def test_two_dimensional_model():
+    from solver import Electrode, mk_stim_patterns
+    from solver.model import boundary_faces
+
+    ax = np.linspace(0, 1, 9)
+    nodes, elems = grid_mesh(ax, ax)
+    bdy = boundary_faces(elems)
+    ctr = nodes[bdy].mean(axis=1)
+    ang = np.arctan2(ctr[:, 1] - 0.5, ctr[:, 0] - 0.5)
+    el = []
+    for k in range(8):
+        d = np.angle(np.exp(1j * (ang - 2 * np.pi * k / 8)))
+        el.append(Electrode([], bdy[np.argsort(np.abs(d))[:1]], 0.05))
+    stim, _ = mk_stim_patterns(8, 1, "{ad}", "{ad}", [], 1.0)
+    m = ForwardModel(nodes, elems, el, stim, gnd_node=40)
+    sigma = np.random.default_rng(4).uniform(0.5, 2, m.n_elems)
+    jac = jacobian(m, sigma)
+    fd = _fd(m, sigma, 30)
+    np.testing.assert_allclose(jac[:, 30], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
