@@ -69,7 +69,7 @@ def split_lungs(
         a, b = (lab == big[0]), (lab == big[1])
     elif len(big) >= 1:
         main = lab == big[0]
-        pieces = _erode_apart(main, voxel_ml, min_lung_ml, max_erosions)
+        pieces = _erode_apart(main, voxel_ml, min_lung_ml, max_erosions, x_of_i)
         if pieces is None:
             xs = x_of_i[np.flatnonzero(main.any(axis=(1, 2)))]
             side = "right" if np.mean(xs) > body_mid_x else "left"
@@ -112,9 +112,18 @@ def split_lungs(
 
 
 def _erode_apart(
-    mask: np.ndarray, voxel_ml: float, min_lung_ml: float, max_erosions: int
+    mask: np.ndarray,
+    voxel_ml: float,
+    min_lung_ml: float,
+    max_erosions: int,
+    x_of_i: np.ndarray,
+    min_side_gap_mm: float = 40.0,
 ) -> tuple[np.ndarray, int] | None:
-    """Erode until two pieces of at least a fifth of ``min_lung_ml`` appear; int markers."""
+    """Erode until two pieces of at least a fifth of ``min_lung_ml`` appear side by side.
+
+    The two pieces must lie left and right of each other (centroids ``min_side_gap_mm``
+    apart in x), not be the upper and lower part of one lung. Returns int markers 1, 2.
+    """
     cur = mask
     for it in range(1, max_erosions + 1):
         cur = ndi.binary_erosion(cur, structure=CONN6)
@@ -127,6 +136,9 @@ def _erode_apart(
         sizes[0] = 0
         o = np.argsort(sizes)[::-1]
         if sizes[o[1]] * voxel_ml >= 0.2 * min_lung_ml and sizes[o[1]] >= 0.1 * sizes[o[0]]:
+            xa, xb = (np.average(x_of_i, weights=(lab == c).sum(axis=(1, 2))) for c in o[:2])
+            if abs(xa - xb) < min_side_gap_mm:
+                continue
             markers = np.zeros(mask.shape, dtype=np.int32)
             markers[lab == o[0]] = 1
             markers[lab == o[1]] = 2
