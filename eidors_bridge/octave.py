@@ -242,7 +242,7 @@ def _run_subprocess(
         if "thoraxmesh:keyboard" in detail:
             detail += (
                 "\n(EIDORS reached a keyboard prompt: check the electrodes with "
-                "eidors_bridge.fwd_struct.check_electrodes)"
+                "eidors_bridge.electrode_struct.check_electrodes)"
             )
         raise OctaveError(f"Octave {function} failed:\n{detail[-4000:]}")
     return stdout
