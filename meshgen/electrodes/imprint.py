@@ -71,7 +71,7 @@ class ElectrodeInfo:
     outline_error : float
         Largest distance of the outline's vertices and edge midpoints from the requested
         shape's outline, measured in the chart (chord distances), metres.
-    arc_fraction, start_angle_deg, direction
+    arc_fraction, start_angle_deg, direction, plane_z
         Ring placement (see :class:`~meshgen.electrodes.placement.ElectrodeSite`).
     """
 
@@ -88,6 +88,7 @@ class ElectrodeInfo:
     arc_fraction: float | None = None
     start_angle_deg: float = 0.0
     direction: str = "right"
+    plane_z: float | None = None
 
     @property
     def requested_area(self) -> float:
@@ -194,6 +195,14 @@ class _Patch:
         self.loc = inv2.reshape(-1, 3)
         self.uv = uv[used]
         self.tri_xy = self.uv[self.loc]
+        # Vertex normals (area-weighted over all faces at each vertex) for Phong lifting.
+        touch = np.flatnonzero(np.isin(faces, self.verts).any(axis=1))
+        fn, fa = face_normals(pts, faces[touch])
+        acc = np.zeros((pts.shape[0], 3))
+        for j in range(3):  # the three corners of every touching face
+            np.add.at(acc, faces[touch, j], fn * fa[:, None])
+        vn = acc[self.verts]
+        self.vnormals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
         self.area2 = float(area2[keep].sum())
         # Boundary half-edges (directed as in the patch faces).
         half = np.stack([self.loc, np.roll(self.loc, -1, axis=1)], axis=2).reshape(-1, 2)
@@ -365,6 +374,8 @@ MIN_ANGLE = 28.0
 REFINE_ROUNDS = 6
 #: Triangles on the patch boundary still below this angle make the patch grow there.
 GROW_ANGLE = 20.0
+#: Phong tessellation weight for lifting new points (0: onto the flat facets).
+PHONG_ALPHA = 0.75
 
 
 def _raise_for_bad_boundary_triangles(xy, tri, sg, n_bdy_seg, no_grow):
@@ -525,8 +536,16 @@ def _remesh(
     if np.any(tl < 0):
         raise ElectrodeError(f"electrode {k}: a new mesh point fell outside the patch")
     corner = pts[patch.verts[patch.loc[tl]]]
-    xyz[li] = np.einsum("qk,qkd->qd", bary, corner)
-    xyz[nB + nO] = site.centre  # the origin is the centre itself (on its face)
+    lin = np.einsum("qk,qkd->qd", bary, corner)
+    if PHONG_ALPHA:
+        # Phong tessellation: the point on the smooth patch through the triangle's
+        # vertices with their normals, not on the flat facet.
+        nv = patch.vnormals[patch.loc[tl]]
+        h = np.einsum("qkd,qkd->qk", lin[:, None, :] - corner, nv)
+        lin = lin - PHONG_ALPHA * np.einsum("qk,qk,qkd->qd", bary, h, nv)
+    xyz[li] = lin
+    if site.plane_z is not None:  # a ring electrode's centre stays in its ring plane
+        xyz[nB + nO, 2] = site.centre[2]
     mark = _inside_convex(outline, xy[tri].mean(axis=1))
     p3 = xyz[tri]
     area3 = 0.5 * np.linalg.norm(np.cross(p3[:, 1] - p3[:, 0], p3[:, 2] - p3[:, 0]), axis=1)
@@ -544,6 +563,7 @@ def _remesh(
         "n_faces": int(mark.sum()),
         "bsplit": (bp, bpar, bt),
         "outline_error": oerr,
+        "centre": xyz[nB + nO].copy(),
         "scale": s,
         "used": np.isin(np.arange(xy.shape[0]), tri),
     }
@@ -604,7 +624,7 @@ def _commit(pts, faces, markers, patch: _Patch, res, site: ElectrodeSite):
     info = ElectrodeInfo(
         number=k,
         ring=site.ring,
-        centre=site.centre.copy(),
+        centre=res["centre"],
         normal=site.normal,
         tangent=site.tangent,
         shape=site.shape,
@@ -615,6 +635,7 @@ def _commit(pts, faces, markers, patch: _Patch, res, site: ElectrodeSite):
         arc_fraction=site.arc_fraction,
         start_angle_deg=site.start_angle_deg,
         direction=site.direction,
+        plane_z=site.plane_z,
     )
     return pts, faces, markers, info
 

@@ -91,6 +91,7 @@ def _info_dict(i: ElectrodeInfo) -> dict[str, Any]:
         "arc_fraction": None if i.arc_fraction is None else float(i.arc_fraction),
         "start_angle_deg": float(i.start_angle_deg),
         "direction": i.direction,
+        "plane_z_m": None if i.plane_z is None else float(i.plane_z),
     }
 
 
@@ -148,6 +149,7 @@ def read_electrodes_json(path: str | os.PathLike) -> list[ElectrodeInfo]:
                     arc_fraction=d.get("arc_fraction"),
                     start_angle_deg=float(d.get("start_angle_deg", 0.0)),
                     direction=d.get("direction", "right"),
+                    plane_z=d.get("plane_z_m"),
                 )
             )
         return out

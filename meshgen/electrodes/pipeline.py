@@ -96,4 +96,5 @@ def _as_site(s: ElectrodeSite | ElectrodeInfo) -> ElectrodeSite:
         arc_fraction=s.arc_fraction,
         start_angle_deg=s.start_angle_deg,
         direction=s.direction,
+        plane_z=s.plane_z,
     )

@@ -56,6 +56,8 @@ class ElectrodeSite:
         Ring electrodes: clinical angle of the ring's start point.
     direction : {"right", "left"}
         Ring electrodes: numbering direction.
+    plane_z : float, optional
+        Ring electrodes: height of their ring plane, metres.
     """
 
     number: int
@@ -68,6 +70,7 @@ class ElectrodeSite:
     arc_fraction: float | None = None
     start_angle_deg: float = 0.0
     direction: str = "right"
+    plane_z: float | None = None
 
     @property
     def bitangent(self) -> np.ndarray:
@@ -255,6 +258,7 @@ def place_electrodes(
                 int(on.sum()),
             )
         for j, c in enumerate(centres):
+            pz = float(z0 + offs[plane_of[j]])
             n, t = local_frame(pts, tri, c, shape.circumradius)
             sites.append(
                 ElectrodeSite(
@@ -268,6 +272,7 @@ def place_electrodes(
                     arc_fraction=j / ring.n_elec,
                     start_angle_deg=ring.start_angle_deg,
                     direction=ring.direction,
+                    plane_z=pz,
                 )
             )
 
@@ -313,13 +318,15 @@ def project_sites(
     """
     c = np.array([s.centre for s in sites])
     new = np.empty_like(c)
-    ring = np.array([s.ring > 0 and s.arc_fraction is not None for s in sites])
+    ring = np.array(
+        [s.ring > 0 and s.arc_fraction is not None and s.plane_z is not None for s in sites]
+    )
     if (~ring).any():
         new[~ring] = closest_point_on_surface(surface.points, surface.faces, c[~ring])[0]
-    keys = [(round(float(s.centre[2]), 9), s.start_angle_deg, s.direction) for s in sites]
+    keys = [(s.plane_z, s.start_angle_deg, s.direction) for s in sites]
     for key in sorted({k for k, r in zip(keys, ring, strict=True) if r}):  # per ring plane
         on = np.array([k == key and r for k, r in zip(keys, ring, strict=True)])
-        z, angle, direction = float(c[on][0, 2]), key[1], key[2]
+        z, angle, direction = float(key[0]), key[1], key[2]
         per = perimeter_at(surface.points, surface.faces, z, direction)
         fr = np.array([s.arc_fraction for s, o in zip(sites, on, strict=True) if o])
         new[on] = ring_centres(per, int(on.sum()), angle, fractions=fr)

@@ -108,7 +108,8 @@ def electrode_report(surface: TriSurface, infos: Sequence[ElectrodeInfo]) -> Ele
     groups: dict[tuple[int, float], list[int]] = {}
     for j, i in enumerate(infos):
         if i.ring:
-            groups.setdefault((i.ring, round(float(i.centre[2]), 7)), []).append(j)
+            z = i.plane_z if i.plane_z is not None else round(float(i.centre[2]), 4)
+            groups.setdefault((i.ring, z), []).append(j)
     for (ring, z), idx in sorted(groups.items()):
         if len(idx) < 2:
             continue

@@ -105,9 +105,11 @@ def test_rect_zigzag_belt_on_cylinder():
     rep = electrode_report(out, infos)
     assert rep.area_max_rel_error < 2e-4 and rep.area_cv < 1e-4
     assert len(rep.spacing) == 2 and rep.spacing_max_rel_dev < 0.01
+    pz = np.array([i.plane_z for i in infos])
+    np.testing.assert_allclose(pz[0::2], -0.025)
+    np.testing.assert_allclose(pz[1::2], 0.025)
     z = np.array([i.centre[2] for i in infos])
-    np.testing.assert_allclose(z[0::2], -0.025)
-    np.testing.assert_allclose(z[1::2], 0.025)
+    np.testing.assert_allclose(z, pz, atol=1e-12)  # centres stay in their ring plane
     # The rectangle is aligned: its vertices span 20 mm around the ring, 30 mm in z.
     tri = out.faces[out.markers == 1]
     p = out.points[np.unique(tri)]
@@ -125,7 +127,8 @@ def test_second_surface_gets_the_same_layout(ellipsoid, two_rings):
     rep = electrode_report(out, inv)
     assert rep.area_max_rel_error < 2e-4 and rep.shared_vertices == 0
     # Ring electrodes keep their ring heights, hence equal spacing on the coarse cut too.
-    np.testing.assert_allclose([i.centre[2] for i in inv], [i.centre[2] for i in infos], atol=1e-12)
+    assert [i.plane_z for i in inv] == [i.plane_z for i in infos]
+    np.testing.assert_allclose([i.centre[2] for i in inv], [i.plane_z for i in infos], atol=1e-12)
     assert len(rep.spacing) == 2 and rep.spacing_max_rel_dev < 0.01
 
 
