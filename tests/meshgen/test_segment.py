@@ -177,3 +177,13 @@ def test_lung_cut_in_two_keeps_both_pieces(ph):
     assert res.info["lung_split"].get("extra_pieces", 0) >= 1
     assert dice(res.labels.data == L.RIGHT_LUNG, gt_right) >= 0.97
     assert dice(res.labels.data == L.LEFT_LUNG, ph.labels.data == L.LEFT_LUNG) >= 0.98
+
+
+def test_single_lung_is_sided_by_the_body_midline(ph):
+    """A collapsed (white-out) left lung: only the right one is found, and called right."""
+    gone = ph.labels.data == L.LEFT_LUNG
+    ct = ph.ct.with_data(np.where(gone, np.float32(40.0), ph.ct.data))
+    res = segment_ct(ct)
+    assert res.info["lung_split"]["method"] == "single"
+    assert not (res.labels.data == L.LEFT_LUNG).any()
+    assert dice(res.labels.data == L.RIGHT_LUNG, ph.labels.data == L.RIGHT_LUNG) >= 0.98
