@@ -7,8 +7,9 @@ Follows the paper's section 3.1, in 3D and with its known gaps closed:
 2. **Body.** Dense voxels (``HU > T_k``); the patient table and mattress are cut off by
    an in-plane opening and keeping the largest 3D component; the background is every
    non-body component touching the in-plane border of the volume, the body is the rest
-   (the paper's "inverted, holes filled"). Only the four side faces count as border, so a
-   CT that starts or ends inside the lungs keeps them enclosed.
+   (the paper's "inverted, holes filled"; :mod:`meshgen.segment_body`). Only the four
+   side faces count as border, so a CT that starts or ends inside the lungs keeps them
+   enclosed.
 3. **Lungs and airways.** The enclosed low-density components large enough to be lungs
    (a stomach or bowel gas bubble is not: too small or pure air); the trachea is found in
    the top slices and grown at strict thresholds with leak control
@@ -40,16 +41,12 @@ from scipy import ndimage as ndi
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.segment_airway import find_trachea_seeds, grow_airways
+from meshgen.segment_body import body_mask, coarse_body, coarse_grid, validate_ct
 from meshgen.segment_bone import bone_mask
-from meshgen.segment_lungs import assign_leftovers, split_lungs
+from meshgen.segment_lungs import assign_leftovers, lung_boundary_hu, smooth_lung, split_lungs
 from meshgen.segment_morph import (
     CONN6,
-    block_reduce_xy,
-    border_components,
     component_sizes,
-    disk_xy,
-    fill_holes_inplane,
-    largest_component,
     refine_band,
     upsample_xy,
 )
@@ -107,32 +104,6 @@ class _Clock:
         self.times[stage] = round(now - self.t, 3)
         log.info("segment: %-10s %.2f s", stage, now - self.t)
         self.t = now
-
-
-def _validate(volume: Volume) -> np.ndarray:
-    data = np.asarray(volume.data)
-    if data.ndim != 3:
-        raise SegmentationError(f"CT must be 3D, got shape {data.shape}")
-    if min(data.shape) < 2 or data.shape[0] < 8 or data.shape[1] < 8:
-        raise SegmentationError(f"CT of shape {data.shape} is too small to segment")
-    if not (np.issubdtype(data.dtype, np.number) and not np.iscomplexobj(data)):
-        raise SegmentationError(f"CT voxels must be real numbers, got {data.dtype}")
-    if np.issubdtype(data.dtype, np.floating):
-        n_bad = int(np.count_nonzero(~np.isfinite(data)))
-        if n_bad:
-            raise SegmentationError(
-                f"CT has {n_bad} NaN/infinite voxels; replace them (e.g. with -1024 HU)"
-            )
-    lo, hi = float(data.min()), float(data.max())
-    if lo == hi:
-        raise SegmentationError(f"CT is constant ({lo:g} everywhere): nothing to segment")
-    if lo > -500:
-        log.warning(
-            "CT minimum is %g: values do not look like Hounsfield units (air is -1000); "
-            "was the rescale intercept applied?",
-            lo,
-        )
-    return data
 
 
 def segment_ct(
@@ -212,7 +183,7 @@ def segment_ct(
     ['airway', 'bone', 'left_lung', 'outside', 'right_lung', 'soft_tissue']
     """
     clock = _Clock()
-    data = _validate(volume)
+    data = validate_ct(volume)
     hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
     shape = hu.shape
     sp = volume.spacing
@@ -220,12 +191,12 @@ def segment_ct(
     clock.lap("thresholds")
 
     # ---- coarse grid: block means in-plane, slices kept
-    f, hu_c, sp_c, vox_c = _coarse(hu, sp, coarse_mm)
+    f, hu_c, sp_c, vox_c = coarse_grid(hu, sp, coarse_mm)
     dense_c = hu_c > t_slice[None, None, :]
     clock.lap("coarse")
 
     # ---- body: drop the table, then everything not reachable from the side faces
-    body_c = _body_coarse(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
+    body_c = coarse_body(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
     clock.lap("body")
 
     # ---- enclosed low-density regions: lungs + airways (+ bowel gas, dropped here)
@@ -295,8 +266,8 @@ def segment_ct(
     # vessels and airways inside a lung are holes in its slices; the dome of the diaphragm
     # ringed by the lung base is a big hole that must stay out
     hole_px = max_hole_mm2 / (sp_c[0] * sp_c[1])
-    right_c = _smooth_lung(right_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
-    left_c = _smooth_lung(left_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
+    right_c = smooth_lung(right_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
+    left_c = smooth_lung(left_c, hole_px, lung_closing_mm / min(sp_c[0], sp_c[1]), body_c)
     left_c &= ~right_c
     if not intrapulmonary_airways:
         airway_c &= ~(right_c | left_c)
@@ -307,7 +278,7 @@ def segment_ct(
     # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band. The lung
     # surface is a lung/tissue interface, so its partial-volume midpoint is halfway
     # between parenchyma and soft tissue, not the air/tissue isodata threshold
-    t_lung = _lung_boundary_hu(hu_c, right_c | left_c, body_c & dense_c, t_global, lung_midpoint)
+    t_lung = lung_boundary_hu(hu_c, right_c | left_c, body_c & dense_c, t_global, lung_midpoint)
     if f > 1:
         body = refine_band(body_c, lambda b: hu[b] > t_slice[None, None, b[2]], f, shape)
     else:
@@ -384,93 +355,3 @@ def segment_ct(
         sum(clock.times.values()),
     )
     return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
-
-
-def _smooth_lung(lung, hole_px, r_close, body) -> np.ndarray:
-    """Fill a lung's small in-slice holes, then close its outline in-plane.
-
-    The closing takes in the vessels and nodules that touch the pleura (juxtapleural),
-    which a threshold leaves as notches, and gives the mesher a smoother surface.
-    """
-    out = fill_holes_inplane(lung, hole_px)
-    if r_close >= 0.5 and out.any():
-        box = ndi.find_objects(out.astype(np.uint8))[0]
-        pad = int(np.ceil(r_close)) + 1
-        box = tuple(
-            slice(max(0, b.start - pad), min(n, b.stop + pad)) if ax < 2 else b
-            for ax, (b, n) in enumerate(zip(box, out.shape, strict=True))
-        )
-        out[box] |= ndi.binary_closing(out[box], structure=disk_xy(r_close)) & body[box]
-    return out
-
-
-def _lung_boundary_hu(hu_c, lungs_c, tissue_c, t_global, enabled) -> float:
-    """HU halfway between lung parenchyma and soft tissue (or ``t_global`` if disabled)."""
-    if not enabled or not lungs_c.any():
-        return float(t_global)
-    core = ndi.binary_erosion(lungs_c, structure=CONN6, iterations=2)
-    lung_hu = float(np.median(hu_c[core if core.any() else lungs_c]))
-    soft = tissue_c & (hu_c > -200) & (hu_c < 200)
-    soft_hu = float(np.median(hu_c[soft])) if soft.any() else 40.0
-    # stay near the isodata value whatever the medians say (e.g. a white-out lung)
-    return float(np.clip(0.5 * (lung_hu + soft_hu), t_global - 50.0, t_global + 200.0))
-
-
-def _body_coarse(dense_c, sp_c, vox_c, opening_mm, min_body_ml, t_global) -> np.ndarray:
-    """Body on the coarse grid: largest opened dense component, holes filled."""
-    r_open = opening_mm / min(sp_c[0], sp_c[1])
-    core = largest_component(ndi.binary_erosion(dense_c, structure=disk_xy(r_open)))
-    body_dense = dense_c & ndi.binary_dilation(core, structure=disk_xy(r_open + 1))
-    body_ml = float(body_dense.sum()) * vox_c
-    if body_ml < min_body_ml:
-        raise SegmentationError(
-            f"no body found: the largest dense region is {body_ml:.1f} mL "
-            f"(< {min_body_ml:g} mL) at threshold ~{t_global:.0f} HU; is this a CT in HU?"
-        )
-    return ~border_components(~body_dense)
-
-
-def body_mask(
-    volume: Volume,
-    *,
-    coarse_mm: float = 2.0,
-    table_opening_mm: float = 4.0,
-    min_body_ml: float = 100.0,
-    slice_smoothing: int = 5,
-) -> np.ndarray:
-    """The body (everything inside the skin, table excluded) as a boolean mask.
-
-    The first stages of :func:`segment_ct` only: per-slice isodata threshold, table
-    removal, background = non-body reachable from the side faces.
-
-    Parameters
-    ----------
-    volume : Volume
-        CT in HU, shape ``(nx, ny, nz)``.
-
-    Returns
-    -------
-    ndarray of bool of shape (nx, ny, nz)
-
-    Raises
-    ------
-    SegmentationError
-        Bad input or no body found.
-    """
-    data = _validate(volume)
-    hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
-    t_slice, t_global, _ = ct_thresholds(hu, slice_smoothing)
-    f, hu_c, sp_c, vox_c = _coarse(hu, volume.spacing, coarse_mm)
-    dense_c = hu_c > t_slice[None, None, :]
-    body_c = _body_coarse(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
-    if f == 1:
-        return body_c
-    return refine_band(body_c, hu > t_slice[None, None, :], f, hu.shape)
-
-
-def _coarse(hu: np.ndarray, sp: np.ndarray, coarse_mm: float):
-    """Coarse factor, block-mean CT, coarse spacing and voxel volume (mL)."""
-    f = max(1, round(coarse_mm / max(min(sp[0], sp[1]), 1e-6)))
-    hu_c = block_reduce_xy(hu, f, "mean")
-    sp_c = np.array([sp[0] * f, sp[1] * f, sp[2]])
-    return f, hu_c, sp_c, float(np.prod(sp_c)) / 1000.0

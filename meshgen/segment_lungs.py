@@ -15,11 +15,11 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.segmentation import watershed
 
-from meshgen.segment_morph import CONN6, component_sizes
+from meshgen.segment_morph import CONN6, component_sizes, disk_xy, fill_holes_inplane
 
 log = logging.getLogger(__name__)
 
-__all__ = ["assign_leftovers", "split_lungs"]
+__all__ = ["assign_leftovers", "lung_boundary_hu", "smooth_lung", "split_lungs"]
 
 
 def split_lungs(
@@ -161,3 +161,33 @@ def assign_leftovers(cand, right, left, airway, passes: int = 3):
         lab[take] = grown[take]
         free &= ~take
     return lab == 1, lab == 2, lab == 3
+
+
+def smooth_lung(lung, hole_px, r_close, body) -> np.ndarray:
+    """Fill a lung's small in-slice holes, then close its outline in-plane.
+
+    The closing takes in the vessels and nodules that touch the pleura (juxtapleural),
+    which a threshold leaves as notches, and gives the mesher a smoother surface.
+    """
+    out = fill_holes_inplane(lung, hole_px)
+    if r_close >= 0.5 and out.any():
+        box = ndi.find_objects(out.astype(np.uint8))[0]
+        pad = int(np.ceil(r_close)) + 1
+        box = tuple(
+            slice(max(0, b.start - pad), min(n, b.stop + pad)) if ax < 2 else b
+            for ax, (b, n) in enumerate(zip(box, out.shape, strict=True))
+        )
+        out[box] |= ndi.binary_closing(out[box], structure=disk_xy(r_close)) & body[box]
+    return out
+
+
+def lung_boundary_hu(hu_c, lungs_c, tissue_c, t_global, enabled) -> float:
+    """HU halfway between lung parenchyma and soft tissue (or ``t_global`` if disabled)."""
+    if not enabled or not lungs_c.any():
+        return float(t_global)
+    core = ndi.binary_erosion(lungs_c, structure=CONN6, iterations=2)
+    lung_hu = float(np.median(hu_c[core if core.any() else lungs_c]))
+    soft = tissue_c & (hu_c > -200) & (hu_c < 200)
+    soft_hu = float(np.median(hu_c[soft])) if soft.any() else 40.0
+    # stay near the isodata value whatever the medians say (e.g. a white-out lung)
+    return float(np.clip(0.5 * (lung_hu + soft_hu), t_global - 50.0, t_global + 200.0))
