@@ -24,8 +24,9 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import tetgen
@@ -473,7 +474,11 @@ class ThoraxMeshes:
 
 
 def mesh_labels(
-    labels: Volume, sizes: str | MeshSizes = "default", *, improve: bool = True
+    labels: Volume,
+    sizes: str | MeshSizes = "default",
+    *,
+    improve: bool = True,
+    prepare_surfaces: Callable[[Any], Any] | None = None,
 ) -> ThoraxMeshes:
     """Label volume to forward and inverse tet meshes (surfaces, TetGen, improvement).
 
@@ -485,6 +490,10 @@ def mesh_labels(
         Preset name (``"coarse"``, ``"default"``, ``"ultra-fine"``) or sizes.
     improve : bool
         Run the mesh improvement after TetGen.
+    prepare_surfaces : callable, optional
+        Applied to the :class:`~meshgen.surface.ThoraxSurfaces` before TetGen and
+        returning new ones, e.g. imprinting electrodes
+        (:func:`meshgen.electrodes.imprint_thorax_surfaces`).
 
     Raises
     ------
@@ -497,13 +506,18 @@ def mesh_labels(
     t0 = time.perf_counter()
     surfaces = extract_surfaces(labels, sizes)
     t1 = time.perf_counter()
+    timings = {"surfaces": t1 - t0}
+    if prepare_surfaces is not None:
+        surfaces = prepare_surfaces(surfaces)
+        timings["prepare_surfaces"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
     fwd = build_forward_mesh(
         surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
     )
     t2 = time.perf_counter()
     inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
     t3 = time.perf_counter()
-    timings = {"surfaces": t1 - t0, "forward": t2 - t1, "inverse": t3 - t2}
+    timings.update(forward=t2 - t1, inverse=t3 - t2)
     return ThoraxMeshes(surfaces=surfaces, forward=fwd, inverse=inv, timings=timings)
 
 

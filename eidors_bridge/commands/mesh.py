@@ -8,7 +8,10 @@ segmented first. Writes to ``--out``:
 * ``inv_mesh.vtu`` / ``inv_mesh.msh``: the coarse inverse mesh (thorax only);
 * ``quality.json``: TetGen-style quality of both meshes, volumes against the
   segmentation, sizes and timings; the same table is printed;
-* ``thorax.stl``, ``right_lung.stl``, ``left_lung.stl``, ``inv_thorax.stl``: the surfaces.
+* ``thorax.stl``, ``right_lung.stl``, ``left_lung.stl``, ``inv_thorax.stl``: the surfaces;
+* ``electrodes.vtu`` / ``electrodes.json`` and ``inv_electrodes.vtu`` / ``inv_electrodes.json``:
+  the electrodes (default 2 rings x 16 circles, see the electrode options; boundary
+  triangles with marker ``k`` form electrode ``k``), unless ``--no-electrodes``.
 
 Coordinates are metres (patient RAS).
 """
@@ -23,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from meshgen import electrodes as E
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.export import write_msh, write_stl, write_vtu
@@ -79,6 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-improve", action="store_true", help="keep TetGen's meshes as they are"
     )
+    E.add_electrode_arguments(parser)
 
 
 def _read_input(path: str, kind: str, spacing) -> tuple[Volume, dict]:
@@ -131,11 +136,29 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     overrides = {k: getattr(args, k) for k in _SIZE_OPTIONS if getattr(args, k) is not None}
     sizes = get_sizes(args.preset).with_(**overrides)
+    # Electrode options are checked before the slow steps.
+    layout = None if args.no_electrodes else E.layout_from_args(args)
+    e_size = (E.mesh_size_from_args(args), E.mesh_size_from_args(args, inverse=True))
+    elec: dict = {}
+
+    def imprint(surfaces):
+        surfaces, elec["fwd"], elec["inv"] = E.imprint_thorax_surfaces(
+            surfaces, layout, mesh_size=e_size[0], inverse_mesh_size=e_size[1]
+        )
+        return surfaces
+
     labels, info = _read_input(args.input, args.input_kind, args.spacing)
     t_read = time.perf_counter()
-    meshes = mesh_labels(labels, sizes, improve=not args.no_improve)
+    meshes = mesh_labels(
+        labels, sizes, improve=not args.no_improve, prepare_surfaces=imprint if layout else None
+    )
     out = Path(args.out)
     t0 = time.perf_counter()
+    if layout is not None:
+        measured = {
+            "forward": E.write_mesh_electrodes(out, meshes.forward, elec["fwd"])[2],
+            "inverse": E.write_mesh_electrodes(out, meshes.inverse, elec["inv"], "inv_")[2],
+        }
     write_vtu(out / "fwd_mesh.vtu", meshes.forward)
     write_vtu(out / "inv_mesh.vtu", meshes.inverse)
     write_msh(out / "fwd_mesh.msh", meshes.forward)
@@ -166,6 +189,13 @@ def run(args: argparse.Namespace) -> int:
             f"{name:>16}: mesh {v['mesh_ml']:9.1f} mL, segmented {v['segmented_ml']:9.1f} mL "
             f"({100 * v['relative']:+.2f} %)"
         )
+    if layout is not None:
+        for name, infos in measured.items():
+            a = np.array([i.area for i in infos])
+            print(
+                f"{name} electrodes: {a.size}, area {a.mean() * 1e6:.1f} mm^2 (CV "
+                f"{100 * a.std() / a.mean():.4f} %), {sum(i.n_faces for i in infos)} faces"
+            )
     print(
         f"wrote {out}/fwd_mesh.vtu, inv_mesh.vtu, quality.json (+ .msh, .stl) in "
         f"{time.perf_counter() - t_start:.1f} s"

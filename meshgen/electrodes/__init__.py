@@ -28,7 +28,7 @@ from meshgen.electrodes.layout import (
 )
 from meshgen.electrodes.model import electrodes_from_mesh, mesh_electrode_infos
 from meshgen.electrodes.perimeter import Perimeter, perimeter_at, ring_centres
-from meshgen.electrodes.pipeline import add_electrodes
+from meshgen.electrodes.pipeline import add_electrodes, imprint_thorax_surfaces
 from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, project_sites
 from meshgen.electrodes.render import render_electrodes
 from meshgen.electrodes.report import ElectrodeReport, electrode_report
@@ -49,6 +49,7 @@ __all__ = [
     "electrode_report",
     "electrodes_from_mesh",
     "imprint_electrodes",
+    "imprint_thorax_surfaces",
     "layout_from_args",
     "mesh_electrode_infos",
     "mesh_size_from_args",

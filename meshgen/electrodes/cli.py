@@ -160,9 +160,18 @@ def add_electrode_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="MM",
-        help="edge length of the electrode triangles in mm (default: a third "
-        "of the electrode radius, at most the local surface edge length)",
+        help="edge length of the electrode triangles on the forward mesh in mm "
+        "(default: a third of the electrode radius, at most the local "
+        "surface edge length)",
     )
+    g.add_argument(
+        "--inverse-electrode-mesh-size",
+        type=float,
+        default=None,
+        metavar="MM",
+        help="the same on the inverse mesh (default: the electrode radius)",
+    )
+    g.add_argument("--no-electrodes", action="store_true", help="mesh without electrodes")
 
 
 def _shape(args: argparse.Namespace) -> ElectrodeShape | None:
@@ -239,11 +248,13 @@ def layout_from_args(args: argparse.Namespace) -> Layout:
     return replace(lay, **changes) if changes else lay
 
 
-def mesh_size_from_args(args: argparse.Namespace) -> float | None:
-    """``--electrode-mesh-size`` in metres, or None."""
-    v = getattr(args, "electrode_mesh_size", None)
+def mesh_size_from_args(args: argparse.Namespace, inverse: bool = False) -> float | None:
+    """``--electrode-mesh-size`` (or ``--inverse-electrode-mesh-size``) in metres, or None."""
+    name = "inverse_electrode_mesh_size" if inverse else "electrode_mesh_size"
+    v = getattr(args, name, None)
     if v is None:
         return None
     if v <= 0:
-        raise ElectrodeError(f"--electrode-mesh-size must be > 0 mm, got {v}")
+        flag = "--" + name.replace("_", "-")
+        raise ElectrodeError(f"{flag} must be > 0 mm, got {v}")
     return float(v) / 1000.0

@@ -12,8 +12,11 @@ where the same centres are projected and imprinted again::
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import Any
 
 from meshgen.electrodes.imprint import ElectrodeInfo, imprint_electrodes
 from meshgen.electrodes.layout import Layout
@@ -21,7 +24,7 @@ from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, projec
 from meshgen.errors import ElectrodeError
 from meshgen.types import TriSurface
 
-__all__ = ["add_electrodes"]
+__all__ = ["add_electrodes", "imprint_thorax_surfaces"]
 
 log = logging.getLogger(__name__)
 
@@ -98,3 +101,43 @@ def _as_site(s: ElectrodeSite | ElectrodeInfo) -> ElectrodeSite:
         direction=s.direction,
         plane_z=s.plane_z,
     )
+
+
+def imprint_thorax_surfaces(
+    surfaces: Any,
+    layout: Layout,
+    *,
+    landmarks: Mapping[str, float] | None = None,
+    mesh_size: float | None = None,
+    inverse_mesh_size: float | None = None,
+) -> tuple[Any, list[ElectrodeInfo], list[ElectrodeInfo]]:
+    """The same electrode layout on the forward and the inverse skin of a thorax.
+
+    Parameters
+    ----------
+    surfaces : meshgen.surface.ThoraxSurfaces
+        ``thorax`` (forward skin) and ``inverse_thorax`` are imprinted; the rest is kept.
+    layout : Layout
+        Placed on the forward skin; the inverse skin gets the same rings (heights, start
+        angle, arc fractions) and explicit points.
+    landmarks : mapping of str to float, optional
+        Landmark heights in RAS mm.
+    mesh_size : float, optional
+        Electrode triangle size on the forward skin, metres (default: see
+        :func:`imprint_electrodes`).
+    inverse_mesh_size : float, optional
+        Electrode triangle size on the inverse skin, metres. Default: the largest
+        electrode's equivalent radius (about 12 triangles per circle), so the coarse
+        inverse mesh stays coarse; areas are exact either way.
+
+    Returns
+    -------
+    surfaces : ThoraxSurfaces
+        With electrode markers on ``thorax`` and ``inverse_thorax``.
+    forward, inverse : list of ElectrodeInfo
+    """
+    thorax, fwd = add_electrodes(surfaces.thorax, layout, landmarks=landmarks, mesh_size=mesh_size)
+    if inverse_mesh_size is None:
+        inverse_mesh_size = max(math.sqrt(i.shape.area / math.pi) for i in fwd)
+    inv_thorax, inv = add_electrodes(surfaces.inverse_thorax, fwd, mesh_size=inverse_mesh_size)
+    return replace(surfaces, thorax=thorax, inverse_thorax=inv_thorax), fwd, inv
