@@ -169,7 +169,7 @@ def add_electrode_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="MM",
-        help="the same on the inverse mesh (default: the electrode radius)",
+        help="the same on the inverse mesh (default: 1.5 electrode radii, a hexagon)",
     )
     g.add_argument("--no-electrodes", action="store_true", help="mesh without electrodes")
 

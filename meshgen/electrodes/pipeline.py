@@ -126,9 +126,10 @@ def imprint_thorax_surfaces(
         Electrode triangle size on the forward skin, metres (default: see
         :func:`imprint_electrodes`).
     inverse_mesh_size : float, optional
-        Electrode triangle size on the inverse skin, metres. Default: the largest
-        electrode's equivalent radius (about 12 triangles per circle), so the coarse
-        inverse mesh stays coarse; areas are exact either way.
+        Electrode triangle size on the inverse skin, metres. Default: 1.5 times the
+        largest electrode's equivalent radius (a circle becomes a hexagon of 6
+        triangles), so the coarse inverse mesh stays coarse (LIDC, default sizes: 9.5k
+        tets instead of 17k with 12-gons); areas are exact either way.
 
     Returns
     -------
@@ -138,6 +139,6 @@ def imprint_thorax_surfaces(
     """
     thorax, fwd = add_electrodes(surfaces.thorax, layout, landmarks=landmarks, mesh_size=mesh_size)
     if inverse_mesh_size is None:
-        inverse_mesh_size = max(math.sqrt(i.shape.area / math.pi) for i in fwd)
+        inverse_mesh_size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)
     inv_thorax, inv = add_electrodes(surfaces.inverse_thorax, fwd, mesh_size=inverse_mesh_size)
     return replace(surfaces, thorax=thorax, inverse_thorax=inv_thorax), fwd, inv

@@ -34,6 +34,10 @@ __all__ = [
 ]
 
 
+#: Fewest vertices of a circle's outline polygon (a hexagon, for very coarse meshes).
+MIN_OUTLINE = 6
+
+
 def shape_outline(kind: str, a: float, b: float, h: float) -> np.ndarray:
     """Outline polygon, counter-clockwise, vertex spacing about ``h``.
 
@@ -52,7 +56,7 @@ def shape_outline(kind: str, a: float, b: float, h: float) -> np.ndarray:
     3.14159265359
     """
     if kind == "circle":
-        n = max(12, math.ceil(2 * math.pi * a / h))
+        n = max(MIN_OUTLINE, math.ceil(2 * math.pi * a / h))
         ang = 2 * math.pi * np.arange(n) / n
         rr = a * math.sqrt((2 * math.pi / n) / math.sin(2 * math.pi / n))
         return rr * np.stack([np.cos(ang), np.sin(ang)], axis=1)
