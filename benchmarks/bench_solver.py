@@ -278,7 +278,7 @@ def cylinder_model(nodes, elems) -> ForwardModel:
     stim, sel = mk_stim_patterns(16, 2, "{ad}", "{ad}", [], 1.0)
     gnd = int(np.argmin(np.linalg.norm(nodes - [0, 0, 0.5], axis=1)))
     return ForwardModel(
-        nodes, elems, electrodes, stim, gnd_node=gnd, meas_select=sel, name="cylinder"
+        nodes, elems, electrodes, stim, gnd_node=gnd, boundary=bdy, meas_select=sel, name="cylinder"
     )
 
 

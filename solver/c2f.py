@@ -42,6 +42,7 @@ __all__ = ["coarse2fine", "tet_intersection_fractions"]
 
 # Barycentric tolerance: absorbs rounding for points on shared faces.
 _EPS = 1e-12
+_CHUNK = 150_000  # fine elements per batch
 _FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])  # face i omits vertex i
 
 
@@ -197,17 +198,26 @@ def tet_intersection_fractions(
     gf, hf, _ = _barycentric_maps(fine_nodes, fine_elems)
     nb = _face_neighbours(coarse_elems)
     seeds = _locate(xf.mean(axis=1), xc.mean(axis=1), gc, hc, nb)
-    fi, ci, lam = _bfs_pairs(xf, gc, hc, nb, seeds)
     t1 = time.perf_counter()
-    rows, cols, vals = _pair_fractions(fi, ci, lam, xc, gf, hf)
-    n_pairs = fi.size
+    # Fine elements in chunks bound the memory of the pair arrays (~1 kB per pair).
+    parts, seen_keys = [], []
+    n_pairs = 0
+    for lo in range(0, m_f, _CHUNK):
+        s_chunk = np.full(m_f, -1, dtype=np.int64)
+        s_chunk[lo : lo + _CHUNK] = seeds[lo : lo + _CHUNK]
+        fi, ci, lam = _bfs_pairs(xf, gc, hc, nb, s_chunk)
+        parts.append(_pair_fractions(fi, ci, lam, xc, gf, hf))
+        seen_keys.append(fi * np.int64(m_c) + ci)
+        n_pairs += fi.size
+        del lam
+    rows, cols, vals = (np.concatenate([p[i] for p in parts]) for i in range(3))
 
     # Fine elements not fully covered: compare against every overlapping bounding box.
     cover = np.bincount(rows, vals, minlength=m_f)
     short = np.flatnonzero(cover < 1.0 - 1e-9)
     if short.size:
         f2, c2 = _bbox_pairs(xf.min(axis=1), xf.max(axis=1), xc.min(axis=1), xc.max(axis=1), short)
-        seen = np.sort(fi * np.int64(m_c) + ci)
+        seen = np.sort(np.concatenate(seen_keys))
         key = f2 * np.int64(m_c) + c2
         pos = np.minimum(np.searchsorted(seen, key), seen.size - 1) if seen.size else key * 0
         new = (seen[pos] != key) if seen.size else np.ones(key.size, bool)

@@ -76,23 +76,33 @@ class CoarsePlan:
         start = np.cumsum(counts) - counts
         loc = inv - start[coarse][:, None]  # local index of each lifted node
         pad = np.maximum(4, -(-counts // 4) * 4)  # pad to a multiple of 4 nodes
+        pad[counts == 0] = 0
+        sizes = np.unique(pad[pad > 0])
+        bucket = np.searchsorted(sizes, pad)  # bucket of every coarse element
+        # slot of every coarse element within its bucket
+        order_c = np.argsort(bucket, kind="stable")
+        first = np.searchsorted(bucket[order_c], np.arange(sizes.size))
+        slot = np.empty(c2f.shape[1], dtype=np.int64)
+        slot[order_c] = np.arange(order_c.size) - first[bucket[order_c]]
+        # lifted nodes -> (bucket, slot, position); entries (nnz, kk) likewise
+        lb = bucket[pc]
+        lpos = np.arange(pc.size) - start[pc]
+        eb = bucket[coarse]
+        e_order = np.argsort(eb, kind="stable")
+        e_first = np.searchsorted(eb[e_order], np.arange(sizes.size + 1))
+        l_order = np.argsort(lb, kind="stable")
+        l_first = np.searchsorted(lb[l_order], np.arange(sizes.size + 1))
         params, node_b, k_b = [], [], []
-        for size in np.unique(pad[counts > 0]):
-            members = np.flatnonzero((pad == size) & (counts > 0))
-            slot = np.full(c2f.shape[1], -1, dtype=np.int64)
-            slot[members] = np.arange(members.size)
+        for bi, size in enumerate(sizes):
+            members = order_c[first[bi] : first[bi] + int(np.sum(bucket == bi))]
             bn = np.zeros((members.size, size), dtype=np.int64)
-            rows = np.repeat(slot[members], counts[members])
-            cols = np.arange(counts[members].sum()) - np.repeat(
-                np.cumsum(counts[members]) - counts[members], counts[members]
-            )
-            lifted = np.repeat(start[members], counts[members]) + cols
-            bn[rows, cols] = pn[lifted]
-            mine = slot[coarse] >= 0
-            s = slot[coarse[mine]]
-            li = loc[mine]
-            vals = (w[mine, None, None] * local[fine[mine]]).ravel()
-            flat = (s[:, None, None] * size + li[:, :, None]) * size + li[:, None, :]
+            li = l_order[l_first[bi] : l_first[bi + 1]]
+            bn[slot[pc[li]], lpos[li]] = pn[li]
+            ei = e_order[e_first[bi] : e_first[bi + 1]]
+            sl = slot[coarse[ei]]
+            lo = loc[ei]
+            vals = (w[ei, None, None] * local[fine[ei]]).ravel()
+            flat = (sl[:, None, None] * size + lo[:, :, None]) * size + lo[:, None, :]
             kb = np.bincount(flat.ravel(), vals, minlength=members.size * size * size)
             params.append(members)
             node_b.append(bn)

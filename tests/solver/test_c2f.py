@@ -117,3 +117,12 @@ def test_extruded_thorax_exact_mapping(thorax):
     # EIDORS's approximate mapping agrees on average (it samples points)
     approx = thorax["c2f_approx"]
     assert abs(approx - c2f).sum() / c2f.sum() < 0.2
+
+
+def test_chunked_search_gives_the_same_matrix(monkeypatch):
+    fn, fe = _perturbed_box(4, 8)
+    cn, ce = _perturbed_box(3, 9)
+    whole = tet_intersection_fractions(fn, fe, cn, ce)
+    monkeypatch.setattr(c2f_mod, "_CHUNK", 37)
+    chunked = tet_intersection_fractions(fn, fe, cn, ce)
+    assert abs(whole - chunked).max() < 1e-15 and whole.nnz == chunked.nnz
