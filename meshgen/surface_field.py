@@ -117,15 +117,18 @@ class ImplicitSurface:
         field cannot jump across the organ.
         """
         x = np.array(points, dtype=np.float64)
+        # Chord method: the gradient of the first step is kept (points move less than a
+        # voxel along it), so each further step costs one evaluation instead of seven.
+        g = self.gradient(x)
+        gg = np.einsum("ij,ij->i", g, g)
+        ok = gg > 1e-8
+        direction = np.zeros_like(x)
+        direction[ok] = g[ok] / gg[ok][:, None]
         for _ in range(iterations):
             f = self.value(x)
             if np.abs(f).max() < 1e-3:
                 break
-            g = self.gradient(x)
-            gg = np.einsum("ij,ij->i", g, g)
-            ok = gg > 1e-8
-            step = np.zeros_like(x)
-            step[ok] = -(f[ok] / gg[ok])[:, None] * g[ok]
+            step = -f[:, None] * direction
             length = np.linalg.norm(step, axis=1)
             scale = np.minimum(1.0, max_step / np.maximum(length, 1e-300))
             x += step * scale[:, None]

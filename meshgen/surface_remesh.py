@@ -34,12 +34,17 @@ Projector = Callable[[np.ndarray], np.ndarray]
 
 
 def _face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    p = points[faces]
-    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    """Area vectors (times 2) of the faces, shape (m, 3)."""
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    u, v = (b - a).T, (c - a).T
+    return np.stack(
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]],
+        axis=1,
+    )
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 
@@ -86,18 +91,25 @@ def _collapse_pass(
     short: float = 0.8,
     stretch: float = 4.0 / 3.0,
     min_cos: float = 0.5,
+    only_faces: np.ndarray | None = None,
 ):
     """Collapse an independent set of edges shorter than ``short`` times the sizing.
 
     A collapse is refused when a new edge would exceed ``stretch`` times the sizing at its
-    ends or a face would turn by more than ``arccos(min_cos)``.
+    ends or a face would turn by more than ``arccos(min_cos)``. With ``only_faces`` (a
+    face mask) the candidates are instead the shortest edges of those faces.
     """
     n = points.shape[0]
     table = edge_table(faces)
     e = table.edges
     length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
     edge_size = 0.5 * (size[e[:, 0]] + size[e[:, 1]])
-    cand = length < short * edge_size
+    if only_faces is None:
+        cand = length < short * edge_size
+    else:
+        fe = table.face_edges[only_faces]
+        cand = np.zeros(e.shape[0], dtype=bool)
+        cand[fe[np.arange(fe.shape[0]), np.argmin(length[fe], axis=1)]] = True
     if not cand.any():
         return points, faces, size, 0
     rank = _edge_rank(length, descending=False).astype(np.float64)
@@ -184,7 +196,19 @@ def _collapse_pass(
     return points, faces, size[used], int(ok.sum())
 
 
-def _flip_pass(points: np.ndarray, faces: np.ndarray, mode: str, max_crease_deg: float):
+def _flip_pass(
+    points: np.ndarray,
+    faces: np.ndarray,
+    mode: str,
+    max_crease_deg: float,
+    only_faces: np.ndarray | None = None,
+    max_turn_deg: float | None = None,
+):
+    """Flip an independent set of edges ("valence" or "delaunay" criterion).
+
+    Only where the two faces meet at less than ``max_crease_deg`` and the new faces turn
+    by less than ``max_turn_deg`` (default the same) from their mean normal; with
+    ``only_faces`` only the longest edge of each of those faces is a candidate."""
     table = edge_table(faces)
     ef = table.edge_faces()
     el = table.edge_local()
@@ -218,9 +242,16 @@ def _flip_pass(points: np.ndarray, faces: np.ndarray, mode: str, max_crease_deg:
     m1 = _unit(_face_normals(points, new1))
     avg = _unit(n0 + n1)
     cos_lim = np.cos(np.radians(max_crease_deg))
+    turn_lim = np.cos(np.radians(max_crease_deg if max_turn_deg is None else max_turn_deg))
     ok &= flat & (c != d) & (gain > 1e-9)
-    ok &= (np.einsum("ij,ij->i", m0, m1) > cos_lim) & (np.einsum("ij,ij->i", m0, avg) > cos_lim)
-    ok &= np.einsum("ij,ij->i", m1, avg) > cos_lim
+    if only_faces is not None:
+        length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+        fe = table.face_edges[only_faces]
+        allowed = np.zeros(e.shape[0], dtype=bool)
+        allowed[fe[np.arange(fe.shape[0]), np.argmax(length[fe], axis=1)]] = True
+        ok &= allowed
+    ok &= (np.einsum("ij,ij->i", m0, m1) > cos_lim) & (np.einsum("ij,ij->i", m0, avg) > turn_lim)
+    ok &= np.einsum("ij,ij->i", m1, avg) > turn_lim
     # The new edge (c, d) must not exist already.
     nkey = points.shape[0]
     new_key = np.minimum(c, d) * nkey + np.maximum(c, d)
@@ -259,10 +290,9 @@ def tangential_relax(
     fixed : ndarray of bool, shape (n,), optional
         Vertices that must not move.
     """
-    p = points[faces]
-    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    area = 0.5 * np.linalg.norm(fn, axis=1)
-    cen = p.mean(axis=1)
+    fn = _face_normals(points, faces)
+    area = 0.5 * np.sqrt(np.einsum("ij,ij->i", fn, fn))
+    cen = (points[faces[:, 0]] + points[faces[:, 1]] + points[faces[:, 2]]) / 3.0
     n = points.shape[0]
     wsum = np.zeros(n)
     csum = np.zeros((n, 3))
@@ -332,6 +362,42 @@ def _guard_faces(guard, points: np.ndarray, faces: np.ndarray) -> np.ndarray | N
     if guard is None:
         return None
     return np.asarray(guard(points), dtype=bool)[faces].any(axis=1)
+
+
+def _min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    p = points[faces]
+    e = [p[:, (j + 1) % 3] - p[:, j] for j in range(3)]
+    ang = []
+    for j in range(3):
+        u, v = _unit(e[j]), _unit(-e[(j + 2) % 3])
+        ang.append(np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0)))
+    return np.degrees(np.min(ang, axis=0))
+
+
+def sliver_cleanup(
+    points: np.ndarray,
+    faces: np.ndarray,
+    size: np.ndarray,
+    min_angle: float = 12.0,
+    passes: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Remove triangles with an angle below ``min_angle`` degrees that the regular rules
+    leave at sharp features: collapse the short edge of a needle, flip the long edge of
+    a cap. Looser limits than the remeshing (new edges up to 2.5 x the size, faces may
+    turn up to 90 degrees, creases up to 60 degrees); TetGen refines hard around such
+    triangles and the resulting tets are beyond repair."""
+    for _ in range(passes):
+        bad = _min_angles(points, faces) < min_angle
+        if not bad.any():
+            break
+        points, faces, size, k1 = _collapse_pass(
+            points, faces, size, stretch=2.5, min_cos=0.0, only_faces=bad
+        )
+        bad = _min_angles(points, faces) < min_angle
+        faces, k2 = _flip_pass(points, faces, "delaunay", 120.0, only_faces=bad, max_turn_deg=70.0)
+        if k1 + k2 == 0:
+            break
+    return points, faces, size
 
 
 def remesh(
@@ -426,6 +492,7 @@ def remesh(
         )
         if k == 0:
             break
+    points, faces, size = sliver_cleanup(points, faces, size)
     # End on Delaunay flips: a surface edge whose opposite angles sum to more than pi lets
     # TetGen put a flat "cap" tet on the two faces; relaxation in between keeps the sizes.
     for _ in range(3):
