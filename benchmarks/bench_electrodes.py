@@ -64,7 +64,7 @@ def tetrahedralize(surface, switches="pq1.5/15QY"):
 
 def summarize(name, surface, out, infos, seconds):
     rep = electrode_report(out, infos)
-    zs = sorted({round(float(i.centre[2]), 7) for i in infos if i.ring})
+    zs = sorted({i.plane_z for i in infos if i.ring})
     pers = [perimeter_at(out.points, out.faces, z).length * 1000 for z in zs]
     a = np.array(rep.areas)
     print(
@@ -189,7 +189,49 @@ def main() -> int:
         render_electrodes(c_out, png / f"inverse_step{step}.png", c_infos)
     if not args.no_tetgen:
         tet_check("forward (fine) 2 x 16", fine, out, infos)
+        pipeline(ct)
     return 0
+
+
+def pipeline(ct):
+    """The real pipeline: segmentation, meshgen surfaces ('default'), electrodes, TetGen."""
+    from meshgen.electrodes import imprint_thorax_surfaces
+    from meshgen.io import read_ct
+    from meshgen.quality import quality_report
+    from meshgen.segment import segment_ct
+    from meshgen.tetra import mesh_labels
+
+    labels = segment_ct(read_ct(ct)).labels
+    print("\n== thoraxmesh pipeline (segment_ct, extract_surfaces 'default', TetGen, improve)")
+    elec = {}
+
+    def imprint(surfaces):
+        t = time.perf_counter()
+        out, elec["fwd"], elec["inv"] = imprint_thorax_surfaces(surfaces, default_layout(2, 16))
+        elec["t"] = time.perf_counter() - t
+        for name, s0, s1, inf in (("forward", surfaces.thorax, out.thorax, elec["fwd"]),
+                                  ("inverse", surfaces.inverse_thorax, out.inverse_thorax,
+                                   elec["inv"])):  # fmt: skip
+            summarize(f"{name} skin of the pipeline", s0, s1, inf, elec["t"])
+        return out
+
+    for label, hook in (("without electrodes", None), ("with 2 x 16 electrodes", imprint)):
+        m = mesh_labels(labels, "default", prepare_surfaces=hook)
+        for name, mesh in (("forward", m.forward), ("inverse", m.inverse)):
+            q = quality_report(mesh)
+            line = (
+                f"  {label:24s} {name:8s} {q.n_tets:7d} tets, dihedral in band "
+                f"{q.dihedral_in_band * 100:.3f} %, aspect > 10: {q.n_aspect_gt10}, face "
+                f"angle {q.face_angle[0]:.1f}..{q.face_angle[1]:.1f}"
+            )
+            if hook is not None:
+                mi = mesh_electrode_infos(mesh, elec["fwd" if name == "forward" else "inv"])
+                a = np.array([i.area for i in mi])
+                line += (
+                    f"; electrodes {len(mi)}, area CV {a.std() / a.mean() * 100:.4f} %, "
+                    f"{sum(i.n_faces for i in mi)} faces"
+                )
+            print(line)
 
 
 if __name__ == "__main__":

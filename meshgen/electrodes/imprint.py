@@ -545,7 +545,7 @@ def _remesh(
         lin = lin - PHONG_ALPHA * np.einsum("qk,qk,qkd->qd", bary, h, nv)
     xyz[li] = lin
     if site.plane_z is not None:  # a ring electrode's centre stays in its ring plane
-        xyz[nB + nO, 2] = site.centre[2]
+        xyz[nB + nO, 2] = site.plane_z
     mark = _inside_convex(outline, xy[tri].mean(axis=1))
     p3 = xyz[tri]
     area3 = 0.5 * np.linalg.norm(np.cross(p3[:, 1] - p3[:, 0], p3[:, 2] - p3[:, 0]), axis=1)
