@@ -6,6 +6,14 @@ files) is turned into :class:`ElectrodeSite` s on a closed surface by
 imprinted into the surface as whole marked triangles by :func:`imprint_electrodes`
 (conforming re-meshing, areas exact to ``area_tol``); after TetGen,
 :func:`electrodes_from_mesh` turns the marked boundary faces into solver electrodes.
+:func:`add_electrodes` does placement and imprinting in one call, and
+:func:`imprint_thorax_surfaces` the forward and inverse skins of a thorax.
+
+Modules: ``layout`` / ``layout_file`` (specs, JSON), ``perimeter`` (plane cuts, ring
+centres), ``placement`` (sites, fit and overlap checks), ``patch`` / ``tri2d`` / ``cdt`` /
+``remesh`` / ``imprint`` (imprinting), ``model`` (TetMesh to solver electrodes), ``io``
+(``electrodes.vtu`` / ``.json``), ``report`` (figures of merit), ``render`` (PNG), ``cli``
+(command-line options), ``pipeline``.
 """
 
 from meshgen.electrodes.cli import add_electrode_arguments, layout_from_args, mesh_size_from_args
@@ -23,9 +31,8 @@ from meshgen.electrodes.layout import (
     PointSpec,
     RingSpec,
     default_layout,
-    read_layout,
-    write_layout,
 )
+from meshgen.electrodes.layout_file import read_layout, write_layout
 from meshgen.electrodes.model import electrodes_from_mesh, mesh_electrode_infos
 from meshgen.electrodes.perimeter import Perimeter, perimeter_at, ring_centres
 from meshgen.electrodes.pipeline import add_electrodes, imprint_thorax_surfaces

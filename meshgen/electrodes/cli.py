@@ -23,8 +23,8 @@ from meshgen.electrodes.layout import (
     Layout,
     RingSpec,
     default_ring_fractions,
-    read_layout,
 )
+from meshgen.electrodes.layout_file import read_layout
 from meshgen.errors import ElectrodeError
 
 __all__ = ["add_electrode_arguments", "layout_from_args", "mesh_size_from_args", "parse_height"]

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from meshgen.electrodes.imprint import ElectrodeInfo
-from meshgen.electrodes.layout import ElectrodeShape, atomic_write_text
+from meshgen.electrodes.layout import ElectrodeShape
+from meshgen.electrodes.layout_file import atomic_write_text
 from meshgen.errors import ElectrodeError
 from meshgen.types import TetMesh
 

@@ -71,3 +71,32 @@ def test_rectangular_zigzag_belt(thorax):
     )
     out, infos = add_electrodes(thorax, lay)
     _check(thorax, out, infos)
+
+
+def test_pipeline_meshes_keep_quality_with_electrodes(shared_data_module):
+    """segment_ct -> extract_surfaces -> electrodes -> TetGen (+ improvement), both meshes."""
+    from meshgen.electrodes import electrodes_from_mesh, imprint_thorax_surfaces
+    from meshgen.electrodes import mesh_electrode_infos as measure
+    from meshgen.io import read_ct
+    from meshgen.quality import quality_report
+    from meshgen.segment import segment_ct
+    from meshgen.tetra import mesh_labels
+
+    labels = segment_ct(read_ct(shared_data_module("ct", "lidc_chest_ct_3mm.nii.gz"))).labels
+    elec = {}
+
+    def imprint(surfaces):
+        out, elec["fwd"], elec["inv"] = imprint_thorax_surfaces(surfaces, default_layout(2, 16))
+        return out
+
+    meshes = mesh_labels(labels, "default", prepare_surfaces=imprint)
+    for mesh, infos in ((meshes.forward, elec["fwd"]), (meshes.inverse, elec["inv"])):
+        q = quality_report(mesh)  # the meshing issue's bounds
+        assert q.dihedral_in_band >= 0.999 and q.n_aspect_gt10 <= 0.001 * q.n_tets
+        measured = measure(mesh, infos)
+        a = np.array([m.area for m in measured])
+        assert np.abs(a / np.array([i.shape.area for i in infos]) - 1).max() < 0.02
+        assert a.std() / a.mean() < 0.01
+        elecs = electrodes_from_mesh(mesh, infos=measured)
+        assert len(elecs) == 32 and all(e.faces.shape[0] >= 6 for e in elecs)
+    assert meshes.inverse.elems.shape[0] < 12_000  # hexagonal electrodes keep it coarse
