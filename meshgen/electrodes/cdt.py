@@ -245,11 +245,12 @@ def refinement_points(
     short = np.min(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2), axis=1)
     a, b = xy[segs.ends[:, 0]], xy[segs.ends[:, 1]]
     mid, rad = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-    tree = cKDTree(mid)
+    # Encroachment: a candidate inside some segment's diametral circle (all close pairs).
+    close = cKDTree(cc).sparse_distance_matrix(
+        cKDTree(mid), float(rad.max()) + 1e-15, output_type="coo_matrix"
+    )
     enc = np.zeros(cc.shape[0], dtype=bool)
-    for i, near in enumerate(tree.query_ball_point(cc, float(rad.max()) + 1e-15)):
-        if near:  # a handful of segments per candidate
-            enc[i] = bool(np.any(np.linalg.norm(mid[near] - cc[i], axis=1) < rad[near]))
+    enc[close.row[close.data < rad[close.col]]] = True
     used = np.unique(tri)
     d, _ = cKDTree(xy[used]).query(cc)
     ok = ~enc & (d > 0.5 * short) & np.all(np.isfinite(cc), axis=1)
