@@ -101,10 +101,11 @@ def surface_from_implicit(
     name: str,
     *,
     keep: str = "largest",
-    refine_levels: int = 3,
+    refine_levels: int = 2,
     min_edge: float | None = None,
     grid_ratio: float = 2.5,
     preserve_volume: bool = True,
+    retries: int = 2,
 ) -> TriSurface:
     """Triangulate ``implicit`` (mm) with target edge ``edge`` (mm); the result is in metres.
 
@@ -119,6 +120,9 @@ def surface_from_implicit(
         Keep the largest connected piece, or every piece of more than 4 triangles.
     refine_levels : int
         How many times to refine locally where the surface self-intersects.
+    retries : int
+        If it still self-intersects, how many times to start over with the edge length
+        times 0.75 (a warning says so).
     min_edge : float, optional
         Shortest edge (mm) the thickness adaptation may use; default a quarter of ``edge``.
     grid_ratio : float
@@ -132,7 +136,36 @@ def surface_from_implicit(
     SurfaceError
         When the level set is empty or the triangulation is not a closed manifold.
     """
-    min_edge = 0.25 * edge if min_edge is None else float(min_edge)
+    target = edge
+    for attempt in range(retries + 1):
+        points, faces, n_pairs = _triangulate(
+            implicit, edge, name, keep, refine_levels,
+            0.25 * edge if min_edge is None else float(min_edge), grid_ratio,
+        )  # fmt: skip
+        if n_pairs == 0 or attempt == retries:
+            break
+        edge *= 0.75
+        log.warning(
+            "%s surface still self-intersects at %.1f mm edges (target %.1f): "
+            "retrying the whole surface at %.1f mm",
+            name,
+            edge / 0.75,
+            target,
+            edge,
+        )
+    if _signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
+        faces = faces[:, ::-1]
+    if preserve_volume:
+        min_e = 0.25 * edge if min_edge is None else float(min_edge)
+        shifted = _match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)
+        # The offset must not push the surface through itself in a narrow place.
+        if n_pairs or intersecting_pairs(shifted, faces).shape[0] == 0:
+            points = shifted
+    return TriSurface(points=points * MM, faces=faces, name=name)
+
+
+def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio):
+    """Marching cubes, remeshing, local refinement; ``(points, faces, n_bad_pairs)``."""
     h0 = edge / grid_ratio
     values, origin = implicit.sample_grid(h0, margin=3.0 * h0)
     if not (values > 0).any():
@@ -193,11 +226,8 @@ def surface_from_implicit(
         points, faces = remesh(
             points, faces, local, implicit.project, iterations=6, guard=near_spots
         )
-    if _signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
-        faces = faces[:, ::-1]
-    if preserve_volume:
-        points = _match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_edge)
-    return TriSurface(points=points * MM, faces=faces, name=name)
+    n_pairs = intersecting_pairs(points, faces).shape[0] if spots else 0
+    return points, faces, n_pairs
 
 
 def _match_volume(
@@ -410,17 +440,27 @@ def extract_surfaces(
             f"the label volume has no voxels of {', '.join(missing)}: a thorax model needs "
             "both lungs; check the segmentation (labels: 2 right lung, 3 left lung)"
         )
-    pad = int(np.ceil(sizes.sigma * 4 / labels.spacing.min())) + 2
+    pad = int(np.ceil(max(sizes.sigma, labels.spacing.max()) * 4 / labels.spacing.min())) + 2
     crop = _organ_crop(data, pad)
-    kw = dict(sigma=sizes.sigma, work_spacing=sizes.work_spacing, crop=crop)
+    # Coarse voxels need at least 0.6 voxel of smoothing, or their steps stay as bumps.
+    sigma = max(sizes.sigma, 0.6 * float(labels.spacing.max()))
+    kw = dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
     body = smoothed_mask(
-        labels, None, close_radius=sizes.close_radius, open_radius=sizes.open_radius, **kw
+        labels,
+        None,
+        close_radius=sizes.close_radius,
+        open_radius=max(sizes.open_radius, 0.2 * sizes.thorax_edge),
+        **kw,
     )
     masks: dict[int, SmoothedMask] = {}
     for o in organs:
         lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
         masks[o] = smoothed_mask(
-            labels, [o], keep_largest=lung, open_radius=sizes.open_radius, **kw
+            labels,
+            [o],
+            keep_largest=lung,
+            open_radius=max(sizes.open_radius, 0.25 * sizes.lung_edge),
+            **kw,
         )
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
 

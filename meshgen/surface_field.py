@@ -172,6 +172,26 @@ def _block_mean(mask: np.ndarray, factors: tuple[int, int, int]) -> np.ndarray:
     return counts.astype(np.float32) / np.float32(fx * fy * fz)
 
 
+def _upsample(values: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """Trilinear refinement by integer ``factors``: new voxel ``i`` sits at old index
+    ``(i + 0.5) / u - 0.5`` (cell-centred, so the grid keeps its extent)."""
+    out = values
+    for axis, u in enumerate(factors):
+        if u == 1:
+            continue
+        n = out.shape[axis]
+        c = np.clip((np.arange(n * u) + 0.5) / u - 0.5, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(c).astype(int), n - 2) if n > 1 else np.zeros(c.size, int)
+        w = (c - i0).astype(np.float32)
+        shape = [1, 1, 1]
+        shape[axis] = -1
+        w = w.reshape(shape)
+        a = np.take(out, i0, axis=axis)
+        b = np.take(out, np.minimum(i0 + 1, n - 1), axis=axis)
+        out = a + w * (b - a)
+    return out.astype(np.float32, copy=False)
+
+
 def _fill_cavities(mask: np.ndarray) -> np.ndarray:
     """``mask`` with every background component that does not touch the border filled."""
     comp, n = ndi.label(~mask)
@@ -265,6 +285,14 @@ def smoothed_mask(
     factors = tuple(int(max(1, round(work_spacing / s))) for s in spacing)
     frac = _block_mean(binary, factors)  # type: ignore[arg-type]
     volume_ml = float(binary.sum()) * labels.voxel_volume_ml
+    work = spacing * np.asarray(factors)
+    # A grid coarser than the working spacing is refined (trilinear) so that openings,
+    # closings and the smoothing act at the same scale whatever the CT's voxel size.
+    up = np.maximum(1, np.ceil(work / (1.05 * work_spacing))).astype(int)
+    if (up > 1).any():
+        frac = _upsample(frac, up)
+        work = work / up
+    wvox = float(np.prod(work)) / 1000.0  # mL per working voxel
     if keep_largest and frac.max() > 0.5:
         inside = frac > 0.5
         comp, n = ndi.label(inside)
@@ -274,30 +302,31 @@ def smoothed_mask(
             keep = comp == int(np.argmax(sizes))
             dropped = inside & ~keep
             frac[dropped] = 0.0
-            volume_ml -= float(dropped.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+            volume_ml -= float(dropped.sum()) * wvox
             inside = keep
         filled = _fill_cavities(inside)
-        volume_ml += float((filled & ~inside).sum()) * labels.voxel_volume_ml * np.prod(factors)
+        volume_ml += float((filled & ~inside).sum()) * wvox
         frac[filled & ~inside] = 1.0
-    work = spacing * np.asarray(factors)
     if close_radius > 0 and frac.max() > 0.5:
         inside = frac > 0.5
         closed = _closing(inside, close_radius, work)
         added = closed & ~inside
-        volume_ml += float(added.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+        volume_ml += float(added.sum()) * wvox
         frac[added] = 1.0
     if open_radius > 0 and frac.max() > 0.5:
         opened = _opening(frac > 0.5, open_radius, work)
         removed = (frac > 0.5) & ~opened
-        volume_ml -= float(removed.sum()) * labels.voxel_volume_ml * float(np.prod(factors))
+        volume_ml -= float(removed.sum()) * wvox
         frac[removed] = 0.0
     pad = int(np.ceil(4.0 * sigma / work.min())) + 2
     frac = np.pad(frac, pad)
     smooth = ndi.gaussian_filter(frac, sigma / work, mode="constant", truncate=4.0)
     # Voxel index of the working grid -> label-grid index -> RAS mm. A block of f voxels
     # starting at label index 0 has its centre at (f - 1) / 2.
+    f = np.asarray(factors, dtype=np.float64)
     to_label = np.eye(4)
-    to_label[:3, :3] = np.diag(factors).astype(np.float64)
-    to_label[:3, 3] = lo + (np.asarray(factors) - 1) / 2.0 - pad * np.asarray(factors)
+    to_label[:3, :3] = np.diag(f / up)
+    # Working index i -> block index (i - pad + 0.5) / up - 0.5 -> label index.
+    to_label[:3, 3] = lo + (f - 1) / 2.0 + f * ((0.5 - pad) / up - 0.5)
     affine = labels.affine @ to_label
     return SmoothedMask(values=smooth, affine=affine, sigma=float(sigma), volume_ml=volume_ml)

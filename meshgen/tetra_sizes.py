@@ -45,7 +45,9 @@ class MeshSizes:
         Voxel size (mm) of the working grid the masks are block-averaged to.
     open_radius : float
         Radius (mm) of the morphological opening of the body and organ masks (removes
-        parts thinner than twice this, e.g. a chin cut by the top slice; 0 keeps all).
+        parts thinner than twice this, e.g. a chin cut by the top slice). At least a
+        fifth of the skin edge (body) and a quarter of the lung edge (organs) is used:
+        thinner parts cannot be triangulated at those edge lengths without folding.
     close_radius : float
         Radius (mm) of the morphological closing of the body mask (fills skin folds
         narrower than twice this).

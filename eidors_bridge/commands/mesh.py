@@ -57,8 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the options of ``thoraxmesh mesh``."""
     parser.add_argument(
         "input",
+        nargs="?",
         help="label volume (values 0-5) or chest CT: .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
-        "(with --spacing), or a DICOM folder",
+        "(with --spacing), or a DICOM folder; omitted: the built-in synthetic phantom's CT",
     )
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument(
@@ -83,15 +84,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-improve", action="store_true", help="keep TetGen's meshes as they are"
     )
+    parser.add_argument(
+        "--phantom-spacing",
+        type=float,
+        default=3.0,
+        help="voxel size (mm) of the built-in phantom (default 3)",
+    )
     E.add_electrode_arguments(parser)
 
 
-def _read_input(path: str, kind: str, spacing) -> tuple[Volume, dict]:
+def _read_input(
+    path: str | None, kind: str, spacing, phantom_spacing: float = 3.0
+) -> tuple[Volume, dict]:
     """The label volume for ``path`` (segmenting a CT), and what happened."""
     from meshgen.io import read_volume
 
     info: dict = {"input": str(path)}
-    vol = read_volume(path, spacing=spacing)
+    if path is None:
+        from meshgen.phantom import make_phantom
+
+        log.info("no input given: meshing the built-in synthetic thorax phantom")
+        vol = make_phantom(spacing_mm=phantom_spacing).ct
+        info["input"] = f"phantom (spacing {phantom_spacing:g} mm)"
+        kind = "ct"
+    else:
+        vol = read_volume(path, spacing=spacing)
     data = np.asarray(vol.data)
     if kind in ("auto", "labels"):
         integer = np.issubdtype(data.dtype, np.integer) and data.size > 0
@@ -147,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         )
         return surfaces
 
-    labels, info = _read_input(args.input, args.input_kind, args.spacing)
+    labels, info = _read_input(args.input, args.input_kind, args.spacing, args.phantom_spacing)
     t_read = time.perf_counter()
     meshes = mesh_labels(
         labels, sizes, improve=not args.no_improve, prepare_surfaces=imprint if layout else None

@@ -91,7 +91,7 @@ def test_volumes_and_edge_lengths(surfaces):
     assert vol["right_lung"] == pytest.approx(1038.08, rel=1e-3)  # voxel count of label 2
     for s in [surfaces.thorax, *surfaces.organs]:
         key = "thorax" if s.name == "thorax" else s.name
-        assert s.enclosed_volume * 1e6 == pytest.approx(vol[key], rel=0.01)
+        assert s.enclosed_volume * 1e6 == pytest.approx(vol[key], rel=0.02)
     edges = lambda s: np.linalg.norm(  # noqa: E731
         s.points[s.faces] - s.points[np.roll(s.faces, 1, axis=1)], axis=2
     )

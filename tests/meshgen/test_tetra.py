@@ -227,6 +227,29 @@ def test_mesh_command_errors(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_phantom_labels_to_meshes():
+    from meshgen.phantom import make_phantom
+
+    m = mesh_labels(make_phantom(spacing_mm=6.0).labels, "coarse")
+    for mesh in (m.forward, m.inverse):
+        r = quality_report(mesh)
+        assert r.dihedral_in_band >= 0.999 and r.n_aspect_gt10 <= 0.001 * r.n_tets
+    assert sorted(np.unique(m.forward.elem_regions).tolist()) == [1, 2, 3]
+    vols = volume_comparison(m)
+    assert abs(vols["thorax"]["relative"]) < 0.02
+    # 6 mm voxels and a thin lung margin around the heart: a few per cent at this scale.
+    assert abs(vols["right_lung"]["relative"]) < 0.06
+    assert abs(vols["left_lung"]["relative"]) < 0.06
+
+
+def test_mesh_command_on_the_builtin_phantom(tmp_path):
+    out = tmp_path / "ph"
+    assert main(["mesh", "--out", str(out), "--preset", "coarse", "--phantom-spacing", "6"]) == 0
+    q = json.loads((out / "quality.json").read_text())
+    assert q["source"]["kind"] == "ct" and q["source"]["input"].startswith("phantom")
+    assert q["forward"]["dihedral_in_band"] >= 0.999
+
+
 @pytest.mark.data
 @pytest.mark.slow
 def test_lidc_3mm_ct_meets_targets(shared_data):
