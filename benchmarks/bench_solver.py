@@ -23,9 +23,16 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import numpy as np
-import scipy.io as sio
-import scipy.sparse as sp
+# Single-threaded BLAS unless asked otherwise (--threads): other jobs share this machine,
+# and OpenBLAS threads competing for busy cores slow small and medium products down 2-3x.
+# Must be set before numpy is imported; the Octave run inherits it.
+_n = sys.argv[sys.argv.index("--threads") + 1] if "--threads" in sys.argv else "1"
+os.environ.setdefault("OPENBLAS_NUM_THREADS", _n)
+os.environ.setdefault("OMP_NUM_THREADS", _n)
+
+import numpy as np  # noqa: E402
+import scipy.io as sio  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -133,6 +140,7 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
     fwd, coarse, lungs, c2f_approx, ref = load_thorax()
     sig = np.ones(fwd.n_elems)
     sig[lungs] = 0.3
+    print(f"BLAS threads: {os.environ.get('OPENBLAS_NUM_THREADS')}")
     print(
         f"extruded thorax: {fwd.n_nodes} nodes, {fwd.n_elems} tets, {fwd.n_elec} electrodes, "
         f"{len(fwd.stimulation)} patterns, {fwd.n_meas} measurements; coarse "
@@ -178,15 +186,17 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
     )
 
     # frames per second from the precomputed matrix
-    rm = reconstruction_matrix(InverseModel(dual, hyperparameter=0.03, prior="noser"))
+    imdl = InverseModel(dual, hyperparameter=0.03, prior="noser")
+    t_rm, rm = best(lambda: reconstruction_matrix(imdl), repeat)
+    rm32 = rm.astype(np.float32)
     rng = np.random.default_rng(0)
     frames = vh[:, None] + 1e-3 * rng.standard_normal((vh.size, 2000))
-    t_batch, _ = best(lambda: rm(vh, frames), repeat)
-    dv1 = frames[:, 0] - vh
-    t_one, _ = best(lambda: [rm.solve(dv1) for _ in range(200)], repeat)
-    t_dense = None
-    m_full = rm.matrix
-    t_dense, _ = best(lambda: [m_full @ dv1 for _ in range(200)], repeat)
+    dv = frames - vh[:, None]
+    t_b64, x64 = best(lambda: rm.solve(dv), repeat)
+    t_b32, x32 = best(lambda: rm32.solve(dv), repeat)
+    err32 = np.max(np.abs(x32 - x64)) / np.max(np.abs(x64))
+    t_one, _ = best(lambda: [rm.solve(dv[:, 0]) for _ in range(200)], repeat)
+    t_one32, _ = best(lambda: [rm32.solve(dv[:, 0]) for _ in range(200)], repeat)
 
     eid = run_eidors(max(1, min(repeat, 2))) if with_eidors else None
     print()
@@ -203,9 +213,10 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
         xc = f"{e / c:8.1f}" if e is not None else f"{'-':>8s}"
         print(f"{name:40s} {w:9.3f} {c:9.3f} {es} {xw} {xc}  {note}")
     print(
-        f"reconstruction frames/s: batch of 2000 frames {2000 / t_batch:,.0f}/s; one frame at "
-        f"a time {200 / t_one:,.0f}/s (factored {rm.f1.shape} x {rm.f2.shape}), "
-        f"{200 / t_dense:,.0f}/s with the explicit {m_full.shape} matrix"
+        f"reconstruction matrix (factored {rm.f1.shape} x {rm.f2.shape}) built in {t_rm:.3f} s "
+        f"(after the Jacobian); frames/s in batches of 2000: {2000 / t_b64:,.0f} (float64), "
+        f"{2000 / t_b32:,.0f} (float32, rel. diff {err32:.1e}); one frame at a time: "
+        f"{200 / t_one:,.0f} (float64), {200 / t_one32:,.0f} (float32)"
     )
     if eid is not None:
         # the same mapping as EIDORS, to compare results rather than times
@@ -334,6 +345,7 @@ def bench_big(max_volume: float, coarse_volume: float) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1, help="BLAS threads (set before import)")
     ap.add_argument("--no-eidors", action="store_true")
     ap.add_argument("--big", action="store_true", help="also the 1 M-tet cylinder")
     ap.add_argument("--big-only", action="store_true")

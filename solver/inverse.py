@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -115,8 +115,8 @@ class ReconstructionMatrix:
     Attributes
     ----------
     f1, f2 : ndarray
-        ``RM = f1 @ f2`` (measurement-space form: ``(n_active, q)`` and ``(q, n_meas)``, ``q``
-        the number of electrode pairs);
+        ``RM = f1 @ f2`` (measurement-space form: ``(n_active, r)`` and ``(r, n_meas)``, ``r``
+        the rank of the measurement patterns);
         in parameter-space form ``f1`` is the whole matrix and ``f2`` is ``None``.
     active : ndarray of bool, shape (n_params,)
         Parameters solved for; the others are reported as 0.
@@ -147,9 +147,18 @@ class ReconstructionMatrix:
         out[self.active] = rm
         return out
 
+    def astype(self, dtype) -> ReconstructionMatrix:
+        """A copy whose factors are stored as ``dtype``, e.g. ``np.float32`` for real-time
+        use: half the memory traffic per frame, relative error ~1e-6 (far below EIT
+        measurement noise)."""
+        f2 = None if self.f2 is None else self.f2.astype(dtype)
+        return replace(self, f1=self.f1.astype(dtype), f2=f2)
+
     def solve(self, dv: np.ndarray) -> np.ndarray:
         """Image(s) from difference data ``dv`` (n_meas,) or (n_meas, n_frames)."""
-        d = np.asarray(dv)
+        d = np.asarray(dv, dtype=np.result_type(self.f1.dtype, np.float32))
+        if np.iscomplexobj(dv) and not np.iscomplexobj(d):
+            d = np.asarray(dv)
         x = self.f1 @ d if self.f2 is None else self.f1 @ (self.f2 @ d)
         out = np.zeros((self.active.size, *d.shape[1:]), dtype=x.dtype)
         out[self.active] = x
@@ -210,6 +219,18 @@ def _choose_form(lin: _Linearisation, form: str) -> str:
     return form
 
 
+def _check_hp(inv_model: InverseModel, hyperparameter) -> float:
+    hp = float(inv_model.hyperparameter if hyperparameter is None else hyperparameter)
+    if not hp > 0:
+        raise ModelError(f"hyperparameter must be positive, got {hp}")
+    if inv_model.reconst_type != "difference":
+        raise ModelError(
+            f"reconst_type is {inv_model.reconst_type!r}; one-step reconstruction is for "
+            "difference imaging (use solver.gauss_newton for absolute imaging)"
+        )
+    return hp
+
+
 def reconstruction_matrix(
     inv_model: InverseModel,
     *,
@@ -232,14 +253,7 @@ def reconstruction_matrix(
     ReconstructionMatrix
         Call it with ``(v_ref, v_data)`` or use ``.solve(dv)``.
     """
-    hp = float(inv_model.hyperparameter if hyperparameter is None else hyperparameter)
-    if not hp > 0:
-        raise ModelError(f"hyperparameter must be positive, got {hp}")
-    if inv_model.reconst_type != "difference":
-        raise ModelError(
-            f"reconst_type is {inv_model.reconst_type!r}; a reconstruction matrix is for "
-            "difference imaging (use solver.gauss_newton for absolute imaging)"
-        )
+    hp = _check_hp(inv_model, hyperparameter)
     lin = _linearise(inv_model)
     kind = _choose_form(lin, form)
     sysm = lin.system(kind)
@@ -290,5 +304,15 @@ def reconstruct(
         from solver.hyperparameter import select_hyperparameter
 
         hyperparameter = select_hyperparameter(inv_model, v_ref, v_data, method=hyperparameter).hp
-    rm = reconstruction_matrix(inv_model, hyperparameter=hyperparameter, form=form)
-    return rm(v_ref, v_data)
+    lin = _linearise(inv_model)
+    kind = _choose_form(lin, form)
+    if kind == "parameter":
+        rm = reconstruction_matrix(inv_model, hyperparameter=hyperparameter, form=form)
+        return rm(v_ref, v_data)
+    # one-off measurement-space solve: no need to form the reconstruction matrix
+    hp = _check_hp(inv_model, hyperparameter)
+    dv = difference_data(inv_model, v_ref, v_data)
+    x, _ = lin.system(kind).apply(dv, hp * hp)
+    out = np.zeros((lin.active.size, dv.shape[1]), dtype=x.dtype)
+    out[lin.active] = x
+    return out[:, 0] if np.asarray(v_data).ndim == 1 else out

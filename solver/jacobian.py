@@ -295,14 +295,17 @@ def jacobian(model: ForwardModel, conductivity: float | complex | np.ndarray = 1
     ((1, 48), -1.0)
     """
     t0 = time.perf_counter()
-    zn, a, _ = _setup(model, conductivity, full=True)
+    zn, a, _ = _setup(model, conductivity)
     t1 = time.perf_counter()
+    iu, ju, _ = _pair_index(model.n_elec)
+    upper = iu * model.n_elec + ju
     out_t = None
     for cols, blk in _blocks(model, zn):
+        pb = np.take(blk, upper, axis=1)  # symmetric blocks: unordered pairs suffice
         if out_t is None:
-            dt = np.result_type(blk, a.dtype)
+            dt = np.result_type(pb, a.dtype)
             out_t = np.empty((n_parameters(model), model.n_meas), dtype=dt)
-        out_t[cols] = (a @ blk.T).T
+        out_t[cols] = (a @ pb.T).T
     log.info(
         "Jacobian %d x %d: solves %.3f s, products %.3f s",
         model.n_meas,

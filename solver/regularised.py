@@ -148,7 +148,10 @@ class MeasurementSpace:
         return np.diag(cinv) + self.k0 / lam
 
     def _solve_s(self, lam: float, rhs: np.ndarray) -> np.ndarray:
-        return la.solve(self._s(lam), rhs, assume_a="her" if self.tau else "pos")
+        s = self._s(lam)
+        if self.tau:  # Hermitian indefinite (grounded prior): LU
+            return la.lu_solve(la.lu_factor(s, check_finite=False), rhs, check_finite=False)
+        return la.cho_solve(la.cho_factor(s, check_finite=False), rhs, check_finite=False)
 
     def _first_r(self) -> np.ndarray:
         e = np.zeros((self.k0.shape[0], self.r), dtype=self.k0.dtype)
@@ -156,9 +159,13 @@ class MeasurementSpace:
         return e
 
     def factors(self, lam: float) -> tuple[np.ndarray, np.ndarray]:
-        """``RM = f1 @ f2`` with ``f1`` of shape (n, q + k) and ``f2`` (q + k, m)."""
+        """``RM = f1 @ f2`` with ``f1`` of shape (n, r) and ``f2`` of shape (r, m).
+
+        ``r`` (the rank of the measurement patterns) is the smallest inner size, so this
+        is the cheapest form to apply frame after frame.
+        """
         small = self.t @ self._solve_s(lam, self._first_r()) / lam  # (q + k, r)
-        return self.z, small @ self.f2
+        return self.z @ small, self.f2
 
     def apply(self, dv: np.ndarray, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """Solution ``x`` (n, F) and ``P x`` (q, F) for data ``dv`` (m, F)."""

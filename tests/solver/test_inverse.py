@@ -157,3 +157,18 @@ def test_n3r2_reconstructions_against_eidors(n3r2, tmp_path):
         for form in ("parameter", "measurement"):
             x = reconstruct(imdl, vh, vi, form=form)
             assert np.max(np.abs(x - want)) <= 1e-6 * np.max(np.abs(want)), (prior, form)
+
+
+def test_float32_matrix_for_real_time(box, data):
+    rm = reconstruction_matrix(InverseModel(box, hyperparameter=0.05, prior="noser"))
+    rm32 = rm.astype(np.float32)
+    assert rm32.f1.dtype == np.float32
+    dv = data[1] - data[0]
+    x64, x32 = rm.solve(dv), rm32.solve(dv)
+    assert np.max(np.abs(x32 - x64)) <= 1e-4 * np.max(np.abs(x64))
+    np.testing.assert_allclose(
+        rm(data[0], data[1]),
+        reconstruct(rm.inv_model, *data),
+        rtol=1e-9,
+        atol=1e-12 * np.abs(x64).max(),
+    )
