@@ -24,10 +24,11 @@ from meshgen.improve_ops import _EDGES, _FACES, TetTopology, tet_quality
 __all__ = ["collapse_pass"]
 
 
-def _conforming(elems: np.ndarray) -> bool:
+def _conforming(elems: np.ndarray, n_nodes: int) -> bool:
+    """No face is shared by more than two tets."""
     tri = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
-    _, counts = np.unique(tri, axis=0, return_counts=True)
-    return bool(counts.max() <= 2)
+    key = np.sort((tri[:, 0] * n_nodes + tri[:, 1]) * n_nodes + tri[:, 2])
+    return not bool(np.any(key[2:] == key[:-2]))
 
 
 def collapse_pass(nodes, elems, regions, topo: TetTopology, q, goal, max_ratio: float = 0.35):
@@ -100,7 +101,7 @@ def collapse_pass(nodes, elems, regions, topo: TetTopology, q, goal, max_ratio: 
     drop[tet[both & chosen[op]]] = True
     new_elems = remap[elems[~drop]]
     new_regions = regions[~drop]
-    if not _conforming(new_elems):  # pragma: no cover - guarded by the link condition
+    if not _conforming(new_elems, n):  # pragma: no cover - guarded by the link condition
         return nodes, elems, regions, q, 0
     changed = np.zeros(elems.shape[0], dtype=bool)
     changed[tet[chosen[op]]] = True
