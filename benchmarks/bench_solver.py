@@ -6,6 +6,9 @@ for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that
 Reported: sizes, the best of ``--repeat`` wall-clock times for warm calls (the model's
 conductivity-independent structure already built) and the first, cold call on a fresh
 model object; EIDORS times are measured in the same run with ``eidors_cache('off')``.
+BLAS runs single-threaded on both sides unless ``--threads N`` (the machine is shared).
+The 1 M-tetrahedron case meshes a cylinder with TetGen (cached in the temp folder) and
+reports time, the numpy peak (tracemalloc) and the process's maximum RSS per stage.
 EIDORS's ``mk_approx_c2f`` is not rerun: it took 663 s on this machine and the exact
 mapping crashes under Octave.
 """
