@@ -286,9 +286,11 @@ def smoothed_mask(
     frac = _block_mean(binary, factors)  # type: ignore[arg-type]
     volume_ml = float(binary.sum()) * labels.voxel_volume_ml
     work = spacing * np.asarray(factors)
-    # A grid coarser than the working spacing is refined (trilinear) so that openings,
-    # closings and the smoothing act at the same scale whatever the CT's voxel size.
-    up = np.maximum(1, np.ceil(work / (1.05 * work_spacing))).astype(int)
+    # A grid coarser than the morphology radii is refined (trilinear) so that openings
+    # and closings act at their scale whatever the CT's voxel size.
+    radii = [r for r in (open_radius, close_radius) if r > 0]
+    fine = max(min(radii), work_spacing) if radii else np.inf
+    up = np.maximum(1, np.ceil(work / (1.05 * fine))).astype(int)
     if (up > 1).any():
         frac = _upsample(frac, up)
         work = work / up

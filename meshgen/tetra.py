@@ -511,11 +511,14 @@ def mesh_labels(
         surfaces = prepare_surfaces(surfaces)
         timings["prepare_surfaces"] = time.perf_counter() - t1
         t1 = time.perf_counter()
+    # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new.
+    check = prepare_surfaces is not None
     fwd = build_forward_mesh(
-        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
-    )
+        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve,
+        check=check,
+    )  # fmt: skip
     t2 = time.perf_counter()
-    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
+    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve, check=check)
     t3 = time.perf_counter()
     timings.update(forward=t2 - t1, inverse=t3 - t2)
     return ThoraxMeshes(surfaces=surfaces, forward=fwd, inverse=inv, timings=timings)
