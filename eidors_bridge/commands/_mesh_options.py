@@ -1,0 +1,116 @@
+"""Mesh-size and input options shared by ``thoraxmesh mesh``, ``build`` and ``demo``."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+
+from meshgen.tetra_sizes import PRESETS, MeshSizes, get_sizes
+
+__all__ = [
+    "INVERSE_FIELDS",
+    "SIZE_OPTIONS",
+    "add_input_arguments",
+    "add_size_arguments",
+    "sizes_from_args",
+]
+
+SIZE_OPTIONS = {
+    "thorax_edge": "forward skin edge length, mm",
+    "lung_edge": "lung surface edge length, mm",
+    "inverse_edge": "inverse skin edge length, mm",
+    "tissue_volume": "maximum forward tet volume in soft tissue, mL",
+    "lung_volume": "maximum tet volume in the lungs, mL",
+    "inverse_volume": "maximum inverse tet volume, mL",
+    "clearance": "minimum gap lung-skin and lung-lung, mm",
+    "radius_edge": "TetGen radius-edge bound",
+    "min_dihedral": "TetGen minimum dihedral angle, degrees",
+}
+
+#: The sizes that belong to the inverse (coarse) mesh; all others shape the forward mesh.
+INVERSE_FIELDS = ("inverse_edge", "inverse_volume")
+
+
+def add_input_arguments(parser: argparse.ArgumentParser, *, optional: bool = True) -> None:
+    """The CT / labels input and how to read it."""
+    parser.add_argument(
+        "input",
+        nargs="?" if optional else None,
+        default=None,
+        help="chest CT or label volume (values 0-5): .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
+        "(with --spacing), or a DICOM folder"
+        + ("; omitted: the built-in phantom" if optional else ""),
+    )
+    parser.add_argument(
+        "--input-kind",
+        choices=("auto", "ct", "labels"),
+        default="auto",
+        help="what the input is (auto: integer values within 0-5 are labels, else a CT)",
+    )
+    parser.add_argument(
+        "--spacing",
+        type=float,
+        nargs=3,
+        metavar=("SX", "SY", "SZ"),
+        help="voxel size in mm, for .npy input",
+    )
+
+
+def add_size_arguments(parser: argparse.ArgumentParser, *, fine_coarse: bool = False) -> None:
+    """``--preset`` (and ``--fine`` / ``--coarse``) plus one override per size."""
+    choices = sorted(PRESETS)
+    parser.add_argument(
+        "--preset",
+        choices=choices,
+        default="default",
+        help="mesh sizes: default (paper scale, ~50k forward / ~7k inverse tets), "
+        "ultra-fine (~250k forward tets), coarse (fast previews)",
+    )
+    if fine_coarse:
+        parser.add_argument(
+            "--fine", choices=choices, default=None, help="preset of the forward (fine) mesh only"
+        )
+        parser.add_argument(
+            "--coarse",
+            choices=choices,
+            default=None,
+            help="preset of the inverse (coarse) mesh only",
+        )
+    g = parser.add_argument_group("sizes (override the preset)")
+    for name, text in SIZE_OPTIONS.items():
+        g.add_argument(f"--{name.replace('_', '-')}", type=float, default=None, help=text)
+    parser.add_argument(
+        "--no-improve",
+        action="store_true",
+        help="keep TetGen's meshes as they are (no improvement pass)",
+    )
+
+
+def sizes_from_args(args: argparse.Namespace) -> MeshSizes:
+    """The :class:`MeshSizes` the options describe.
+
+    ``--fine`` takes every forward-mesh size from its preset, ``--coarse`` the inverse
+    sizes from its preset; single-size options override both.
+
+    >>> ns = argparse.Namespace(preset="default", fine=None, coarse="coarse",
+    ...                         **{k: None for k in SIZE_OPTIONS})
+    >>> sizes_from_args(ns).inverse_edge == get_sizes("coarse").inverse_edge
+    True
+    """
+    sizes = get_sizes(args.preset)
+    fine = getattr(args, "fine", None)
+    coarse = getattr(args, "coarse", None)
+    if fine is not None:
+        src = get_sizes(fine)
+        sizes = sizes.with_(
+            **{
+                f.name: getattr(src, f.name)
+                for f in fields(MeshSizes)
+                if f.name not in INVERSE_FIELDS
+            }
+        )
+    if coarse is not None:
+        src = get_sizes(coarse)
+        sizes = sizes.with_(**{k: getattr(src, k) for k in INVERSE_FIELDS})
+    overrides = {k: getattr(args, k) for k in SIZE_OPTIONS if getattr(args, k, None) is not None}
+    return sizes.with_(**overrides) if overrides else sizes

@@ -1,0 +1,108 @@
+"""Chest CT to EIDORS models in one go: segmentation, surfaces, electrodes, forward and
+inverse tet meshes, the dual 3D-3D inverse model, files, figures and an HTML report.
+
+Writes to ``--out`` (all or nothing): ``fwd_model.mat`` (variable ``fwd_model``),
+``inv_model.mat`` (``inv_model``: dual model with ``coarse2fine`` and ``rec_model``),
+``fwd_mesh.vtu``, ``inv_mesh.vtu``, ``electrodes.vtu/json``, ``inv_electrodes.vtu/json``,
+``labels.nii.gz``, ``quality.json``, ``build.json`` (every option, versions, timings),
+``report.html`` and its PNGs. In EIDORS::
+
+    load fwd_model.mat; load inv_model.mat
+    img = inv_solve(inv_model, vh, vi);   % vh, vi: 1 x n_meas data or vectors
+    show_fem(img)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from eidors_bridge.build import BuildOptions, build
+from eidors_bridge.commands._mesh_options import (
+    add_input_arguments,
+    add_size_arguments,
+    sizes_from_args,
+)
+from meshgen import electrodes as E
+from meshgen.errors import ElectrodeError
+
+NAME = "build"
+HELP = "CT to fwd_model.mat / inv_model.mat (EIDORS), meshes, figures and report.html"
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """Stimulation and inverse-model options (shared with ``demo``)."""
+    g = parser.add_argument_group("stimulation and inverse model")
+    g.add_argument(
+        "--inj",
+        default="{ad}",
+        help="drive pattern, EIDORS syntax ({ad}, {op}, [0 k]) (default {ad})",
+    )
+    g.add_argument("--meas", default="{ad}", help="measurement pattern (default {ad})")
+    g.add_argument(
+        "--meas-current",
+        action="store_true",
+        help="keep measurements on driven electrodes (default: drop them)",
+    )
+    g.add_argument("--amplitude", type=float, default=0.01, help="drive current, A (0.01)")
+    g.add_argument(
+        "--hyperparameter",
+        type=float,
+        default=0.03,
+        help="hyperparameter.value of inv_model (EIDORS squares it) (0.03)",
+    )
+    g.add_argument(
+        "--prior",
+        choices=("laplace", "noser", "tikhonov"),
+        default="laplace",
+        help="RtR_prior of inv_model (laplace)",
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``thoraxmesh build``."""
+    add_input_arguments(parser)
+    parser.add_argument("--out", required=True, help="output folder (must not exist)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument("--no-figures", action="store_true", help="skip PNGs and report.html")
+    parser.add_argument(
+        "--electrode-radius",
+        type=float,
+        default=None,
+        metavar="MM",
+        help="circular electrode radius in mm (same as --electrode-size R)",
+    )
+    add_size_arguments(parser, fine_coarse=True)
+    E.add_electrode_arguments(parser)
+    add_model_arguments(parser)
+
+
+def options_from_args(args: argparse.Namespace) -> BuildOptions:
+    """The :class:`BuildOptions` of a parsed command line."""
+    if getattr(args, "electrode_radius", None) is not None:
+        if args.electrode_size is not None:
+            raise ElectrodeError("give --electrode-radius or --electrode-size, not both")
+        args.electrode_size = [args.electrode_radius]
+    if getattr(args, "no_electrodes", False):
+        raise ElectrodeError("an EIDORS model needs electrodes; drop --no-electrodes")
+    return BuildOptions(
+        sizes=sizes_from_args(args),
+        layout=E.layout_from_args(args),
+        improve=not args.no_improve,
+        electrode_mesh_size=E.mesh_size_from_args(args),
+        inverse_electrode_mesh_size=E.mesh_size_from_args(args, inverse=True),
+        inj=args.inj,
+        meas=args.meas,
+        meas_current=args.meas_current,
+        amplitude=args.amplitude,
+        hyperparameter=args.hyperparameter,
+        prior=args.prior,
+        input_kind=args.input_kind,
+        spacing=tuple(args.spacing) if args.spacing else None,
+        figures=not getattr(args, "no_figures", False),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the models into ``--out``."""
+    build(args.input, args.out, options_from_args(args), overwrite=args.overwrite)
+    return 0

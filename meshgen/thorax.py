@@ -1,0 +1,321 @@
+"""The meshgen half of the pipeline: CT or labels in, thorax meshes with electrodes out.
+
+:func:`load_labels` reads a label volume or segments a CT (or makes the built-in phantom);
+:func:`mesh_thorax` builds the forward and inverse tetrahedral meshes with the same
+electrode layout imprinted in both skins; :func:`forward_model` turns a meshed thorax into
+a :class:`solver.model.ForwardModel`. ``thoraxmesh mesh`` and ``thoraxmesh build`` both
+run through here.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from meshgen import labels as L
+from meshgen.electrodes import (
+    ElectrodeInfo,
+    Layout,
+    electrodes_from_mesh,
+    imprint_thorax_surfaces,
+    mesh_electrode_infos,
+)
+from meshgen.errors import ElectrodeError, SegmentationError
+from meshgen.tetra import ThoraxMeshes, mesh_labels
+from meshgen.tetra_sizes import MeshSizes
+from meshgen.types import TetMesh, Volume
+from solver.model import ForwardModel, Stimulation
+from solver.stim import mk_stim_patterns
+
+__all__ = [
+    "LabelInput",
+    "MeshedThorax",
+    "forward_model",
+    "load_labels",
+    "mesh_thorax",
+    "ring_stimulation",
+]
+
+log = logging.getLogger(__name__)
+
+#: Region names of the forward model, in the order of ``ForwardModel.regions``.
+REGION_NAMES = {
+    L.SOFT_TISSUE: "soft_tissue",
+    L.RIGHT_LUNG: "right_lung",
+    L.LEFT_LUNG: "left_lung",
+    L.BONE: "bone",
+    L.AIRWAY: "airway",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class LabelInput:
+    """A label volume and where it came from.
+
+    Attributes
+    ----------
+    labels : Volume
+        :mod:`meshgen.labels` values on the CT grid.
+    ct : Volume or None
+        The CT in HU when the input was a CT (or the phantom), for figures.
+    info : dict
+        Source, kind (``"labels"``, ``"ct"``, ``"phantom"``), segmentation time, volumes.
+    """
+
+    labels: Volume
+    ct: Volume | None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _describe_labels() -> str:
+    return ", ".join(f"{k} {v}" for k, v in L.NAMES.items())
+
+
+def load_labels(
+    path: str | Path | None,
+    *,
+    kind: str = "auto",
+    spacing: float | Sequence[float] | None = None,
+    phantom_spacing: float = 3.0,
+) -> LabelInput:
+    """Read a label volume, or read and segment a CT; ``None`` gives the built-in phantom.
+
+    Parameters
+    ----------
+    path : str, Path or None
+        Label volume (integers 0..5) or CT (.nii/.nii.gz, .nrrd, .mha/.mhd, .npy with
+        ``spacing``, a DICOM folder). ``None``: the synthetic phantom of
+        :mod:`meshgen.phantom`, segmented like a CT.
+    kind : {"auto", "ct", "labels"}
+        What the file is; ``"auto"`` takes integer volumes with values in 0..5 as labels.
+    spacing : float or sequence of 3 floats, optional
+        Voxel size in mm, for ``.npy``.
+    phantom_spacing : float
+        Voxel size of the phantom, mm.
+
+    Returns
+    -------
+    LabelInput
+
+    Raises
+    ------
+    CTReadError
+        The file is missing or unreadable.
+    SegmentationError
+        A label volume in another numbering, or segmentation failed (no body, no lungs).
+    """
+    from meshgen.segment import segment_ct
+
+    info: dict[str, Any] = {}
+    if path is None:
+        from meshgen.phantom import make_phantom
+
+        ct = make_phantom(spacing_mm=phantom_spacing).ct
+        info.update(input="built-in phantom", kind="phantom", phantom_spacing_mm=phantom_spacing)
+    else:
+        from meshgen.io import read_volume
+
+        info["input"] = str(path)
+        vol = read_volume(path, spacing=spacing)
+        data = np.asarray(vol.data)
+        integer = np.issubdtype(data.dtype, np.integer) and data.size > 0
+        lo, hi = (int(data.min()), int(data.max())) if integer else (-1, -1)
+        is_labels = integer and lo >= 0 and hi <= max(L.NAMES)
+        if kind == "auto" and integer and lo >= 0 and max(L.NAMES) < hi < 1024:
+            n_values = int(np.count_nonzero(np.bincount(data.ravel())))
+            if n_values <= 256:
+                raise SegmentationError(
+                    f"{path} looks like a label volume in another numbering ({n_values} "
+                    f"values up to {hi}, e.g. TotalSegmentator); convert it to thoraxmesh "
+                    f"labels ({_describe_labels()}) or pass --input-kind ct if it is a CT"
+                )
+        if kind == "labels" and not is_labels:
+            raise SegmentationError(
+                f"{path}: not a thoraxmesh label volume (integers 0..{max(L.NAMES)}: "
+                f"{_describe_labels()}); got {data.dtype} values {data.min()}..{data.max()}"
+            )
+        if kind in ("auto", "labels") and is_labels:
+            info["kind"] = "labels"
+            return LabelInput(vol.with_data(data.astype(np.uint8, copy=False)), None, info)
+        if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
+            raise SegmentationError(f"{path}: voxels of type {data.dtype} are not CT numbers")
+        ct = vol.with_data(data.astype(np.float32, copy=False))
+        info["kind"] = "ct"
+    t0 = time.perf_counter()
+    res = segment_ct(ct)
+    info.update(
+        segmentation_s=round(time.perf_counter() - t0, 3),
+        segmented_volumes_ml=res.volumes_ml,
+        thresholds=res.thresholds,
+    )
+    return LabelInput(res.labels, ct, info)
+
+
+@dataclass(frozen=True, eq=False)
+class MeshedThorax:
+    """Forward and inverse meshes with the electrodes measured on each.
+
+    Attributes
+    ----------
+    meshes : ThoraxMeshes
+        Surfaces, forward and inverse :class:`~meshgen.types.TetMesh`, stage timings.
+    fwd_electrodes, inv_electrodes : list of ElectrodeInfo
+        Electrodes as imprinted and measured on each mesh (empty without a layout).
+    layout : Layout or None
+    """
+
+    meshes: ThoraxMeshes
+    fwd_electrodes: list[ElectrodeInfo]
+    inv_electrodes: list[ElectrodeInfo]
+    layout: Layout | None
+
+
+def mesh_thorax(
+    labels: Volume,
+    sizes: str | MeshSizes = "default",
+    *,
+    layout: Layout | None = None,
+    improve: bool = True,
+    electrode_mesh_size: float | None = None,
+    inverse_electrode_mesh_size: float | None = None,
+) -> MeshedThorax:
+    """Surfaces, electrodes and both tetrahedral meshes of a segmented thorax.
+
+    Parameters
+    ----------
+    labels : Volume
+        :mod:`meshgen.labels` values.
+    sizes : str or MeshSizes
+        Preset (``"coarse"``, ``"default"``, ``"ultra-fine"``) or explicit sizes.
+    layout : Layout, optional
+        Electrodes to imprint in both skins (the same layout; the inverse skin gets the
+        forward electrodes re-placed at the same ring heights and arc fractions).
+    improve : bool
+        Run the mesh-improvement pass after TetGen.
+    electrode_mesh_size, inverse_electrode_mesh_size : float, optional
+        Electrode triangle size (metres) on the forward / inverse skin.
+
+    Returns
+    -------
+    MeshedThorax
+
+    Raises
+    ------
+    SurfaceError, TetgenError, ElectrodeError
+    """
+    found: dict[str, list[ElectrodeInfo]] = {}
+
+    def imprint(surfaces):
+        surfaces, found["fwd"], found["inv"] = imprint_thorax_surfaces(
+            surfaces,
+            layout,
+            mesh_size=electrode_mesh_size,
+            inverse_mesh_size=inverse_electrode_mesh_size,
+        )
+        return surfaces
+
+    meshes = mesh_labels(
+        labels, sizes, improve=improve, prepare_surfaces=imprint if layout is not None else None
+    )
+    if layout is None:
+        return MeshedThorax(meshes, [], [], None)
+    return MeshedThorax(
+        meshes,
+        mesh_electrode_infos(meshes.forward, found["fwd"]),
+        mesh_electrode_infos(meshes.inverse, found["inv"]),
+        layout,
+    )
+
+
+def ring_stimulation(
+    layout: Layout | None,
+    n_elec: int,
+    *,
+    inj: str = "{ad}",
+    meas: str = "{ad}",
+    meas_current: bool = False,
+    amplitude: float = 0.01,
+) -> tuple[list[Stimulation], np.ndarray]:
+    """EIDORS-style patterns for a layout: per ring when the rings are alike.
+
+    Rings of equal size without extra explicit electrodes get
+    ``mk_stim_patterns(n_per_ring, n_rings, inj, meas, opts, amplitude)`` (each ring driven
+    and measured on its own, as EIDORS does for several rings); anything else is treated
+    as one ring of all ``n_elec`` electrodes in device order.
+
+    Returns
+    -------
+    stimulation : list of Stimulation
+    meas_select : ndarray of bool
+        Which of the full measurement set are kept.
+    """
+    opts = ["meas_current" if meas_current else "no_meas_current"]
+    rings = list(layout.rings) if layout is not None else []
+    sizes = {r.n_elec for r in rings}
+    alike = rings and len(sizes) == 1 and sum(r.n_elec for r in rings) == n_elec
+    if alike:
+        return mk_stim_patterns(sizes.pop(), len(rings), inj, meas, opts, amplitude)
+    return mk_stim_patterns(n_elec, 1, inj, meas, opts, amplitude)
+
+
+def _ground_node(nodes: np.ndarray) -> int:
+    # Any node will do for measurements (they are differences); the one nearest the
+    # centroid keeps the potentials symmetric and is what users expect to see.
+    return int(np.argmin(np.linalg.norm(nodes - nodes.mean(axis=0), axis=1)))
+
+
+def forward_model(
+    mesh: TetMesh,
+    electrodes: Sequence[ElectrodeInfo],
+    stimulation: Sequence[Stimulation],
+    *,
+    name: str,
+    meas_select: np.ndarray | None = None,
+) -> ForwardModel:
+    """A solver forward model of a meshed thorax.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Boundary markers ``k`` mark electrode ``k``.
+    electrodes : sequence of ElectrodeInfo
+        In device order (contact impedances and names come from here).
+    stimulation : sequence of Stimulation
+    name : str
+    meas_select : ndarray of bool, optional
+
+    Returns
+    -------
+    ForwardModel
+        Regions named ``soft_tissue``, ``right_lung``, ``left_lung`` (those present), in
+        label order; boundary = the mesh's outer triangles.
+
+    Raises
+    ------
+    ElectrodeError
+        Fewer electrodes in the mesh than described.
+    """
+    if not electrodes:
+        raise ElectrodeError("a forward model needs electrodes; give a layout")
+    elecs = electrodes_from_mesh(mesh, infos=electrodes)
+    regions = {
+        REGION_NAMES.get(int(r), f"region_{int(r)}"): np.flatnonzero(mesh.elem_regions == r)
+        for r in np.unique(mesh.elem_regions)
+    }
+    return ForwardModel(
+        nodes=mesh.nodes,
+        elems=mesh.elems,
+        electrodes=elecs,
+        stimulation=stimulation,
+        gnd_node=_ground_node(mesh.nodes),
+        regions=regions,
+        boundary=mesh.boundary,
+        meas_select=meas_select,
+        name=name,
+    )
