@@ -34,12 +34,11 @@ from meshgen.errors import SurfaceError
 from meshgen.surface_check import closest_distance, intersecting_pairs
 from meshgen.surface_field import ImplicitSurface, SmoothedMask, smoothed_mask
 from meshgen.surface_remesh import remesh
+from meshgen.surface_sizing import feature_sizing, local_sizing, match_volume, signed_volume
 from meshgen.surface_topology import (
-    edge_table,
     face_components,
     manifold_problems,
     remove_unused_points,
-    vertex_normals,
 )
 from meshgen.tetra_sizes import MeshSizes, get_sizes
 from meshgen.types import TriSurface, Volume
@@ -153,11 +152,11 @@ def surface_from_implicit(
             target,
             edge,
         )
-    if _signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
+    if signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
         faces = faces[:, ::-1]
     if preserve_volume:
         min_e = 0.25 * edge if min_edge is None else float(min_edge)
-        shifted = _match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)
+        shifted = match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)
         # The offset must not push the surface through itself in a narrow place.
         if n_pairs or intersecting_pairs(shifted, faces).shape[0] == 0:
             points = shifted
@@ -183,7 +182,7 @@ def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio
     else:
         faces = faces[sizes[comp] > 4]
     verts, faces = remove_unused_points(verts, faces)
-    if _signed_volume(verts, faces) < 0:
+    if signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1]
     problems = manifold_problems(faces, verts.shape[0])
     if problems:
@@ -218,7 +217,7 @@ def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio
             edge,
             level + 1,
         )
-        local = _local_sizing(sizing, spots, edge, min_edge)
+        local = local_sizing(sizing, spots, edge, min_edge)
 
         def near_spots(x: np.ndarray, local=local) -> np.ndarray:
             return local(x) < 0.999 * edge
@@ -228,95 +227,6 @@ def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio
         )
     n_pairs = intersecting_pairs(points, faces).shape[0] if spots else 0
     return points, faces, n_pairs
-
-
-def _match_volume(
-    points: np.ndarray, faces: np.ndarray, target: float, max_shift: float
-) -> np.ndarray:
-    """Shift every vertex along its normal by one common distance so that the enclosed
-    volume is ``target``: triangles whose corners lie on a convex surface cut inside it,
-    which would make every organ a little too small (by about h^2 / 8R)."""
-    vol = _signed_volume(points, faces)
-    p = points[faces]
-    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
-    shift = float(np.clip((target - vol) / area, -max_shift, max_shift))
-    out = points + shift * vertex_normals(points, faces)
-    # Normals are not exact offsets; one secant step on the volume is enough.
-    vol2 = _signed_volume(out, faces)
-    if vol2 != vol:
-        shift2 = float(np.clip(shift * (target - vol) / (vol2 - vol), -max_shift, max_shift))
-        out = points + shift2 * vertex_normals(points, faces)
-    return out
-
-
-def feature_sizing(
-    implicit: ImplicitSurface,
-    points: np.ndarray,
-    faces: np.ndarray,
-    edge: float,
-    min_edge: float,
-    grading: float = 0.4,
-):
-    """Sizing field for :func:`remesh` (a callable of points).
-
-    ``edge``, shortened to half the local thickness of the organ or of the gap outside it
-    (rays along the vertex normals), never below ``min_edge``, graded so that sizes change
-    by at most ``grading`` mm per mm.
-    """
-    from scipy.spatial import cKDTree
-
-    normals = vertex_normals(points, faces)
-    step = 0.25 * min_edge
-    ts = np.arange(step, 1.5 * edge + step, step)
-    n = points.shape[0]
-    size = np.full(n, edge)
-    for sign in (-1.0, 1.0):  # inwards: thickness; outwards: width of the gap
-        x = points[None] + sign * ts[:, None, None] * normals[None]
-        f = implicit.value(x.reshape(-1, 3)).reshape(ts.size, n)
-        crossed = f < 0 if sign < 0 else f > 0
-        hit = crossed.any(axis=0)
-        first = ts[np.argmax(crossed, axis=0)]
-        size = np.where(hit, np.minimum(size, 0.5 * first), size)
-    table = edge_table(faces)
-    e = table.edges
-    length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
-    size = np.clip(size, min_edge, edge)
-    for _ in range(20):  # grade: h_v <= h_u + grading * |x_u - x_v|
-        new = size.copy()
-        np.minimum.at(new, e[:, 0], size[e[:, 1]] + grading * length)
-        np.minimum.at(new, e[:, 1], size[e[:, 0]] + grading * length)
-        if np.array_equal(new, size):
-            break
-        size = new
-    tree = cKDTree(points)
-
-    def sizing(x: np.ndarray) -> np.ndarray:
-        _, i = tree.query(x)
-        return size[i]
-
-    sizing.values = size  # type: ignore[attr-defined]
-    return sizing
-
-
-def _local_sizing(base, spots: list[np.ndarray], edge: float, min_edge: float):
-    """``base`` sizing halved (per refinement level) within ~2 edges of ``spots``."""
-    from scipy.spatial import cKDTree
-
-    trees = [cKDTree(s) for s in spots]
-
-    def sizing(x: np.ndarray) -> np.ndarray:
-        h = np.asarray(base(x), dtype=np.float64).copy()
-        for tree in trees:
-            d, _ = tree.query(x)
-            h *= 1.0 - 0.5 * np.exp(-((d / (2.0 * edge)) ** 2))
-        return np.maximum(h, 0.5 * min_edge)
-
-    return sizing
-
-
-def _signed_volume(points: np.ndarray, faces: np.ndarray) -> float:
-    p = points[faces]
-    return float(np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0)
 
 
 def check_surfaces(

@@ -16,27 +16,19 @@ TetGen is AGPL-licensed; it is used through the separately installed ``tetgen`` 
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import logging
-import multiprocessing as mp
-import os
-import sys
-import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import tetgen
 
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve import improve_mesh, orient_positive
 from meshgen.improve_ops import _FACES, TetTopology
-from meshgen.surface_check import closest_distance, winding_number
-from meshgen.surface_topology import face_components, vertex_normals
+from meshgen.tetra_run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.tetra_sizes import MeshSizes, get_sizes
 from meshgen.types import TetMesh, TriSurface, Volume
 
@@ -61,123 +53,6 @@ SKIN_OFFSET = 1
 ORGAN_OFFSET = 1000
 #: Refuse runs that would make more tets than this (memory and time guard).
 MAX_TETS = 5_000_000
-
-
-@contextlib.contextmanager
-def capture_c_stdout() -> Iterator[list[str]]:
-    """Capture what C code writes to file descriptor 1; the text is in ``result[0]``."""
-    result: list[str] = [""]
-    sys.stdout.flush()
-    libc = ctypes.CDLL(None)
-    saved = os.dup(1)
-    with tempfile.TemporaryFile() as tmp:
-        os.dup2(tmp.fileno(), 1)
-        try:
-            yield result
-        finally:
-            libc.fflush(None)
-            sys.stdout.flush()
-            os.dup2(saved, 1)
-            os.close(saved)
-            tmp.seek(0)
-            result[0] = tmp.read().decode(errors="replace")
-
-
-def _run_tetgen(points, faces, markers, regions, switches):
-    with capture_c_stdout() as out:
-        tg = tetgen.TetGen(points, faces.astype(np.int32), markers.astype(np.int32))
-        for rid, point, vol in regions:
-            tg.add_region(int(rid), point, float(vol))
-        nodes, elems, attr, _ = tg.tetrahedralize(switches=switches)
-        tri = np.asarray(tg.trifaces, dtype=np.int64)
-        tri_m = np.asarray(tg.triface_markers, dtype=np.int64)
-    return (
-        np.asarray(nodes, dtype=np.float64),
-        np.asarray(elems, dtype=np.int64),
-        np.asarray(attr, dtype=np.float64).reshape(-1),
-        tri,
-        tri_m,
-        out[0],
-    )
-
-
-def _child(conn, args):  # pragma: no cover - runs in the forked process
-    try:
-        conn.send(("ok", _run_tetgen(*args)))
-    except BaseException as exc:
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
-    finally:
-        conn.close()
-
-
-def _tetgen_isolated(*args):
-    """Run TetGen in a forked child; returns its outputs or raises :class:`TetgenError`."""
-    if "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
-        return _run_tetgen(*args)
-    ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, args))
-    proc.start()
-    child.close()
-    try:
-        status, payload = parent.recv()
-    except EOFError:
-        proc.join()
-        raise TetgenError(
-            f"TetGen crashed (exit code {proc.exitcode}) on the input surfaces: usually "
-            "intersecting or overlapping facets; run meshgen.surface.check_surfaces on them"
-        ) from None
-    proc.join()
-    if status != "ok":
-        raise TetgenError(f"TetGen failed on the input surfaces: {payload}")
-    return payload
-
-
-def interior_point(surface: TriSurface, outside: Sequence[TriSurface] = ()) -> np.ndarray:
-    """A point well inside ``surface`` and outside every surface in ``outside`` (metres).
-
-    Candidates lie a fraction of an edge behind evenly spread faces; the one farthest
-    from all surfaces wins (deterministic).
-    """
-    p = surface.points
-    f = surface.faces
-    n = vertex_normals(p, f)
-    edge = float(np.median(np.linalg.norm(p[f[:, 1]] - p[f[:, 0]], axis=1)))
-    picks = f[np.linspace(0, f.shape[0] - 1, min(16, f.shape[0])).astype(int)]
-    base = p[picks].mean(axis=1)
-    nrm = n[picks].mean(axis=1)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-    cand = np.concatenate([base - t * edge * nrm for t in (0.4, 1.0, 2.5)])
-    ok = winding_number(cand, p, f) > 0.5
-    gap = closest_distance(cand, p, f)
-    for o in outside:
-        ok &= winding_number(cand, o.points, o.faces) < 0.5
-        gap = np.minimum(gap, closest_distance(cand, o.points, o.faces))
-    if not ok.any():
-        raise TetgenError(
-            f"found no point inside the {surface.name} surface region to seed "
-            "TetGen with; the surfaces may overlap"
-        )
-    gap[~ok] = -np.inf
-    return cand[int(np.argmax(gap))]
-
-
-def _components(surface: TriSurface) -> list[TriSurface]:
-    comp = face_components(surface.faces)
-    if comp.max() == 0:
-        return [surface]
-    out = []
-    for c in range(int(comp.max()) + 1):
-        sel = comp == c
-        out.append(
-            TriSurface(
-                surface.points,
-                surface.faces[sel],
-                surface.markers[sel],
-                name=f"{surface.name}[{c}]",
-            )
-        )
-    return out
 
 
 def tetrahedralize(
@@ -252,7 +127,9 @@ def tetrahedralize(
             for s, r in zip(organs, organ_regions, strict=True)
         ]
     )
-    pieces = [(p, r) for s, r in zip(organs, organ_regions, strict=True) for p in _components(s)]
+    pieces = [
+        (p, r) for s, r in zip(organs, organ_regions, strict=True) for p in surface_components(s)
+    ]
     regions = [
         (r, interior_point(p, [q for q, _ in pieces if q is not p]), max_volume.get(r, 0.0))
         for p, r in pieces
@@ -266,9 +143,7 @@ def tetrahedralize(
     )
     switches = f"pq{radius_edge:g}/{min_dihedral:g}aA" + ("V" if verbose_report else "Q")
     t0 = time.perf_counter()
-    nodes, elems, attr, tri, tri_m, text = _tetgen_isolated(
-        points, faces, markers, regions, switches
-    )
+    nodes, elems, attr, tri, tri_m, text = run_tetgen(points, faces, markers, regions, switches)
     log.info(
         "TetGen -%s: %d nodes, %d tets in %.2f s",
         switches,
