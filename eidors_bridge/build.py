@@ -325,21 +325,13 @@ def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, s
         },
         "mesh_timings_s": {k: round(v, 3) for k, v in meshes.timings.items()},
         "summary": dict(summary),
+        "figures": figures,
     }
     atomic_write_text(work / "build.json", json.dumps(record, indent=2, default=str))
     if b.options.figures:
-        from eidors_bridge.report import write_report
+        from eidors_bridge.folder_report import write_folder_report
 
-        write_report(
-            work / "report.html",
-            figures,
-            {
-                "Summary": dict(summary),
-                "Timings (s)": {k: f"{v:.2f}" for k, v in stages.timings.items()},
-            },
-            title="thoraxmesh build",
-            subtitle=str(b.source.info.get("input")),
-        )
+        write_folder_report(work)
     print(quality_table(quality))
     return summary
 

@@ -1,0 +1,65 @@
+"""The whole chain on the built-in synthetic thorax phantom: segment, mesh with 2 x 16
+electrodes, EIDORS models, simulate lungs at 0.3 S/m in 1 S/m, reconstruct on the coarse
+mesh with the L-curve hyperparameter, report the lung-volume recovery, and write
+``report.html`` with every picture. README's first command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from eidors_bridge.build import BuildOptions, build
+from eidors_bridge.folder_report import write_folder_report
+from eidors_bridge.lungsim import simulate_dir
+from eidors_bridge.progress import format_table
+from eidors_bridge.study import reconstruct_study
+from meshgen.electrodes import default_layout
+
+NAME = "demo"
+HELP = "the whole pipeline on the built-in phantom (build, simulate, reconstruct, report)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``thoraxmesh demo``."""
+    parser.add_argument("--out", default="thoraxmesh_demo", help="output folder (thoraxmesh_demo)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument(
+        "--preset",
+        default="coarse",
+        choices=("coarse", "default", "ultra-fine"),
+        help="mesh sizes (coarse: the fast demo)",
+    )
+    parser.add_argument(
+        "--noise-db",
+        type=float,
+        default=None,
+        help="SNR of the simulated data in dB (default noise-free)",
+    )
+    parser.add_argument("--prior", choices=("laplace", "noser", "tikhonov"), default="laplace")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build, simulate, reconstruct, report."""
+    built = build(
+        None,
+        args.out,
+        BuildOptions(sizes=args.preset, layout=default_layout()),
+        overwrite=args.overwrite,
+    )
+    simulate_dir(args.out, noise_db=args.noise_db)
+    res = reconstruct_study(args.out, prior=args.prior, hyperparameter="lcurve")
+    report = write_folder_report(args.out)
+    rows = [("hyperparameter", f"{res.hyperparameter:.3g} (L-curve), {args.prior} prior")]
+    for rule, r in res.recovery.items():
+        rows.append(
+            (
+                f"lungs ({rule})",
+                f"{100 * r['recovered_share']:.1f} % of the volume recovered, Dice {r['dice']:.3f}",
+            )
+        )
+    rows.append(("report", str(report)))
+    rows.append(("EIDORS", f"load {args.out}/inv_model.mat in Octave/MATLAB with EIDORS"))
+    print(format_table(rows, title="\nthoraxmesh demo"), file=sys.stdout)
+    del built
+    return 0

@@ -1,0 +1,53 @@
+"""Synthetic data on a built model: a homogeneous reference and a frame with the lungs at
+another conductivity (the paper's section 4.3), solved on the fine forward model.
+
+Writes into DIR: ``sim_ref.mat`` (EIDORS data ``vh``), ``sim_data.mat`` (``vi``),
+``sim_truth.mat`` (image of the perturbed conductivity on the fine model) and ``sim.json``.
+Noise follows EIDORS ``add_noise``: ``||vi - vh|| / ||noise|| = 10^(dB/20)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from eidors_bridge.lungsim import simulate_dir
+
+NAME = "simulate"
+HELP = "homogeneous and lung-perturbed EIDORS data on a built model folder"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``thoraxmesh simulate``."""
+    parser.add_argument("dir", help="folder written by thoraxmesh build")
+    parser.add_argument(
+        "--background",
+        type=float,
+        default=1.0,
+        help="conductivity of soft tissue and of the reference frame, S/m (1)",
+    )
+    parser.add_argument(
+        "--lung-conductivity",
+        type=float,
+        default=0.3,
+        help="lung conductivity of the data frame, S/m (0.3)",
+    )
+    parser.add_argument(
+        "--noise-db",
+        type=float,
+        default=None,
+        help="SNR of added white noise in dB (e.g. 60); default noise-free",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="noise seed (0)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate and write the data files."""
+    paths = simulate_dir(
+        args.dir,
+        background=args.background,
+        lung_conductivity=args.lung_conductivity,
+        noise_db=args.noise_db,
+        seed=args.seed,
+    )
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
