@@ -67,7 +67,12 @@ def _run_tetgen(points, faces, markers, regions, switches):
 
 def _child(conn, args):  # pragma: no cover - runs in the forked process
     try:
-        conn.send(("ok", _run_tetgen(*args)))
+        # TetGen dumps "tetgen-tmpfile_skipped.*" into the working directory when it skips
+        # self-intersecting facets; keep that out of the user's folder.
+        with tempfile.TemporaryDirectory(prefix="thoraxmesh-tetgen-") as scratch:
+            os.chdir(scratch)
+            result = _run_tetgen(*args)
+        conn.send(("ok", result))
     except BaseException as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
