@@ -65,7 +65,8 @@ class LabelInput:
     ct : Volume or None
         The CT in HU when the input was a CT (or the phantom), for figures.
     info : dict
-        Source, kind (``"labels"``, ``"ct"``, ``"phantom"``), segmentation time, volumes.
+        Source (``"phantom (...)"`` for the built-in one), kind (``"labels"`` or ``"ct"``),
+        segmentation time, volumes, thresholds.
     """
 
     labels: Volume
@@ -117,7 +118,8 @@ def load_labels(
         from meshgen.phantom import make_phantom
 
         ct = make_phantom(spacing_mm=phantom_spacing).ct
-        info.update(input="built-in phantom", kind="phantom", phantom_spacing_mm=phantom_spacing)
+        log.info("no input given: the built-in synthetic thorax phantom")
+        info.update(input=f"phantom (spacing {phantom_spacing:g} mm)", kind="ct")
     else:
         from meshgen.io import read_volume
 
