@@ -36,7 +36,7 @@ from meshgen.thorax import (
     mesh_thorax,
     ring_stimulation,
 )
-from solver.c2f import coarse2fine
+from solver.c2f import coarse2fine, parameter_map
 from solver.model import ForwardModel, InverseModel
 
 __all__ = ["BuildOptions", "BuiltModels", "build", "build_models", "write_build"]
@@ -215,7 +215,9 @@ def build_models(
             name="thoraxmesh reconstruction model",
             meas_select=sel,
         )
-        c2f = coarse2fine(fwd, rec)
+        # Exact fractions, then every fine element made to follow the coarse cells (the
+        # two skins differ slightly; see solver.c2f.parameter_map).
+        c2f = parameter_map(coarse2fine(fwd, rec), fwd, rec)
         inv = InverseModel(
             fwd_model=fwd.with_(coarse2fine=c2f),
             rec_model=rec,

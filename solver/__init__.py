@@ -6,18 +6,20 @@ Public API (names fixed; users' scripts rely on them):
   ``.node_voltages`` nodes x patterns, ``.elec_voltages``, current density);
 * :func:`jacobian` - adjoint Jacobian (EIDORS sign and order; coarse columns for a dual
   model);
-* :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions;
+* :func:`coarse2fine` - exact fine-in-coarse tetrahedron volume fractions, and
+  :func:`parameter_map` - the same with rows normalised (dual models of two skins);
 * :func:`reconstruct` - one-step Gauss-Newton difference images (EIDORS
   ``inv_solve_diff_GN_one_step``), :func:`reconstruction_matrix` for real-time frames;
 * :func:`select_hyperparameter` - L-curve corner or GCV minimum;
-* :func:`gauss_newton` - iterative absolute Gauss-Newton with line search;
+* :func:`gauss_newton` - iterative absolute Gauss-Newton with line search, and
+  :func:`difference_gauss_newton` - the same on a measured change (non-linear difference);
 * :func:`mk_stim_patterns` - EIDORS stimulation / measurement patterns.
 
 The model types live in :mod:`solver.model`.
 """
 
-from solver.absolute import AbsoluteResult, gauss_newton
-from solver.c2f import coarse2fine
+from solver.absolute import AbsoluteResult, difference_gauss_newton, gauss_newton
+from solver.c2f import coarse2fine, parameter_map
 from solver.errors import ConductivityError, ModelError, SolverError
 from solver.forward import ForwardResult, forward, sensitivity
 from solver.hyperparameter import HyperparameterChoice, select_hyperparameter
@@ -40,10 +42,12 @@ __all__ = [
     "Stimulation",
     "boundary_faces",
     "coarse2fine",
+    "difference_gauss_newton",
     "forward",
     "gauss_newton",
     "jacobian",
     "mk_stim_patterns",
+    "parameter_map",
     "reconstruct",
     "reconstruction_matrix",
     "select_hyperparameter",

@@ -30,7 +30,7 @@ from solver.regularised import MeasurementSpace, ParameterSpace
 
 log = logging.getLogger(__name__)
 
-__all__ = ["AbsoluteResult", "gauss_newton"]
+__all__ = ["AbsoluteResult", "difference_gauss_newton", "gauss_newton"]
 
 
 @dataclass(frozen=True)
@@ -194,6 +194,61 @@ def gauss_newton(
     return AbsoluteResult(
         sigma, np.array(objective), np.array(residual), np.array(steps), converged
     )
+
+
+def difference_gauss_newton(
+    inv_model: InverseModel,
+    v_ref,
+    v_data,
+    *,
+    hyperparameter: float | None = None,
+    parametrization: str = "log",
+    max_iter: int = 5,
+    tol: float = 1e-4,
+) -> np.ndarray:
+    """Non-linear difference imaging: iterate Gauss-Newton on the measured change.
+
+    The one-step linear image over-states large changes (a lung at 0.3 S/m in 1 S/m
+    reconstructs far below -0.7 and too wide). Here the data are the model's own
+    background measurements plus the measured change, ``F(bkgnd) + (v_data - v_ref)``,
+    and :func:`gauss_newton` fits them from the background, so the model error common to
+    both frames cancels as in one-step difference imaging while the image keeps physical
+    amplitudes.
+
+    Parameters
+    ----------
+    inv_model : InverseModel
+        ``jacobian_bkgnd`` is the background (start and prior centre).
+    v_ref, v_data : ndarray of shape (n_meas,)
+        Reference and data frames (full sets are reduced by ``meas_select``).
+    hyperparameter : float, optional
+        Overrides ``inv_model.hyperparameter``.
+    parametrization : {"log", "conductivity"}
+    max_iter : int
+    tol : float
+
+    Returns
+    -------
+    ndarray of shape (n_params,)
+        Conductivity change from the background, S/m.
+    """
+    fm = inv_model.fwd_model
+    ref = np.asarray(_select(fm, np.asarray(v_ref).reshape(-1, 1), "v_ref")).ravel()
+    dat = np.asarray(_select(fm, np.asarray(v_data).reshape(-1, 1), "v_data")).ravel()
+    bkgnd = inv_model.jacobian_bkgnd
+    n_par = n_parameters(fm)
+    sig0 = np.broadcast_to(np.asarray(bkgnd, dtype=float), (n_par,)).astype(float)
+    target = forward(fm, sig0).meas + (dat - ref)
+    res = gauss_newton(
+        inv_model,
+        target,
+        sigma0=sig0,
+        hyperparameter=hyperparameter,
+        parametrization=parametrization,
+        max_iter=max_iter,
+        tol=tol,
+    )
+    return res.sigma - sig0
 
 
 def _line_search(phi, x, d, f0, rtr, min_sigma, max_log_step: float = 1.0):

@@ -38,7 +38,7 @@ from solver.model import ForwardModel
 
 log = logging.getLogger(__name__)
 
-__all__ = ["coarse2fine", "tet_intersection_fractions"]
+__all__ = ["coarse2fine", "parameter_map", "tet_intersection_fractions"]
 
 # Barycentric tolerance: absorbs rounding for points on shared faces.
 _EPS = 1e-12
@@ -284,3 +284,56 @@ def coarse2fine(fine_model: ForwardModel, coarse_model: ForwardModel) -> sp.csr_
     return tet_intersection_fractions(
         fine_model.nodes, fine_model.elems, coarse_model.nodes, coarse_model.elems
     )
+
+
+def parameter_map(
+    c2f: sp.spmatrix, fine_model: ForwardModel, coarse_model: ForwardModel
+) -> sp.csr_matrix:
+    """A dual-model parametrisation in which every fine element follows the coarse mesh.
+
+    Two meshes of one body made from different surfaces never cover each other exactly:
+    fine elements at the skin lie partly (or, rarely, wholly) outside the coarse mesh, and
+    with the exact fractions ``c2f @ x`` gives them a conductivity scaled down by their
+    covered fraction (zero when uncovered). Here each row is divided by its sum, so a fine
+    element takes the volume-weighted mean of the coarse cells it overlaps, and an
+    uncovered fine element takes its nearest coarse cell (by centroid). A homogeneous
+    coarse image then maps to the same homogeneous fine conductivity.
+
+    Parameters
+    ----------
+    c2f : sparse matrix of shape (n_fine, n_coarse)
+        Exact fractions from :func:`coarse2fine`.
+    fine_model, coarse_model : ForwardModel
+
+    Returns
+    -------
+    csr_matrix of shape (n_fine, n_coarse)
+        Rows sum to 1.
+
+    Examples
+    --------
+    >>> c = sp.csr_matrix(np.array([[0.5, 0.0], [0.25, 0.5], [0.0, 0.0]]))
+    >>> from solver.examples import cube_resistor
+    >>> m = cube_resistor()
+    >>> f = m.with_(elems=m.elems[:3])
+    >>> np.asarray(parameter_map(c, f, m.with_(elems=m.elems[:2])).sum(1)).ravel().tolist()
+    [1.0, 1.0, 1.0]
+    """
+    c2f = sp.csr_matrix(c2f, dtype=np.float64)
+    rows = np.asarray(c2f.sum(axis=1)).ravel()
+    covered = rows > 0
+    scale = np.where(covered, 1.0 / np.where(covered, rows, 1.0), 0.0)
+    out = sp.diags(scale) @ c2f
+    missing = np.flatnonzero(~covered)
+    if missing.size:
+        fc = fine_model.nodes[fine_model.elems[missing]].mean(axis=1)
+        cc = coarse_model.nodes[coarse_model.elems].mean(axis=1)
+        _, nearest = cKDTree(cc).query(fc)
+        fill = sp.csr_matrix((np.ones(missing.size), (missing, nearest)), shape=c2f.shape)
+        out = out + fill
+        log.info(
+            "parameter map: %d fine elements outside the coarse mesh take their nearest "
+            "coarse cell",
+            missing.size,
+        )
+    return sp.csr_matrix(out)
