@@ -72,8 +72,11 @@ class BuildOptions:
         Keep measurements on driven electrodes.
     amplitude : float
         Drive current, A.
-    hyperparameter : float
+    hyperparameter : float or {"lcurve", "gcv"}
         One-step GN hyperparameter written into ``inv_model`` (EIDORS squares it).
+        ``"lcurve"`` / ``"gcv"``: chosen on a simulated frame (lungs at 0.3 S/m in 1 S/m),
+        so that EIDORS's ``inv_solve`` gives a sensible image of lung-sized changes
+        straight away (its default 0.03 is far too strong for 0.01 A drives).
     prior : str
         ``RtR_prior`` of the inverse model: ``"laplace"``, ``"noser"``, ``"tikhonov"``.
     input_kind : str
@@ -93,7 +96,7 @@ class BuildOptions:
     meas: str = "{ad}"
     meas_current: bool = False
     amplitude: float = 0.01
-    hyperparameter: float = 0.03
+    hyperparameter: float | str = "lcurve"
     prior: str = "laplace"
     input_kind: str = "auto"
     spacing: tuple[float, float, float] | None = None
@@ -218,14 +221,28 @@ def build_models(
         # Exact fractions, then every fine element made to follow the coarse cells (the
         # two skins differ slightly; see solver.c2f.parameter_map).
         c2f = parameter_map(coarse2fine(fwd, rec), fwd, rec)
+        hp = options.hyperparameter
         inv = InverseModel(
             fwd_model=fwd.with_(coarse2fine=c2f),
             rec_model=rec,
-            hyperparameter=options.hyperparameter,
+            hyperparameter=0.03 if isinstance(hp, str) else hp,
             prior=options.prior,
             name="thoraxmesh dual 3D-3D inverse model",
         )
+        if isinstance(hp, str):
+            inv = inv.with_(hyperparameter=_typical_hyperparameter(inv, hp))
     return BuiltModels(source, meshed, fwd, rec, inv, options, dict(stages.timings))
+
+
+def _typical_hyperparameter(inv: InverseModel, method: str) -> float:
+    """The L-curve (or GCV) choice for a typical lung-sized change on this model."""
+    from eidors_bridge.lungsim import simulate_lungs
+    from solver.hyperparameter import select_hyperparameter
+
+    sim = simulate_lungs(inv.fwd_model.with_(coarse2fine=None))
+    hp = select_hyperparameter(inv, sim.vh, sim.vi, method=method).hp
+    log.info("inv_model hyperparameter %.3g (%s on simulated lungs at 0.3 S/m)", hp, method)
+    return hp
 
 
 def _versions() -> dict[str, str]:
@@ -265,6 +282,15 @@ def _summary(b: BuiltModels, quality: dict) -> list[tuple[str, str]]:
             f"{areas.mean():.1f} mm^2, CV {100 * areas.std() / areas.mean():.3f} %",
         ),
         ("measurements", f"{b.fwd_model.n_meas} in {len(b.fwd_model.stimulation)} patterns"),
+        (
+            "inv_model",
+            f"{b.inv_model.prior} prior, hyperparameter {b.inv_model.hyperparameter:.3g}"
+            + (
+                f" ({b.options.hyperparameter} on simulated lungs)"
+                if isinstance(b.options.hyperparameter, str)
+                else ""
+            ),
+        ),
     ]
     for name in ("forward", "inverse"):
         q = quality[name]

@@ -22,6 +22,7 @@ from eidors_bridge.commands._mesh_options import (
     add_size_arguments,
     sizes_from_args,
 )
+from eidors_bridge.errors import BridgeError
 from meshgen import electrodes as E
 from meshgen.errors import ElectrodeError
 
@@ -46,9 +47,10 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--amplitude", type=float, default=0.01, help="drive current, A (0.01)")
     g.add_argument(
         "--hyperparameter",
-        type=float,
-        default=0.03,
-        help="hyperparameter.value of inv_model (EIDORS squares it) (0.03)",
+        default="lcurve",
+        metavar="VALUE|lcurve|gcv",
+        help="hyperparameter.value of inv_model (EIDORS squares it); lcurve/gcv: chosen on "
+        "simulated lungs at 0.3 S/m in 1 S/m (default lcurve)",
     )
     g.add_argument(
         "--prior",
@@ -76,6 +78,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
 
 
+def _hyperparameter(text: str) -> float | str:
+    if text in ("lcurve", "gcv"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise BridgeError(f"--hyperparameter {text!r}: give a number, lcurve or gcv") from None
+
+
 def options_from_args(args: argparse.Namespace) -> BuildOptions:
     """The :class:`BuildOptions` of a parsed command line."""
     if getattr(args, "electrode_radius", None) is not None:
@@ -94,7 +105,7 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         meas=args.meas,
         meas_current=args.meas_current,
         amplitude=args.amplitude,
-        hyperparameter=args.hyperparameter,
+        hyperparameter=_hyperparameter(args.hyperparameter),
         prior=args.prior,
         input_kind=args.input_kind,
         spacing=tuple(args.spacing) if args.spacing else None,
