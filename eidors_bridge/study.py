@@ -35,7 +35,7 @@ from solver.hyperparameter import select_hyperparameter
 from solver.inverse import reconstruct
 from solver.model import InverseModel
 
-__all__ = ["StudyResult", "reconstruct_study"]
+__all__ = ["StudyResult", "reconstruct_study", "uses_device_data"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +65,47 @@ class StudyResult:
     files: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     out: Path | None = None
+
+
+def uses_device_data(ref: Any, data: Any, device_options_given: bool = False) -> bool:
+    """Whether ``--ref`` / ``--data`` need the measured-data path
+    (:func:`eidors_bridge.measured_study.reconstruct_measured`) rather than this module's.
+
+    This module reads single frames of EIDORS data structs or bare arrays (the
+    ``thoraxmesh simulate`` files) and scores lung recovery; anything with a frame
+    selection (``FILE:0-9``, ``FILE:auto-min``, ``FILE#VARIABLE``), a device file (.get,
+    .RAW, .eit, Montreal or IIRC .mat) or device options goes the measured way.
+
+    Examples
+    --------
+    >>> uses_device_data(None, None)
+    False
+    >>> uses_device_data("scan.get", "scan.get")
+    True
+    """
+    if ref is None and data is None:
+        return device_options_given
+    if device_options_given:
+        return True
+    from eidors_bridge.devices import detect_format
+    from eidors_bridge.measured import parse_frame_spec
+
+    for spec in (ref, data):
+        if spec is None or isinstance(spec, np.ndarray):
+            continue
+        fs = parse_frame_spec(str(spec))
+        if fs.frames is not None or fs.auto is not None or fs.variable is not None:
+            return True
+        if fs.path.suffix.lower() != ".mat":
+            return True
+        if not fs.path.exists():
+            continue
+        try:
+            if detect_format(fs.path).name != "eidors-data":
+                return True
+        except FormatError:
+            continue  # not a device file: load_frames reads bare arrays or says what is wrong
+    return False
 
 
 def _frames(path: str | Path, n_meas: int) -> np.ndarray:

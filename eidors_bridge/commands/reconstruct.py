@@ -13,6 +13,19 @@ Two forms:
 
 Data files are EIDORS data structs (``meas``) or a single numeric array (measurements x
 frames); a multi-frame reference is averaged.
+
+Measured recordings: ``--ref`` / ``--data`` take any device file thoraxmesh reads (GoeMF
+``.get``, Sheffield ``.RAW``, Dräger ``.eit``, Montreal / IIRC / EIDORS ``.mat``) as
+``FILE[#VARIABLE][:FRAMES]``, FRAMES being 0-based frames (``100-200``, ``0,5,9``) or
+``auto-min[=N]`` / ``auto-max[=N]`` (lowest / highest global impedance: end-expiration /
+end-inspiration), ``auto-ee`` / ``auto-ei`` (one end-expiration / end-inspiration frame
+per breath). The device protocol is matched to the model, ``--electrode-order`` (or
+``--first-electrode`` / ``--reverse-electrodes``) says where device electrode 1 sat, and
+every data frame becomes one normalised difference image against the mean reference
+frame (:mod:`eidors_bridge.measured_study`): ``image.mat`` (one column per frame),
+``image.vtu``, ``frames/frames.pvd`` (VTU time series), ``time_series.png``/``.gif``,
+``global_signal.png``, ``ring_images.png`` and ``measured.json`` (frames per second of
+the real-time step, lung and left/right statistics).
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ from pathlib import Path
 
 from eidors_bridge.errors import FormatError
 from eidors_bridge.matfile import read_inverse_model, write_mat
+from eidors_bridge.measured import ORDER_PRESETS
 from eidors_bridge.progress import format_table
 from eidors_bridge.simulate import load_frames, reconstruct_image
 
@@ -69,6 +83,118 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "folder default: lcurve; model file default: the model's value)",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    add_device_arguments(parser)
+
+
+def add_device_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options for measured recordings (device files)."""
+    g = parser.add_argument_group(
+        "measured data",
+        "--ref/--data as FILE[#VARIABLE][:FRAMES|:auto-min[=N]|:auto-max[=N]|:auto-ee|"
+        ":auto-ei], e.g. --ref scan.get:auto-min --data scan.get",
+    )
+    g.add_argument(
+        "--format",
+        default=None,
+        help="device format of both files (default: from extension and content)",
+    )
+    g.add_argument(
+        "--frame-rate",
+        type=float,
+        default=None,
+        metavar="FPS",
+        help="frames per second when the file does not say (GoeMF II: 13 or 44)",
+    )
+    g.add_argument(
+        "--electrode-order",
+        default=None,
+        metavar="NAME|LIST",
+        help="where device electrode 1 sat and which way it numbers: "
+        f"{', '.join(ORDER_PRESETS)} (default sternum-right, the model's own), or "
+        "the model electrode under each device electrode, e.g. 9,10,...,8",
+    )
+    g.add_argument(
+        "--first-electrode",
+        type=int,
+        default=None,
+        metavar="N",
+        help="model electrode under device electrode 1",
+    )
+    g.add_argument(
+        "--reverse-electrodes",
+        action="store_true",
+        help="the device numbers the other way round than the model",
+    )
+    g.add_argument(
+        "--no-normalize",
+        action="store_true",
+        help="plain differences vi - vh instead of vi / vh - 1 (needs calibrated data)",
+    )
+    g.add_argument(
+        "--background",
+        default=None,
+        metavar="S_PER_M|fit",
+        help="conductivity the model is linearised about, or 'fit' (least squares "
+        "on the reference frame; data in volts with the drive current in the "
+        "file); default 1, images relative to the background",
+    )
+    g.add_argument(
+        "--scale",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="S",
+        help="scale the model: one factor, or three for x (left-right), "
+        "y (front-back), z (head-feet)",
+    )
+    g.add_argument(
+        "--vtu-step",
+        type=int,
+        default=None,
+        metavar="K",
+        help="every K-th frame in the VTU series (default: at most 250 files)",
+    )
+    g.add_argument(
+        "--slab",
+        type=float,
+        default=50.0,
+        metavar="MM",
+        help="half thickness of the slab around the ring plane for the statistics",
+    )
+    g.add_argument(
+        "--gif-frames",
+        type=int,
+        default=120,
+        metavar="N",
+        help="at most N frames in the animated GIF",
+    )
+
+
+def device_options(args: argparse.Namespace):
+    """The :class:`~eidors_bridge.measured_study.DeviceOptions` of a command line."""
+    from eidors_bridge.measured_study import DeviceOptions
+
+    bg = args.background
+    if bg is not None and bg != "fit":
+        try:
+            bg = float(bg)
+        except ValueError:
+            raise FormatError(f"--background {bg!r}: give S/m or 'fit'") from None
+    scale = None
+    if args.scale is not None:
+        if len(args.scale) not in (1, 3):
+            raise FormatError(f"--scale takes one or three factors, got {len(args.scale)}")
+        scale = tuple(args.scale * 3 if len(args.scale) == 1 else args.scale)
+    return DeviceOptions(
+        format=args.format,
+        frame_rate=args.frame_rate,
+        electrode_order=args.electrode_order,
+        first_electrode=args.first_electrode,
+        reverse_electrodes=args.reverse_electrodes,
+        normalize=not args.no_normalize,
+        background=bg,
+        scale=scale,
+    )
 
 
 def _hp(text: str | None):
@@ -80,9 +206,79 @@ def _hp(text: str | None):
         raise FormatError(f"--hyperparameter {text!r}: give a number, lcurve or gcv") from None
 
 
-def _run_folder(args: argparse.Namespace) -> int:
-    from eidors_bridge.study import reconstruct_study
+def _run_measured(args: argparse.Namespace, device) -> int:
+    from eidors_bridge.measured_study import reconstruct_measured
 
+    if args.ref is None or args.data is None:
+        raise FormatError("measured data need both --ref and --data (e.g. FILE:auto-min, FILE)")
+    hp = _hp(args.hyperparameter) if args.hyperparameter is not None else "lcurve"
+    res = reconstruct_measured(
+        args.model,
+        args.ref,
+        args.data,
+        device=device,
+        prior=args.prior,
+        hyperparameter=hp,
+        out=args.out,
+        figures=not args.no_figures,
+        vtu_step=args.vtu_step,
+        slab_mm=args.slab,
+        gif_frames=args.gif_frames,
+    )
+    s = res.summary
+    p = s["protocol"]
+    rows = [
+        ("reference", f"{s['reference']['spec']}: {s['reference']['count']} frame(s)"),
+        ("data", f"{s['data']['spec']}: {s['data']['count']} frame(s), {s['data']['device']}"),
+        ("protocol", f"{p['device_call']} -> {p['n_meas']} measurements"),
+        (
+            "electrodes",
+            f"{p['electrode_map']}: device 1..n on model "
+            f"{','.join(str(v) for v in p['model_electrode_of_device_electrode'])}",
+        ),
+        ("recording says", p["recording_says"] or "-"),
+        ("hyperparameter", f"{res.hyperparameter:.4g} ({res.method})"),
+        (
+            "real time",
+            f"{res.frames_per_second:,.0f} frames/s ({res.images.shape[0]} elements, "
+            "float32, matrix precomputed)",
+        ),
+    ]
+    st = s["statistics"]
+    lungs = st["inspiration"].get("lungs", {}).get("slab")
+    if lungs:
+        rows.append(
+            (
+                "inspiration image",
+                f"frame {st['inspiration']['frame']}: mean change lungs {lungs['mean_lungs']:.4g}, "
+                f"outside {lungs['mean_outside']:.4g} (right lung {lungs['mean_right_lung']:.4g}, "
+                f"left {lungs['mean_left_lung']:.4g}; slab +-{s['slab_mm']:g} mm)",
+            )
+        )
+    if "tidal" in st:
+        sd = st["tidal"]["sides"]
+        rows.append(
+            (
+                "tidal ventilation",
+                f"{st['tidal']['breaths']} breaths: left/right "
+                f"{sd['ratio_left_right']:.3f} (left share {sd['left_share']:.3f})",
+            )
+        )
+    sd = st["variation"]["sides"]
+    rows.append(("variation (std)", f"left/right {sd['ratio_left_right']:.3f}"))
+    rows += [(f"time {k}", f"{v:.3f} s") for k, v in res.timings.items()]
+    rows.append(("written", f"{res.out}: {', '.join(res.files)}"))
+    print(format_table(rows, title="thoraxmesh reconstruct (measured data)"))
+    return 0
+
+
+def _run_folder(args: argparse.Namespace) -> int:
+    from eidors_bridge.study import reconstruct_study, uses_device_data
+
+    device = device_options(args)
+    extra = not device.is_default() or args.vtu_step is not None
+    if uses_device_data(args.ref, args.data, extra):
+        return _run_measured(args, device)
     hp = _hp(args.hyperparameter) if args.hyperparameter is not None else "lcurve"
     res = reconstruct_study(
         args.model,
@@ -130,9 +326,23 @@ def run(args: argparse.Namespace) -> int:
     imdl = read_inverse_model(args.model)
     if args.prior is not None:
         imdl = imdl.with_(prior=args.prior)
-    n_meas = imdl.fwd_model.n_meas or None
-    ref = load_frames(args.ref, n_meas)
-    data = load_frames(args.data, n_meas)
+    from eidors_bridge.study import uses_device_data
+
+    device = device_options(args)
+    if uses_device_data(args.ref, args.data, not device.is_default()):
+        from eidors_bridge.measured_study import prepare_measured
+
+        prep = prepare_measured(imdl, args.ref, args.data, device)
+        imdl, ref, data = prep.imdl, prep.vh, prep.vi
+        if args.hyperparameter is None and device.normalize:
+            raise FormatError(
+                "normalised measured data need their own hyperparameter (the model's is "
+                "for plain differences): give --hyperparameter VALUE, lcurve or gcv"
+            )
+    else:
+        n_meas = imdl.fwd_model.n_meas or None
+        ref = load_frames(args.ref, n_meas)
+        data = load_frames(args.data, n_meas)
     hp = _hp(args.hyperparameter)
     if hp is not None:
         if isinstance(hp, str):

@@ -1,0 +1,158 @@
+"""Landmark heights of a segmented thorax, for placing electrode rings by anatomy.
+
+A CT covers whatever the scanner's field of view held, so a fraction of the thorax length
+(``--ring-z 0.45``) lands at a different anatomical level on every scan. The landmarks
+here come from the thoraxmesh label volume itself (no atlas, no rib labels):
+
+``carina``
+    The tracheal bifurcation: going down the largest airway component slice by slice,
+    the height between the last slice with one tube and the first of two slices in a row
+    where it has split into two pieces of at least 10 % of the tracheal cross-section.
+``lung_apex``, ``lung_base``
+    Highest and lowest slice whose lung cross-section is at least 1 % of the largest one
+    (ignores stray voxels; the base is the posterior costophrenic recess).
+``ics56``
+    The ring height for a belt at the 5th-6th intercostal level:
+    ``carina - ICS56_FRACTION * (carina - lung_base)``.
+``ics56_lungs``
+    The same level without the airway: ``lung_base + ICS56_LUNG_FRACTION * (lung_apex -
+    lung_base)``.
+
+The two fractions were set on the LIDC chest CT of the shared data, whose TotalSegmentator
+labels give the ribs: there the rule lands on the 6th rib (between the 5th and the 6th
+intercostal space) on the anterior chest (30-70 degrees from the midline); see
+``benchmarks/bench_realtime.py`` (section "ring height") for the numbers. One CT fixes
+the constants; they scale with the subject's size but were validated on that CT only.
+All heights are RAS z in millimetres, the unit ``--ring-z carina-70mm`` uses.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from meshgen import labels as L
+from meshgen.types import Volume
+
+__all__ = [
+    "ICS56_FRACTION",
+    "ICS56_LUNG_FRACTION",
+    "carina_z",
+    "lung_extent",
+    "segmentation_landmarks",
+    "slice_heights",
+]
+
+log = logging.getLogger(__name__)
+
+#: Fraction of the carina-to-lung-base distance below the carina of the 5th-6th
+#: intercostal level (LIDC CT: carina -114 mm, base -280 mm, 6th rib anteriorly -187 mm).
+ICS56_FRACTION = 0.44
+#: Fraction of the lung height above the lung base of the same level.
+ICS56_LUNG_FRACTION = 0.37
+
+
+def slice_heights(vol: Volume) -> np.ndarray:
+    """RAS z (mm) of each slice ``k`` of ``vol`` at the centre of the slice.
+
+    Readers order the axes so that ``k`` runs towards the head; a tilted (oblique)
+    affine is evaluated at the in-plane centre of the grid.
+
+    Returns
+    -------
+    ndarray of shape (nz,)
+    """
+    nx, ny, nz = vol.shape
+    a = vol.affine
+    k = np.arange(nz, dtype=np.float64)
+    return a[2, 0] * (nx - 1) / 2 + a[2, 1] * (ny - 1) / 2 + a[2, 2] * k + a[2, 3]
+
+
+def lung_extent(labels: Volume, min_share: float = 0.01) -> tuple[float, float] | None:
+    """``(lung_base, lung_apex)`` in RAS mm, or None without lungs.
+
+    Parameters
+    ----------
+    labels : Volume
+        thoraxmesh labels (:mod:`meshgen.labels`).
+    min_share : float
+        A slice counts when its lung cross-section is at least this share of the largest.
+    """
+    d = np.asarray(labels.data)
+    area = np.isin(d, (L.RIGHT_LUNG, L.LEFT_LUNG)).sum(axis=(0, 1))
+    if not area.any():
+        return None
+    keep = np.flatnonzero(area >= min_share * area.max())
+    z = slice_heights(labels)[keep]
+    return float(z.min()), float(z.max())
+
+
+def carina_z(labels: Volume, min_share: float = 0.1) -> float | None:
+    """Height of the tracheal bifurcation (RAS mm), or None when it cannot be found.
+
+    Parameters
+    ----------
+    labels : Volume
+        thoraxmesh labels with an airway (label 5).
+    min_share : float
+        Each branch must cover this share of the tracheal cross-section.
+
+    Examples
+    --------
+    >>> d = np.zeros((20, 20, 12), np.uint8)
+    >>> d[9:12, 9:12, 6:] = 5                       # trachea, slices 6-11
+    >>> d[4:7, 9:12, :6] = 5; d[13:16, 9:12, :6] = 5  # two bronchi below
+    >>> d[4:16, 9:12, 5] = 5                         # joined at slice 5
+    >>> carina_z(Volume(d, np.eye(4)))
+    4.5
+    """
+    air = np.asarray(labels.data) == L.AIRWAY
+    if not air.any():
+        return None
+    comp, n = ndi.label(air, structure=np.ones((3, 3, 3), bool))
+    if n > 1:
+        sizes = np.bincount(comp.ravel())
+        sizes[0] = 0
+        air = comp == int(np.argmax(sizes))
+    z = slice_heights(labels)
+    ks = np.flatnonzero(air.any(axis=(0, 1)))
+    top_down = ks[::-1] if z[-1] > z[0] else ks
+    areas = air.sum(axis=(0, 1))
+    upper = top_down[: max(1, len(top_down) // 3)]
+    ref = float(np.median(areas[upper]))
+    split = []
+    for k in top_down:
+        lab, _m = ndi.label(air[:, :, k])
+        big = np.bincount(lab.ravel())[1:] >= max(2.0, min_share * ref)
+        split.append(int(big.sum()) >= 2)
+    for i in range(1, len(top_down) - 1):
+        if split[i] and split[i + 1] and not split[i - 1]:
+            return float(0.5 * (z[top_down[i - 1]] + z[top_down[i]]))
+    log.info("no carina: the airway never splits into two branches")
+    return None
+
+
+def segmentation_landmarks(labels: Volume) -> dict[str, float]:
+    """Landmark heights of a thoraxmesh label volume (RAS mm); see the module docstring.
+
+    Landmarks that cannot be found (no airway, no lungs) are left out.
+
+    Returns
+    -------
+    dict of str to float
+        Some of ``carina``, ``lung_apex``, ``lung_base``, ``ics56``, ``ics56_lungs``.
+    """
+    out: dict[str, float] = {}
+    ext = lung_extent(labels)
+    if ext is not None:
+        out["lung_base"], out["lung_apex"] = ext
+        out["ics56_lungs"] = ext[0] + ICS56_LUNG_FRACTION * (ext[1] - ext[0])
+    c = carina_z(labels)
+    if c is not None:
+        out["carina"] = c
+        if ext is not None and ext[0] < c:
+            out["ics56"] = c - ICS56_FRACTION * (c - ext[0])
+    log.info("landmarks (RAS z, mm): %s", ", ".join(f"{k} {v:.1f}" for k, v in out.items()))
+    return {k: round(float(v), 2) for k, v in out.items()}
