@@ -3,9 +3,12 @@
 Images live on the coarse reconstruction mesh, the lungs on the fine forward mesh.
 ``coarse2fine`` (fraction of each fine element inside each coarse one) carries the lungs
 over: the *lung fraction* of coarse cell ``j`` is ``sum_i c2f[i, j] vol_i [i in lung] /
-vol_j``. A single electrode ring sees a slab of the thorax, so every figure is also given
-for the cells whose centroid lies within ``slab_mm`` of the ring plane (the mean height of
-the electrode centres).
+sum_i c2f[i, j] vol_i``, the share of the fine volume the cell stands for that is lung
+(with exact fractions the denominator is the cell's volume; the row-normalised
+``solver.c2f.parameter_map`` that ``thoraxmesh build`` stores works the same way).
+A single electrode ring sees a slab of the thorax, so every figure is also given for the
+cells whose centroid lies within ``slab_mm`` of the ring plane (the mean height of the
+electrode centres).
 
 * :func:`lung_change` - volume-weighted mean change inside the lungs (weights = lung
   fraction x volume), outside them (weights = (1 - lung fraction) x volume), in each lung,
@@ -100,12 +103,13 @@ def cell_weights(
     if c2f is not None and c2f.shape == (fine.n_elems, coarse.n_elems):
         vf = simplex_volumes(fine.nodes, fine.elems)
         c2t = sp.csc_matrix(c2f).T
+        held = np.maximum(np.asarray(c2t @ vf).ravel(), 1e-300)
         for side in ("right_lung", "left_lung"):
             idx = fine.regions.get(side)
             if idx is not None and idx.size:
                 w = np.zeros(fine.n_elems)
                 w[idx] = vf[idx]
-                fr[side] = np.clip(np.asarray(c2t @ w).ravel() / np.maximum(vc, 1e-300), 0, 1)
+                fr[side] = np.clip(np.asarray(c2t @ w).ravel() / held, 0, 1)
     slab = np.abs(cc[:, 2] - ring_z) <= slab_mm / 1000.0
     return CellWeights(
         vc, fr.get("right_lung"), fr.get("left_lung"), cc, ring_z, mid, slab, float(slab_mm)
