@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from eidors_bridge.landmarks import segmentation_landmarks
 from eidors_bridge.matfile import write_mat
 from eidors_bridge.outdir import atomic_directory
 from eidors_bridge.progress import Stages, format_table
@@ -185,6 +186,9 @@ def build_models(
             spacing=options.spacing,
             phantom_spacing=options.phantom_spacing,
         )
+        # heights ring specs may refer to (--ring-z ics56, carina-70mm; build.json)
+        landmarks = segmentation_landmarks(source.labels)
+        source.info["landmarks_mm"] = landmarks
     with stages.stage("meshes and electrodes"):
         meshed = mesh_thorax(
             source.labels,
@@ -193,6 +197,7 @@ def build_models(
             improve=options.improve,
             electrode_mesh_size=options.electrode_mesh_size,
             inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
+            landmarks=landmarks,
         )
     with stages.stage("models and coarse2fine"):
         n_elec = len(meshed.fwd_electrodes)

@@ -186,6 +186,7 @@ def mesh_thorax(
     improve: bool = True,
     electrode_mesh_size: float | None = None,
     inverse_electrode_mesh_size: float | None = None,
+    landmarks: dict[str, float] | None = None,
 ) -> MeshedThorax:
     """Surfaces, electrodes and both tetrahedral meshes of a segmented thorax.
 
@@ -202,6 +203,8 @@ def mesh_thorax(
         Run the mesh-improvement pass after TetGen.
     electrode_mesh_size, inverse_electrode_mesh_size : float, optional
         Electrode triangle size (metres) on the forward / inverse skin.
+    landmarks : dict of str to float, optional
+        Landmark heights (RAS mm) that ring heights may refer to (``carina-70mm``).
 
     Returns
     -------
@@ -217,6 +220,7 @@ def mesh_thorax(
         surfaces, found["fwd"], found["inv"] = imprint_thorax_surfaces(
             surfaces,
             layout,
+            landmarks=landmarks,
             mesh_size=electrode_mesh_size,
             inverse_mesh_size=inverse_electrode_mesh_size,
         )

@@ -10,11 +10,16 @@ Writes to ``--out`` (all or nothing): ``fwd_model.mat`` (variable ``fwd_model``)
     load fwd_model.mat; load inv_model.mat
     img = inv_solve(inv_model, vh, vi);   % vh, vi: 1 x n_meas data or vectors
     show_fem(img)
+
+Ring heights may name a landmark of the segmentation (:mod:`eidors_bridge.landmarks`):
+``--ring-z ics56`` puts one ring at the 5th-6th intercostal level (carina-based rule),
+``--ring-z carina-70mm``, ``lung_base+100mm``, ``ics56_lungs`` likewise.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 
 from eidors_bridge.build import BuildOptions, build
 from eidors_bridge.commands._mesh_options import (
@@ -95,6 +100,9 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         args.electrode_size = [args.electrode_radius]
     if getattr(args, "no_electrodes", False):
         raise ElectrodeError("an EIDORS model needs electrodes; drop --no-electrodes")
+    if getattr(args, "ring_z", None):
+        # a bare landmark name (ics56, carina) means that height itself
+        args.ring_z = [f"{t}+0mm" if re.fullmatch(r"[A-Za-z_]\w*", t) else t for t in args.ring_z]
     return BuildOptions(
         sizes=sizes_from_args(args),
         layout=E.layout_from_args(args),
