@@ -93,7 +93,7 @@ class ElectrodeMap:
     """
 
     model_of_device: np.ndarray
-    description: str = "sternum-right"
+    description: str = "model order"
 
     def __post_init__(self) -> None:
         order = np.asarray(self.model_of_device, dtype=np.int64).ravel()
@@ -207,7 +207,7 @@ def electrode_map(
         raise FormatError(f"first electrode {f} is not a model electrode (1..{n})")
     desc = f"first {f}" + (", reversed" if reverse else "")
     if f == 1 and not reverse:
-        desc = "sternum-right"
+        desc = "model order"
     return ElectrodeMap((f - 1 + (-k if reverse else k)) % n, desc)
 
 

@@ -110,8 +110,9 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="NAME|LIST",
         help="where device electrode 1 sat and which way it numbers: "
-        f"{', '.join(ORDER_PRESETS)} (default sternum-right, the model's own), or "
-        "the model electrode under each device electrode, e.g. 9,10,...,8",
+        f"{', '.join(ORDER_PRESETS)} (placed by the model's electrode positions), or "
+        "the model electrode under each device electrode, e.g. 9,10,...,8; default: "
+        "device electrode k on model electrode k (for a thoraxmesh model: sternum-right)",
     )
     g.add_argument(
         "--first-electrode",
