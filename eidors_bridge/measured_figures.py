@@ -135,7 +135,7 @@ def plot_ring_images(
             raw = sample_elements(fine.nodes, fine.elems, lab, pts, floc)
             lung.append(np.nan_to_num(raw).reshape(gx.shape))
     rows, cols = len(slices), len(imgs)
-    fig = new_figure((int(cols * tile_px + 40), int(rows * tile_px * 0.8 + 70)))
+    fig = new_figure((int(cols * tile_px + 40), int(rows * tile_px * 0.8 + 120)))
     axes = fig.subplots(rows, cols, squeeze=False)
     for c in range(cols):
         vals = np.concatenate([s.data[:, :, c][np.isfinite(s.data[:, :, c])] for s in slices])
@@ -169,7 +169,9 @@ def plot_ring_images(
             ax.text(0.02, 0.5, "R", transform=ax.transAxes, fontsize=7, va="center")
             ax.text(0.5, 0.97, "A", transform=ax.transAxes, fontsize=7, ha="center", va="top")
         sm = ScalarMappable(norm=Normalize(-vmax, vmax), cmap=colormaps[DIVERGING_CMAP])
-        bar = fig.colorbar(sm, ax=list(axes[:, c]), fraction=0.05, pad=0.02, shrink=0.8)
+        bar = fig.colorbar(
+            sm, ax=list(axes[:, c]), location="bottom", fraction=0.04, pad=0.03, shrink=0.85
+        )
         bar.ax.tick_params(labelsize=6)
         bar.set_label(unit, fontsize=7)
     fig.suptitle("patient's right on the left, anterior up; black: model lungs", fontsize=9)
