@@ -44,7 +44,7 @@ __all__ = ["derived_images", "write_outputs"]
 log = logging.getLogger(__name__)
 
 #: At most this many VTU files by default.
-MAX_VTU_FILES = 250
+MAX_VTU_FILES = 1000
 
 
 def derived_images(images: np.ndarray, g: np.ndarray, contiguous: bool) -> dict[str, Any]:
@@ -165,7 +165,9 @@ def write_outputs(
         "model": {
             "n_coarse": coarse.n_elems,
             "n_fine": fine.n_elems,
-            "scale": None if dev.scale is None else list(dev.scale),
+            "scale": dev.scale
+            if dev.scale is None or isinstance(dev.scale, str)
+            else list(dev.scale),
             "ring_z_mm": w.ring_z * 1000,
             "midline_x_mm": w.midline_x * 1000,
         },

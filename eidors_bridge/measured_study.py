@@ -43,6 +43,7 @@ __all__ = [
     "DeviceOptions",
     "MeasuredResult",
     "PreparedData",
+    "fit_aspect",
     "fit_background",
     "prepare_measured",
     "reconstruct_measured",
@@ -75,9 +76,10 @@ class DeviceOptions:
         homogeneous conductivity for the reference frame (the data must be volts at the
         file's drive current). Default: the model's ``jacobian_bkgnd`` (1 S/m), so the
         image is the change relative to the background.
-    scale : (float, float, float), optional
+    scale : (float, float, float) or "fit", optional
         Factors on the model's x, y, z (left-right, front-back, head-feet) for a subject
-        larger or smaller than the CT.
+        larger or smaller than the CT; ``"fit"`` stretches the front-back axis to the
+        shape of the reference frame (:func:`fit_aspect`).
     """
 
     format: str | None = None
@@ -87,7 +89,7 @@ class DeviceOptions:
     reverse_electrodes: bool = False
     normalize: bool = True
     background: float | str | None = None
-    scale: tuple[float, float, float] | None = None
+    scale: tuple[float, float, float] | str | None = None
 
     def is_default(self) -> bool:
         """True when nothing device-specific was asked for."""
@@ -133,9 +135,10 @@ def scale_inverse_model(imdl: InverseModel, scale) -> InverseModel:
 
     Volume fractions (``coarse2fine``) and electrode faces are unchanged by the stretch.
     """
-    s = np.broadcast_to(np.asarray(scale, dtype=float).ravel(), (3,)).copy()
-    if s.size != 3 or not np.all(s > 0):
+    s = np.asarray(scale, dtype=float).ravel()
+    if s.size not in (1, 3) or not np.all(s > 0):
         raise FormatError(f"scale must be one or three positive factors, got {scale!r}")
+    s = np.broadcast_to(s, (3,)).copy()
     fm = imdl.fwd_model.with_(nodes=imdl.fwd_model.nodes * s)
     rm = imdl.rec_model.with_(nodes=imdl.rec_model.nodes * s) if imdl.rec_model else None
     return imdl.with_(fwd_model=fm, rec_model=rm)
@@ -194,6 +197,59 @@ def fit_background(
     _, m = h(s1)
     sigma = float(np.exp(s1))
     return sigma, float(np.linalg.norm(v - m) / np.linalg.norm(v))
+
+
+def fit_aspect(
+    imdl: InverseModel,
+    rec: EITRecording,
+    emap_for,
+    v_ref: np.ndarray,
+    *,
+    bounds: tuple[float, float] = (0.6, 1.6),
+) -> tuple[float, float, float]:
+    """Front-back stretch of the model that best explains the shape of a reference frame.
+
+    A uniform scale leaves normalised data unchanged, but the thorax's depth-to-width
+    ratio shapes the profile of adjacent measurements. This finds the factor ``s`` on
+    the model's y (front-back) axis minimising the spread of ``log|v_ref| - log|F_s|``
+    (``F_s`` the homogeneous model's measurements; the spread ignores one overall gain)
+    by a bounded scalar search on ``log s``. Electrode gains and contact differences
+    add to the spread, so the minimum is shallow; the Montreal data (gains that vary
+    per reading) have none worth using.
+
+    Parameters
+    ----------
+    imdl : InverseModel
+    rec : EITRecording
+        For the protocol.
+    emap_for : callable
+        ``model -> ElectrodeMap`` (placements follow the stretched geometry).
+    v_ref : ndarray of shape (n_meas,)
+    bounds : (float, float)
+        Search interval of the factor.
+
+    Returns
+    -------
+    scale_y : float
+    spread : float
+        At ``scale_y``.
+    spread_unscaled : float
+        At 1.
+    """
+    from scipy.optimize import minimize_scalar
+
+    lv = np.log(np.maximum(np.abs(np.asarray(v_ref, dtype=float)), 1e-300))
+
+    def spread(log_s: float) -> float:
+        fm = scale_inverse_model(imdl, (1.0, float(np.exp(log_s)), 1.0)).fwd_model
+        fm = fm.with_(coarse2fine=None)
+        proto = match_protocol(fm, rec, emap_for(fm))
+        m = np.abs(forward(fm.with_(stimulation=proto.stimulation), 1.0).meas)
+        return float(np.std(lv - np.log(np.maximum(m, 1e-300))))
+
+    lo, hi = np.log(bounds[0]), np.log(bounds[1])
+    r = minimize_scalar(spread, bounds=(lo, hi), method="bounded", options={"xatol": 0.01})
+    return float(np.exp(r.x)), float(r.fun), spread(0.0)
 
 
 def _spec(s) -> FrameSpec:
@@ -258,7 +314,8 @@ class PreparedData:
     ref_frames, data_frames : ndarray of int64
     background : float or None
     fitted : dict
-        ``background_S_per_m`` and ``relative_residual`` when the background was fitted.
+        ``background_S_per_m`` and ``relative_residual`` when the background was fitted;
+        ``scale_y`` and the log spreads when the front-back scale was.
     """
 
     imdl: InverseModel
@@ -299,8 +356,6 @@ def prepare_measured(
     FormatError
         See :func:`reconstruct_measured`.
     """
-    if device.scale is not None:
-        imdl = scale_inverse_model(imdl, device.scale)
     rs, ds = _spec(ref), _spec(data)
     cache: dict = {}
     rrec, drec = _read(rs, device, cache), _read(ds, device, cache)
@@ -310,15 +365,26 @@ def prepare_measured(
             f"{drec.n_meas} rows) come from different protocols"
         )
     ridx, didx = _frames(rs, rrec), _frames(ds, drec)
-    emap = _electrode_map(imdl.fwd_model, imdl.fwd_model.n_elec, device)
-    proto = match_protocol(imdl.fwd_model, drec, emap)
     vh = rrec.selected[:, ridx].mean(axis=1)
     vi = drec.selected[:, didx]
     if np.iscomplexobj(vh) or np.iscomplexobj(vi):
         vh, vi = np.abs(vh), np.abs(vi)  # magnitudes: the models are real
+    fitted: dict[str, float] = {}
+    if isinstance(device.scale, str):
+        if device.scale != "fit":
+            raise FormatError(f"scale {device.scale!r}: give factors or 'fit'")
+        sy, spread, spread1 = fit_aspect(
+            imdl, drec, lambda m: _electrode_map(m, m.n_elec, device), vh
+        )
+        fitted.update(scale_y=sy, log_spread=spread, log_spread_unscaled=spread1)
+        log.info("front-back scale %.3f fitted (log spread %.3f, %.3f at 1)", sy, spread, spread1)
+        imdl = scale_inverse_model(imdl, (1.0, sy, 1.0))
+    elif device.scale is not None:
+        imdl = scale_inverse_model(imdl, device.scale)
+    emap = _electrode_map(imdl.fwd_model, imdl.fwd_model.n_elec, device)
+    proto = match_protocol(imdl.fwd_model, drec, emap)
     matched = match_inverse_model(imdl, proto, normalize=device.normalize)
     background = device.background
-    fitted: dict[str, float] = {}
     if isinstance(background, str):
         if background != "fit":
             raise FormatError(f"background {background!r}: give a conductivity in S/m or 'fit'")
@@ -386,7 +452,7 @@ def reconstruct_measured(
         Output folder (default ``folder/reconstruction``; replaced).
     figures : bool
     vtu_step : int, optional
-        Write every ``vtu_step``-th frame to the VTU series (default: at most 250 files).
+        Write every ``vtu_step``-th frame to the VTU series (default: every frame up to 1000 files).
     slab_mm : float
         Half thickness of the slab around the ring plane for the statistics, mm.
     gif_frames : int

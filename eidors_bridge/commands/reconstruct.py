@@ -141,19 +141,18 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--scale",
-        type=float,
         nargs="+",
         default=None,
-        metavar="S",
-        help="scale the model: one factor, or three for x (left-right), "
-        "y (front-back), z (head-feet)",
+        metavar="S|fit",
+        help="scale the model: one factor, or three for x (left-right), y (front-back), "
+        "z (head-feet); 'fit': stretch front-back to the reference frame's shape",
     )
     g.add_argument(
         "--vtu-step",
         type=int,
         default=None,
         metavar="K",
-        help="every K-th frame in the VTU series (default: at most 250 files)",
+        help="every K-th frame in the VTU series (default: every frame up to 1000 files)",
     )
     g.add_argument(
         "--slab",
@@ -182,10 +181,16 @@ def device_options(args: argparse.Namespace):
         except ValueError:
             raise FormatError(f"--background {bg!r}: give S/m or 'fit'") from None
     scale = None
-    if args.scale is not None:
-        if len(args.scale) not in (1, 3):
-            raise FormatError(f"--scale takes one or three factors, got {len(args.scale)}")
-        scale = tuple(args.scale * 3 if len(args.scale) == 1 else args.scale)
+    if args.scale == ["fit"]:
+        scale = "fit"
+    elif args.scale is not None:
+        try:
+            factors = [float(v) for v in args.scale]
+        except ValueError:
+            raise FormatError(f"--scale {' '.join(args.scale)}: give numbers or 'fit'") from None
+        if len(factors) not in (1, 3):
+            raise FormatError(f"--scale takes one or three factors, got {len(factors)}")
+        scale = tuple(factors * 3 if len(factors) == 1 else factors)
     return DeviceOptions(
         format=args.format,
         frame_rate=args.frame_rate,
@@ -239,6 +244,11 @@ def _run_measured(args: argparse.Namespace, device) -> int:
         ),
         ("recording says", p["recording_says"] or "-"),
         ("hyperparameter", f"{res.hyperparameter:.4g} ({res.method})"),
+        *(
+            [("fitted", ", ".join(f"{k} {v:.4g}" for k, v in s["fitted"].items()))]
+            if s["fitted"]
+            else []
+        ),
         (
             "real time",
             f"{res.frames_per_second:,.0f} frames/s ({res.images.shape[0]} elements, "

@@ -14,8 +14,8 @@ from eidors_bridge import read_mat, write_mat
 from eidors_bridge.cli import main
 from eidors_bridge.devices import EITRecording
 from eidors_bridge.devices._protocol import rotated_positions
-from eidors_bridge.measured import match_inverse_model, match_protocol
-from eidors_bridge.measured_study import fit_background, scale_inverse_model
+from eidors_bridge.measured import electrode_map, match_inverse_model, match_protocol
+from eidors_bridge.measured_study import fit_aspect, fit_background, scale_inverse_model
 from eidors_bridge.vtu_series import write_vtu_series
 from solver import InverseModel, forward
 from solver.examples import box_ring_model
@@ -129,3 +129,26 @@ def test_vtu_series_checks_sizes(tmp_path):
         write_vtu_series(tmp_path, box, np.zeros((10, 2)))
     p = write_vtu_series(tmp_path, box, np.ones((box.n_elems, 2)), times=[0.0, 0.5])
     assert 'timestep="0.5"' in p.read_text()
+
+
+def test_front_back_stretch_is_found_from_the_reference_frame():
+    box = box_ring_model(amplitude=1.0)
+    imdl = InverseModel(box)
+    rec = _rec(np.ones((208, 1)))
+    deep = scale_inverse_model(imdl, (1.0, 1.3, 1.0)).fwd_model
+    v = forward(deep.with_(stimulation=match_protocol(deep, rec).stimulation), 1.0).meas
+    gains = np.exp(np.random.default_rng(0).normal(0, 0.02, v.size))  # channel gains
+    sy, spread, spread1 = fit_aspect(imdl, rec, lambda m: electrode_map(16), 3.0 * v * gains)
+    assert abs(sy - 1.3) < 0.05 and spread < 0.5 * spread1
+
+
+def test_reconstruct_model_file_with_device_file(folder, capsys):
+    get = folder / "breaths.get"
+    base = ["reconstruct", str(folder / "inv_model.mat"), "--ref", f"{get}:auto-min",
+            "--data", f"{get}:0-9", "--out", str(folder / "img.mat")]  # fmt: skip
+    assert main(base) == 2
+    assert "hyperparameter" in capsys.readouterr().err
+    assert main([*base, "--hyperparameter", "0.001"]) == 0
+    img = read_mat(folder / "img.mat")["img"]
+    assert img.elem_data.shape == (box_ring_model().n_elems, 10)
+    assert img.elem_data[:, 5].min() < -0.05  # frame 5: maximum inspiration
