@@ -4,11 +4,17 @@ Runs on the full-resolution LIDC CT (``../shared/data/ct/lidc_chest_ct.nii.gz``)
 default::
 
     python benchmarks/bench_mesh.py [--ct PATH] [--preset default|ultra-fine|coarse]
+    python benchmarks/bench_mesh.py --table [--presets coarse,default,ultra-fine]
 
 Prints the seconds of each stage (read, segment, surfaces, TetGen and improvement of each
 mesh), the mesh sizes, the quality of TetGen's output alone and after the improvement
 side by side with the paper's Table 2, the volumes against the segmentation, and the peak
 memory.
+
+``--table`` runs the whole meshgen pipeline (:func:`meshgen.thorax.mesh_thorax`) for every
+preset on the full LIDC CT and on the built-in phantom, without and with the default
+2 x 16 electrodes, and prints one row each: forward / inverse tets, quality, electrode
+area error and spread, outline deviation, volumes and times.
 """
 
 from __future__ import annotations
@@ -42,12 +48,67 @@ PAPER = {
 }
 
 
+def table(ct_path: str, presets: list[str]) -> None:
+    """Preset x input x electrodes: sizes, quality, electrode figures, volumes, times."""
+    from meshgen.electrodes import default_layout
+    from meshgen.phantom import make_phantom
+    from meshgen.thorax import mesh_thorax
+
+    inputs = {}
+    t = time.perf_counter()
+    inputs["LIDC CT"] = (segment_ct(read_ct(ct_path)).labels, time.perf_counter() - t)
+    t = time.perf_counter()
+    inputs["phantom"] = (segment_ct(make_phantom().ct).labels, time.perf_counter() - t)
+    head = (
+        f"{'input':8} {'preset':10} {'elec':5} {'fwd tets':>8} {'inv tets':>8} "
+        f"{'fwd band %':>10} {'fwd asp>10':>10} {'inv band %':>10} {'inv asp>10':>10} "
+        f"{'area err %':>10} {'area CV %':>9} {'outline mm':>10} {'fwd/inv faces':>13} "
+        f"{'thorax %':>8} {'lungs %':>7} {'seg s':>6} {'mesh s':>6}"
+    )
+    print(head)
+    for name, (labels, seg_s) in inputs.items():
+        for preset in presets:
+            for with_el in (False, True):
+                t = time.perf_counter()
+                m = mesh_thorax(labels, preset, layout=default_layout(2, 16) if with_el else None)
+                mesh_s = time.perf_counter() - t
+                qf, qi = quality_report(m.meshes.forward), quality_report(m.meshes.inverse)
+                vc = volume_comparison(m.meshes)
+                lung = max(abs(v["relative"]) for k, v in vc.items() if "lung" in k)
+                el = "-      -         -          -"
+                if with_el:
+                    infos = m.fwd_electrodes + m.inv_electrodes
+                    err = max(abs(i.area / i.requested_area - 1) for i in infos)
+                    cv = max(
+                        float(np.std(a) / np.mean(a))
+                        for a in ([i.area for i in m.fwd_electrodes],
+                                  [i.area for i in m.inv_electrodes])
+                    )  # fmt: skip
+                    oe = [max(i.outline_error for i in e) * 1e3
+                          for e in (m.fwd_electrodes, m.inv_electrodes)]  # fmt: skip
+                    nf = f"{m.fwd_electrodes[0].n_faces}/{m.inv_electrodes[0].n_faces}"
+                    el = f"{100 * err:10.4f} {100 * cv:9.4f} {oe[0]:4.2f}/{oe[1]:4.2f} {nf:>13}"
+                print(
+                    f"{name:8} {preset:10} {'2x16' if with_el else 'none':5} {qf.n_tets:8d} "
+                    f"{qi.n_tets:8d} {100 * qf.dihedral_in_band:10.3f} {qf.n_aspect_gt10:10d} "
+                    f"{100 * qi.dihedral_in_band:10.3f} {qi.n_aspect_gt10:10d} {el} "
+                    f"{100 * vc['thorax']['relative']:8.3f} {100 * lung:7.3f} {seg_s:6.1f} "
+                    f"{mesh_s:6.1f}",
+                    flush=True,
+                )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", default=str(DEFAULT_CT))
     ap.add_argument("--preset", default="default")
+    ap.add_argument("--table", action="store_true", help="preset x input x electrodes table")
+    ap.add_argument("--presets", default="coarse,default,ultra-fine")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.table:
+        table(args.ct, args.presets.split(","))
+        return 0
     sizes = get_sizes(args.preset)
     times: dict[str, float] = {}
 

@@ -75,6 +75,9 @@ class ThoraxSurfaces:
     implicit : dict
         The reference :class:`~meshgen.surface_field.ImplicitSurface` of each surface
         (mm), e.g. to project electrode outlines onto the smooth skin.
+    sizes : MeshSizes or None
+        The sizes the surfaces were made with (electrode imprinting reads its triangle
+        size from them).
     """
 
     thorax: TriSurface
@@ -83,6 +86,7 @@ class ThoraxSurfaces:
     inverse_thorax: TriSurface
     segmented_volumes: dict[str, float] = field(default_factory=dict)
     implicit: dict[str, ImplicitSurface] = field(default_factory=dict)
+    sizes: MeshSizes | None = None
 
     @property
     def lungs(self) -> tuple[TriSurface, ...]:
@@ -423,4 +427,5 @@ def extract_surfaces(
         inverse_thorax=inverse,
         segmented_volumes=volumes,
         implicit=implicit,
+        sizes=sizes,
     )

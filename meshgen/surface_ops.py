@@ -67,6 +67,15 @@ def split_pass(points: np.ndarray, faces: np.ndarray, size: np.ndarray):
     return np.concatenate([points, mids]), new_faces, size, n_split
 
 
+def _tri_min_angle(p: np.ndarray) -> np.ndarray:
+    """Smallest angle (degrees) of triangles given by their corners, shape (m, 3, 3)."""
+    e = [p[:, (j + 1) % 3] - p[:, j] for j in range(3)]
+    cos = [
+        np.einsum("ij,ij->i", unit(e[j]), unit(-e[(j + 2) % 3])).clip(-1.0, 1.0) for j in range(3)
+    ]
+    return np.degrees(np.arccos(np.max(cos, axis=0)))
+
+
 def collapse_pass(
     points: np.ndarray,
     faces: np.ndarray,
@@ -75,12 +84,23 @@ def collapse_pass(
     stretch: float = 4.0 / 3.0,
     min_cos: float = 0.5,
     only_faces: np.ndarray | None = None,
+    fixed: np.ndarray | None = None,
+    kept: dict | None = None,
+    skip: np.ndarray | None = None,
+    min_angle: float = 0.0,
 ):
     """Collapse an independent set of edges shorter than ``short`` times the sizing.
 
     A collapse is refused when a new edge would exceed ``stretch`` times the sizing at its
     ends or a face would turn by more than ``arccos(min_cos)``. With ``only_faces`` (a
-    face mask) the candidates are instead the shortest edges of those faces.
+    face mask) the candidates are instead the shortest edges of those faces. ``fixed`` (a
+    vertex mask) keeps vertices where they are: an edge with one fixed end collapses onto
+    that end, an edge with two is never collapsed. ``skip`` (k, 2) lists vertex pairs
+    that are not candidates; ``min_angle`` (degrees) refuses collapses that leave a
+    triangle with a smaller angle (unless it had one before). A ``kept`` dict receives
+    the masks of the surviving faces (``"faces"``, in order) and points (``"points"``),
+    and the edges that were chosen but refused (``"refused"``, vertex pairs before the
+    renumbering).
     """
     n = points.shape[0]
     table = edge_table(faces)
@@ -93,6 +113,13 @@ def collapse_pass(
         fe = table.face_edges[only_faces]
         cand = np.zeros(e.shape[0], dtype=bool)
         cand[fe[np.arange(fe.shape[0]), np.argmin(length[fe], axis=1)]] = True
+    if fixed is not None:
+        cand &= ~(fixed[e[:, 0]] & fixed[e[:, 1]])
+    if skip is not None and len(skip):
+        sk = np.sort(np.asarray(skip, dtype=np.int64), axis=1)
+        cand &= ~np.isin(e[:, 0] * n + e[:, 1], sk[:, 0] * n + sk[:, 1])
+    if kept is not None:
+        kept["refused"] = np.zeros((0, 2), dtype=np.int64)
     if not cand.any():
         return points, faces, size, 0
     rank = _edge_rank(length, descending=False).astype(np.float64)
@@ -115,6 +142,9 @@ def collapse_pass(
     if idx.size == 0:
         return points, faces, size, 0
     a, b = e[idx, 0], e[idx, 1]
+    if fixed is not None:  # the kept vertex ``a`` is the fixed one
+        swap = fixed[b]
+        a, b = np.where(swap, b, a), np.where(swap, a, b)
     # Link condition: exactly two common neighbours (the opposite vertices), both of
     # valence > 3, so that the collapse keeps a manifold without a fold.
     adj = sparse.coo_matrix(
@@ -130,6 +160,8 @@ def collapse_pass(
     ok = (n_common == 2) & ~low_valence
     # Geometry: collapse to the midpoint; faces around a or b must not flip or stretch.
     mid = 0.5 * (points[a] + points[b])
+    if fixed is not None:
+        mid[fixed[a]] = points[a[fixed[a]]]
     which = np.full(n, -1, dtype=np.int64)
     which[a] = np.arange(idx.size)
     which[b] = np.arange(idx.size)
@@ -151,20 +183,29 @@ def collapse_pass(
     # New edges (those at the merged vertex) against the sizing at both of their ends.
     vs = size[faces[mf]].copy()
     merged = 0.5 * (size[a] + size[b])
+    if fixed is not None:
+        merged[fixed[a]] = size[a[fixed[a]]]
     vs[at] = np.repeat(merged[owner_edge], at.sum(axis=1))
     limit = stretch * 0.5 * (vs + np.roll(vs, -1, axis=1))
     new_edge = at | np.roll(at, -1, axis=1)
     edge_len = np.linalg.norm(new_p - np.roll(new_p, -1, axis=1), axis=2)
     bad_face |= (new_edge & (edge_len > limit)).any(axis=1)
+    if min_angle > 0:
+        bad_face |= (_tri_min_angle(new_p) < min_angle) & (
+            _tri_min_angle(points[faces[mf]]) >= min_angle
+        )
     bad = np.zeros(idx.size, dtype=bool)
     np.logical_or.at(bad, owner_edge, bad_face)
     ok &= ~bad
+    if kept is not None:
+        kept["refused"] = np.stack([a[~ok], b[~ok]], axis=1)
     if not ok.any():
         return points, faces, size, 0
     a, b, mid = a[ok], b[ok], mid[ok]
     points = points.copy()
     size = size.copy()
-    size[a] = 0.5 * (size[a] + size[b])
+    keep_size = fixed[a] if fixed is not None else np.zeros(a.size, dtype=bool)
+    size[a] = np.where(keep_size, size[a], 0.5 * (size[a] + size[b]))
     points[a] = mid
     remap = np.arange(n)
     remap[b] = a
@@ -175,6 +216,8 @@ def collapse_pass(
     faces = faces[keep]
     used = np.zeros(n, dtype=bool)
     used[faces.ravel()] = True
+    if kept is not None:
+        kept["faces"], kept["points"] = keep, used
     points, faces = remove_unused_points(points, faces)
     return points, faces, size[used], int(ok.sum())
 
@@ -186,12 +229,16 @@ def flip_pass(
     max_crease_deg: float,
     only_faces: np.ndarray | None = None,
     max_turn_deg: float | None = None,
+    frozen_faces: np.ndarray | None = None,
+    min_angle: float = 0.0,
 ):
     """Flip an independent set of edges ("valence" or "delaunay" criterion).
 
     Only where the two faces meet at less than ``max_crease_deg`` and the new faces turn
     by less than ``max_turn_deg`` (default the same) from their mean normal; with
-    ``only_faces`` only the longest edge of each of those faces is a candidate."""
+    ``only_faces`` only the longest edge of each of those faces is a candidate. Edges of
+    ``frozen_faces`` (a face mask) are never flipped, nor edges whose flip would leave a
+    triangle with an angle below ``min_angle`` degrees (and below the old faces' one)."""
     table = edge_table(faces)
     ef = table.edge_faces()
     el = table.edge_local()
@@ -227,6 +274,12 @@ def flip_pass(
     cos_lim = np.cos(np.radians(max_crease_deg))
     turn_lim = np.cos(np.radians(max_crease_deg if max_turn_deg is None else max_turn_deg))
     ok &= flat & (c != d) & (gain > 1e-9)
+    if frozen_faces is not None:
+        ok &= ~frozen_faces[f0] & ~frozen_faces[f1]
+    if min_angle > 0:
+        new_min = np.minimum(_tri_min_angle(points[new0]), _tri_min_angle(points[new1]))
+        old_min = np.minimum(_tri_min_angle(points[faces[f0]]), _tri_min_angle(points[faces[f1]]))
+        ok &= (new_min >= min_angle) | (new_min > old_min)
     if only_faces is not None:
         length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
         fe = table.face_edges[only_faces]

@@ -62,7 +62,7 @@ def tetrahedralize(
     *,
     max_volume: dict[int, float] | None = None,
     radius_edge: float = 1.4,
-    min_dihedral: float = 15.0,
+    min_dihedral: float = 8.0,
     tissue_region: int = L.SOFT_TISSUE,
     verbose_report: bool = False,
 ) -> tuple[TetMesh, str]:

@@ -38,7 +38,10 @@ class MeshSizes:
     radius_edge : float
         TetGen's radius-edge bound (``-q``).
     min_dihedral : float
-        TetGen's minimum dihedral angle bound in degrees (``-q.../d``).
+        TetGen's minimum dihedral angle bound in degrees (``-q.../d``). The improvement
+        pass after TetGen removes slivers by flips, collapses and smoothing at a fraction
+        of the tets TetGen's own refinement spends on them (LIDC, default sizes, 2 x 16
+        electrodes: 65k tets at 15 degrees, 54k at 8, both 100 % in band afterwards).
     sigma : float
         Gaussian smoothing of the masks (mm) before the surfaces are extracted.
     work_spacing : float
@@ -51,6 +54,10 @@ class MeshSizes:
     close_radius : float
         Radius (mm) of the morphological closing of the body mask (fills skin folds
         narrower than twice this).
+    electrode_ratio : float
+        Electrode triangle size on the forward skin over the electrode's equivalent
+        radius (0.5: a circular electrode's outline is a 13-gon; 1/3: a 19-gon). The
+        skin around is graded from there to ``thorax_edge``.
     """
 
     thorax_edge: float = 15.0
@@ -61,16 +68,17 @@ class MeshSizes:
     inverse_volume: float = 12.0
     clearance: float = 4.0
     radius_edge: float = 1.4
-    min_dihedral: float = 15.0
+    min_dihedral: float = 8.0
     sigma: float = 2.0
     work_spacing: float = 1.5
     open_radius: float = 2.5
     close_radius: float = 4.0
+    electrode_ratio: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
             "thorax_edge", "lung_edge", "inverse_edge", "tissue_volume", "lung_volume",
-            "inverse_volume", "clearance", "sigma", "work_spacing",
+            "inverse_volume", "clearance", "sigma", "work_spacing", "electrode_ratio",
         ):  # fmt: skip
             value = getattr(self, name)
             if not value > 0:
@@ -97,17 +105,18 @@ class MeshSizes:
 
 
 PRESETS: dict[str, MeshSizes] = {
-    # Fast, for tests and previews (a few thousand tets).
+    # Fast, for tests and previews (about 30 k forward tets with 2 x 16 electrodes).
     "coarse": MeshSizes(
         thorax_edge=20.0, lung_edge=15.0, inverse_edge=30.0, tissue_volume=20.0,
         lung_volume=15.0, inverse_volume=40.0, clearance=5.0, sigma=3.0, work_spacing=3.0,
     ),
-    # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets.
+    # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets (with 2 x 16 electrodes).
     "default": MeshSizes(),
     # About 250 k forward tets (the paper's Fig. 7 mesh).
     "ultra-fine": MeshSizes(
         thorax_edge=7.0, lung_edge=5.5, inverse_edge=20.0, tissue_volume=0.6,
         lung_volume=0.4, inverse_volume=8.0, clearance=3.0, work_spacing=1.2,
+        min_dihedral=12.0, electrode_ratio=1.0 / 3.0,
     ),
 }  # fmt: skip
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshgen.electrodes.cdt import UnsplittableSegments
+from meshgen.electrodes.coarsen import GRADING, coarsen_around_electrodes
 from meshgen.electrodes.geometry import closest_point_on_surface
 from meshgen.electrodes.layout import ElectrodeShape
 from meshgen.electrodes.patch import (
@@ -42,6 +43,10 @@ from meshgen.types import TriSurface
 __all__ = ["ElectrodeInfo", "imprint_electrodes", "local_edge_length"]
 
 log = logging.getLogger(__name__)
+
+#: Default electrode triangle size over the electrode's equivalent radius (a circle's
+#: outline becomes a 13-gon).
+MESH_RATIO = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,8 +97,9 @@ class ElectrodeInfo:
 
 
 def _imprint_one(
-    pts, faces, markers, site: ElectrodeSite, h_s, mesh_size, growth, area_tol, others, pending
-):
+    pts, faces, markers, site: ElectrodeSite, h_s, mesh_size, ratio, growth, area_tol, others,
+    pending,
+):  # fmt: skip
     shape = site.shape
     k = site.number
     cp, f0a, _ = closest_point_on_surface(pts, faces, site.centre[None])
@@ -104,8 +110,7 @@ def _imprint_one(
         )
     site = _with_centre(site, c)
     R = shape.circumradius
-    r_eq = math.sqrt(shape.area / math.pi)
-    h_e = float(mesh_size) if mesh_size else min(r_eq / 3.0, h_s)
+    h_e = _electrode_size(shape, h_s, mesh_size, ratio)
     h_max = max(h_s, h_e)
     margin = max(2.5 * h_s, 4.0 * h_e)
     kind, a0, b0 = shape_params(shape, 1.0)
@@ -201,6 +206,16 @@ def _imprint_one(
     return _commit(pts, faces, markers, patch, res, site)
 
 
+def _electrode_size(
+    shape: ElectrodeShape, h_s: float, mesh_size: float | None, ratio: float
+) -> float:
+    """Electrode triangle size: ``mesh_size``, or ``ratio`` times the equivalent radius (at
+    most the skin's edge length ``h_s``)."""
+    if mesh_size:
+        return float(mesh_size)
+    return min(ratio * math.sqrt(shape.area / math.pi), h_s)
+
+
 def _with_centre(site: ElectrodeSite, c: np.ndarray) -> ElectrodeSite:
     from dataclasses import replace
 
@@ -284,6 +299,8 @@ def imprint_electrodes(
     mesh_size: float | None = None,
     growth: float = 1.3,
     area_tol: float = 1e-4,
+    grading: float | None = GRADING,
+    mesh_ratio: float = MESH_RATIO,
 ) -> tuple[TriSurface, list[ElectrodeInfo]]:
     """Electrodes as whole, marked triangles of the surface.
 
@@ -296,12 +313,21 @@ def imprint_electrodes(
         From :func:`~meshgen.electrodes.placement.place_electrodes` (or
         :func:`~meshgen.electrodes.placement.project_sites` for a second surface).
     mesh_size : float, optional
-        Edge length of the electrode triangles, metres. Default: the smaller of a third
-        of the electrode's equivalent radius and the local surface edge length.
+        Edge length of the electrode triangles, metres. Default: the smaller of
+        ``mesh_ratio`` times the electrode's equivalent radius and the local surface edge
+        length.
     growth : float
         Size ratio between successive point rings around the electrode.
     area_tol : float
         Relative tolerance of each electrode's area against the requested shape's area.
+    grading : float or None
+        Afterwards, coarsen the new skin triangles to the size ``h_e + grading * d`` at
+        distance ``d`` from the nearest outline, up to the skin's own edge length
+        (:func:`~meshgen.electrodes.coarsen.coarsen_around_electrodes`; electrode
+        triangles are not touched). ``None`` keeps the imprinted triangles as they are.
+    mesh_ratio : float
+        Default electrode triangle size over the equivalent radius: 0.5 makes a circle's
+        outline a 13-gon, 1/3 a 19-gon.
 
     Returns
     -------
@@ -326,7 +352,7 @@ def imprint_electrodes(
     for j, (site, h) in enumerate(zip(sites, h_s, strict=True)):  # one at a time
         pending = [st.centre for st in sites[j + 1 :]]
         pts, faces, markers, info = _imprint_one(
-            pts, faces, markers, site, h, mesh_size, growth, area_tol, done, pending
+            pts, faces, markers, site, h, mesh_size, mesh_ratio, growth, area_tol, done, pending
         )
         infos.append(info)
         done.append((info.centre, site.shape.circumradius))
@@ -341,6 +367,21 @@ def imprint_electrodes(
     remap = np.full(pts.shape[0], -1, dtype=np.int64)
     remap[used] = np.arange(used.size)
     out = TriSurface(pts[used], remap[faces], markers, name=surface.name)
+    if grading is not None and infos:
+        n_imprinted = out.faces.shape[0]
+        out = coarsen_around_electrodes(
+            out,
+            used >= surface.points.shape[0],
+            [i.centre for i in infos],
+            [st.shape.circumradius for st in sites],
+            [
+                _electrode_size(st.shape, h, mesh_size, mesh_ratio)
+                for st, h in zip(sites, h_s, strict=True)
+            ],
+            h_s,
+            grading=grading,
+        )
+        log.debug("coarsened: %d -> %d faces", n_imprinted, out.faces.shape[0])
     areas = np.array([i.area for i in infos])
     if areas.size:
         log.info(

@@ -18,7 +18,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from meshgen.electrodes.imprint import ElectrodeInfo, imprint_electrodes
+from meshgen.electrodes.coarsen import GRADING
+from meshgen.electrodes.imprint import MESH_RATIO, ElectrodeInfo, imprint_electrodes
 from meshgen.electrodes.layout import Layout
 from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, project_sites
 from meshgen.errors import ElectrodeError
@@ -36,6 +37,8 @@ def add_electrodes(
     landmarks: Mapping[str, float] | None = None,
     mesh_size: float | None = None,
     max_distance: float = 0.01,
+    mesh_ratio: float = MESH_RATIO,
+    grading: float | None = GRADING,
 ) -> tuple[TriSurface, list[ElectrodeInfo]]:
     """Place and imprint electrodes.
 
@@ -49,10 +52,15 @@ def add_electrodes(
     landmarks : mapping of str to float, optional
         Landmark heights in RAS mm for ring heights given relative to them.
     mesh_size : float, optional
-        Electrode triangle size in metres (default: a third of the electrode's equivalent
-        radius, at most the local surface edge length).
+        Electrode triangle size in metres (default: ``mesh_ratio`` times the electrode's
+        equivalent radius, at most the local surface edge length).
     max_distance : float
         How far (metres) an explicit point or projected centre may be from the surface.
+    mesh_ratio : float
+        See :func:`imprint_electrodes` (0.5: a circle's outline is a 13-gon).
+    grading : float or None
+        Size growth of the skin triangles away from an outline (see
+        :func:`imprint_electrodes`); ``None`` keeps the imprinted triangles.
 
     Returns
     -------
@@ -74,7 +82,9 @@ def add_electrodes(
             raise ElectrodeError("no electrodes given")
         sites = project_sites(surface, [_as_site(s) for s in layout], max_distance)
     t1 = time.perf_counter()
-    out, infos = imprint_electrodes(surface, sites, mesh_size=mesh_size)
+    out, infos = imprint_electrodes(
+        surface, sites, mesh_size=mesh_size, mesh_ratio=mesh_ratio, grading=grading
+    )
     log.info(
         "electrodes on %s: placed %d in %.2f s, imprinted in %.2f s",
         surface.name or "surface",
@@ -123,13 +133,13 @@ def imprint_thorax_surfaces(
     landmarks : mapping of str to float, optional
         Landmark heights in RAS mm.
     mesh_size : float, optional
-        Electrode triangle size on the forward skin, metres (default: see
-        :func:`imprint_electrodes`).
+        Electrode triangle size on the forward skin, metres. Default: the preset's
+        ``electrode_ratio`` (``surfaces.sizes``, see :class:`~meshgen.tetra_sizes.MeshSizes`)
+        times the electrode's equivalent radius.
     inverse_mesh_size : float, optional
         Electrode triangle size on the inverse skin, metres. Default: 1.5 times the
         largest electrode's equivalent radius (a circle becomes a hexagon of 6
-        triangles), so the coarse inverse mesh stays coarse (LIDC, default sizes: 9.5k
-        tets instead of 17k with 12-gons); areas are exact either way.
+        triangles), so the coarse inverse mesh stays coarse; areas are exact either way.
 
     Returns
     -------
@@ -137,7 +147,11 @@ def imprint_thorax_surfaces(
         With electrode markers on ``thorax`` and ``inverse_thorax``.
     forward, inverse : list of ElectrodeInfo
     """
-    thorax, fwd = add_electrodes(surfaces.thorax, layout, landmarks=landmarks, mesh_size=mesh_size)
+    sizes = getattr(surfaces, "sizes", None)
+    ratio = sizes.electrode_ratio if sizes is not None else MESH_RATIO
+    thorax, fwd = add_electrodes(
+        surfaces.thorax, layout, landmarks=landmarks, mesh_size=mesh_size, mesh_ratio=ratio
+    )
     if inverse_mesh_size is None:
         inverse_mesh_size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)
     inv_thorax, inv = add_electrodes(surfaces.inverse_thorax, fwd, mesh_size=inverse_mesh_size)

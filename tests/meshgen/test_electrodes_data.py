@@ -99,4 +99,8 @@ def test_pipeline_meshes_keep_quality_with_electrodes(shared_data_module):
         assert a.std() / a.mean() < 0.01
         elecs = electrodes_from_mesh(mesh, infos=measured)
         assert len(elecs) == 32 and all(e.faces.shape[0] >= 6 for e in elecs)
-    assert meshes.inverse.elems.shape[0] < 12_000  # hexagonal electrodes keep it coarse
+    # The sizes with the default electrodes in: graded skin around 13-gon
+    # electrodes (forward), hexagons (inverse).
+    assert 45_000 <= meshes.forward.elems.shape[0] <= 60_000
+    assert 6_000 <= meshes.inverse.elems.shape[0] <= 9_000
+    assert all(i.n_faces >= 20 for i in elec["fwd"])

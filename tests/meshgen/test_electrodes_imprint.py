@@ -41,7 +41,35 @@ def test_areas_exact_and_equal(two_rings):
     assert rep.area_max_rel_error < 2e-4  # target: 2 %
     assert rep.area_cv < 1e-4  # target: 1 %
     np.testing.assert_allclose(rep.areas, [i.area for i in infos], rtol=1e-12)
-    assert all(n > 30 for n in rep.n_faces)
+    # Default triangle size: half the radius, so each circle's outline is a 13-gon.
+    assert all(n >= 20 for n in rep.n_faces)
+    for i in infos:
+        assert _outline_edges(out.faces[out.markers == i.number]) >= 12
+
+
+def _outline_edges(tri: np.ndarray) -> int:
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return int((counts == 1).sum())
+
+
+def test_skin_around_electrodes_is_graded_not_over_refined(ellipsoid, two_rings):
+    out, infos = two_rings
+    plain, plain_infos = add_electrodes(ellipsoid, default_layout(2, 16), grading=None)
+    # The same electrodes (points, triangles, areas) with and without the coarsening ...
+    for a, b in zip(infos, plain_infos, strict=True):
+        assert a.area == pytest.approx(b.area, rel=1e-12) and a.n_faces == b.n_faces
+        fa = np.sort(out.points[out.faces[out.markers == a.number]].reshape(-1, 3), axis=0)
+        fb = np.sort(plain.points[plain.faces[plain.markers == b.number]].reshape(-1, 3), axis=0)
+        np.testing.assert_allclose(fa, fb, atol=1e-15)
+    # ... but far fewer extra triangles than the imprint alone leaves (the skin edge here is
+    # about the electrode triangle size), still of good shape and on the surface.
+    n0 = ellipsoid.faces.shape[0]
+    assert plain.faces.shape[0] - n0 > 300
+    assert out.faces.shape[0] - n0 < 0.3 * (plain.faces.shape[0] - n0)
+    assert triangle_min_angles(out.points, out.faces).min() > 15.0
+    assert is_closed_oriented(out)
+    assert out.enclosed_volume == pytest.approx(ellipsoid.enclosed_volume, rel=1e-4)
 
 
 def test_markers_topology_and_geometry_kept(ellipsoid, two_rings):

@@ -62,7 +62,7 @@ def test_forward_regions_volumes_and_orientation(forward):
     for lung, region in zip(lungs, (2, 3), strict=True):
         assert vol[m.elem_regions == region].sum() == pytest.approx(lung.enclosed_volume, rel=1e-9)
     assert vol.sum() == pytest.approx(outer.enclosed_volume, rel=1e-9)
-    assert m.meta["tetgen_switches"].startswith("pq1.4/15aA")
+    assert m.meta["tetgen_switches"].startswith("pq1.4/8aA")
 
 
 def test_markers_carried_to_boundary_faces(forward):
