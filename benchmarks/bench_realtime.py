@@ -24,7 +24,10 @@ Sections:
 6. *pigs*: the five lung-injury pigs, control vs injury (``spine-left``, EIDORS'
    tutorial placement): left/right ventilation ratio of the tidal image (end-inspiration
    minus end-expiration frames, one pair per breath) and of the per-cell std.
-7. *real time*: frames per second of the precomputed reconstruction matrix (float32 and
+7. *EIDORS*: the same pigs through EIDORS' own lung-injury tutorial (2D ``c2c2`` model,
+   run in Octave when EIDORS is installed): its left/right ratios and where its
+   ventilation lies front to back, for comparison.
+8. *real time*: frames per second of the precomputed reconstruction matrix (float32 and
    float64, batched and one frame at a time) on the coarse 3D mesh.
 """
 
@@ -164,14 +167,20 @@ def measured_case(name, folder, ref, data, device, out, heart, fine_lungs) -> di
     w = cell_weights(imdl.fwd_model, coarse, imdl.fwd_model.coarse2fine)
     k = int(np.flatnonzero(r.data_frames == s["statistics"]["inspiration"]["frame"])[0])
     x = np.asarray(r.images[:, k], float)
-    hm, hn = _mean_at(coarse, loc, x, heart, w.ring_z)
-    lm, ln = _mean_at(coarse, loc, x, fine_lungs, w.ring_z)
+    sy = s["fitted"].get("scale_y", 1.0)  # the CT's organs stretched like the model
+    if sy != 1.0:
+        coarse = coarse.with_(nodes=coarse.nodes * [1.0, sy, 1.0])
+        loc = TetLocator.from_mesh(coarse.nodes, coarse.elems)
+    stretch = np.array([1.0, sy, 1.0])
+    hm, hn = _mean_at(coarse, loc, x, heart * stretch, w.ring_z)
+    lm, ln = _mean_at(coarse, loc, x, fine_lungs * stretch, w.ring_z)
     lungs = s["statistics"]["inspiration"]["lungs"]["slab"]
     res = {
         "frames": int(r.images.shape[1]),
         "reference_frames": int(r.ref_frames.size),
         "hyperparameter": r.hyperparameter,
         "inspiration_frame": s["statistics"]["inspiration"]["frame"],
+        "fitted": s["fitted"],
         **{k: lungs[k] for k in ("mean_lungs", "mean_outside", "mean_right_lung",
                                   "mean_left_lung", "decrease_share_in_lungs",
                                   "lung_volume_share", "right_share_of_lung_change")},
@@ -183,7 +192,7 @@ def measured_case(name, folder, ref, data, device, out, heart, fine_lungs) -> di
     }  # fmt: skip
     print(f"\n== {name} ==")
     for k, v in res.items():
-        print(f"{k:36s} {round(v, 4) if isinstance(v, float) else v}")
+        print(f"{k:36s} {f'{v:.4g}' if isinstance(v, float) else v}")
     return res
 
 
@@ -236,23 +245,30 @@ def orientation_check(folder: Path, heart, out: Path) -> dict:
     return res
 
 
-def pigs(folder: Path, out: Path, hp: float | None) -> dict:
+def pigs(folder: Path, out: Path, hp: float | None, scale_y: float = 1.0) -> dict:
     imdl = read_inverse_model(folder / "inv_model.mat")
+    if scale_y != 1.0:
+        from eidors_bridge.measured_study import scale_inverse_model
+
+        imdl = scale_inverse_model(imdl, (1.0, scale_y, 1.0))
     w = cell_weights(imdl.fwd_model, imdl.rec_model, imdl.fwd_model.coarse2fine)
     first = read_eit(EIT / "pig_lung_injury" / "1-control.RAW")
     pr = match_protocol(
         imdl.fwd_model, first, electrode_map(16, "spine-left", model=imdl.fwd_model)
     )
     m = match_inverse_model(imdl, pr)
-    if hp is None:
+    if not hp:
         g = global_signal(first.selected)
         tr, pk = breath_extrema(g)
         hp = select_hyperparameter(m, first.selected[:, tr].mean(1), first.selected[:, pk[0]]).hp
     rm = reconstruction_matrix(m, hyperparameter=hp).astype(np.float32)
+    ey = np.array([imdl.rec_model.nodes[e.nodes][:, 1].mean() for e in imdl.rec_model.electrodes])
+    y0, half = 0.5 * (ey.max() + ey.min()), 0.5 * (ey.max() - ey.min())
     res: dict = {"hyperparameter": hp}
     pics, labels = [], []
-    print(f"\n== pigs (spine-left, hp {hp:.3g}) ==")
-    print("pig  tidal L/R control -> injury   std L/R control -> injury   breaths")
+    print(f"\n== pigs (spine-left, hp {hp:.3g}, front-back scale {scale_y:g}) ==")
+    print("pig  tidal L/R control -> injury   std L/R control -> injury   breaths  "
+          "ventilation centroid y (+ventral)")  # fmt: skip
     for pig in range(1, 6):
         row = {}
         for cond in ("control", "injury"):
@@ -262,7 +278,10 @@ def pigs(folder: Path, out: Path, hp: float | None) -> dict:
             tr, _ = breath_extrema(g)
             x = rm.solve(difference_data(m, v[:, tr].mean(axis=1), v))
             d = derived_images(x, g, True)
+            vent = np.maximum(-d["tidal"], 0) * w.volume * w.slab
+            yc = float((vent * w.centroid[:, 1]).sum() / vent.sum())
             row[cond] = {
+                "centroid_y": (yc - y0) / half,  # +1 anterior, -1 posterior electrode
                 "tidal": side_ventilation(d["tidal"], w)["ratio_left_right"],
                 "std": side_ventilation(d["variation"], w, decrease=False)["ratio_left_right"],
                 "breaths": int(tr.size),
@@ -272,11 +291,72 @@ def pigs(folder: Path, out: Path, hp: float | None) -> dict:
         res[pig] = row
         c, j = row["control"], row["injury"]
         print(f"{pig:3d}  {c['tidal']:8.3f} -> {j['tidal']:6.3f}        {c['std']:8.3f} -> "
-              f"{j['std']:6.3f}        {c['breaths']}, {j['breaths']}")  # fmt: skip
+              f"{j['std']:6.3f}        {c['breaths']}, {j['breaths']}      "
+              f"{c['centroid_y']:+.2f}, {j['centroid_y']:+.2f}")  # fmt: skip
     for k in range(0, 10, 4):
-        plot_ring_images(imdl.rec_model, pics[k : k + 4], out / f"pigs_{k // 2 + 1}.png",
+        name = f"pigs_{k // 2 + 1}" + ("" if scale_y == 1.0 else f"_scale{scale_y:g}")
+        plot_ring_images(imdl.rec_model, pics[k : k + 4], out / f"{name}.png",
                          z=[w.ring_z], labels=labels[k : k + 4], fine=imdl.fwd_model,
                          unit="ventilation -Δσ/σ₀")  # fmt: skip
+    return res
+
+
+EIDORS_PIGS = """
+run('{startup}'); eidors_cache('off');
+imdl = mk_common_model('c2c2', 16);
+imdl.fwd_model.electrode = imdl.fwd_model.electrode([9:-1:1, 16:-1:10]);
+imdl.fwd_model.normalize_measurements = 1;
+f = imdl.fwd_model;
+c = (f.nodes(f.elems(:,1),:) + f.nodes(f.elems(:,2),:) + f.nodes(f.elems(:,3),:)) / 3;
+for pig = 1:5
+  for cond = {{'control', 'injury'}}
+    dd = eidors_readdata(sprintf('{folder}/%d-%s.RAW', pig, cond{{1}}));
+    img = inv_solve(imdl, mean(dd, 2), dd);
+    [~, fmin] = min(mean(img.elem_data, 1));
+    [~, fmax] = max(mean(img.elem_data, 1));
+    img = inv_solve(imdl, dd(:, fmax), dd(:, fmin));
+    w = max(-img.elem_data, 0);
+    printf('PIG %d %s %.6g %.6g %.6g\\n', pig, cond{{1}}, sum(w(c(:,1) > 0)), ...
+           sum(w(c(:,1) < 0)), sum(w .* c(:,2)) / sum(w));
+  end
+end
+"""
+
+
+def eidors_pigs() -> dict:
+    """EIDORS' own lung-injury tutorial (2D ``c2c2``, electrodes ``[9:-1:1,16:-1:10]``,
+    end-inspiration vs end-expiration frame): left/right sums of the decrease."""
+    import tempfile
+
+    from eidors_bridge.octave import eidors_dir, octave_executable
+
+    try:
+        startup, exe = Path(eidors_dir()) / "startup.m", octave_executable()
+    except Exception as exc:  # no EIDORS here: the section is optional
+        print(f"\n== EIDORS lung-injury tutorial == skipped ({exc})")
+        return {}
+    with tempfile.TemporaryDirectory() as tmp:
+        script = Path(tmp) / "pigs.m"
+        script.write_text(EIDORS_PIGS.format(startup=startup, folder=EIT / "pig_lung_injury"))
+        t0 = time.perf_counter()
+        run = subprocess.run([exe, "--no-gui", str(script)], capture_output=True,
+                             text=True, cwd=tmp, timeout=1200)  # fmt: skip
+    res: dict = {"seconds": time.perf_counter() - t0}
+    for line in run.stdout.splitlines():
+        if line.startswith("PIG "):
+            _, pig, cond, left, right, y = line.split()
+            res.setdefault(int(pig), {})[cond] = {
+                "ratio_left_right": float(left) / float(right),
+                "centroid_y_of_decrease": float(y),  # +1 ventral, -1 dorsal
+            }
+    print("\n== EIDORS lung-injury tutorial (c2c2, 2D) ==")
+    print("pig  L/R control -> injury   ventilation centroid y (+ventral)")
+    for pig in range(1, 6):
+        c, j = res.get(pig, {}).get("control"), res.get(pig, {}).get("injury")
+        if c and j:
+            yc, yj = c["centroid_y_of_decrease"], j["centroid_y_of_decrease"]
+            print(f"{pig:3d}  {c['ratio_left_right']:7.3f} -> {j['ratio_left_right']:6.3f}"
+                  f"        {yc:+.2f}, {yj:+.2f}")  # fmt: skip
     return res
 
 
@@ -315,7 +395,7 @@ def realtime(folder: Path) -> dict:
     )
     print("\n== real time ==")
     for k, v_ in res.items():
-        print(f"{k:36s} {round(v_, 4) if isinstance(v_, float) else v_}")
+        print(f"{k:36s} {f'{v_:.4g}' if isinstance(v_, float) else v_}")
     return res
 
 
@@ -325,7 +405,7 @@ def main() -> int:
     ap.add_argument("--preset", default="default")
     ap.add_argument("--out", default="/tmp/thoraxmesh_bench_realtime")
     ap.add_argument("--threads", default="1")
-    ap.add_argument("--pig-hp", type=float, default=None)
+    ap.add_argument("--pig-hp", type=float, default=1e-4, help="pig hyperparameter (0: L-curve)")
     ap.add_argument("--skip", nargs="*", default=[], help="sections to skip")
     args = ap.parse_args()
     out = Path(args.out)
@@ -342,6 +422,10 @@ def main() -> int:
         report["adult"] = measured_case(
             "adult_tlc_rc", folder, get + ":auto-min", get, dev, out, heart, lungs
         )
+        dev = DeviceOptions(frame_rate=13, electrode_order="sternum-right", scale="fit")
+        report["adult_scale_fit"] = measured_case(
+            "adult_tlc_rc_scale_fit", folder, get + ":auto-min", get, dev, out, heart, lungs
+        )
     if "montreal" not in args.skip:
         mat = str(EIT / "montreal_data_1995.mat") + "#zc_resp"
         report["montreal"] = measured_case(
@@ -351,6 +435,15 @@ def main() -> int:
         report["orientation"] = orientation_check(folder, heart, out)
     if "pigs" not in args.skip:
         report["pigs"] = pigs(folder, out, args.pig_hp)
+        # the pig chest is deeper than the CT's: the fitted stretch of the control files
+        first = str(EIT / "pig_lung_injury" / "1-control.RAW")
+        r = reconstruct_measured(folder, first + ":auto-ee", first + ":auto-ei",
+                                 device=DeviceOptions(electrode_order="spine-left", scale="fit"),
+                                 out=out / "pig1_scale_fit", figures=False)  # fmt: skip
+        sy = r.summary["fitted"]["scale_y"]
+        report["pigs_scale_fit"] = pigs(folder, out, report["pigs"]["hyperparameter"], sy)
+    if "eidors" not in args.skip:
+        report["eidors_pigs"] = eidors_pigs()
     if "realtime" not in args.skip:
         report["realtime"] = realtime(folder)
     (out / "bench_realtime.json").write_text(json.dumps(report, indent=2, default=str))
