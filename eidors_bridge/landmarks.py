@@ -19,10 +19,15 @@ here come from the thoraxmesh label volume itself (no atlas, no rib labels):
     lung_base)``.
 
 The two fractions were set on the LIDC chest CT of the shared data, whose TotalSegmentator
-labels give the ribs: there the rule lands on the 6th rib (between the 5th and the 6th
-intercostal space) on the anterior chest (30-70 degrees from the midline); see
-``benchmarks/bench_realtime.py`` (section "ring height") for the numbers. One CT fixes
-the constants; they scale with the subject's size but were validated on that CT only.
+labels give the ribs (``benchmarks/bench_realtime.py``, section "ring height"): on the
+anterior chest (30-70 degrees from the midline, both sides) the rib centre lines lie at
+z = -155 (5th), -184 (6th) and -212 mm (7th), so the 5th intercostal space is at -170 and
+the 6th at -198 mm; the rule gives -186.9 mm on the 0.7 mm CT and -188.4 mm on the 3 mm
+one (carina -113.8 / -116.5 mm, lung base -280 mm): the 6th rib, between the two spaces,
+3-5 mm below its centre line. A horizontal ring there crosses the mid-axillary line below
+the 7th rib (the ribs fall 55 mm from the side to the front). One CT fixes the
+constants, so this is a calibration, not a validation across subjects; being fractions of
+the carina-to-base distance they scale with the size of the lungs.
 All heights are RAS z in millimetres, the unit ``--ring-z carina-70mm`` uses.
 """
 
@@ -48,7 +53,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Fraction of the carina-to-lung-base distance below the carina of the 5th-6th
-#: intercostal level (LIDC CT: carina -114 mm, base -280 mm, 6th rib anteriorly -187 mm).
+#: intercostal level (LIDC CT: carina -114 mm, base -280 mm, 6th rib anteriorly -184 mm).
 ICS56_FRACTION = 0.44
 #: Fraction of the lung height above the lung base of the same level.
 ICS56_LUNG_FRACTION = 0.37
