@@ -13,7 +13,9 @@ Rules that keep the mesh valid:
   the tets around it form a closed ring of one region;
 * a flat "cap" tet lying on two faces of the outer boundary with the same marker is cut
   off (the boundary takes its two inner faces: a surface edge flip of sub-mm height); a cap
-  on an interface joins the region on the other side inside the edge removal that fixes it;
+  on an interface joins the region on the other side, inside the edge removal that fixes
+  it or, when it lies on two or three interface faces (a shallow pit of an organ surface
+  whose nodes never move), on its own before the next round's flips;
 * every operation is accepted only when it raises the worst quality of the tets it
   touches, and no operation creates a tet of non-positive volume.
 
@@ -210,6 +212,50 @@ def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
     return elems[keep], regions[keep], q[keep], bkeys, bmarks, int(sel.size)
 
 
+def _interface_cap_pass(nodes, elems, regions, topo: TetTopology, q, goal):
+    """Bad tets lying on two or three faces of one region interface join the region on the
+    other side (a flat tet filling a shallow pit of an organ surface, whose four nodes are
+    all on the surface and so never move); the flips of the next round can then fix them.
+    The interface moves onto the tet's other faces: a volume change of that flat tet.
+    """
+    n = nodes.shape[0]
+    nb = topo.neighbor
+    con = topo.constrained_face
+    n_con = con.sum(axis=1)
+    cand = np.flatnonzero(((n_con == 2) | (n_con == 3)) & (q < goal) & (nb >= 0).all(axis=1))
+    if cand.size == 0:
+        return regions, 0
+    other = np.where(con[cand], regions[nb[cand]], -1)
+    target = other.max(axis=1)
+    ok = np.all(~con[cand] | (other == target[:, None]), axis=1)
+    cb = con[cand]
+    bl = np.argsort(~cb, axis=1, kind="stable")  # constrained local faces first
+    two = n_con[cand] == 2
+    # Two faces: the edge joining the vertices opposite them must not be on an interface
+    # or the boundary already (the surface would pinch there).
+    c, d = elems[cand, bl[:, 0]], elems[cand, bl[:, 1]]
+    cdk = np.minimum(c, d) * n + np.maximum(c, d)
+    ok &= ~two | ~np.isin(cdk, _constrained_edges(elems, topo, n))
+    # Three faces: their common vertex must be in no other tet of this tet's region.
+    apex = elems[cand, bl[:, 3]]
+    same = np.zeros(n, dtype=np.int64)
+    for r in np.unique(regions[cand]):  # loop over the few regions
+        in_r = regions == r
+        cnt = np.bincount(elems[in_r].ravel(), minlength=n)
+        sel = regions[cand] == r
+        same[apex[sel]] = cnt[apex[sel]]
+    ok &= two | (same[apex] == 1)
+    sel = cand[ok]
+    # Neighbouring caps would change each other's interfaces: keep isolated ones.
+    lonely = ~np.isin(nb[sel], sel).any(axis=1)
+    sel = sel[lonely]
+    if sel.size == 0:
+        return regions, 0
+    regions = regions.copy()
+    regions[sel] = target[ok][lonely]
+    return regions, int(sel.size)
+
+
 def _constrained_edges(elems: np.ndarray, topo: TetTopology, n: int) -> np.ndarray:
     ti, kk = np.nonzero(topo.constrained_face)
     tri = elems[ti[:, None], _FACES[kk]]
@@ -268,6 +314,9 @@ def improve_mesh(
         elems, regions, q, bkeys, bmarks, k3 = _cap_pass(
             nodes, elems, regions, topo, q, goal, bkeys, bmarks
         )
+        topo = TetTopology(elems, regions, n)
+        regions, k4 = _interface_cap_pass(nodes, elems, regions, topo, q, goal)
+        k3 += k4
         removals, flips, caps = removals + k1, flips + k2, caps + k3
         collapses += k0
         after = int((q < goal).sum())

@@ -136,3 +136,28 @@ def test_orient_positive():
     e = orient_positive(nodes, np.array([[0, 2, 1, 3], [0, 1, 2, 3]]))
     p = nodes[e]
     assert np.all(np.linalg.det(p[:, 1:] - p[:, :1]) > 0)
+
+
+def test_flat_tet_in_an_interface_pit_joins_the_other_region():
+    """A bad tissue tet on two or three faces of a lung interface (a pit of the lung
+    surface: all four nodes on it, so smoothing cannot help) becomes lung; good tets and
+    tets touching the interface by one face stay."""
+    from meshgen.improve import _interface_cap_pass
+
+    g = np.linspace(0.0, 1.0, 5)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pts = pts + np.random.default_rng(1).normal(scale=0.01, size=pts.shape)
+    elems = orient_positive(pts, Delaunay(pts).simplices.astype(np.int64))
+    regions = np.where(pts[elems].mean(axis=1)[:, 0] < 0.5, 2, 1).astype(np.int64)
+    topo = TetTopology(elems, regions, pts.shape[0])
+    n_con = topo.constrained_face.sum(axis=1)
+    interface_only = (topo.neighbor >= 0).all(axis=1)
+    caps = np.flatnonzero((n_con >= 2) & interface_only & (regions == 1))
+    ones = np.flatnonzero((n_con == 1) & interface_only & (regions == 1))
+    assert caps.size and ones.size
+    q = np.full(elems.shape[0], 2.0)
+    pick = caps[0]
+    q[[pick, ones[0]]] = 0.1
+    new, k = _interface_cap_pass(pts, elems, regions, topo, q, 1.25)
+    changed = np.flatnonzero(new != regions)
+    assert k == 1 and changed.tolist() == [pick] and new[pick] == 2
