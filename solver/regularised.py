@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg as la
@@ -142,16 +143,13 @@ class MeasurementSpace:
         log.info("measurement-space system: n=%d, q=%d, r=%d, grounded %d", n, q, r, t.shape[1] - r)
         return cls(z, t, k0, f2, py0, f2a, r, tau, rtr, rg_solve)
 
-    def _s(self, lam: float) -> np.ndarray:
-        cinv = np.ones(self.k0.shape[0], dtype=self.k0.dtype)
-        cinv[self.r :] = -1.0 / (lam * self.tau) if self.tau else 0.0
-        return np.diag(cinv) + self.k0 / lam
+    @cached_property
+    def _spectral(self) -> _Spectral:
+        return _Spectral.of(self.k0, self.r, self.tau)
 
     def _solve_s(self, lam: float, rhs: np.ndarray) -> np.ndarray:
-        s = self._s(lam)
-        if self.tau:  # Hermitian indefinite (grounded prior): LU
-            return la.lu_solve(la.lu_factor(s, check_finite=False), rhs, check_finite=False)
-        return la.cho_solve(la.cho_factor(s, check_finite=False), rhs, check_finite=False)
+        """``S(lam)^-1 rhs`` with ``S = diag(I_r, -1/(lam tau) I_k) + K0 / lam``."""
+        return self._spectral.solve(lam, rhs)
 
     def _first_r(self) -> np.ndarray:
         e = np.zeros((self.k0.shape[0], self.r), dtype=self.k0.dtype)
@@ -180,10 +178,69 @@ class MeasurementSpace:
         c = self._solve_s(lam, yb)
         return (self.rg_solve(b) - self.z @ (self.t @ c) / lam) / lam
 
+    @cached_property
+    def _trace_terms(self):
+        return self._spectral.trace_terms(self.f2a @ self.py0)
+
     def hat_trace(self, lam: float) -> float:
-        """Trace of the influence matrix ``J RM`` (for GCV)."""
-        sr = self._solve_s(lam, self._first_r())
-        return float(np.real(np.trace(self.f2a @ (self.py0 @ sr)))) / lam
+        """Trace of the influence matrix ``J RM`` (for GCV), in O(r k) per ``lam``."""
+        return float(np.real(self._spectral.trace(lam, self._trace_terms))) / lam
+
+
+@dataclass(frozen=True, eq=False)
+class _Spectral:
+    """``K0`` split as ``[[A, B], [B^H, C]]`` (``A``: r x r, ``C``: k x k) with ``A = Q L Q^H``.
+
+    ``S(lam) = M(lam) / lam`` with ``M = K0 + diag(lam I_r, -I_k / tau)``; ``A + lam I`` is
+    diagonal in the eigenbasis and the grounding block is closed by a ``k x k`` Schur
+    complement, so each ``lam`` costs matrix-vector work only (no factorisation).
+    """
+
+    q: np.ndarray  # (r, r)
+    ev: np.ndarray  # (r,)
+    bh: np.ndarray  # (r, k)  Q^H B
+    c: np.ndarray  # (k, k)  C - I / tau
+    r: int
+
+    @classmethod
+    def of(cls, k0: np.ndarray, r: int, tau: float) -> _Spectral:
+        ev, q = la.eigh(k0[:r, :r])
+        k = k0.shape[0] - r
+        c = k0[r:, r:] - (np.eye(k) / tau if k else 0.0)
+        return cls(q, ev, q.conj().T @ k0[:r, r:], c, r)
+
+    def _schur(self, d: np.ndarray) -> np.ndarray:
+        return self.c - self.bh.conj().T @ (d[:, None] * self.bh)
+
+    def solve(self, lam: float, rhs: np.ndarray) -> np.ndarray:
+        d = 1.0 / (self.ev + lam)
+        fh = self.q.conj().T @ rhs[: self.r]
+        if self.bh.shape[1] == 0:
+            return lam * (self.q @ (d[:, None] * fh))
+        y = la.solve(self._schur(d), rhs[self.r :] - self.bh.conj().T @ (d[:, None] * fh))
+        x = self.q @ (d[:, None] * (fh - self.bh @ y))
+        return lam * np.concatenate([x, y], axis=0)
+
+    def trace_terms(self, g: np.ndarray):
+        """``Q^H G_r Q`` (its diagonal and the parts the grounding needs) for ``trace``."""
+        q, qh = self.q, self.q.conj().T
+        gr = qh @ g[:, : self.r] @ q  # (r, r)
+        return np.diag(gr).copy(), gr, qh @ g[:, self.r :]
+
+    def trace(self, lam: float, terms) -> complex:
+        """``trace(G S(lam)^-1 E_r)``: the influence-matrix trace without forming it."""
+        diag_g, gr, gk = terms
+        d = 1.0 / (self.ev + lam)
+        t = np.sum(diag_g * d)
+        if self.bh.shape[1]:
+            sc_inv = la.inv(self._schur(d))
+            db = d[:, None] * self.bh  # D B^
+            t = (
+                t
+                + np.trace(sc_inv @ (db.conj().T @ gr @ db))
+                - np.trace(sc_inv @ (db.conj().T @ gk))
+            )
+        return lam * t
 
 
 _BASES: dict = {}
