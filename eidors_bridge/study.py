@@ -31,6 +31,7 @@ from eidors_bridge.recovery import lung_recovery
 from eidors_bridge.simulate import load_frames
 from eidors_bridge.types import Image
 from meshgen.export import atomic_write_text
+from solver.absolute import difference_gauss_newton
 from solver.hyperparameter import select_hyperparameter
 from solver.inverse import reconstruct
 from solver.model import InverseModel
@@ -142,6 +143,7 @@ def reconstruct_study(
     out: str | Path | None = None,
     figures: bool = True,
     thresholds: tuple[float | str, ...] = ("otsu", 0.5),
+    iterations: int = 0,
 ) -> StudyResult:
     """Reconstruct data on a build folder and write image, pictures and recovery figures.
 
@@ -162,6 +164,11 @@ def reconstruct_study(
     figures : bool
     thresholds : tuple
         Threshold rules for the lung recovery (see :func:`eidors_bridge.recovery.lung_recovery`).
+    iterations : int
+        0: one-step Gauss-Newton (EIDORS ``inv_solve_diff_GN_one_step``); ``n > 0``: up to
+        ``n`` iterations of non-linear difference Gauss-Newton
+        (:func:`solver.difference_gauss_newton`, log conductivity), whose image keeps
+        physical amplitudes, so that the half-minimum threshold means half the contrast.
 
     Returns
     -------
@@ -193,7 +200,12 @@ def reconstruct_study(
     hp, method, choice = _choose(imdl, vh, vi, hyperparameter)
     timings["hyperparameter"] = time.perf_counter() - t1
     t2 = time.perf_counter()
-    x = reconstruct(imdl, vh, vi, hyperparameter=hp)
+    if iterations > 0:
+        if vi.ndim != 1:
+            raise FormatError("non-linear difference imaging (--iterations) takes one data frame")
+        x = difference_gauss_newton(imdl, vh, vi, hyperparameter=hp, max_iter=iterations)
+    else:
+        x = reconstruct(imdl, vh, vi, hyperparameter=hp)
     timings["reconstruct"] = time.perf_counter() - t2
     log.info(
         "reconstructed with %s prior, hp %.3g (%s) in %.2f s",
@@ -254,6 +266,9 @@ def reconstruct_study(
             "prior": imdl.prior if isinstance(imdl.prior, str) else "matrix",
             "hyperparameter": hp,
             "method": method,
+            "solver": f"difference Gauss-Newton, {iterations} iterations"
+            if iterations > 0
+            else "one-step Gauss-Newton",
             "frames": 1 if single else x.shape[1],
             "n_params": int(x.shape[0]),
             "recovery": recovery,

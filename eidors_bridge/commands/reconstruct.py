@@ -83,6 +83,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "folder default: lcurve; model file default: the model's value)",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNGs")
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=0,
+        metavar="N",
+        help="simulated data on a build folder: N > 0 iterates non-linear difference "
+        "Gauss-Newton (log conductivity) instead of the one-step image (default 0)",
+    )
     add_device_arguments(parser)
 
 
@@ -299,6 +307,7 @@ def _run_folder(args: argparse.Namespace) -> int:
         hyperparameter=hp,
         out=args.out,
         figures=not args.no_figures,
+        iterations=args.iterations,
     )
     rows = [
         ("hyperparameter", f"{res.hyperparameter:.4g} ({res.method})"),
