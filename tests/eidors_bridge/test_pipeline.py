@@ -233,3 +233,33 @@ def test_simulate_and_reconstruct_need_a_build_folder(tmp_path, capsys):
     assert "thoraxmesh build" in capsys.readouterr().err
     assert main(["reconstruct", str(tmp_path)]) == 2
     assert "thoraxmesh build" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_nonlinear_difference_images_keep_the_lung_contrast(demo_dir, tmp_path):
+    out = tmp_path / "gn"
+    assert (
+        main(
+            [
+                "-q",
+                "reconstruct",
+                str(demo_dir),
+                "--out",
+                str(out),
+                "--iterations",
+                "4",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
+    rec = json.loads((out / "recovery.json").read_text())
+    one_step = json.loads((demo_dir / "reconstruction" / "recovery.json").read_text())
+    assert rec["solver"].startswith("difference Gauss-Newton")
+    half, half_1 = rec["recovery"]["0.5 x minimum"], one_step["recovery"]["0.5 x minimum"]
+    # The truth is -0.7 S/m in the lungs: the iterated image is not far below it, the
+    # one-step image is, and the half-minimum rule then finds most of the lung volume.
+    x = read_mat(out / "image.mat")["img"].elem_data
+    assert -1.2 < x.min() < -0.5
+    assert half["recovered_share"] > max(0.6, half_1["recovered_share"])
+    assert half["dice"] > 0.65
