@@ -161,7 +161,8 @@ def add_electrode_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="MM",
         help="edge length of the electrode triangles on the forward mesh in mm "
-        "(default: a third of the electrode radius, at most the local "
+        "(default: the preset's electrode_ratio times the electrode radius: half "
+        "the radius, a 13-gon outline; a third on ultra-fine; at most the local "
         "surface edge length)",
     )
     g.add_argument(
