@@ -369,11 +369,15 @@ def extract_surfaces(
     masks: dict[int, SmoothedMask] = {}
     for o in organs:
         lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
+        # Lungs are also closed: a crevice narrower than the edge length (near the
+        # hilum) becomes a pit of nearly folded triangles whose nodes the mesh
+        # improvement never moves, and flat tets stay in it.
         masks[o] = smoothed_mask(
             labels,
             [o],
             keep_largest=lung,
             open_radius=max(sizes.open_radius, 0.25 * sizes.lung_edge),
+            close_radius=sizes.lung_close_radius if lung else 0.0,
             **kw,
         )
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)

@@ -54,6 +54,10 @@ class MeshSizes:
     close_radius : float
         Radius (mm) of the morphological closing of the body mask (fills skin folds
         narrower than twice this).
+    lung_close_radius : float
+        Radius (mm) of the morphological closing of each lung mask: fills crevices
+        narrower than twice this (near the hilum), which would otherwise become pits of
+        nearly folded triangles with flat tets in them (0 turns it off).
     electrode_ratio : float
         Electrode triangle size on the forward skin over the electrode's equivalent
         radius (0.5: a circular electrode's outline is a 13-gon; 1/3: a 19-gon). The
@@ -65,7 +69,7 @@ class MeshSizes:
     inverse_edge: float = 22.0
     tissue_volume: float = 3.0
     lung_volume: float = 2.0
-    inverse_volume: float = 12.0
+    inverse_volume: float = 9.0
     clearance: float = 4.0
     radius_edge: float = 1.4
     min_dihedral: float = 8.0
@@ -73,6 +77,7 @@ class MeshSizes:
     work_spacing: float = 1.5
     open_radius: float = 2.5
     close_radius: float = 4.0
+    lung_close_radius: float = 2.75
     electrode_ratio: float = 0.5
 
     def __post_init__(self) -> None:
@@ -93,6 +98,8 @@ class MeshSizes:
                 f"min_dihedral={self.min_dihedral} must be in [0, 20] degrees; "
                 "TetGen does not terminate reliably above 20"
             )
+        if not self.lung_close_radius >= 0:
+            raise TetgenError(f"lung_close_radius={self.lung_close_radius!r} must be >= 0")
         if min(self.thorax_edge, self.lung_edge) < 2.0 * self.work_spacing:
             raise TetgenError(
                 f"surface edges of {min(self.thorax_edge, self.lung_edge)} mm are finer than "
@@ -109,6 +116,7 @@ PRESETS: dict[str, MeshSizes] = {
     "coarse": MeshSizes(
         thorax_edge=20.0, lung_edge=15.0, inverse_edge=30.0, tissue_volume=20.0,
         lung_volume=15.0, inverse_volume=40.0, clearance=5.0, sigma=3.0, work_spacing=3.0,
+        lung_close_radius=2.5,
     ),
     # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets (with 2 x 16 electrodes).
     "default": MeshSizes(),
@@ -116,7 +124,7 @@ PRESETS: dict[str, MeshSizes] = {
     "ultra-fine": MeshSizes(
         thorax_edge=7.0, lung_edge=5.5, inverse_edge=20.0, tissue_volume=0.6,
         lung_volume=0.4, inverse_volume=8.0, clearance=3.0, work_spacing=1.2,
-        min_dihedral=12.0, electrode_ratio=1.0 / 3.0,
+        min_dihedral=12.0, electrode_ratio=1.0 / 3.0, lung_close_radius=2.5,
     ),
 }  # fmt: skip
 
