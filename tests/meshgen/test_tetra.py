@@ -266,3 +266,5 @@ def test_lidc_3mm_ct_meets_targets(shared_data):
     assert abs(vols["right_lung"]["relative"]) < 0.03
     assert abs(vols["left_lung"]["relative"]) < 0.03
     assert 35_000 < fwd.n_tets < 70_000 and 5_000 < inv.n_tets < 10_000
+    # The crevice at the left hilum (closed in the lung mask) left 9 flat tets here.
+    assert fwd.n_aspect_gt10 <= 2
