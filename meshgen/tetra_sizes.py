@@ -41,7 +41,7 @@ class MeshSizes:
         TetGen's minimum dihedral angle bound in degrees (``-q.../d``). The improvement
         pass after TetGen removes slivers by flips, collapses and smoothing at a fraction
         of the tets TetGen's own refinement spends on them (LIDC, default sizes, 2 x 16
-        electrodes: 65k tets at 15 degrees, 54k at 8, both 100 % in band afterwards).
+        electrodes: about 65k tets at 15 degrees, 55k at 8, both 100 % in band after).
     sigma : float
         Gaussian smoothing of the masks (mm) before the surfaces are extracted.
     work_spacing : float

@@ -3,8 +3,7 @@
 Imprinting re-triangulates a patch around each electrode one after the other; where the
 patches of neighbouring electrodes meet, each keeps the other's fine boundary edges, so
 the skin between the electrodes of a ring ends up much finer than it needs to be (and
-TetGen grades its tets from those small faces into the body: on the LIDC thorax, 2 x 16
-electrodes took the default forward mesh from 57k to 87k tets). This pass brings the new
+TetGen grades its tets from those small faces into the body). This pass brings the new
 skin triangles back to the size field
 
     h(x) = min(h_skin, h_e + grading * d(x)),
@@ -12,7 +11,9 @@ skin triangles back to the size field
 ``d`` the distance from the nearest electrode's outline, by edge collapses, valence
 flips and tangential smoothing projected back onto the imprinted surface. Electrode
 triangles, their vertices (so the outlines and areas), and every vertex of the skin that
-imprinting did not create stay exactly as they are.
+imprinting did not create stay exactly as they are. On the LIDC thorax (default sizes,
+2 x 16 electrodes of r = 10 mm as 13-gons) the forward skin goes from 8.4k to 5.9k
+triangles (4.5k without electrodes).
 """
 
 from __future__ import annotations
