@@ -12,7 +12,7 @@ skin triangles back to the size field
 flips and tangential smoothing projected back onto the imprinted surface. Electrode
 triangles, their vertices (so the outlines and areas), and every vertex of the skin that
 imprinting did not create stay exactly as they are. On the LIDC thorax (default sizes,
-2 x 16 electrodes of r = 10 mm as 13-gons) the forward skin goes from 8.4k to 5.9k
+2 x 16 electrodes of r = 10 mm as 13-gons) the forward skin goes from 8.3k to 5.9k
 triangles (4.5k without electrodes).
 """
 
