@@ -28,12 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from eidors_bridge import _solver_api
 from eidors_bridge.errors import FormatError
 from eidors_bridge.matfile import read_mat
 from eidors_bridge.octave import DEFAULT_TIMEOUT, run_script
 from eidors_bridge.simulate import check_solvable
 from solver.errors import SolverError
+from solver.forward import forward
+from solver.inverse import reconstruct
+from solver.jacobian import jacobian
 from solver.model import ForwardModel, InverseModel
 
 __all__ = ["TOLERANCES", "CrosscheckReport", "CrosscheckRow", "crosscheck", "load_models"]
@@ -195,6 +197,15 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).max() / scale) if scale > 0 else float(np.abs(a - b).max())
 
 
+def _meas(model: ForwardModel, sigma) -> np.ndarray:
+    return np.asarray(forward(model, sigma).meas)
+
+
+def _dense_jacobian(model: ForwardModel, sigma) -> np.ndarray:
+    j = jacobian(model, sigma)
+    return j.toarray() if hasattr(j, "toarray") else np.asarray(j)
+
+
 def _timed(fn, *args):
     t0 = time.perf_counter()
     out = fn(*args)
@@ -281,8 +292,8 @@ def crosscheck(
     )
     log.info("python side")
     try:
-        vh, t_fwd = _timed(_solver_api.python_forward, model, sigma_h)
-        vi = _solver_api.python_forward(model, sigma_i)
+        vh, t_fwd = _timed(_meas, model, sigma_h)
+        vi = _meas(model, sigma_i)
         t_eid = float(e.get("t_fwd", math.nan))
         report.rows.append(
             CrosscheckRow("vh", vh.shape, _rel(vh, e["vh"]), TOLERANCES["vh"], t_fwd, t_eid)
@@ -294,7 +305,7 @@ def crosscheck(
         report.skipped.append(f"forward: {exc}")
         return report
     try:
-        J, t_jac = _timed(_solver_api.python_jacobian, model, sigma_h)
+        J, t_jac = _timed(_dense_jacobian, model, sigma_h)
         report.rows.append(
             CrosscheckRow(
                 "J",
@@ -309,7 +320,7 @@ def crosscheck(
         report.skipped.append(f"Jacobian: {exc}")
     if inv is not None:
         try:
-            rec, t_inv = _timed(_solver_api.python_reconstruct, inv, vh, vi)
+            rec, t_inv = _timed(reconstruct, inv, vh, vi)
             report.rows.append(
                 CrosscheckRow(
                     "rec",

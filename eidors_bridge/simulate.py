@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eidors_bridge import _solver_api
 from eidors_bridge.errors import FormatError
 from eidors_bridge.matfile import read_mat
 from eidors_bridge.types import Data, Image
+from solver.forward import forward
+from solver.inverse import reconstruct
 from solver.model import ForwardModel, InverseModel
 
 __all__ = [
@@ -111,7 +112,7 @@ def forward_data(
         A model without electrodes or stimulation.
     """
     check_solvable(model)
-    meas = _solver_api.python_forward(model, conductivity)
+    meas = np.asarray(forward(model, conductivity).meas)
     return Data(meas=meas, name=name or f"thoraxmesh forward solve of {model.name}")
 
 
@@ -176,7 +177,7 @@ def reconstruct_image(
     if ref.ndim == 2:
         log.info("reference: mean of %d frames", ref.shape[1])
         ref = ref.mean(axis=1)
-    rec = _solver_api.python_reconstruct(imdl, ref, np.asarray(data))
+    rec = np.asarray(reconstruct(imdl, ref, np.asarray(data)))
     return Image(
         elem_data=rec,
         fwd_model=imdl.reconstruction_model,
