@@ -17,8 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from eidors_bridge import OctaveError, read_mat, write_mat  # noqa: E402
-from eidors_bridge.crosscheck import crosscheck  # noqa: E402
-from eidors_bridge.octave import run_script  # noqa: E402
+from eidors_bridge.octave.crosscheck import crosscheck  # noqa: E402
+from eidors_bridge.octave.runner import run_script  # noqa: E402
 from solver.model import InverseModel  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "eidors"
@@ -90,12 +90,12 @@ def bench_crosscheck(tmp: Path) -> None:
 
 def bench_phantom_model(tmp: Path) -> None:
     """A thoraxmesh-built dual model (phantom, default sizes, 2 x 16 electrodes)."""
-    from eidors_bridge.meshio_io import mesh_to_forward_model
+    from eidors_bridge.meshes.meshio_io import mesh_to_forward_model
     from meshgen.electrodes import add_electrodes, default_layout
     from meshgen.labels import NAMES
     from meshgen.phantom import make_phantom
-    from meshgen.surface import extract_surfaces
-    from meshgen.tetra import build_forward_mesh, build_inverse_mesh
+    from meshgen.surface.extract import extract_surfaces
+    from meshgen.tetra.mesh import build_forward_mesh, build_inverse_mesh
     from solver.c2f import coarse2fine
     from solver.stim import mk_stim_patterns
 

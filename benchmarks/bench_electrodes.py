@@ -25,6 +25,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from eidors_bridge.figures.electrode_render import render_electrodes  # noqa: E402
 from meshgen.electrodes import (  # noqa: E402
     ElectrodeShape,
     Layout,
@@ -34,7 +35,6 @@ from meshgen.electrodes import (  # noqa: E402
     electrode_report,
     mesh_electrode_infos,
     perimeter_at,
-    render_electrodes,
 )
 from meshgen.electrodes.tri2d import triangle_min_angles  # noqa: E402
 from meshgen.types import TetMesh  # noqa: E402
@@ -198,8 +198,8 @@ def pipeline(ct):
     from meshgen.electrodes import imprint_thorax_surfaces
     from meshgen.io import read_ct
     from meshgen.quality import quality_report
-    from meshgen.segment import segment_ct
-    from meshgen.tetra import mesh_labels
+    from meshgen.segment.pipeline import segment_ct
+    from meshgen.tetra.mesh import mesh_labels
 
     labels = segment_ct(read_ct(ct)).labels
     print("\n== thoraxmesh pipeline (segment_ct, extract_surfaces 'default', TetGen, improve)")

@@ -31,13 +31,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from meshgen.improve import improve_mesh  # noqa: E402
+from meshgen.improve.pipeline import improve_mesh  # noqa: E402
 from meshgen.io import read_ct  # noqa: E402
 from meshgen.quality import quality_report  # noqa: E402
-from meshgen.segment import segment_ct  # noqa: E402
-from meshgen.surface import extract_surfaces  # noqa: E402
-from meshgen.tetra import ML, ThoraxMeshes, tetrahedralize, volume_comparison  # noqa: E402
-from meshgen.tetra_sizes import get_sizes  # noqa: E402
+from meshgen.segment.pipeline import segment_ct  # noqa: E402
+from meshgen.sizes import get_sizes  # noqa: E402
+from meshgen.surface.extract import extract_surfaces  # noqa: E402
+from meshgen.tetra.mesh import ML, ThoraxMeshes, tetrahedralize, volume_comparison  # noqa: E402
 
 DEFAULT_CT = REPO.parent / "shared" / "data" / "ct" / "lidc_chest_ct.nii.gz"
 

@@ -53,16 +53,16 @@ DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data"))
 EIT = DATA / "eit"
 CT = DATA / "ct"
 
-from eidors_bridge.breathing import breath_extrema, global_signal  # noqa: E402
 from eidors_bridge.devices import read_eit  # noqa: E402
+from eidors_bridge.figures.measured import plot_ring_images  # noqa: E402
 from eidors_bridge.figures.sampling import TetLocator, sample_elements  # noqa: E402
-from eidors_bridge.landmarks import segmentation_landmarks  # noqa: E402
-from eidors_bridge.matfile import read_inverse_model  # noqa: E402
-from eidors_bridge.measured import electrode_map, match_inverse_model, match_protocol  # noqa: E402
-from eidors_bridge.measured_figures import plot_ring_images  # noqa: E402
-from eidors_bridge.measured_output import derived_images  # noqa: E402
-from eidors_bridge.measured_stats import cell_weights, side_ventilation  # noqa: E402
-from eidors_bridge.measured_study import DeviceOptions, reconstruct_measured  # noqa: E402
+from eidors_bridge.mat.matfile import read_inverse_model  # noqa: E402
+from eidors_bridge.measured.breathing import breath_extrema, global_signal  # noqa: E402
+from eidors_bridge.measured.outputs import derived_images  # noqa: E402
+from eidors_bridge.measured.protocol import electrode_map, match_inverse_model, match_protocol  # noqa: E402
+from eidors_bridge.measured.reconstruct import DeviceOptions, reconstruct_measured  # noqa: E402
+from eidors_bridge.measured.stats import cell_weights, side_ventilation  # noqa: E402
+from meshgen.segment.landmarks import segmentation_landmarks  # noqa: E402
 from solver import reconstruction_matrix, select_hyperparameter  # noqa: E402
 from solver.inverse import difference_data  # noqa: E402
 
@@ -248,7 +248,7 @@ def orientation_check(folder: Path, heart, out: Path) -> dict:
 def pigs(folder: Path, out: Path, hp: float | None, scale_y: float = 1.0) -> dict:
     imdl = read_inverse_model(folder / "inv_model.mat")
     if scale_y != 1.0:
-        from eidors_bridge.measured_study import scale_inverse_model
+        from eidors_bridge.measured.reconstruct import scale_inverse_model
 
         imdl = scale_inverse_model(imdl, (1.0, scale_y, 1.0))
     w = cell_weights(imdl.fwd_model, imdl.rec_model, imdl.fwd_model.coarse2fine)
@@ -328,7 +328,7 @@ def eidors_pigs() -> dict:
     end-inspiration vs end-expiration frame): left/right sums of the decrease."""
     import tempfile
 
-    from eidors_bridge.octave import eidors_dir, octave_executable
+    from eidors_bridge.octave.runner import eidors_dir, octave_executable
 
     try:
         startup, exe = Path(eidors_dir()) / "startup.m", octave_executable()

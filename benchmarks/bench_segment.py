@@ -5,7 +5,7 @@ LIDC chest CT (512x512x133, when ``../shared/data`` is present), its 3 mm versio
 built-in phantom: read and segmentation wall time, peak memory of the segmentation
 (numpy allocations via tracemalloc, and the process's maximum resident set), and Dice
 against TotalSegmentator (lungs, each lung, bone) and against an independently derived
-body mask (:func:`meshgen.segment_eval.reference_body`).
+body mask (:func:`meshgen.segment.evaluate.reference_body`).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ import numpy as np
 from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
 from meshgen.phantom import make_phantom
-from meshgen.segment import segment_ct
-from meshgen.segment_eval import TOTALSEG, dice, reference_body
+from meshgen.segment.evaluate import TOTALSEG, dice, reference_body
+from meshgen.segment.pipeline import segment_ct
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data")) / "ct"

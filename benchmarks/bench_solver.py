@@ -69,7 +69,7 @@ def best(fn, repeat):
 
 
 def load_thorax():
-    from eidors_bridge.matfile import read_mat
+    from eidors_bridge.mat.matfile import read_mat
 
     v = read_mat(THORAX)
     fwd, coarse = v["fwd_model"], v["coarse_model"]

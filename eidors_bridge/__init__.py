@@ -15,16 +15,16 @@ stay plain (numpy arrays, dicts, :class:`~eidors_bridge.types.StructArray`). Fil
 MATLAB v7 (scipy) or, for variables over 2 GB, v7.3 (HDF5, h5py): MATLAB reads both,
 GNU Octave 7 cannot read structs from v7.3 files.
 
-Other mesh formats: :func:`eidors_bridge.meshio_io.read_mesh` (VTU, Gmsh, ... with region
-ids) and :func:`eidors_bridge.meshio_io.mesh_to_forward_model`.
+Other mesh formats: :func:`eidors_bridge.meshes.read_mesh` (VTU, Gmsh, ... with region
+ids) and :func:`eidors_bridge.meshes.mesh_to_forward_model`.
 
 Cross-checks (GNU Octave + EIDORS, found through ``OCTAVE_EXECUTABLE`` and ``EIDORS_DIR``):
-:func:`eidors_bridge.crosscheck.crosscheck`, ``thoraxmesh crosscheck MODEL_DIR``; without
+:func:`eidors_bridge.octave.crosscheck`, ``thoraxmesh crosscheck MODEL_DIR``; without
 EIDORS, :func:`eidors_bridge.octave.check_file` checks a written file in Octave.
 """
 
 from eidors_bridge.errors import BridgeError, FormatError, OctaveError
-from eidors_bridge.matfile import (
+from eidors_bridge.mat.matfile import (
     read_forward_model,
     read_inverse_model,
     read_mat,

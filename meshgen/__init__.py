@@ -1,4 +1,14 @@
-"""thoraxmesh.meshgen: chest CT to segmentation, surfaces, tetrahedral meshes and electrodes."""
+"""thoraxmesh.meshgen: chest CT to segmentation, surfaces, tetrahedral meshes and electrodes.
+
+Stages, one folder each: :mod:`meshgen.io` (CT and label volumes in, meshes out),
+:mod:`meshgen.segment` (CT to labels), :mod:`meshgen.surface` (labels to watertight
+surfaces), :mod:`meshgen.electrodes` (rings placed and imprinted on the skin),
+:mod:`meshgen.tetra` (TetGen forward and inverse meshes), :mod:`meshgen.improve` (mesh
+improvement after TetGen); :mod:`meshgen.quality` gives TetGen's quality histograms and
+:mod:`meshgen.thorax` composes the stages.
+
+>>> from meshgen import load_labels, mesh_thorax, segment_ct, extract_surfaces, mesh_labels
+"""
 
 from meshgen.errors import (
     CTReadError,
@@ -8,6 +18,10 @@ from meshgen.errors import (
     SurfaceError,
     TetgenError,
 )
+from meshgen.segment import segment_ct
+from meshgen.surface import extract_surfaces
+from meshgen.tetra import mesh_labels
+from meshgen.thorax import load_labels, mesh_thorax
 from meshgen.types import TetMesh, TriSurface, Volume
 
 __all__ = [
@@ -20,4 +34,9 @@ __all__ = [
     "TetgenError",
     "TriSurface",
     "Volume",
+    "extract_surfaces",
+    "load_labels",
+    "mesh_labels",
+    "mesh_thorax",
+    "segment_ct",
 ]

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from meshgen import labels as L
-from meshgen.segment_morph import fill_holes_inplane
+from meshgen.segment.morph import fill_holes_inplane
 from meshgen.types import Volume
 
 log = logging.getLogger(__name__)

@@ -317,7 +317,7 @@ def format_table(reports: dict[str, QualityReport]) -> str:
 
 def write_quality_json(path: str | Path, reports: dict[str, QualityReport], **extra: Any) -> None:
     """Write ``{name: report}`` (plus ``extra`` keys) as JSON, atomically."""
-    from meshgen.export import atomic_write_text
+    from meshgen.io.meshes import atomic_write_text
 
     payload = {name: r.to_dict() for name, r in reports.items()}
     payload.update(extra)

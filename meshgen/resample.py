@@ -76,7 +76,7 @@ def crop_to_body(volume: Volume, margin_mm: float = 10.0) -> Volume:
     The body is :func:`meshgen.segment.body_mask`. For a label volume use
     ``crop_to_mask(labels, labels.data > 0)``.
     """
-    from meshgen.segment import body_mask  # segment imports nothing from here
+    from meshgen.segment.pipeline import body_mask  # segment imports nothing from here
 
     return crop_to_mask(volume, body_mask(volume), margin_mm)
 

@@ -27,8 +27,8 @@ from meshgen.electrodes import (
     mesh_electrode_infos,
 )
 from meshgen.errors import ElectrodeError, SegmentationError
-from meshgen.tetra import ThoraxMeshes, mesh_labels
-from meshgen.tetra_sizes import MeshSizes
+from meshgen.sizes import MeshSizes
+from meshgen.tetra.mesh import ThoraxMeshes, mesh_labels
 from meshgen.types import TetMesh, Volume
 from solver.model import ForwardModel, Stimulation
 from solver.stim import mk_stim_patterns
@@ -111,7 +111,7 @@ def load_labels(
     SegmentationError
         A label volume in another numbering, or segmentation failed (no body, no lungs).
     """
-    from meshgen.segment import segment_ct
+    from meshgen.segment.pipeline import segment_ct
 
     info: dict[str, Any] = {}
     if path is None:

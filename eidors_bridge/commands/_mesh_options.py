@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
-from meshgen.tetra_sizes import PRESETS, MeshSizes, get_sizes
+from meshgen.sizes import PRESETS, MeshSizes, get_sizes
 
 __all__ = [
     "INVERSE_FIELDS",

@@ -11,7 +11,7 @@ Writes to ``--out`` (all or nothing): ``fwd_model.mat`` (variable ``fwd_model``)
     img = inv_solve(inv_model, vh, vi);   % vh, vi: 1 x n_meas data or vectors
     show_fem(img)
 
-Ring heights may name a landmark of the segmentation (:mod:`eidors_bridge.landmarks`):
+Ring heights may name a landmark of the segmentation (:mod:`meshgen.segment.landmarks`):
 ``--ring-z ics56`` puts one ring at the 5th-6th intercostal level (carina-based rule),
 ``--ring-z carina-70mm``, ``lung_base+100mm``, ``ics56_lungs`` likewise.
 """
@@ -21,14 +21,18 @@ from __future__ import annotations
 import argparse
 import re
 
-from eidors_bridge.build import BuildOptions, build
+from eidors_bridge.commands._electrode_options import (
+    add_electrode_arguments,
+    layout_from_args,
+    mesh_size_from_args,
+)
 from eidors_bridge.commands._mesh_options import (
     add_input_arguments,
     add_size_arguments,
     sizes_from_args,
 )
 from eidors_bridge.errors import BridgeError
-from meshgen import electrodes as E
+from eidors_bridge.pipeline.build import BuildOptions, build
 from meshgen.errors import ElectrodeError
 
 NAME = "build"
@@ -79,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="circular electrode radius in mm (same as --electrode-size R)",
     )
     add_size_arguments(parser, fine_coarse=True)
-    E.add_electrode_arguments(parser)
+    add_electrode_arguments(parser)
     add_model_arguments(parser)
 
 
@@ -105,10 +109,10 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         args.ring_z = [f"{t}+0mm" if re.fullmatch(r"[A-Za-z_]\w*", t) else t for t in args.ring_z]
     return BuildOptions(
         sizes=sizes_from_args(args),
-        layout=E.layout_from_args(args),
+        layout=layout_from_args(args),
         improve=not args.no_improve,
-        electrode_mesh_size=E.mesh_size_from_args(args),
-        inverse_electrode_mesh_size=E.mesh_size_from_args(args, inverse=True),
+        electrode_mesh_size=mesh_size_from_args(args),
+        inverse_electrode_mesh_size=mesh_size_from_args(args, inverse=True),
         inj=args.inj,
         meas=args.meas,
         meas_current=args.meas_current,

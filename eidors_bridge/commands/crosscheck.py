@@ -15,7 +15,7 @@ import argparse
 import json
 import logging
 
-from eidors_bridge.crosscheck import crosscheck
+from eidors_bridge.octave.crosscheck import crosscheck
 
 NAME = "crosscheck"
 HELP = "compare the thoraxmesh solver with EIDORS in GNU Octave on the same model"

@@ -9,11 +9,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from eidors_bridge.build import BuildOptions, build
-from eidors_bridge.folder_report import write_folder_report
-from eidors_bridge.lungsim import simulate_dir
-from eidors_bridge.progress import format_table
-from eidors_bridge.study import reconstruct_study
+from eidors_bridge.pipeline.build import BuildOptions, build
+from eidors_bridge.pipeline.progress import format_table
+from eidors_bridge.pipeline.reconstruct import reconstruct_study
+from eidors_bridge.pipeline.simulate import simulate_dir
+from eidors_bridge.report.folder import write_folder_report
 from meshgen.electrodes import default_layout
 
 NAME = "demo"

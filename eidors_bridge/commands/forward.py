@@ -13,8 +13,8 @@ import argparse
 import logging
 import time
 
-from eidors_bridge.matfile import read_forward_model, write_mat
-from eidors_bridge.simulate import forward_data, load_conductivity
+from eidors_bridge.mat.matfile import read_forward_model, write_mat
+from eidors_bridge.pipeline.eidors_files import forward_data, load_conductivity
 
 NAME = "forward"
 HELP = "simulate measurements on an EIDORS fwd_model .mat, write an EIDORS data struct"

@@ -26,15 +26,20 @@ from pathlib import Path
 
 import numpy as np
 
+from eidors_bridge.commands._electrode_options import (
+    add_electrode_arguments,
+    layout_from_args,
+    mesh_size_from_args,
+)
 from eidors_bridge.commands._mesh_options import (
     add_input_arguments,
     add_size_arguments,
     sizes_from_args,
 )
 from meshgen import electrodes as E
-from meshgen.export import write_msh, write_stl, write_vtu
+from meshgen.io.meshes import write_msh, write_stl, write_vtu
 from meshgen.quality import format_table, quality_report, write_quality_json
-from meshgen.tetra import volume_comparison
+from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import load_labels, mesh_thorax
 
 NAME = "mesh"
@@ -54,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=3.0,
         help="voxel size (mm) of the built-in phantom (default 3)",
     )
-    E.add_electrode_arguments(parser)
+    add_electrode_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     sizes = sizes_from_args(args)
     # Electrode options are checked before the slow steps.
-    layout = None if args.no_electrodes else E.layout_from_args(args)
+    layout = None if args.no_electrodes else layout_from_args(args)
     src = load_labels(
         args.input, kind=args.input_kind, spacing=args.spacing, phantom_spacing=args.phantom_spacing
     )
@@ -73,8 +78,8 @@ def run(args: argparse.Namespace) -> int:
         sizes,
         layout=layout,
         improve=not args.no_improve,
-        electrode_mesh_size=E.mesh_size_from_args(args),
-        inverse_electrode_mesh_size=E.mesh_size_from_args(args, inverse=True),
+        electrode_mesh_size=mesh_size_from_args(args),
+        inverse_electrode_mesh_size=mesh_size_from_args(args, inverse=True),
     )
     meshes = meshed.meshes
     out = Path(args.out)

@@ -22,7 +22,7 @@ end-inspiration), ``auto-ee`` / ``auto-ei`` (one end-expiration / end-inspiratio
 per breath). The device protocol is matched to the model, ``--electrode-order`` (or
 ``--first-electrode`` / ``--reverse-electrodes``) says where device electrode 1 sat, and
 every data frame becomes one normalised difference image against the mean reference
-frame (:mod:`eidors_bridge.measured_study`): ``image.mat`` (one column per frame),
+frame (:mod:`eidors_bridge.measured.reconstruct`): ``image.mat`` (one column per frame),
 ``image.vtu``, ``frames/frames.pvd`` (VTU time series), ``time_series.png``/``.gif``,
 ``global_signal.png``, ``ring_images.png`` and ``measured.json`` (frames per second of
 the real-time step, lung and left/right statistics).
@@ -36,10 +36,10 @@ import time
 from pathlib import Path
 
 from eidors_bridge.errors import FormatError
-from eidors_bridge.matfile import read_inverse_model, write_mat
-from eidors_bridge.measured import ORDER_PRESETS
-from eidors_bridge.progress import format_table
-from eidors_bridge.simulate import load_frames, reconstruct_image
+from eidors_bridge.mat.matfile import read_inverse_model, write_mat
+from eidors_bridge.measured.protocol import ORDER_PRESETS
+from eidors_bridge.pipeline.eidors_files import load_frames, reconstruct_image
+from eidors_bridge.pipeline.progress import format_table
 
 NAME = "reconstruct"
 HELP = "difference image from data files with an inv_model file or a built model folder"
@@ -179,8 +179,8 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def device_options(args: argparse.Namespace):
-    """The :class:`~eidors_bridge.measured_study.DeviceOptions` of a command line."""
-    from eidors_bridge.measured_study import DeviceOptions
+    """The :class:`~eidors_bridge.measured.reconstruct.DeviceOptions` of a command line."""
+    from eidors_bridge.measured.reconstruct import DeviceOptions
 
     bg = args.background
     if bg is not None and bg != "fit":
@@ -221,7 +221,7 @@ def _hp(text: str | None):
 
 
 def _run_measured(args: argparse.Namespace, device) -> int:
-    from eidors_bridge.measured_study import reconstruct_measured
+    from eidors_bridge.measured.reconstruct import reconstruct_measured
 
     if args.ref is None or args.data is None:
         raise FormatError("measured data need both --ref and --data (e.g. FILE:auto-min, FILE)")
@@ -292,7 +292,7 @@ def _run_measured(args: argparse.Namespace, device) -> int:
 
 
 def _run_folder(args: argparse.Namespace) -> int:
-    from eidors_bridge.study import reconstruct_study, uses_device_data
+    from eidors_bridge.pipeline.reconstruct import reconstruct_study, uses_device_data
 
     device = device_options(args)
     extra = not device.is_default() or args.vtu_step is not None
@@ -329,7 +329,7 @@ def _run_folder(args: argparse.Namespace) -> int:
     rows += [(f"time {k}", f"{v:.2f} s") for k, v in res.timings.items()]
     rows.append(("written", f"{res.out}: {', '.join(res.files)}"))
     if (Path(args.model) / "build.json").exists() and not args.no_figures:
-        from eidors_bridge.folder_report import write_folder_report
+        from eidors_bridge.report.folder import write_folder_report
 
         rows.append(("report", str(write_folder_report(args.model))))
     print(format_table(rows, title="thoraxmesh reconstruct"))
@@ -346,11 +346,11 @@ def run(args: argparse.Namespace) -> int:
     imdl = read_inverse_model(args.model)
     if args.prior is not None:
         imdl = imdl.with_(prior=args.prior)
-    from eidors_bridge.study import uses_device_data
+    from eidors_bridge.pipeline.reconstruct import uses_device_data
 
     device = device_options(args)
     if uses_device_data(args.ref, args.data, not device.is_default()):
-        from eidors_bridge.measured_study import prepare_measured
+        from eidors_bridge.measured.reconstruct import prepare_measured
 
         prep = prepare_measured(imdl, args.ref, args.data, device)
         imdl, ref, data = prep.imdl, prep.vh, prep.vi

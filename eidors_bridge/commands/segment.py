@@ -16,7 +16,7 @@ import numpy as np
 from meshgen import labels as L
 from meshgen.io import atomic_path, read_ct, write_labels, write_volume
 from meshgen.phantom import make_phantom
-from meshgen.segment import segment_ct
+from meshgen.segment.pipeline import segment_ct
 
 NAME = "segment"
 HELP = "segment a chest CT (or the built-in phantom) into body, lungs, bone, airways"

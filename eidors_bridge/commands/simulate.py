@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from eidors_bridge.lungsim import simulate_dir
+from eidors_bridge.pipeline.simulate import simulate_dir
 
 NAME = "simulate"
 HELP = "homogeneous and lung-perturbed EIDORS data on a built model folder"

@@ -1,7 +1,7 @@
 """What a .mat file holds (names, sizes, classes) without loading it, and loading one
 plain numeric variable; shared by the .mat-based device formats.
 
-Reading EIDORS structs is :mod:`eidors_bridge.matfile`'s job; this module only lists
+Reading EIDORS structs is :mod:`eidors_bridge.mat`'s job; this module only lists
 variables and loads plain numeric arrays, for the data sets stored as bare matrices.
 """
 

@@ -7,7 +7,7 @@ column per frame, rows stacked stimulation after stimulation in whatever protoco
 them (the struct does not say which). ``fwd_solve`` adds ``time`` and sometimes
 ``volt``. A 1×N struct array of data objects is read as N frames (their ``meas`` side by
 side); a data struct one level down in another struct (``ref.vh``) is found too and named
-``ref.vh``. The structs are read with :mod:`eidors_bridge.matfile`.
+``ref.vh``. The structs are read with :mod:`eidors_bridge.mat`.
 
 Frames come back exactly as stored. Because the protocol is not in the file, ``n_elec``
 and ``meas_select`` are None: take both from the model the data belongs to (or pass the
@@ -27,8 +27,8 @@ from eidors_bridge.devices._matvars import describe, list_variables
 from eidors_bridge.devices._recording import EITRecording
 from eidors_bridge.devices._registry import DeviceFormat, check_values, register_format
 from eidors_bridge.errors import FormatError
-from eidors_bridge.matfile import read_plain
-from eidors_bridge.structs import data_from_struct, eidors_type
+from eidors_bridge.mat.matfile import read_plain
+from eidors_bridge.mat.structs import data_from_struct, eidors_type
 from eidors_bridge.types import Data, StructArray
 
 __all__ = ["find_data", "read"]

@@ -1,6 +1,6 @@
 """Electrodes on the thorax surface (cf. the paper's Fig. 6).
 
-A thin wrapper over :func:`meshgen.electrodes.render.render_electrodes` (the electrode
+A thin wrapper over :func:`eidors_bridge.figures.electrode_render.render_electrodes` (the electrode
 stage's own picture: a numbered anterior view and a zoom on electrode 1 with its
 triangles), fed from a ``TetMesh`` or ``ForwardModel`` instead of the imprinted surface.
 """
@@ -16,9 +16,9 @@ import numpy as np
 from eidors_bridge.figures._meshdata import electrode_frames, mesh_data
 from eidors_bridge.figures._output import FigureError
 from eidors_bridge.figures._scene import rendering_backend
+from eidors_bridge.figures.electrode_render import render_electrodes
 from meshgen.electrodes.imprint import ElectrodeInfo
 from meshgen.electrodes.layout import ElectrodeShape
-from meshgen.electrodes.render import render_electrodes
 from meshgen.types import TetMesh, TriSurface
 from solver.model import ForwardModel
 

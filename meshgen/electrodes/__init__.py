@@ -12,11 +12,11 @@ imprinted into the surface as whole marked triangles by :func:`imprint_electrode
 Modules: ``layout`` / ``layout_file`` (specs, JSON), ``perimeter`` (plane cuts, ring
 centres), ``placement`` (sites, fit and overlap checks), ``patch`` / ``tri2d`` / ``cdt`` /
 ``remesh`` / ``imprint`` (imprinting), ``model`` (TetMesh to solver electrodes), ``io``
-(``electrodes.vtu`` / ``.json``), ``report`` (figures of merit), ``render`` (PNG), ``cli``
-(command-line options), ``pipeline``.
+(``electrodes.vtu`` / ``.json``), ``report`` (figures of merit), ``pipeline``. The PNG render
+lives in :mod:`eidors_bridge.figures.electrode_render` and the command-line options in
+:mod:`eidors_bridge.commands._electrode_options`.
 """
 
-from meshgen.electrodes.cli import add_electrode_arguments, layout_from_args, mesh_size_from_args
 from meshgen.electrodes.imprint import ElectrodeInfo, imprint_electrodes
 from meshgen.electrodes.io import (
     read_electrodes_json,
@@ -37,7 +37,6 @@ from meshgen.electrodes.model import electrodes_from_mesh, mesh_electrode_infos
 from meshgen.electrodes.perimeter import Perimeter, perimeter_at, ring_centres
 from meshgen.electrodes.pipeline import add_electrodes, imprint_thorax_surfaces
 from meshgen.electrodes.placement import ElectrodeSite, place_electrodes, project_sites
-from meshgen.electrodes.render import render_electrodes
 from meshgen.electrodes.report import ElectrodeReport, electrode_report
 
 __all__ = [
@@ -50,22 +49,18 @@ __all__ = [
     "Perimeter",
     "PointSpec",
     "RingSpec",
-    "add_electrode_arguments",
     "add_electrodes",
     "default_layout",
     "electrode_report",
     "electrodes_from_mesh",
     "imprint_electrodes",
     "imprint_thorax_surfaces",
-    "layout_from_args",
     "mesh_electrode_infos",
-    "mesh_size_from_args",
     "perimeter_at",
     "place_electrodes",
     "project_sites",
     "read_electrodes_json",
     "read_layout",
-    "render_electrodes",
     "ring_centres",
     "write_electrodes_json",
     "write_electrodes_vtu",

@@ -26,8 +26,8 @@ from scipy.spatial import cKDTree
 
 from meshgen.electrodes.geometry import closest_point_on_triangles
 from meshgen.electrodes.tri2d import triangle_min_angles as _min_angles
-from meshgen.surface_ops import collapse_pass, flip_pass
-from meshgen.surface_remesh import guarded_move, tangential_relax
+from meshgen.surface.ops import collapse_pass, flip_pass
+from meshgen.surface.remesh import guarded_move, tangential_relax
 from meshgen.types import TriSurface
 
 __all__ = ["coarsen_around_electrodes", "graded_size", "project_onto"]

@@ -125,7 +125,7 @@ def imprint_thorax_surfaces(
 
     Parameters
     ----------
-    surfaces : meshgen.surface.ThoraxSurfaces
+    surfaces : meshgen.surface.extract.ThoraxSurfaces
         ``thorax`` (forward skin) and ``inverse_thorax`` are imprinted; the rest is kept.
     layout : Layout
         Placed on the forward skin; the inverse skin gets the same rings (heights, start
@@ -134,7 +134,7 @@ def imprint_thorax_surfaces(
         Landmark heights in RAS mm.
     mesh_size : float, optional
         Electrode triangle size on the forward skin, metres. Default: the preset's
-        ``electrode_ratio`` (``surfaces.sizes``, see :class:`~meshgen.tetra_sizes.MeshSizes`)
+        ``electrode_ratio`` (``surfaces.sizes``, see :class:`~meshgen.sizes.MeshSizes`)
         times the electrode's equivalent radius.
     inverse_mesh_size : float, optional
         Electrode triangle size on the inverse skin, metres. Default: 1.5 times the

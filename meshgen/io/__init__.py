@@ -27,9 +27,9 @@ import numpy as np
 
 from meshgen.errors import CTReadError
 from meshgen.io import dicom, metaimage, nifti, npy, nrrdfile  # noqa: F401  (register formats)
-from meshgen.io._atomic import atomic_path
 from meshgen.io._orient import check_finite
 from meshgen.io._registry import format_for, formats
+from meshgen.io.atomic import atomic_path
 from meshgen.types import Volume
 
 log = logging.getLogger(__name__)

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from meshgen.errors import CTReadError
-from meshgen.io._atomic import atomic_path
 from meshgen.io._orient import LPS_TO_RAS, as_3d, check_finite, to_closest_ras
 from meshgen.io._registry import register_format
+from meshgen.io.atomic import atomic_path
 from meshgen.types import Volume
 
 __all__ = ["read", "read_header", "write"]

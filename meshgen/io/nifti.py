@@ -10,9 +10,9 @@ import nibabel as nib
 import numpy as np
 
 from meshgen.errors import CTReadError
-from meshgen.io._atomic import atomic_path
 from meshgen.io._orient import as_3d, to_closest_ras
 from meshgen.io._registry import register_format
+from meshgen.io.atomic import atomic_path
 from meshgen.types import Volume
 
 log = logging.getLogger(__name__)

@@ -52,7 +52,7 @@ def read(path: str | Path, spacing: float | Sequence[float] | None = None) -> Vo
 
 def write(path: str | Path, volume: Volume) -> Path:
     """Save the voxel array only (the affine is lost; keep the spacing yourself)."""
-    from meshgen.io._atomic import atomic_path
+    from meshgen.io.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -9,7 +9,7 @@ import pytest
 
 from eidors_bridge import Data, Image, read_mat, write_mat
 from eidors_bridge.cli import main
-from eidors_bridge.crosscheck import CrosscheckReport, CrosscheckRow, load_models
+from eidors_bridge.octave.crosscheck import CrosscheckReport, CrosscheckRow, load_models
 from tests.conftest import data_file
 from tests.eidors_bridge.helpers import cube_model, dual_inverse
 

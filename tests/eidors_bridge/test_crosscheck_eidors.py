@@ -11,8 +11,8 @@ import importlib.util
 import pytest
 
 from eidors_bridge import OctaveError, read_mat, write_mat
-from eidors_bridge.crosscheck import crosscheck
-from eidors_bridge.octave import eidors_dir
+from eidors_bridge.octave.crosscheck import crosscheck
+from eidors_bridge.octave.runner import eidors_dir
 from solver.model import InverseModel
 from tests.conftest import data_file
 from tests.eidors_bridge.helpers import cube_model, dual_inverse
@@ -81,12 +81,12 @@ def test_crosscheck_extruded_thorax_dual(tmp_path):
 def test_crosscheck_thoraxmesh_built_phantom_model(tmp_path):
     """The whole pipeline: phantom labels -> surfaces -> 2 x 16 electrodes -> TetGen fine
     and coarse meshes -> exact coarse2fine -> EIDORS files -> EIDORS agrees."""
-    from eidors_bridge.meshio_io import mesh_to_forward_model
+    from eidors_bridge.meshes.meshio_io import mesh_to_forward_model
     from meshgen.electrodes import add_electrodes, default_layout
     from meshgen.labels import NAMES
     from meshgen.phantom import make_phantom
-    from meshgen.surface import extract_surfaces
-    from meshgen.tetra import build_forward_mesh, build_inverse_mesh
+    from meshgen.surface.extract import extract_surfaces
+    from meshgen.tetra.mesh import build_forward_mesh, build_inverse_mesh
     from solver.c2f import coarse2fine
     from solver.stim import mk_stim_patterns
 

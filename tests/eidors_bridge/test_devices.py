@@ -300,7 +300,7 @@ def test_mat_files_that_are_no_recording(tmp_path):
 
 
 def test_eidors_data_structs(tmp_path):
-    from eidors_bridge.matfile import write_mat
+    from eidors_bridge.mat.matfile import write_mat
     from eidors_bridge.types import Data, StructArray
 
     p = tmp_path / "d.mat"

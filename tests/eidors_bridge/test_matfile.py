@@ -16,7 +16,7 @@ from eidors_bridge import (
     read_mat,
     write_mat,
 )
-from eidors_bridge.matfile import read_plain, write_plain
+from eidors_bridge.mat.matfile import read_plain, write_plain
 from eidors_bridge.types import StructArray
 from solver.model import Electrode, ForwardModel, InverseModel
 from tests.conftest import data_file
@@ -219,7 +219,7 @@ def _save(tmp_path, **vars):
 
 
 def _fwd_struct(m: ForwardModel) -> dict:
-    from eidors_bridge.fwd_struct import fwd_model_to_struct
+    from eidors_bridge.mat.fwd_struct import fwd_model_to_struct
 
     return fwd_model_to_struct(m)
 
@@ -285,13 +285,13 @@ def test_electrodes_off_the_boundary_or_mixed_nodes(tmp_path):
 
 def _to_scipy(s):
     """A plain struct as scipy.io.savemat input (struct arrays as record arrays)."""
-    from eidors_bridge._mat5 import _to_scipy as conv
+    from eidors_bridge.mat.v7 import _to_scipy as conv
 
     return conv(s, "fwd_model")
 
 
 def test_v73_chosen_automatically_above_the_v7_limit(tmp_path, monkeypatch):
-    import eidors_bridge.matfile as mf
+    import eidors_bridge.mat.matfile as mf
 
     monkeypatch.setattr(mf, "V7_LIMIT_BYTES", 10_000)
     m = cube_model()

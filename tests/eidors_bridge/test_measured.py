@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eidors_bridge.breathing import breath_extrema, global_signal, select_auto
 from eidors_bridge.devices import EITRecording, adjacent_meas_select
 from eidors_bridge.devices._protocol import rotated_positions
 from eidors_bridge.errors import FormatError
-from eidors_bridge.measured import (
+from eidors_bridge.measured.breathing import breath_extrema, global_signal, select_auto
+from eidors_bridge.measured.protocol import (
     electrode_angles,
     electrode_map,
     match_inverse_model,

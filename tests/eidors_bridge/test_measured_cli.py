@@ -14,9 +14,9 @@ from eidors_bridge import read_mat, write_mat
 from eidors_bridge.cli import main
 from eidors_bridge.devices import EITRecording
 from eidors_bridge.devices._protocol import rotated_positions
-from eidors_bridge.measured import electrode_map, match_inverse_model, match_protocol
-from eidors_bridge.measured_study import fit_aspect, fit_background, scale_inverse_model
-from eidors_bridge.vtu_series import write_vtu_series
+from eidors_bridge.measured.protocol import electrode_map, match_inverse_model, match_protocol
+from eidors_bridge.measured.reconstruct import fit_aspect, fit_background, scale_inverse_model
+from eidors_bridge.meshes.vtu_series import write_vtu_series
 from solver import InverseModel, forward
 from solver.examples import box_ring_model
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from eidors_bridge.cli import main
-from eidors_bridge.landmarks import segmentation_landmarks
-from eidors_bridge.measured_study import DeviceOptions, reconstruct_measured
+from eidors_bridge.measured.reconstruct import DeviceOptions, reconstruct_measured
+from meshgen.segment.landmarks import segmentation_landmarks
 from tests.conftest import data_file
 
 pytestmark = [pytest.mark.data, pytest.mark.slow]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from eidors_bridge import FormatError, read_mat, write_mat
-from eidors_bridge.meshio_io import mesh_to_forward_model, read_mesh, write_vtu
+from eidors_bridge.meshes.meshio_io import mesh_to_forward_model, read_mesh, write_vtu
 from tests.eidors_bridge.helpers import cube_model
 
 

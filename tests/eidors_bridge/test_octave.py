@@ -9,8 +9,8 @@ import pytest
 import scipy.io as sio
 
 from eidors_bridge import Data, Image, OctaveError, read_mat, write_mat
-from eidors_bridge.fwd_struct import fwd_model_to_struct
-from eidors_bridge.octave import check_file, eidors_dir, octave_executable, run_script
+from eidors_bridge.mat.fwd_struct import fwd_model_to_struct
+from eidors_bridge.octave.runner import check_file, eidors_dir, octave_executable, run_script
 from tests.conftest import data_file
 from tests.eidors_bridge.helpers import EIDORS_FILES, cube_model, dual_inverse
 
@@ -93,7 +93,7 @@ def test_octave_checker_catches_what_eidors_rejects(tmp_path):
     cells["normalize_measurements"] = True  # logical: valid_fwd_model fails it
     cells["elems"] = cells["elems"] - 1  # 0-based
     path = tmp_path / "bad.mat"
-    from eidors_bridge._mat5 import _to_scipy
+    from eidors_bridge.mat.v7 import _to_scipy
 
     sio.savemat(path, {"fwd_model": _to_scipy(cells, "fwd_model")}, oned_as="column")
     problems = " | ".join(check_file(path))

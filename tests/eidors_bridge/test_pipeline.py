@@ -14,11 +14,11 @@ from eidors_bridge import read_mat
 from eidors_bridge.cli import main
 from eidors_bridge.commands._mesh_options import SIZE_OPTIONS, sizes_from_args
 from eidors_bridge.errors import BridgeError
-from eidors_bridge.matfile import read_forward_model, read_inverse_model
-from eidors_bridge.outdir import atomic_directory
-from eidors_bridge.progress import Stages
-from eidors_bridge.recovery import lung_recovery, simplex_volumes
-from meshgen.tetra_sizes import get_sizes
+from eidors_bridge.mat.matfile import read_forward_model, read_inverse_model
+from eidors_bridge.pipeline.outdir import atomic_directory
+from eidors_bridge.pipeline.progress import Stages
+from eidors_bridge.pipeline.recovery import lung_recovery, simplex_volumes
+from meshgen.sizes import get_sizes
 
 
 # ------------------------------------------------------------------ small parts
@@ -201,7 +201,7 @@ def test_reconstruct_folder_with_fixed_hyperparameter_and_prior(demo_dir, tmp_pa
 @pytest.mark.slow
 @pytest.mark.octave
 def test_octave_accepts_the_built_models(demo_dir):
-    from eidors_bridge.octave import check_file
+    from eidors_bridge.octave.runner import check_file
 
     assert check_file(demo_dir / "fwd_model.mat") == []
     assert check_file(demo_dir / "inv_model.mat") == []

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from eidors_bridge.figures import FigureError
-from eidors_bridge.report import ReportFigure, format_value, write_report
+from eidors_bridge.report.html import ReportFigure, format_value, write_report
 
 _VOID = {"meta", "img", "br", "hr", "link", "input"}
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from eidors_bridge.figures.electrode_render import render_electrodes
 from meshgen.electrodes import (
     ElectrodeShape,
     Layout,
@@ -12,7 +13,6 @@ from meshgen.electrodes import (
     add_electrodes,
     default_layout,
     electrode_report,
-    render_electrodes,
 )
 from meshgen.electrodes.tri2d import triangle_min_angles
 from tests.meshgen.electrode_surfaces import is_closed_oriented, lidc_thorax_surface
@@ -79,8 +79,8 @@ def test_pipeline_meshes_keep_quality_with_electrodes(shared_data_module):
     from meshgen.electrodes import mesh_electrode_infos as measure
     from meshgen.io import read_ct
     from meshgen.quality import quality_report
-    from meshgen.segment import segment_ct
-    from meshgen.tetra import mesh_labels
+    from meshgen.segment.pipeline import segment_ct
+    from meshgen.tetra.mesh import mesh_labels
 
     labels = segment_ct(read_ct(shared_data_module("ct", "lidc_chest_ct_3mm.nii.gz"))).labels
     elec = {}

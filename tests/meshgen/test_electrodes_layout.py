@@ -8,19 +8,21 @@ import math
 
 import pytest
 
+from eidors_bridge.commands._electrode_options import (
+    add_electrode_arguments,
+    layout_from_args,
+    mesh_size_from_args,
+    parse_height,
+)
 from meshgen.electrodes import (
     ElectrodeShape,
     Layout,
     PointSpec,
     RingSpec,
-    add_electrode_arguments,
     default_layout,
-    layout_from_args,
-    mesh_size_from_args,
     read_layout,
     write_layout,
 )
-from meshgen.electrodes.cli import parse_height
 from meshgen.electrodes.layout import resolve_z
 from meshgen.errors import ElectrodeError
 

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from eidors_bridge.figures.electrode_render import render_electrodes
 from meshgen.electrodes import (
     Layout,
     RingSpec,
@@ -14,7 +15,6 @@ from meshgen.electrodes import (
     electrodes_from_mesh,
     mesh_electrode_infos,
     read_electrodes_json,
-    render_electrodes,
     write_electrodes_json,
     write_mesh_electrodes,
 )

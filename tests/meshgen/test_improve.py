@@ -7,11 +7,11 @@ import pytest
 import pyvista as pv
 from scipy.spatial import Delaunay
 
-from meshgen.improve import improve_mesh, orient_positive
-from meshgen.improve_ops import _FACES, TetTopology, tet_quality
+from meshgen.improve.ops import _FACES, TetTopology, tet_quality
+from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.quality import dihedral_angles, tet_aspect_ratios
-from meshgen.surface_topology import manifold_problems
-from meshgen.tetra import tetrahedralize
+from meshgen.surface.topology import manifold_problems
+from meshgen.tetra.mesh import tetrahedralize
 from meshgen.types import TetMesh, TriSurface
 
 
@@ -142,7 +142,7 @@ def test_flat_tet_in_an_interface_pit_joins_the_other_region():
     """A bad tissue tet on two or three faces of a lung interface (a pit of the lung
     surface: all four nodes on it, so smoothing cannot help) becomes lung; good tets and
     tets touching the interface by one face stay."""
-    from meshgen.improve import _interface_cap_pass
+    from meshgen.improve.pipeline import _interface_cap_pass
 
     g = np.linspace(0.0, 1.0, 5)
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)

@@ -20,7 +20,7 @@ from meshgen.quality import (
     tet_aspect_ratios,
     write_quality_json,
 )
-from meshgen.tetra import tetrahedralize
+from meshgen.tetra.mesh import tetrahedralize
 from meshgen.types import TetMesh, TriSurface
 
 

@@ -9,8 +9,8 @@ from skimage.filters import threshold_isodata
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.phantom import make_phantom
-from meshgen.segment import segment_ct
-from meshgen.segment_threshold import isodata_threshold, slice_thresholds
+from meshgen.segment.pipeline import segment_ct
+from meshgen.segment.threshold import isodata_threshold, slice_thresholds
 from meshgen.types import Volume
 
 

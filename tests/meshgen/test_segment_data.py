@@ -4,7 +4,7 @@ TotalSegmentator numbering (``lidc_chest_ct_labels.csv``): lung lobes 10, 11 (le
 12, 13, 14 (right), trachea 16. The scan is feet-first supine and stored LAS; after
 reading, ``i`` runs towards the patient's right, so label 2 must sit on the right lobes.
 
-Body reference: :func:`meshgen.segment_eval.reference_body` (fixed -500 HU threshold,
+Body reference: :func:`meshgen.segment.evaluate.reference_body` (fixed -500 HU threshold,
 3 mm in-plane opening, largest component, scipy's slice-by-slice hole filling), made
 independently of the segmenter; it contains every TotalSegmentator label (checked).
 """
@@ -16,8 +16,8 @@ import pytest
 
 from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
-from meshgen.segment import segment_ct
-from meshgen.segment_eval import dice, from_totalsegmentator, reference_body
+from meshgen.segment.evaluate import dice, from_totalsegmentator, reference_body
+from meshgen.segment.pipeline import segment_ct
 
 pytestmark = pytest.mark.data
 

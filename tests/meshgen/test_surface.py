@@ -8,15 +8,15 @@ import pyvista as pv
 
 from meshgen import labels as L
 from meshgen.errors import SurfaceError
-from meshgen.surface import check_surfaces, extract_surfaces
-from meshgen.surface_check import (
+from meshgen.surface.check import (
     closest_distance,
     intersecting_pairs,
     point_triangle_distance,
     winding_number,
 )
-from meshgen.surface_remesh import remesh
-from meshgen.surface_topology import edge_table, face_components, manifold_problems
+from meshgen.surface.extract import check_surfaces, extract_surfaces
+from meshgen.surface.remesh import remesh
+from meshgen.surface.topology import edge_table, face_components, manifold_problems
 from meshgen.types import TriSurface
 from tests.meshgen.synthetic_labels import LEFT, RIGHT, THORAX, ellipsoid_labels
 

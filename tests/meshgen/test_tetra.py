@@ -12,9 +12,10 @@ import pyvista as pv
 from eidors_bridge.cli import main
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
-from meshgen.export import write_msh, write_stl, write_tetmesh, write_vtu
+from meshgen.io.meshes import write_msh, write_stl, write_tetmesh, write_vtu
 from meshgen.quality import quality_report
-from meshgen.tetra import (
+from meshgen.sizes import PRESETS, MeshSizes, get_sizes
+from meshgen.tetra.mesh import (
     build_forward_mesh,
     build_inverse_mesh,
     interior_point,
@@ -22,7 +23,6 @@ from meshgen.tetra import (
     tetrahedralize,
     volume_comparison,
 )
-from meshgen.tetra_sizes import PRESETS, MeshSizes, get_sizes
 from meshgen.types import TriSurface
 from tests.meshgen.synthetic_labels import ellipsoid_labels
 
@@ -254,7 +254,7 @@ def test_mesh_command_on_the_builtin_phantom(tmp_path):
 @pytest.mark.slow
 def test_lidc_3mm_ct_meets_targets(shared_data):
     from meshgen.io import read_ct
-    from meshgen.segment import segment_ct
+    from meshgen.segment.pipeline import segment_ct
 
     ct = read_ct(shared_data("ct", "lidc_chest_ct_3mm.nii.gz"))
     meshes = mesh_labels(segment_ct(ct).labels, "default")

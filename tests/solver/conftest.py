@@ -83,7 +83,7 @@ def fwd_from_struct(s) -> ForwardModel:
 def _read(path) -> dict:
     """All variables of an EIDORS file, structs converted to solver types."""
     try:
-        from eidors_bridge.matfile import read_mat
+        from eidors_bridge.mat.matfile import read_mat
     except ImportError:  # the bridge is optional for the solver tests
         read_mat = None
     if read_mat is not None:

@@ -1,0 +1,128 @@
+"""The pictures of a build (the paper's Figs. 3, 6, 7, 8, 9c-d and Tables 1-2).
+
+Each figure is optional in the sense that a failing renderer is reported in the log and
+the caption, not fatal: the models are the product, the pictures explain them.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from eidors_bridge import figures as F
+from eidors_bridge.errors import BridgeError
+from meshgen import labels as L
+from meshgen.quality import quality_report
+from solver.forward import forward, sensitivity
+
+if TYPE_CHECKING:
+    from eidors_bridge.pipeline.build import BuiltModels
+
+__all__ = ["build_figures", "paper_pairs"]
+
+log = logging.getLogger(__name__)
+
+#: Lung conductivity (S/m, background 1) of the frame whose currents are drawn.
+LUNG_SIGMA = 0.3
+
+
+def paper_pairs(n_elec_ring: int) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Drive and pick-up pairs of the paper's Fig. 8, 0-based: (6, 7) and (14, 15) of 16.
+
+    Other ring sizes keep the same angular positions.
+
+    >>> paper_pairs(16)
+    ((5, 6), (13, 14))
+    """
+    a = round(5 * n_elec_ring / 16) % n_elec_ring
+    b = round(13 * n_elec_ring / 16) % n_elec_ring
+    return (a, (a + 1) % n_elec_ring), (b, (b + 1) % n_elec_ring)
+
+
+def lung_conductivity(model, lungs: float = LUNG_SIGMA, background: float = 1.0) -> np.ndarray:
+    """Per-element conductivity: ``lungs`` in the lung regions, ``background`` elsewhere."""
+    sigma = np.full(model.n_elems, background)
+    for name in ("right_lung", "left_lung"):
+        if name in model.regions:
+            sigma[model.regions[name]] = lungs
+    return sigma
+
+
+def _attempt(figs: list, title: str, caption: str, make: Callable[[], Path]) -> None:
+    try:
+        path = make()
+    except (BridgeError, RuntimeError, ValueError) as exc:
+        log.warning("figure %r skipped: %s", title, exc)
+        return
+    figs.append((title, Path(path).name, caption))
+
+
+def build_figures(b: BuiltModels, work: Path) -> list[tuple[str, str, str]]:
+    """Render the build's PNGs into ``work``; returns ``(title, file, caption)`` rows."""
+    figs: list[tuple[str, str, str]] = []
+    fm = b.meshed.meshes.forward
+    fwd = b.fwd_model
+    ct = b.source.ct
+    if ct is not None:
+        _attempt(
+            figs,
+            "Segmentation",
+            "Labels over the CT: soft tissue, right lung (patient's "
+            "right), left lung, bone, airways (paper Fig. 3).",
+            lambda: F.plot_segmentation(ct, b.source.labels, work / "segmentation.png"),
+        )
+    _attempt(
+        figs,
+        "Forward mesh",
+        f"{fm.elems.shape[0]:,} tets; lungs as regions "
+        f"{L.RIGHT_LUNG} and {L.LEFT_LUNG} (paper Fig. 7).",
+        lambda: F.plot_forward_mesh(fm, work / "forward_mesh.png"),
+    )
+    _attempt(
+        figs,
+        "Electrodes",
+        f"{fwd.n_elec} electrodes on the skin; electrode 1 on the anterior midline (paper Fig. 6).",
+        lambda: F.plot_electrodes(fm, work / "electrodes.png"),
+    )
+    n_ring = (
+        b.options.resolved_layout().rings[0].n_elec
+        if b.options.resolved_layout().rings
+        else fwd.n_elec
+    )
+    drive, pickup = paper_pairs(n_ring)
+    sens = sensitivity(fwd, 1.0, drive, pickup, density=True)
+    _attempt(
+        figs,
+        "Sensitivity",
+        f"Drive ({drive[0] + 1}, {drive[1] + 1}), pick-up "
+        f"({pickup[0] + 1}, {pickup[1] + 1}), homogeneous 1 S/m (paper Fig. 8).",
+        lambda: F.plot_sensitivity(
+            fwd, sens, work / "sensitivity.png", drive=drive, pickup=pickup, unit="V m^-3/(S/m)"
+        ),
+    )
+    sigma = lung_conductivity(fwd)
+    res = forward(fwd, sigma)
+    j = res.current_density()[:, :, 0]
+    stim0 = fwd.stimulation[0].stim_pattern
+    src, snk = int(np.argmax(stim0)), int(np.argmin(stim0))
+    _attempt(
+        figs,
+        "Current density",
+        f"Streamlines from electrode {src + 1} to {snk + 1}, "
+        f"lungs at {LUNG_SIGMA} S/m in 1 S/m (paper Fig. 9c, d).",
+        lambda: F.plot_current_streamlines(
+            fwd, j, work / "current_density.png", source=src, sink=snk, ct=ct
+        ),
+    )
+    quality = {"forward": quality_report(fm), "inverse": quality_report(b.meshed.meshes.inverse)}
+    _attempt(
+        figs,
+        "Mesh quality",
+        "TetGen -V histograms of both meshes (paper Tables 1-2).",
+        lambda: F.plot_quality_histograms(quality, work / "quality.png"),
+    )
+    return figs

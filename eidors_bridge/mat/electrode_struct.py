@@ -1,0 +1,151 @@
+"""EIDORS ``electrode(i)`` structs ↔ :class:`solver.model.Electrode`, and the checks that
+keep EIDORS from stopping at a ``keyboard`` prompt.
+
+EIDORS semantics (``fwd_model_parameters``, ``find_electrode_bdy``): non-empty ``faces``
+define the electrode; otherwise several ``nodes`` are the boundary faces all of whose
+nodes they list (complete electrode model) or, when they cover no whole face, a set of
+point contacts; a single node is a point electrode. A mix of covered faces and stray
+nodes makes EIDORS stop at ``keyboard``: it is refused here, naming the electrode.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from eidors_bridge.errors import FormatError
+from eidors_bridge.mat.index import from_one_based, row_keys
+from solver.model import Electrode, ForwardModel
+
+__all__ = ["check_electrodes", "electrode_from_record", "faces_of_nodes"]
+
+log = logging.getLogger(__name__)
+
+
+def _dense(value: Any) -> np.ndarray:
+    return value.toarray() if sp.issparse(value) else np.asarray(value)
+
+
+def _string(value: Any, where: str) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, np.ndarray) and value.dtype.kind == "U":
+        return "".join(value.ravel().tolist())
+    raise FormatError(f"{where} must be a string (char), got {type(value).__name__}")
+
+
+def electrode_from_record(
+    rec: dict, i: int, boundary: np.ndarray, n_nodes: int, where: str
+) -> Electrode:
+    """One ``electrode(i)`` struct element as an :class:`Electrode` (0-based).
+
+    Raises
+    ------
+    FormatError
+        Missing ``z_contact``, bad indices, faces off the boundary, or a node set EIDORS
+        cannot model (face-covering and stray nodes mixed: EIDORS stops at ``keyboard``).
+    """
+    here = f"{where}.electrode({i + 1})"
+    if "z_contact" not in rec:
+        raise FormatError(f"{here} has no z_contact (contact impedance, ohm m^2); add it")
+    z = np.asarray(_dense(rec["z_contact"])).ravel()
+    if z.size != 1:
+        raise FormatError(f"{here}.z_contact must be one number, got {z.size} values")
+    z_contact = complex(z[0]) if np.iscomplexobj(z) else float(z[0])
+    name = rec.get("name", "")
+    name = _string(name, f"{here}.name") if not isinstance(name, np.ndarray) else ""
+    dim = boundary.shape[1]
+    faces_raw = rec.get("faces")
+    if faces_raw is not None and np.size(_dense(faces_raw)) > 0:
+        faces = from_one_based(_dense(faces_raw), f"{here}.faces", n_nodes, dim)
+        _check_faces_on_boundary(faces, boundary, n_nodes, here)
+        nodes = from_one_based(_dense(rec.get("nodes", np.zeros(0))), f"{here}.nodes", n_nodes)
+        if nodes.size and not np.array_equal(np.unique(nodes), np.unique(faces)):
+            log.warning("%s: nodes differ from its faces; using faces, as EIDORS does", here)
+        return Electrode(nodes=np.unique(faces), faces=faces, z_contact=z_contact, name=name)
+    if "nodes" not in rec:
+        raise FormatError(f"{here} has neither nodes nor faces; give its node indices")
+    nodes = from_one_based(_dense(rec["nodes"]), f"{here}.nodes", n_nodes)
+    if nodes.size == 0:
+        raise FormatError(f"{here} has no nodes (EIDORS: 'zero length electrode')")
+    faces = faces_of_nodes(nodes, boundary, n_nodes, here)
+    return Electrode(nodes=np.unique(nodes), faces=faces, z_contact=z_contact, name=name)
+
+
+def faces_of_nodes(nodes: np.ndarray, boundary: np.ndarray, n_nodes: int, here: str) -> np.ndarray:
+    """The boundary faces an electrode node list covers, EIDORS-style (0-based).
+
+    One node is a point electrode (no faces). Several nodes must either all lie in whole
+    covered boundary faces (complete electrode model) or cover no whole face and all lie on
+    the boundary (a set of point nodes).
+
+    Raises
+    ------
+    FormatError
+        Stray nodes beside covered faces (EIDORS would stop at ``keyboard``), or point
+        nodes off the boundary.
+    """
+    uniq = np.unique(nodes)
+    if uniq.size == 1:
+        return np.zeros((0, boundary.shape[1]), dtype=np.int64)
+    covered = np.isin(boundary, uniq).all(axis=1)
+    faces = boundary[covered]
+    stray = np.setdiff1d(uniq, faces)
+    if faces.shape[0] and stray.size:
+        raise FormatError(
+            f"{here}: {stray.size} of its {uniq.size} nodes (e.g. node {stray[0] + 1}, "
+            f"1-based) are not part of any whole boundary face it covers, beside "
+            f"{faces.shape[0]} covered faces; EIDORS cannot model this mix and stops at a "
+            "'keyboard' prompt. Give the electrode as whole boundary faces."
+        )
+    if not faces.shape[0]:
+        off = np.setdiff1d(uniq, boundary)
+        if off.size:
+            raise FormatError(
+                f"{here}: nodes {(off[:5] + 1).tolist()} (1-based) are off the boundary; "
+                "electrodes must lie on the surface"
+            )
+    return faces
+
+
+def _check_faces_on_boundary(faces: np.ndarray, boundary: np.ndarray, n: int, here: str):
+    bad = ~np.isin(row_keys(faces, n), row_keys(boundary, n))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise FormatError(
+            f"{here}: {int(bad.sum())} of its {faces.shape[0]} faces are not boundary faces "
+            f"(e.g. face {(faces[k] + 1).tolist()}, 1-based); electrodes must lie on the "
+            "surface"
+        )
+
+
+def check_electrodes(model: ForwardModel, where: str = "fwd_model") -> None:
+    """Refuse electrodes EIDORS cannot model, with the electrode and the reason.
+
+    A CEM electrode's faces must be boundary faces; a multi-node point electrode must lie
+    on the boundary and cover no whole boundary face (EIDORS would take such a node set
+    for a partial CEM electrode and stop at ``keyboard``).
+
+    Raises
+    ------
+    FormatError
+        Naming the electrode (1-based) and why.
+    """
+    n = model.n_nodes
+    for i, e in enumerate(model.electrodes):
+        here = f"{where}.electrode({i + 1})"
+        if e.faces.shape[0]:
+            if e.faces.shape[1] != model.boundary.shape[1]:
+                raise FormatError(f"{here}: faces have {e.faces.shape[1]} columns")
+            _check_faces_on_boundary(e.faces, model.boundary, n, here)
+        elif e.nodes.size > 1:
+            faces_of_nodes(e.nodes, model.boundary, n, here)
+            if np.isin(model.boundary, e.nodes).all(axis=1).any():
+                raise FormatError(
+                    f"{here}: its point nodes cover a whole boundary face, so EIDORS would "
+                    "take it for a partial complete-electrode-model electrode and stop at "
+                    "'keyboard'; give it as faces"
+                )

@@ -1,0 +1,405 @@
+"""``thoraxmesh build``: CT to ready-to-use EIDORS forward and inverse models.
+
+Stages: read and segment → surfaces, electrodes and both tet meshes → solver models,
+stimulation and the exact coarse-to-fine map → files (``fwd_model.mat``,
+``inv_model.mat``, VTU, labels, quality, electrodes) → figures and ``report.html``.
+Everything is written into a hidden sibling folder that is renamed to ``DIR`` only when
+all stages succeeded (:func:`eidors_bridge.pipeline.outdir.atomic_directory`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eidors_bridge.mat.matfile import write_mat
+from eidors_bridge.pipeline.outdir import atomic_directory
+from eidors_bridge.pipeline.progress import Stages, format_table
+from meshgen.electrodes import Layout, default_layout, write_mesh_electrodes
+from meshgen.io.meshes import atomic_write_text, write_stl, write_vtu
+from meshgen.quality import format_table as quality_table
+from meshgen.quality import quality_report, write_quality_json
+from meshgen.segment.landmarks import segmentation_landmarks
+from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.tetra.mesh import volume_comparison
+from meshgen.thorax import (
+    LabelInput,
+    MeshedThorax,
+    forward_model,
+    load_labels,
+    mesh_thorax,
+    ring_stimulation,
+)
+from solver.c2f import coarse2fine, parameter_map
+from solver.model import ForwardModel, InverseModel
+
+__all__ = ["BuildOptions", "BuiltModels", "build", "build_models", "write_build"]
+
+log = logging.getLogger(__name__)
+
+STAGES = (
+    "read and segment",
+    "meshes and electrodes",
+    "models and coarse2fine",
+    "write files",
+    "figures and report",
+)
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Every choice ``thoraxmesh build`` makes (all recorded in ``build.json``).
+
+    Parameters
+    ----------
+    sizes : MeshSizes or str
+        Mesh preset name or explicit sizes (:mod:`meshgen.sizes`).
+    layout : Layout, optional
+        Electrodes; default 2 rings x 16 circles of radius 10 mm.
+    improve : bool
+        Mesh improvement after TetGen.
+    electrode_mesh_size, inverse_electrode_mesh_size : float, optional
+        Electrode triangle sizes in metres.
+    inj, meas : str
+        Drive and measurement patterns (EIDORS ``mk_stim_patterns`` syntax).
+    meas_current : bool
+        Keep measurements on driven electrodes.
+    amplitude : float
+        Drive current, A.
+    hyperparameter : float or {"lcurve", "gcv"}
+        One-step GN hyperparameter written into ``inv_model`` (EIDORS squares it).
+        ``"lcurve"`` / ``"gcv"``: chosen on a simulated frame (lungs at 0.3 S/m in 1 S/m),
+        so that EIDORS's ``inv_solve`` gives a sensible image of lung-sized changes
+        straight away (its default 0.03 is far too strong for 0.01 A drives).
+    prior : str
+        ``RtR_prior`` of the inverse model: ``"laplace"``, ``"noser"``, ``"tikhonov"``.
+    input_kind : str
+        ``"auto"``, ``"ct"`` or ``"labels"``.
+    spacing : tuple of float, optional
+        Voxel size (mm) for ``.npy`` input.
+    figures : bool
+        Make the PNGs and ``report.html``.
+    """
+
+    sizes: MeshSizes | str = "default"
+    layout: Layout | None = None
+    improve: bool = True
+    electrode_mesh_size: float | None = None
+    inverse_electrode_mesh_size: float | None = None
+    inj: str = "{ad}"
+    meas: str = "{ad}"
+    meas_current: bool = False
+    amplitude: float = 0.01
+    hyperparameter: float | str = "lcurve"
+    prior: str = "laplace"
+    input_kind: str = "auto"
+    spacing: tuple[float, float, float] | None = None
+    figures: bool = True
+    phantom_spacing: float = 3.0
+
+    def resolved_layout(self) -> Layout:
+        """The layout, the default 2 x 16 ring set-up when none was given."""
+        return self.layout if self.layout is not None else default_layout()
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready record of the options."""
+        d = {k: v for k, v in asdict(self).items() if k not in ("sizes", "layout")}
+        d["sizes"] = asdict(get_sizes(self.sizes))
+        d["preset"] = self.sizes if isinstance(self.sizes, str) else "custom"
+        d["layout"] = _layout_json(self.resolved_layout())
+        return d
+
+
+def _layout_json(layout: Layout) -> Any:
+    from meshgen.electrodes.layout_file import layout_to_json
+
+    return layout_to_json(layout)
+
+
+@dataclass(frozen=True, eq=False)
+class BuiltModels:
+    """What :func:`build_models` makes.
+
+    Attributes
+    ----------
+    source : LabelInput
+        Labels (and CT) the meshes came from.
+    meshed : MeshedThorax
+        Surfaces, both tet meshes, electrodes as measured on each.
+    fwd_model : ForwardModel
+        Fine model with lungs as regions (no ``coarse2fine``).
+    rec_model : ForwardModel
+        Coarse thorax-only model with the same electrode layout.
+    inv_model : InverseModel
+        Dual 3D-3D model: ``fwd_model`` with ``coarse2fine``, ``rec_model`` coarse.
+    timings : dict
+        Seconds per stage.
+    """
+
+    source: LabelInput
+    meshed: MeshedThorax
+    fwd_model: ForwardModel
+    rec_model: ForwardModel
+    inv_model: InverseModel
+    options: BuildOptions
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def build_models(
+    ct: str | Path | None,
+    options: BuildOptions = BuildOptions(),
+    *,
+    stages: Stages | None = None,
+) -> BuiltModels:
+    """CT (or labels, or ``None`` for the phantom) to forward, reconstruction and inverse models.
+
+    Parameters
+    ----------
+    ct : str, Path or None
+        Input file or folder; ``None`` uses the built-in synthetic phantom.
+    options : BuildOptions
+    stages : Stages, optional
+        Progress reporter; a silent one is made when omitted.
+
+    Returns
+    -------
+    BuiltModels
+
+    Raises
+    ------
+    MeshgenError, SolverError
+        From the stage that failed, naming the input and the fix.
+    """
+    stages = stages or Stages(STAGES, stream=None)
+    layout = options.resolved_layout()
+    with stages.stage("read and segment"):
+        source = load_labels(
+            ct,
+            kind=options.input_kind,
+            spacing=options.spacing,
+            phantom_spacing=options.phantom_spacing,
+        )
+        # heights ring specs may refer to (--ring-z ics56, carina-70mm; build.json)
+        landmarks = segmentation_landmarks(source.labels)
+        source.info["landmarks_mm"] = landmarks
+    with stages.stage("meshes and electrodes"):
+        meshed = mesh_thorax(
+            source.labels,
+            options.sizes,
+            layout=layout,
+            improve=options.improve,
+            electrode_mesh_size=options.electrode_mesh_size,
+            inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
+            landmarks=landmarks,
+        )
+    with stages.stage("models and coarse2fine"):
+        n_elec = len(meshed.fwd_electrodes)
+        stim, sel = ring_stimulation(
+            layout,
+            n_elec,
+            inj=options.inj,
+            meas=options.meas,
+            meas_current=options.meas_current,
+            amplitude=options.amplitude,
+        )
+        fwd = forward_model(
+            meshed.meshes.forward,
+            meshed.fwd_electrodes,
+            stim,
+            name="thoraxmesh forward model",
+            meas_select=sel,
+        )
+        rec = forward_model(
+            meshed.meshes.inverse,
+            meshed.inv_electrodes,
+            stim,
+            name="thoraxmesh reconstruction model",
+            meas_select=sel,
+        )
+        # Exact fractions, then every fine element made to follow the coarse cells (the
+        # two skins differ slightly; see solver.c2f.parameter_map).
+        c2f = parameter_map(coarse2fine(fwd, rec), fwd, rec)
+        hp = options.hyperparameter
+        inv = InverseModel(
+            fwd_model=fwd.with_(coarse2fine=c2f),
+            rec_model=rec,
+            hyperparameter=0.03 if isinstance(hp, str) else hp,
+            prior=options.prior,
+            name="thoraxmesh dual 3D-3D inverse model",
+        )
+        if isinstance(hp, str):
+            inv = inv.with_(hyperparameter=_typical_hyperparameter(inv, hp))
+    return BuiltModels(source, meshed, fwd, rec, inv, options, dict(stages.timings))
+
+
+def _typical_hyperparameter(inv: InverseModel, method: str) -> float:
+    """The L-curve (or GCV) choice for a typical lung-sized change on this model."""
+    from eidors_bridge.pipeline.simulate import simulate_lungs
+    from solver.hyperparameter import select_hyperparameter
+
+    sim = simulate_lungs(inv.fwd_model.with_(coarse2fine=None))
+    hp = select_hyperparameter(inv, sim.vh, sim.vi, method=method).hp
+    log.info("inv_model hyperparameter %.3g (%s on simulated lungs at 0.3 S/m)", hp, method)
+    return hp
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in (
+        "thoraxmesh",
+        "numpy",
+        "scipy",
+        "tetgen",
+        "meshio",
+        "pyvista",
+        "scikit-image",
+        "scikit-sparse",
+        "nibabel",
+        "h5py",
+    ):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _summary(b: BuiltModels, quality: dict) -> list[tuple[str, str]]:
+    fm, im = b.meshed.meshes.forward, b.meshed.meshes.inverse
+    areas = np.array([e.area for e in b.meshed.fwd_electrodes]) * 1e6
+    vol = volume_comparison(b.meshed.meshes)
+    rows = [
+        ("input", str(b.source.info.get("input"))),
+        ("forward mesh", f"{fm.elems.shape[0]:,} tets, {fm.nodes.shape[0]:,} nodes"),
+        ("inverse mesh", f"{im.elems.shape[0]:,} tets, {im.nodes.shape[0]:,} nodes"),
+        (
+            "electrodes",
+            f"{areas.size} ({len(b.options.resolved_layout().rings)} rings), area "
+            f"{areas.mean():.1f} mm^2, CV {100 * areas.std() / areas.mean():.3f} %",
+        ),
+        ("measurements", f"{b.fwd_model.n_meas} in {len(b.fwd_model.stimulation)} patterns"),
+        (
+            "inv_model",
+            f"{b.inv_model.prior} prior, hyperparameter {b.inv_model.hyperparameter:.3g}"
+            + (
+                f" ({b.options.hyperparameter} on simulated lungs)"
+                if isinstance(b.options.hyperparameter, str)
+                else ""
+            ),
+        ),
+    ]
+    for name in ("forward", "inverse"):
+        q = quality[name]
+        rows.append(
+            (
+                f"{name} quality",
+                f"{100 * q.dihedral_in_band:.3f} % dihedrals in "
+                f"[10.7, 164.8] deg, {q.n_aspect_gt10} tets aspect > 10",
+            )
+        )
+    for name, v in vol.items():
+        rows.append(
+            (
+                f"{name} volume",
+                f"{v['mesh_ml']:.0f} mL ({100 * v['relative']:+.2f} % vs segmentation)",
+            )
+        )
+    return rows
+
+
+def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, str]]:
+    """Write every file of a build into ``work``; returns the summary rows."""
+    meshes = b.meshed.meshes
+    with stages.stage("write files"):
+        write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
+        write_mat(work / "inv_model.mat", inv_model=b.inv_model)
+        write_vtu(work / "fwd_mesh.vtu", meshes.forward)
+        write_vtu(work / "inv_mesh.vtu", meshes.inverse)
+        write_mesh_electrodes(work, meshes.forward, b.meshed.fwd_electrodes)
+        write_mesh_electrodes(work, meshes.inverse, b.meshed.inv_electrodes, "inv_")
+        write_stl(work / "thorax.stl", meshes.surfaces.thorax)
+        from meshgen.io import write_labels
+
+        write_labels(work / "labels.nii.gz", b.source.labels)
+        quality = {
+            "forward": quality_report(meshes.forward),
+            "inverse": quality_report(meshes.inverse),
+        }
+        write_quality_json(work / "quality.json", quality, volumes=volume_comparison(meshes))
+    figures: list[tuple[str, str, str]] = []
+    if b.options.figures:
+        with stages.stage("figures and report"):
+            from eidors_bridge.figures.build import build_figures
+
+            figures = build_figures(b, work)
+    summary = _summary(b, quality)
+    record = {
+        "command": sys.argv,
+        "options": b.options.to_json(),
+        "source": b.source.info,
+        "versions": _versions(),
+        "timings_s": {k: round(v, 3) for k, v in stages.timings.items()},
+        "sizes": {
+            "fwd_tets": int(meshes.forward.elems.shape[0]),
+            "fwd_nodes": int(meshes.forward.nodes.shape[0]),
+            "inv_tets": int(meshes.inverse.elems.shape[0]),
+            "inv_nodes": int(meshes.inverse.nodes.shape[0]),
+            "n_elec": b.fwd_model.n_elec,
+            "n_meas": b.fwd_model.n_meas,
+        },
+        "mesh_timings_s": {k: round(v, 3) for k, v in meshes.timings.items()},
+        "summary": dict(summary),
+        "figures": figures,
+    }
+    atomic_write_text(work / "build.json", json.dumps(record, indent=2, default=str))
+    if b.options.figures:
+        from eidors_bridge.report.folder import write_folder_report
+
+        write_folder_report(work)
+    print(quality_table(quality))
+    return summary
+
+
+def build(
+    ct: str | Path | None,
+    out: str | Path,
+    options: BuildOptions = BuildOptions(),
+    *,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> BuiltModels:
+    """Run the whole build into ``out`` (all or nothing) and print the summary.
+
+    Parameters
+    ----------
+    ct : str, Path or None
+        CT, label volume, DICOM folder; ``None`` for the built-in phantom.
+    out : str or Path
+        Output folder; must not exist (or be empty) unless ``overwrite``.
+    options : BuildOptions
+    overwrite : bool
+    progress : bool
+        Show the stage bar on stderr.
+
+    Returns
+    -------
+    BuiltModels
+    """
+    stages = Stages(STAGES, stream=sys.stderr if progress else None)
+    with atomic_directory(out, overwrite=overwrite) as work:
+        b = build_models(ct, options, stages=stages)
+        summary = write_build(b, work, stages)
+    summary.append(("total time", f"{stages.total:.1f} s"))
+    print(format_table(summary, title=f"\nthoraxmesh build -> {out}"))
+    return BuiltModels(
+        b.source, b.meshed, b.fwd_model, b.rec_model, b.inv_model, b.options, dict(stages.timings)
+    )

@@ -1,0 +1,148 @@
+"""Bone: the paper's quantile threshold, grown into trabecular bone, guarded against contrast.
+
+The paper thresholds at the 0.96 quantile (here: of the body voxels' HU over the whole
+volume), fills holes and removes isolated voxels. On a contrast-enhanced CT that
+quantile (~350 HU) also takes the blood in the heart and aorta, and it misses most
+trabecular bone (~150-300 HU). So, beyond the paper:
+
+- **guard**: bone must lie within ``guard_mm`` of cortical bone: thin shells above
+  ``cortex_hu``, which blood does not reach (iodinated blood is ~250-550 HU); a thick
+  bright blob (a vein full of undiluted contrast) is not cortex;
+- **hysteresis**: from the quantile-threshold voxels, bone grows into voxels above
+  ``low_hu`` (trabecular bone, partial-volume cortex) that touch them;
+- **mediastinum**: a piece lying almost wholly between the two lungs is contrast in the
+  heart or great vessels (or a calcification), not bone; vertebrae and sternum reach
+  outside that region;
+- holes are filled slice by slice (marrow), pieces below ``min_ml`` dropped.
+
+Components and holes are decided on the coarse grid ("any bone in the block"), the
+voxels themselves come from the CT's own grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from meshgen.segment.morph import (
+    block_reduce_xy,
+    component_sizes,
+    disk_xy,
+    fill_holes_inplane,
+    upsample_xy,
+)
+
+__all__ = ["bone_mask"]
+
+_CONN26 = ndi.generate_binary_structure(3, 3)
+
+
+def bone_mask(
+    hu: np.ndarray,
+    body: np.ndarray,
+    body_c: np.ndarray,
+    f: int,
+    sp_c: np.ndarray,
+    *,
+    quantile: float = 0.96,
+    cortex_hu: float | None = 700.0,
+    guard_mm: float = 6.0,
+    low_hu: float | None = 150.0,
+    min_ml: float = 0.1,
+    max_hole_mm2: float = 2500.0,
+    thick_mm: float = 3.0,
+    lungs_c: tuple[np.ndarray, np.ndarray] | None = None,
+    mediastinal_fraction: float = 0.8,
+) -> tuple[np.ndarray, float]:
+    """Bone on the CT grid.
+
+    Parameters
+    ----------
+    hu : ndarray of shape (nx, ny, nz)
+        CT numbers on the CT grid.
+    body, body_c : ndarray of bool
+        Body on the CT grid and on the coarse grid (``f`` x ``f`` in-plane blocks).
+    f : int
+        Coarse factor; ``sp_c`` the coarse spacing (mm).
+    quantile : float
+        Quantile of the body voxels' HU taken as the bone threshold (paper: 0.96).
+    cortex_hu, guard_mm : float
+        Guard against contrast-filled vessels (``cortex_hu=None`` switches it off).
+    thick_mm : float
+        Bright regions thicker than about twice this (in-plane) are contrast, not cortex.
+    lungs_c : (right, left) coarse masks, optional
+        With them, a bone piece of which more than ``mediastinal_fraction`` lies between
+        the lungs (row by row, in the mediastinum) is dropped.
+    low_hu : float or None
+        Hysteresis floor; ``None`` keeps the plain quantile threshold.
+    min_ml : float
+        Smallest bone piece kept.
+    max_hole_mm2 : float
+        Largest in-slice hole filled (a vertebral body's marrow, not a rib ring).
+
+    Returns
+    -------
+    bone : ndarray of bool of shape (nx, ny, nz)
+    threshold : float
+        The quantile threshold in HU.
+    """
+    shape = hu.shape
+    sub = hu[::2, ::2][body[::2, ::2]]
+    if sub.size == 0:
+        return np.zeros(shape, dtype=bool), float("nan")
+    t_bone = float(np.quantile(sub, quantile))
+    lo = t_bone if low_hu is None else min(low_hu, t_bone)
+    cand = (hu > lo) & body
+    if cortex_hu is not None:
+        top = max(cortex_hu, t_bone)
+        bright_c = ((block_reduce_xy(hu, f, "max") if f > 1 else hu) > top) & body_c
+        # cortex is a thin shell; a thick bright blob is contrast (a filled vein or
+        # chamber): what survives an in-plane opening of ~3 mm radius is no cortex
+        r_thick = max(1.0, thick_mm / min(sp_c[0], sp_c[1]))
+        cortex_c = bright_c & ~ndi.binary_opening(bright_c, structure=disk_xy(r_thick))
+        near = ndi.binary_dilation(cortex_c, structure=disk_xy(guard_mm / min(sp_c[0], sp_c[1])))
+        rz = max(1, round(guard_mm / sp_c[2]))
+        near = ndi.maximum_filter1d(near.view(np.uint8), 2 * rz + 1, axis=2).view(bool)
+        cand &= upsample_xy(near, f, shape)
+    any_c = block_reduce_xy(cand, f, "any") if f > 1 else cand
+    # hysteresis on the coarse grid: keep candidate pieces that hold quantile-bone voxels
+    seeds_c = block_reduce_xy(cand & (hu > t_bone), f, "any") if f > 1 else cand & (hu > t_bone)
+    lab, n = ndi.label(any_c, structure=_CONN26)
+    if n:
+        has_seed = np.zeros(n + 1, dtype=bool)
+        has_seed[np.unique(lab[seeds_c])] = True
+        has_seed[0] = False
+        any_c = has_seed[lab]
+    filled_c = fill_holes_inplane(any_c, max_hole_mm2 / (sp_c[0] * sp_c[1]))
+    lab, n = ndi.label(filled_c, structure=_CONN26)
+    if n:
+        drop = component_sizes(lab, n) * (float(np.prod(sp_c)) / 1000.0) < min_ml
+        if lungs_c is not None:
+            # a piece lying (almost) wholly between the lungs is a contrast-filled heart
+            # chamber or vessel, or a calcification; spine and sternum reach outside
+            med = _between_lungs(*lungs_c)
+            inside = ndi.sum_labels(med, lab, np.arange(n + 1)) / np.maximum(
+                component_sizes(lab, n), 1
+            )
+            drop |= inside > mediastinal_fraction
+        drop[0] = True
+        filled_c &= ~drop[lab]
+    if f == 1:
+        return filled_c, t_bone
+    holes_c = filled_c & ~any_c
+    bone = (cand & upsample_xy(filled_c, f, shape)) | upsample_xy(holes_c, f, shape)
+    return bone, t_bone
+
+
+def _between_lungs(right: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """Voxels between the two lungs along ``i`` (left-right), in rows holding both."""
+    if not (right.any() and left.any()):
+        return np.zeros_like(right)
+    n = right.shape[0]
+    ii = np.arange(n)[:, None, None]
+    w_r, w_l = right.sum(axis=(1, 2)), left.sum(axis=(1, 2))
+    if np.average(np.arange(n), weights=w_r) < np.average(np.arange(n), weights=w_l):
+        right, left = left, right  # i grows towards the patient's left on this grid
+    lo = np.where(left, ii, -1).max(axis=0)  # inner edge of the lung at low i
+    hi = np.where(right, ii, n).min(axis=0)  # inner edge of the lung at high i
+    return (ii > lo[None]) & (ii < hi[None]) & (lo[None] >= 0) & (hi[None] < n)

@@ -1,0 +1,21 @@
+"""Thorax and lung surfaces from a label volume.
+
+``field`` (smooth implicit surfaces from masks), ``remesh`` and ``ops`` (isotropic
+remeshing onto the implicit surface and its local operations), ``sizing`` (sizing fields,
+volume matching), ``topology`` (edges, adjacency, manifold checks), ``check``
+(self-intersections, clearances); ``extract`` composes them into :func:`extract_surfaces`.
+"""
+
+from meshgen.surface.extract import (
+    ThoraxSurfaces,
+    check_surfaces,
+    extract_surfaces,
+    surface_from_implicit,
+)
+
+__all__ = [
+    "ThoraxSurfaces",
+    "check_surfaces",
+    "extract_surfaces",
+    "surface_from_implicit",
+]

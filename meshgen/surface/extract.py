@@ -1,0 +1,435 @@
+"""Thorax and lung surfaces from a label volume.
+
+Pipeline per surface (see :mod:`meshgen.surface.field` and :mod:`meshgen.surface.remesh`):
+
+1. the organ mask (largest component, cavities filled) is block-averaged to a working grid
+   of about ``work_spacing`` mm and Gaussian-smoothed (``sigma`` mm): no voxel staircase;
+2. its smooth level set, intersected with "``clearance`` mm inside the skin" and "outside
+   the other lung" for the lungs, is the reference surface: lungs are nested with a gap
+   before any triangle exists;
+3. marching cubes on a grid of 0.4 (lungs) or 0.5 (skin) times the target edge gives a
+   first triangulation, isotropically remeshed to the target edge length (shorter where
+   the organ or the gap next to it is thin) with every vertex projected back onto the
+   reference surface, smoothing moves that would fold the surface undone, and a final
+   common offset along the normals restores the enclosed volume (chords cut inside);
+4. the result is checked: closed 2-manifold, outward orientation, no self-intersections,
+   no intersections between surfaces, the clearance met.
+
+The inverse-mesh thorax is a second remeshing of the *same* reference surface at a coarser
+edge length, so forward and inverse meshes cover the same body without sharing a mesh.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from skimage.measure import marching_cubes
+
+from meshgen import labels as L
+from meshgen.errors import SurfaceError
+from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.surface.check import closest_distance, intersecting_pairs
+from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
+from meshgen.surface.remesh import remesh
+from meshgen.surface.sizing import feature_sizing, local_sizing, match_volume, signed_volume
+from meshgen.surface.topology import (
+    face_components,
+    manifold_problems,
+    remove_unused_points,
+)
+from meshgen.types import TriSurface, Volume
+
+__all__ = [
+    "ThoraxSurfaces",
+    "check_surfaces",
+    "extract_surfaces",
+    "surface_from_implicit",
+]
+
+log = logging.getLogger(__name__)
+
+MM = 1e-3  # metres per millimetre
+
+
+@dataclass(frozen=True, eq=False)
+class ThoraxSurfaces:
+    """The closed surfaces a thorax model is built from (metres, outward normals).
+
+    Attributes
+    ----------
+    thorax : TriSurface
+        Skin surface at the forward-mesh resolution; markers all 0 (skin).
+    organs : tuple of TriSurface
+        Inner surfaces, one per region (by default right lung, left lung).
+    organ_regions : tuple of int
+        Region id (label value) of each organ surface.
+    inverse_thorax : TriSurface
+        The same skin remeshed at the inverse-mesh resolution.
+    segmented_volumes : dict
+        Volume (mL) of each label in the input (``"thorax"``: every label >= 1, and the
+        organ names), before smoothing and cleaning: what the meshes are compared with.
+    implicit : dict
+        The reference :class:`~meshgen.surface.field.ImplicitSurface` of each surface
+        (mm), e.g. to project electrode outlines onto the smooth skin.
+    sizes : MeshSizes or None
+        The sizes the surfaces were made with (electrode imprinting reads its triangle
+        size from them).
+    """
+
+    thorax: TriSurface
+    organs: tuple[TriSurface, ...]
+    organ_regions: tuple[int, ...]
+    inverse_thorax: TriSurface
+    segmented_volumes: dict[str, float] = field(default_factory=dict)
+    implicit: dict[str, ImplicitSurface] = field(default_factory=dict)
+    sizes: MeshSizes | None = None
+
+    @property
+    def lungs(self) -> tuple[TriSurface, ...]:
+        """The organ surfaces that are lungs."""
+        return tuple(
+            s
+            for s, r in zip(self.organs, self.organ_regions, strict=True)
+            if r in (L.RIGHT_LUNG, L.LEFT_LUNG)
+        )
+
+
+def surface_from_implicit(
+    implicit: ImplicitSurface,
+    edge: float,
+    name: str,
+    *,
+    keep: str = "largest",
+    refine_levels: int = 2,
+    min_edge: float | None = None,
+    grid_ratio: float = 2.5,
+    preserve_volume: bool = True,
+    retries: int = 2,
+) -> TriSurface:
+    """Triangulate ``implicit`` (mm) with target edge ``edge`` (mm); the result is in metres.
+
+    Parameters
+    ----------
+    implicit : ImplicitSurface
+    edge : float
+        Target edge length in mm.
+    name : str
+        Name of the surface (used in messages).
+    keep : {"largest", "all"}
+        Keep the largest connected piece, or every piece of more than 4 triangles.
+    refine_levels : int
+        How many times to refine locally where the surface self-intersects.
+    retries : int
+        If it still self-intersects, how many times to start over with the edge length
+        times 0.75 (a warning says so).
+    min_edge : float, optional
+        Shortest edge (mm) the thickness adaptation may use; default a quarter of ``edge``.
+    grid_ratio : float
+        Target edge over the marching-cubes grid step (larger follows thin parts better).
+    preserve_volume : bool
+        Offset the vertices along the normals (by a fraction of a mm) so that the
+        triangulation encloses the volume of the smooth surface.
+
+    Raises
+    ------
+    SurfaceError
+        When the level set is empty or the triangulation is not a closed manifold.
+    """
+    target = edge
+    for attempt in range(retries + 1):
+        points, faces, n_pairs = _triangulate(
+            implicit, edge, name, keep, refine_levels,
+            0.25 * edge if min_edge is None else float(min_edge), grid_ratio,
+        )  # fmt: skip
+        if n_pairs == 0 or attempt == retries:
+            break
+        edge *= 0.75
+        log.warning(
+            "%s surface still self-intersects at %.1f mm edges (target %.1f): "
+            "retrying the whole surface at %.1f mm",
+            name,
+            edge / 0.75,
+            target,
+            edge,
+        )
+    if signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
+        faces = faces[:, ::-1]
+    if preserve_volume:
+        min_e = 0.25 * edge if min_edge is None else float(min_edge)
+        shifted = match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)
+        # The offset must not push the surface through itself in a narrow place.
+        if n_pairs or intersecting_pairs(shifted, faces).shape[0] == 0:
+            points = shifted
+    return TriSurface(points=points * MM, faces=faces, name=name)
+
+
+def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio):
+    """Marching cubes, remeshing, local refinement; ``(points, faces, n_bad_pairs)``."""
+    h0 = edge / grid_ratio
+    values, origin = implicit.sample_grid(h0, margin=3.0 * h0)
+    if not (values > 0).any():
+        raise SurfaceError(
+            f"the {name} surface is empty: nothing of the mask is left after "
+            "smoothing and the clearance; check the labels or lower clearance"
+        )
+    verts, faces, _, _ = marching_cubes(values, 0.0, spacing=(h0, h0, h0), allow_degenerate=False)
+    verts = verts.astype(np.float64) + origin
+    faces = faces.astype(np.int64)
+    comp = face_components(faces)
+    sizes = np.bincount(comp)
+    if keep == "largest":
+        faces = faces[comp == int(np.argmax(sizes))]
+    else:
+        faces = faces[sizes[comp] > 4]
+    verts, faces = remove_unused_points(verts, faces)
+    if signed_volume(verts, faces) < 0:
+        faces = faces[:, ::-1]
+    problems = manifold_problems(faces, verts.shape[0])
+    if problems:
+        raise SurfaceError(
+            f"marching cubes gave a non-manifold {name} surface: {'; '.join(problems)}"
+        )
+    # A first pass at the target edge, then a second one with the edge shortened where the
+    # organ (or the gap next to it) is thinner than the edge: thin lung margins would fold.
+    points, faces = remesh(verts, faces, edge, implicit.project, iterations=4)
+    sizing = feature_sizing(implicit, points, faces, edge, min_edge)
+    if sizing.values.min() < edge:  # type: ignore[attr-defined]
+        # Check smoothing moves for self-intersections where the sizes were shortened.
+        def narrow(x: np.ndarray) -> np.ndarray:
+            return sizing(x) < 0.999 * edge
+
+        points, faces = remesh(points, faces, sizing, implicit.project, iterations=6, guard=narrow)
+    else:
+        points, faces = remesh(points, faces, edge, implicit.project, iterations=4)
+    # Where the remeshed surface folds through itself the feature is thinner than the edge
+    # length: refine locally (halving the edge within two edge lengths) and remesh again.
+    spots: list[np.ndarray] = []
+    for level in range(refine_levels):
+        pairs = intersecting_pairs(points, faces)
+        if pairs.size == 0:
+            break
+        spots.append(points[faces[np.unique(pairs)]].mean(axis=1))
+        log.info(
+            "%s surface: %d self-intersecting triangle pairs at %.1f mm edges; refining "
+            "locally (level %d)",
+            name,
+            pairs.shape[0],
+            edge,
+            level + 1,
+        )
+        local = local_sizing(sizing, spots, edge, min_edge)
+
+        def near_spots(x: np.ndarray, local=local) -> np.ndarray:
+            return local(x) < 0.999 * edge
+
+        points, faces = remesh(
+            points, faces, local, implicit.project, iterations=6, guard=near_spots
+        )
+    n_pairs = intersecting_pairs(points, faces).shape[0] if spots else 0
+    return points, faces, n_pairs
+
+
+def check_surfaces(
+    thorax: TriSurface, organs: Sequence[TriSurface], *, clearance: float = 0.0
+) -> None:
+    """Raise :class:`SurfaceError` unless the surfaces can be tetrahedralised together.
+
+    Each must be a closed, consistently and outwardly oriented 2-manifold without
+    self-intersections; no two may intersect; every organ must lie inside the thorax and
+    outside the other organs, and (when ``clearance`` > 0, in mm) at least
+    ``clearance / 2`` mm from the skin and from each other (half, because the remeshed
+    chords may cut the smooth gap a little).
+    """
+    surfaces = [thorax, *organs]
+    for s in surfaces:
+        problems = manifold_problems(s.faces, s.points.shape[0])
+        if problems:
+            raise SurfaceError(
+                f"the {s.name or 'unnamed'} surface is not a closed manifold: {'; '.join(problems)}"
+            )
+        if s.enclosed_volume <= 0:
+            raise SurfaceError(
+                f"the {s.name} surface is oriented inwards (enclosed volume "
+                f"{s.enclosed_volume:.3g} m^3); flip its faces"
+            )
+    offsets = np.cumsum([0] + [s.points.shape[0] for s in surfaces])
+    owner = np.repeat(np.arange(len(surfaces)), [s.faces.shape[0] for s in surfaces])
+    pts = np.concatenate([s.points for s in surfaces])
+    tri = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
+    pairs = intersecting_pairs(pts, tri)
+    if pairs.size:
+        a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+        where = pts[tri[pairs[0, 0]]].mean(axis=0) / MM
+        na, nb = surfaces[a[0]].name, surfaces[b[0]].name
+        what = f"the {na} surface self-intersects" if a[0] == b[0] else f"{na} intersects {nb}"
+        raise SurfaceError(
+            f"{what} ({pairs.shape[0]} triangle pairs in all; first near RAS "
+            f"({where[0]:.1f}, {where[1]:.1f}, {where[2]:.1f}) mm): TetGen would reject it. "
+            "Features there are thinner than the edge length: use a smaller edge length or "
+            "a larger clearance"
+        )
+    from meshgen.surface.check import winding_number
+
+    for i, s in enumerate(organs):
+        probe = s.points[:: max(1, s.points.shape[0] // 32)]
+        inside = winding_number(probe, thorax.points, thorax.faces)
+        if np.any(inside < 0.5):
+            raise SurfaceError(f"the {s.name} surface is not inside the thorax surface")
+        if clearance > 0:
+            gap = closest_distance(s.points, thorax.points, thorax.faces) / MM
+            if gap.min() < 0.5 * clearance:
+                j = int(np.argmin(gap))
+                x = s.points[j] / MM
+                raise SurfaceError(
+                    f"the {s.name} surface comes within {gap.min():.2f} mm of the skin near "
+                    f"RAS ({x[0]:.1f}, {x[1]:.1f}, {x[2]:.1f}) mm (clearance {clearance} mm)"
+                )
+        for o in organs[i + 1 :]:
+            if clearance > 0:
+                gap = closest_distance(s.points, o.points, o.faces) / MM
+                if gap.min() < 0.5 * clearance:
+                    raise SurfaceError(
+                        f"the {s.name} and {o.name} surfaces come within {gap.min():.2f} mm "
+                        f"(clearance {clearance} mm)"
+                    )
+            if winding_number(s.points[:1], o.points, o.faces)[0] > 0.5:
+                raise SurfaceError(f"the {s.name} surface lies inside the {o.name} surface")
+
+
+def _organ_crop(data: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index box ``(lo, hi)`` of the non-zero labels, grown by ``pad`` voxels."""
+    body = data >= 1
+    lo, hi = np.zeros(3, dtype=int), np.zeros(3, dtype=int)
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        idx = np.flatnonzero(body.any(axis=other))
+        lo[axis] = max(idx[0] - pad, 0)
+        hi[axis] = min(idx[-1] + 1 + pad, data.shape[axis])
+    return lo, hi
+
+
+def extract_surfaces(
+    labels: Volume,
+    sizes: str | MeshSizes = "default",
+    *,
+    organs: Sequence[int] = (L.RIGHT_LUNG, L.LEFT_LUNG),
+) -> ThoraxSurfaces:
+    """Surfaces of the thorax (labels >= 1) and of each organ region, ready for TetGen.
+
+    Parameters
+    ----------
+    labels : Volume
+        Label volume (:mod:`meshgen.labels` values), voxel-to-RAS-mm affine.
+    sizes : str or MeshSizes
+        A preset name (``"coarse"``, ``"default"``, ``"ultra-fine"``) or explicit sizes.
+    organs : sequence of int
+        Labels meshed as inner regions. Lungs by default; airways (label 5) are never part
+        of a lung. Other labels (e.g. bone) get their own surface with every piece kept.
+
+    Returns
+    -------
+    ThoraxSurfaces
+
+    Raises
+    ------
+    SurfaceError
+        When a label is missing (e.g. no lungs), a surface cannot be made closed and
+        intersection-free at the requested edge length, or an organ touches the skin.
+    """
+    sizes = get_sizes(sizes)
+    t0 = time.perf_counter()
+    data = np.asarray(labels.data)
+    if data.ndim != 3:
+        raise SurfaceError(f"label volume must be 3D, got shape {data.shape}")
+    present = np.bincount(data.ravel(), minlength=8)
+    if present[1:].sum() == 0:
+        raise SurfaceError("the label volume has no body voxels (all labels are 0)")
+    missing = [f"{L.NAMES.get(o, o)} (label {o})" for o in organs if present[o] == 0]
+    if missing:
+        raise SurfaceError(
+            f"the label volume has no voxels of {', '.join(missing)}: a thorax model needs "
+            "both lungs; check the segmentation (labels: 2 right lung, 3 left lung)"
+        )
+    pad = int(np.ceil(max(sizes.sigma, labels.spacing.max()) * 4 / labels.spacing.min())) + 2
+    crop = _organ_crop(data, pad)
+    # Coarse voxels need at least 0.6 voxel of smoothing, or their steps stay as bumps.
+    sigma = max(sizes.sigma, 0.6 * float(labels.spacing.max()))
+    kw = dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
+    body = smoothed_mask(
+        labels,
+        None,
+        close_radius=sizes.close_radius,
+        open_radius=max(sizes.open_radius, 0.2 * sizes.thorax_edge),
+        **kw,
+    )
+    masks: dict[int, SmoothedMask] = {}
+    for o in organs:
+        lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
+        # Lungs are also closed: a crevice narrower than the edge length (near the
+        # hilum) becomes a pit of nearly folded triangles whose nodes the mesh
+        # improvement never moves, and flat tets stay in it.
+        masks[o] = smoothed_mask(
+            labels,
+            [o],
+            keep_largest=lung,
+            open_radius=max(sizes.open_radius, 0.25 * sizes.lung_edge),
+            close_radius=sizes.lung_close_radius if lung else 0.0,
+            **kw,
+        )
+    log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
+
+    implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
+    c = sizes.clearance
+    for o in organs:
+        terms = [(masks[o], 1.0, 0.0), (body, 1.0, c)]
+        terms += [(masks[p], -1.0, 0.5 * c) for p in organs if p != o]
+        implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
+
+    t1 = time.perf_counter()
+    thorax = surface_from_implicit(implicit["thorax"], sizes.thorax_edge, "thorax", grid_ratio=2.0)
+    inverse = surface_from_implicit(
+        implicit["thorax"], sizes.inverse_edge, "thorax", grid_ratio=2.0
+    )
+    organ_surfs = []
+    for o in organs:
+        name = L.NAMES.get(o, f"label_{o}")
+        lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
+        edge = sizes.lung_edge
+        organ_surfs.append(
+            surface_from_implicit(implicit[name], edge, name, keep="largest" if lung else "all")
+        )
+    log.info(
+        "surfaces remeshed in %.2f s: thorax %d, inverse thorax %d, %s faces",
+        time.perf_counter() - t1,
+        thorax.faces.shape[0],
+        inverse.faces.shape[0],
+        ", ".join(f"{s.name} {s.faces.shape[0]}" for s in organ_surfs),
+    )
+    t2 = time.perf_counter()
+    check_surfaces(thorax, organ_surfs, clearance=c)
+    check_surfaces(inverse, [])
+    log.info("surfaces checked in %.2f s", time.perf_counter() - t2)
+    # The segmentation's own volumes (before smoothing, opening, clearances), to compare
+    # the meshes with.
+    vox = labels.voxel_volume_ml
+    volumes = {"thorax": float(present[1:].sum()) * vox}
+    volumes.update({L.NAMES.get(o, f"label_{o}"): float(present[o]) * vox for o in organs})
+    log.info(
+        "segmented volumes (mL): %s; after cleaning: thorax %.1f, %s",
+        ", ".join(f"{k} {v:.1f}" for k, v in volumes.items()),
+        body.volume_ml,
+        ", ".join(f"{L.NAMES.get(o, o)} {masks[o].volume_ml:.1f}" for o in organs),
+    )
+    return ThoraxSurfaces(
+        thorax=thorax,
+        organs=tuple(organ_surfs),
+        organ_regions=tuple(int(o) for o in organs),
+        inverse_thorax=inverse,
+        segmented_volumes=volumes,
+        implicit=implicit,
+        sizes=sizes,
+    )

@@ -1,0 +1,312 @@
+"""Local operations of the surface remeshing (:mod:`meshgen.surface.remesh`).
+
+Each pass acts on an independent set of edges chosen deterministically (by length or
+gain, index tie-break): splits of edges that are the longest of both their faces,
+collapses of edges whose endpoint stars are disjoint (link condition, no long new edge,
+no turned face), flips towards valence 6 or the Delaunay criterion on nearly flat pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+from meshgen.surface.topology import edge_table, remove_unused_points
+
+__all__ = ["collapse_pass", "face_normals", "flip_pass", "split_pass", "unit"]
+
+
+def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area vectors (times 2) of the faces, shape (m, 3)."""
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    u, v = (b - a).T, (c - a).T
+    return np.stack(
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]],
+        axis=1,
+    )
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+
+
+def _edge_rank(lengths: np.ndarray, descending: bool) -> np.ndarray:
+    """Rank of each edge by length with the edge index as tie-break (deterministic)."""
+    ids = np.arange(lengths.size)
+    order = np.lexsort((ids, -lengths if descending else lengths))
+    rank = np.empty(lengths.size, dtype=np.int64)
+    rank[order] = ids
+    return rank
+
+
+def split_pass(points: np.ndarray, faces: np.ndarray, size: np.ndarray):
+    table = edge_table(faces)
+    e = table.edges
+    length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    max_len = 4.0 / 3.0 * 0.5 * (size[e[:, 0]] + size[e[:, 1]])
+    rank = _edge_rank(length, descending=True)
+    local = np.argmin(rank[table.face_edges], axis=1)  # longest edge of each face
+    longest = table.face_edges[np.arange(faces.shape[0]), local]
+    both = np.bincount(longest, minlength=e.shape[0]) == 2
+    split = both & (length > max_len)
+    n_split = int(split.sum())
+    if n_split == 0:
+        return points, faces, size, 0
+    new_id = np.full(e.shape[0], -1, dtype=np.int64)
+    new_id[split] = points.shape[0] + np.arange(n_split)
+    mids = 0.5 * (points[e[split, 0]] + points[e[split, 1]])
+    size = np.concatenate([size, 0.5 * (size[e[split, 0]] + size[e[split, 1]])])
+    hit = split[longest]
+    f = faces[hit]
+    j = local[hit]
+    rows = np.arange(f.shape[0])
+    a, b, c = f[rows, j], f[rows, (j + 1) % 3], f[rows, (j + 2) % 3]
+    m = new_id[longest[hit]]
+    new_faces = np.concatenate([faces[~hit], np.stack([a, m, c], 1), np.stack([m, b, c], 1)])
+    return np.concatenate([points, mids]), new_faces, size, n_split
+
+
+def _tri_min_angle(p: np.ndarray) -> np.ndarray:
+    """Smallest angle (degrees) of triangles given by their corners, shape (m, 3, 3)."""
+    e = [p[:, (j + 1) % 3] - p[:, j] for j in range(3)]
+    cos = [
+        np.einsum("ij,ij->i", unit(e[j]), unit(-e[(j + 2) % 3])).clip(-1.0, 1.0) for j in range(3)
+    ]
+    return np.degrees(np.arccos(np.max(cos, axis=0)))
+
+
+def collapse_pass(
+    points: np.ndarray,
+    faces: np.ndarray,
+    size: np.ndarray,
+    short: float = 0.8,
+    stretch: float = 4.0 / 3.0,
+    min_cos: float = 0.5,
+    only_faces: np.ndarray | None = None,
+    fixed: np.ndarray | None = None,
+    kept: dict | None = None,
+    skip: np.ndarray | None = None,
+    min_angle: float = 0.0,
+):
+    """Collapse an independent set of edges shorter than ``short`` times the sizing.
+
+    A collapse is refused when a new edge would exceed ``stretch`` times the sizing at its
+    ends or a face would turn by more than ``arccos(min_cos)``. With ``only_faces`` (a
+    face mask) the candidates are instead the shortest edges of those faces. ``fixed`` (a
+    vertex mask) keeps vertices where they are: an edge with one fixed end collapses onto
+    that end, an edge with two is never collapsed. ``skip`` (k, 2) lists vertex pairs
+    that are not candidates; ``min_angle`` (degrees) refuses collapses that leave a
+    triangle with a smaller angle (unless it had one before). A ``kept`` dict receives
+    the masks of the surviving faces (``"faces"``, in order) and points (``"points"``),
+    and the edges that were chosen but refused (``"refused"``, vertex pairs before the
+    renumbering).
+    """
+    n = points.shape[0]
+    table = edge_table(faces)
+    e = table.edges
+    length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    edge_size = 0.5 * (size[e[:, 0]] + size[e[:, 1]])
+    if only_faces is None:
+        cand = length < short * edge_size
+    else:
+        fe = table.face_edges[only_faces]
+        cand = np.zeros(e.shape[0], dtype=bool)
+        cand[fe[np.arange(fe.shape[0]), np.argmin(length[fe], axis=1)]] = True
+    if fixed is not None:
+        cand &= ~(fixed[e[:, 0]] & fixed[e[:, 1]])
+    if skip is not None and len(skip):
+        sk = np.sort(np.asarray(skip, dtype=np.int64), axis=1)
+        cand &= ~np.isin(e[:, 0] * n + e[:, 1], sk[:, 0] * n + sk[:, 1])
+    if kept is not None:
+        kept["refused"] = np.zeros((0, 2), dtype=np.int64)
+    if not cand.any():
+        return points, faces, size, 0
+    rank = _edge_rank(length, descending=False).astype(np.float64)
+    rank[~cand] = np.inf
+    # An edge is a candidate when it is the shortest short edge at both of its endpoints.
+    vmin = np.full(n, np.inf)
+    np.minimum.at(vmin, e[:, 0], rank)
+    np.minimum.at(vmin, e[:, 1], rank)
+    sel = cand & (rank == vmin[e[:, 0]]) & (rank == vmin[e[:, 1]])
+    # Stars must be disjoint: a face may touch the endpoints of one selected edge only.
+    owner = np.full(n, np.inf)
+    owner[e[sel, 0]] = rank[sel]
+    owner[e[sel, 1]] = rank[sel]
+    fo = owner[faces]
+    fmin = fo.min(axis=1)
+    lose = np.isfinite(fo) & (fo > fmin[:, None])
+    lost_rank = np.unique(fo[lose])
+    sel &= ~np.isin(rank, lost_rank)
+    idx = np.flatnonzero(sel)
+    if idx.size == 0:
+        return points, faces, size, 0
+    a, b = e[idx, 0], e[idx, 1]
+    if fixed is not None:  # the kept vertex ``a`` is the fixed one
+        swap = fixed[b]
+        a, b = np.where(swap, b, a), np.where(swap, a, b)
+    # Link condition: exactly two common neighbours (the opposite vertices), both of
+    # valence > 3, so that the collapse keeps a manifold without a fold.
+    adj = sparse.coo_matrix(
+        (np.ones(2 * e.shape[0]), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+        shape=(n, n),
+    ).tocsr()
+    common = adj[a].multiply(adj[b])
+    n_common = np.asarray(common.sum(axis=1)).ravel()
+    valence = np.asarray(adj.sum(axis=1)).ravel()
+    cc = common.tocoo()
+    low_valence = np.zeros(idx.size, dtype=bool)
+    np.logical_or.at(low_valence, cc.row, valence[cc.col] <= 3)
+    ok = (n_common == 2) & ~low_valence
+    # Geometry: collapse to the midpoint; faces around a or b must not flip or stretch.
+    mid = 0.5 * (points[a] + points[b])
+    if fixed is not None:
+        mid[fixed[a]] = points[a[fixed[a]]]
+    which = np.full(n, -1, dtype=np.int64)
+    which[a] = np.arange(idx.size)
+    which[b] = np.arange(idx.size)
+    fw = which[faces]
+    touched = (fw >= 0).any(axis=1)
+    fid = fw.max(axis=1)
+    in_a = np.isin(faces, a) & (fw >= 0)
+    in_b = np.isin(faces, b) & (fw >= 0)
+    both = (in_a.sum(axis=1) + in_b.sum(axis=1)) == 2
+    moved = touched & ~both
+    mf = np.flatnonzero(moved)
+    owner_edge = fid[mf]
+    new_p = points[faces[mf]].copy()
+    at = fw[mf] >= 0
+    new_p[at] = np.repeat(mid[owner_edge], at.sum(axis=1), axis=0)
+    old_n = unit(face_normals(points, faces[mf]))
+    nn = np.cross(new_p[:, 1] - new_p[:, 0], new_p[:, 2] - new_p[:, 0])
+    bad_face = np.einsum("ij,ij->i", unit(nn), old_n) < min_cos
+    # New edges (those at the merged vertex) against the sizing at both of their ends.
+    vs = size[faces[mf]].copy()
+    merged = 0.5 * (size[a] + size[b])
+    if fixed is not None:
+        merged[fixed[a]] = size[a[fixed[a]]]
+    vs[at] = np.repeat(merged[owner_edge], at.sum(axis=1))
+    limit = stretch * 0.5 * (vs + np.roll(vs, -1, axis=1))
+    new_edge = at | np.roll(at, -1, axis=1)
+    edge_len = np.linalg.norm(new_p - np.roll(new_p, -1, axis=1), axis=2)
+    bad_face |= (new_edge & (edge_len > limit)).any(axis=1)
+    if min_angle > 0:
+        bad_face |= (_tri_min_angle(new_p) < min_angle) & (
+            _tri_min_angle(points[faces[mf]]) >= min_angle
+        )
+    bad = np.zeros(idx.size, dtype=bool)
+    np.logical_or.at(bad, owner_edge, bad_face)
+    ok &= ~bad
+    if kept is not None:
+        kept["refused"] = np.stack([a[~ok], b[~ok]], axis=1)
+    if not ok.any():
+        return points, faces, size, 0
+    a, b, mid = a[ok], b[ok], mid[ok]
+    points = points.copy()
+    size = size.copy()
+    keep_size = fixed[a] if fixed is not None else np.zeros(a.size, dtype=bool)
+    size[a] = np.where(keep_size, size[a], 0.5 * (size[a] + size[b]))
+    points[a] = mid
+    remap = np.arange(n)
+    remap[b] = a
+    faces = remap[faces]
+    keep = (
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    )
+    faces = faces[keep]
+    used = np.zeros(n, dtype=bool)
+    used[faces.ravel()] = True
+    if kept is not None:
+        kept["faces"], kept["points"] = keep, used
+    points, faces = remove_unused_points(points, faces)
+    return points, faces, size[used], int(ok.sum())
+
+
+def flip_pass(
+    points: np.ndarray,
+    faces: np.ndarray,
+    mode: str,
+    max_crease_deg: float,
+    only_faces: np.ndarray | None = None,
+    max_turn_deg: float | None = None,
+    frozen_faces: np.ndarray | None = None,
+    min_angle: float = 0.0,
+):
+    """Flip an independent set of edges ("valence" or "delaunay" criterion).
+
+    Only where the two faces meet at less than ``max_crease_deg`` and the new faces turn
+    by less than ``max_turn_deg`` (default the same) from their mean normal; with
+    ``only_faces`` only the longest edge of each of those faces is a candidate. Edges of
+    ``frozen_faces`` (a face mask) are never flipped, nor edges whose flip would leave a
+    triangle with an angle below ``min_angle`` degrees (and below the old faces' one)."""
+    table = edge_table(faces)
+    ef = table.edge_faces()
+    el = table.edge_local()
+    e = table.edges
+    f0, f1 = ef[:, 0], ef[:, 1]
+    a = faces[f0, el[:, 0]]
+    b = faces[f0, (el[:, 0] + 1) % 3]
+    c = faces[f0, (el[:, 0] + 2) % 3]
+    d = faces[f1, (el[:, 1] + 2) % 3]
+    n0 = unit(face_normals(points, faces[f0]))
+    n1 = unit(face_normals(points, faces[f1]))
+    flat = np.einsum("ij,ij->i", n0, n1) > np.cos(np.radians(max_crease_deg))
+    if mode == "valence":
+        val = np.bincount(e.ravel(), minlength=points.shape[0]).astype(np.int64)
+        before = (val[a] - 6) ** 2 + (val[b] - 6) ** 2 + (val[c] - 6) ** 2 + (val[d] - 6) ** 2
+        after = (val[a] - 7) ** 2 + (val[b] - 7) ** 2 + (val[c] - 5) ** 2 + (val[d] - 5) ** 2
+        gain = (before - after).astype(np.float64)
+        ok = (val[a] > 3) & (val[b] > 3)
+    else:  # Delaunay: flip when the two angles opposite the edge sum to more than pi
+
+        def angle(at, p, q):
+            u = unit(points[p] - points[at])
+            v = unit(points[q] - points[at])
+            return np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0))
+
+        gain = angle(c, a, b) + angle(d, b, a) - np.pi
+        ok = np.ones(e.shape[0], dtype=bool)
+    new0 = np.stack([a, d, c], axis=1)
+    new1 = np.stack([d, b, c], axis=1)
+    m0 = unit(face_normals(points, new0))
+    m1 = unit(face_normals(points, new1))
+    avg = unit(n0 + n1)
+    cos_lim = np.cos(np.radians(max_crease_deg))
+    turn_lim = np.cos(np.radians(max_crease_deg if max_turn_deg is None else max_turn_deg))
+    ok &= flat & (c != d) & (gain > 1e-9)
+    if frozen_faces is not None:
+        ok &= ~frozen_faces[f0] & ~frozen_faces[f1]
+    if min_angle > 0:
+        new_min = np.minimum(_tri_min_angle(points[new0]), _tri_min_angle(points[new1]))
+        old_min = np.minimum(_tri_min_angle(points[faces[f0]]), _tri_min_angle(points[faces[f1]]))
+        ok &= (new_min >= min_angle) | (new_min > old_min)
+    if only_faces is not None:
+        length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+        fe = table.face_edges[only_faces]
+        allowed = np.zeros(e.shape[0], dtype=bool)
+        allowed[fe[np.arange(fe.shape[0]), np.argmax(length[fe], axis=1)]] = True
+        ok &= allowed
+    ok &= (np.einsum("ij,ij->i", m0, m1) > cos_lim) & (np.einsum("ij,ij->i", m0, avg) > turn_lim)
+    ok &= np.einsum("ij,ij->i", m1, avg) > turn_lim
+    # The new edge (c, d) must not exist already.
+    nkey = points.shape[0]
+    new_key = np.minimum(c, d) * nkey + np.maximum(c, d)
+    old_key = e[:, 0] * nkey + e[:, 1]
+    ok &= ~np.isin(new_key, old_key)
+    score = np.where(ok, gain, -np.inf)
+    order = np.lexsort((np.arange(score.size), -score))
+    srank = np.empty(score.size, dtype=np.int64)
+    srank[order] = np.arange(score.size)
+    best_local = np.argmin(srank[table.face_edges], axis=1)
+    best = table.face_edges[np.arange(faces.shape[0]), best_local]
+    chosen = ok & (np.bincount(best, minlength=e.shape[0]) == 2)
+    # Two flips might create the same new edge; keep the first.
+    idx = np.flatnonzero(chosen)
+    _, first = np.unique(new_key[idx], return_index=True)
+    idx = idx[np.sort(first)]
+    if idx.size == 0:
+        return faces, 0
+    faces = faces.copy()
+    faces[f0[idx]] = new0[idx]
+    faces[f1[idx]] = new1[idx]
+    return faces, int(idx.size)

@@ -1,0 +1,425 @@
+"""Forward and inverse tetrahedral meshes through TetGen (the ``tetgen`` package).
+
+* :func:`tetrahedralize` meshes a thorax surface with inner organ surfaces as regions:
+  region id per tet (the label values), facet markers carried to the boundary faces
+  (skin 0, electrode ``k``), per-region maximum volume, TetGen's quality bounds.
+* :func:`build_forward_mesh` = that + :func:`meshgen.improve.improve_mesh`;
+  :func:`build_inverse_mesh` does the same for the thorax alone; :func:`build_meshes`
+  makes both from :class:`~meshgen.surface.ThoraxSurfaces`.
+
+TetGen runs in a forked child process: on some invalid inputs it corrupts its heap and
+aborts, which would otherwise kill the caller. The child's C-level stdout (TetGen's
+``-V`` report) is captured through a file descriptor and returned.
+
+TetGen is AGPL-licensed; it is used through the separately installed ``tetgen`` package.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from meshgen import labels as L
+from meshgen.errors import SurfaceError, TetgenError
+from meshgen.improve.ops import _FACES, TetTopology
+from meshgen.improve.pipeline import improve_mesh, orient_positive
+from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
+from meshgen.types import TetMesh, TriSurface, Volume
+
+__all__ = [
+    "ThoraxMeshes",
+    "build_forward_mesh",
+    "build_inverse_mesh",
+    "build_meshes",
+    "capture_c_stdout",
+    "interior_point",
+    "mesh_labels",
+    "tetrahedralize",
+    "volume_comparison",
+]
+
+log = logging.getLogger(__name__)
+
+ML = 1e-6  # cubic metres per millilitre
+#: TetGen facet marker = surface marker + offset (TetGen's 0 means "no marker").
+SKIN_OFFSET = 1
+#: Facet marker of an organ surface = offset + region id.
+ORGAN_OFFSET = 1000
+#: Refuse runs that would make more tets than this (memory and time guard).
+MAX_TETS = 5_000_000
+
+
+def tetrahedralize(
+    thorax: TriSurface,
+    organs: Sequence[TriSurface] = (),
+    organ_regions: Sequence[int] | None = None,
+    *,
+    max_volume: dict[int, float] | None = None,
+    radius_edge: float = 1.4,
+    min_dihedral: float = 8.0,
+    tissue_region: int = L.SOFT_TISSUE,
+    verbose_report: bool = False,
+) -> tuple[TetMesh, str]:
+    """Tetrahedralise the thorax with the organs as regions.
+
+    Parameters
+    ----------
+    thorax : TriSurface
+        Closed outer surface (metres); its ``markers`` (0 skin, k electrode k) are carried
+        to ``TetMesh.boundary_markers``.
+    organs : sequence of TriSurface
+        Closed surfaces strictly inside the thorax, not touching each other.
+    organ_regions : sequence of int, optional
+        Region id of each organ; by default from the surface names
+        (``"right_lung"`` -> 2, ``"left_lung"`` -> 3, ``"bone"`` -> 4).
+    max_volume : dict, optional
+        Maximum tet volume in m^3 per region id; regions not listed are unconstrained.
+    radius_edge, min_dihedral : float
+        TetGen's ``-q`` bounds (ratio, degrees).
+    tissue_region : int
+        Region id of the space between the thorax and the organs.
+    verbose_report : bool
+        Run TetGen with ``V`` and return its full report (otherwise ``Q``).
+
+    Returns
+    -------
+    TetMesh, str
+        The mesh (positively oriented tets, outer boundary with markers) and TetGen's
+        console output.
+
+    Raises
+    ------
+    TetgenError
+        TetGen failed or crashed, a region got no tets, or the sizes ask for too many tets.
+    """
+    if organ_regions is None:
+        by_name = {v: k for k, v in L.NAMES.items()}
+        try:
+            organ_regions = [by_name[s.name] for s in organs]
+        except KeyError as exc:
+            raise TetgenError(f"no region id for organ surface {exc}; pass organ_regions") from None
+    organ_regions = [int(r) for r in organ_regions]
+    if len(organ_regions) != len(organs):
+        raise TetgenError(f"{len(organs)} organ surfaces but {len(organ_regions)} region ids")
+    max_volume = dict(max_volume or {})
+    total = abs(thorax.enclosed_volume)
+    min_vol = min(max_volume.values(), default=np.inf)
+    if total / min_vol > MAX_TETS:
+        raise TetgenError(
+            f"a maximum tet volume of {min_vol / ML:.3g} mL would give more than "
+            f"{total / min_vol:.3g} tets for a {total / ML:.0f} mL thorax (limit {MAX_TETS}); "
+            "use larger volumes"
+        )
+    surfaces = [thorax, *organs]
+    offsets = np.cumsum([0] + [s.points.shape[0] for s in surfaces])
+    points = np.concatenate([s.points for s in surfaces])
+    faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
+    markers = np.concatenate(
+        [thorax.markers + SKIN_OFFSET]
+        + [
+            np.full(s.faces.shape[0], ORGAN_OFFSET + r)
+            for s, r in zip(organs, organ_regions, strict=True)
+        ]
+    )
+    pieces = [
+        (p, r) for s, r in zip(organs, organ_regions, strict=True) for p in surface_components(s)
+    ]
+    regions = [
+        (r, interior_point(p, [q for q, _ in pieces if q is not p]), max_volume.get(r, 0.0))
+        for p, r in pieces
+    ]
+    regions.append(
+        (
+            tissue_region,
+            interior_point(thorax, [p for p, _ in pieces]),
+            max_volume.get(tissue_region, 0.0),
+        )
+    )
+    switches = f"pq{radius_edge:g}/{min_dihedral:g}aA" + ("V" if verbose_report else "Q")
+    t0 = time.perf_counter()
+    nodes, elems, attr, tri, tri_m, text = run_tetgen(points, faces, markers, regions, switches)
+    log.info(
+        "TetGen -%s: %d nodes, %d tets in %.2f s",
+        switches,
+        nodes.shape[0],
+        elems.shape[0],
+        time.perf_counter() - t0,
+    )
+    if elems.shape[0] == 0:
+        raise TetgenError(f"TetGen made no tets from the surfaces: {text.strip()[-300:]}")
+    elem_regions = np.rint(attr).astype(np.int64)
+    expected = {r for r, _, _ in regions}
+    got = set(np.unique(elem_regions).tolist())
+    if got != expected:
+        raise TetgenError(
+            f"TetGen regions {sorted(got)} differ from the seeded regions "
+            f"{sorted(expected)}: a surface is not closed or surfaces overlap"
+        )
+    elems = orient_positive(nodes, elems)
+    topo = TetTopology(elems, elem_regions, nodes.shape[0])
+    ti, kk = np.nonzero(topo.neighbor < 0)
+    boundary = elems[ti[:, None], _FACES[kk]]
+    n = nodes.shape[0]
+    key = _tri_keys(boundary, n)
+    tkey = _tri_keys(tri, n)
+    order = np.argsort(tkey)
+    pos = np.clip(np.searchsorted(tkey[order], key), 0, tkey.size - 1)
+    found = tkey[order][pos] == key
+    bmark = tri_m[order][pos] - SKIN_OFFSET
+    if not found.all() or np.any(bmark < 0) or np.any(bmark >= ORGAN_OFFSET - SKIN_OFFSET):
+        raise TetgenError(
+            "TetGen's boundary faces do not all come from the thorax surface; "
+            "an organ surface probably touches the skin"
+        )
+    mesh = TetMesh(nodes, elems, elem_regions, boundary, bmark, meta={"tetgen_switches": switches})
+    return mesh, text
+
+
+def _tri_keys(tri: np.ndarray, n: int) -> np.ndarray:
+    s = np.sort(tri, axis=1)
+    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+
+
+def _region_volumes(sizes: MeshSizes, organ_regions: Sequence[int]) -> dict[int, float]:
+    vol = {L.SOFT_TISSUE: sizes.tissue_volume * ML}
+    for r in organ_regions:
+        vol[int(r)] = sizes.lung_volume * ML
+    return vol
+
+
+def build_forward_mesh(
+    thorax: TriSurface,
+    organs: Sequence[TriSurface],
+    organ_regions: Sequence[int] | None = None,
+    *,
+    sizes: str | MeshSizes = "default",
+    improve: bool = True,
+    check: bool = True,
+) -> TetMesh:
+    """The forward mesh: thorax with the organs (lungs) as regions, improved.
+
+    Parameters
+    ----------
+    thorax : TriSurface
+        Skin (metres), markers 0 or electrode numbers.
+    organs : sequence of TriSurface
+        Lung surfaces (and any other inner region).
+    organ_regions : sequence of int, optional
+        Region ids; by default from the names.
+    sizes : str or MeshSizes
+        Preset name or sizes (volumes and TetGen bounds are used here).
+    improve : bool
+        Run :func:`meshgen.improve.improve_mesh` after TetGen.
+    check : bool
+        Check the surfaces first (:func:`meshgen.surface.check_surfaces`): TetGen
+        crashes or fails on intersecting surfaces, this says which and where.
+
+    Raises
+    ------
+    SurfaceError
+        A surface is open, inside out, self-intersecting, or the surfaces intersect.
+    TetgenError
+        TetGen failed, or the sizes cannot be met.
+
+    Examples
+    --------
+    >>> import pyvista as pv
+    >>> def sphere(r, c=(0, 0, 0), name=""):
+    ...     s = pv.Icosphere(radius=r, center=c, nsub=3)
+    ...     return TriSurface(s.points, s.faces.reshape(-1, 4)[:, 1:], name=name)
+    >>> outer = sphere(0.1, name="thorax")
+    >>> lungs = [sphere(0.03, (0.04, 0, 0), "right_lung"), sphere(0.03, (-0.04, 0, 0), "left_lung")]
+    >>> m = build_forward_mesh(outer, lungs, sizes="coarse")
+    >>> sorted(set(m.elem_regions.tolist()))
+    [1, 2, 3]
+    """
+    sizes = get_sizes(sizes)
+    organs = list(organs)
+    if organ_regions is None:
+        by_name = {v: k for k, v in L.NAMES.items()}
+        organ_regions = [by_name.get(s.name, -1) for s in organs]
+        if -1 in organ_regions:
+            raise TetgenError("organ surfaces need names from meshgen.labels or organ_regions")
+    if check:
+        from meshgen.surface.extract import check_surfaces
+
+        check_surfaces(thorax, organs)
+    mesh, _ = tetrahedralize(
+        thorax, organs, organ_regions,
+        max_volume=_region_volumes(sizes, organ_regions),
+        radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+    )  # fmt: skip
+    return _improved(mesh, improve, "forward")
+
+
+def build_inverse_mesh(
+    thorax: TriSurface,
+    *,
+    sizes: str | MeshSizes = "default",
+    improve: bool = True,
+    check: bool = True,
+) -> TetMesh:
+    """The inverse (reconstruction) mesh: the thorax alone, coarse, one region (soft tissue).
+
+    ``thorax`` should be a remeshing of the forward skin at the inverse resolution
+    (:attr:`ThoraxSurfaces.inverse_thorax`), not the forward surface itself, so that the
+    two meshes share no nodes (no inverse crime). Raises as :func:`build_forward_mesh`.
+    """
+    sizes = get_sizes(sizes)
+    if check:
+        from meshgen.surface.extract import check_surfaces
+
+        check_surfaces(thorax, [])
+    mesh, _ = tetrahedralize(
+        thorax, [], [], max_volume={L.SOFT_TISSUE: sizes.inverse_volume * ML},
+        radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+    )  # fmt: skip
+    return _improved(mesh, improve, "inverse")
+
+
+def _improved(mesh: TetMesh, improve: bool, what: str) -> TetMesh:
+    if not improve:
+        return mesh
+    t0 = time.perf_counter()
+    out, stats = improve_mesh(mesh)
+    log.info(
+        "%s mesh improved in %.2f s: %d -> %d tets off target (%d nodes moved, "
+        "%d edge collapses, %d edge removals, %d face flips, %d caps)",
+        what,
+        time.perf_counter() - t0,
+        stats.bad_before,
+        stats.bad_after,
+        stats.moved_nodes,
+        stats.edge_collapses,
+        stats.edge_removals,
+        stats.face_flips,
+        stats.caps_removed,
+    )
+    return TetMesh(
+        out.nodes,
+        out.elems,
+        out.elem_regions,
+        out.boundary,
+        out.boundary_markers,
+        meta={**out.meta, "improve": stats.__dict__},
+    )
+
+
+def build_meshes(surfaces, *, sizes: str | MeshSizes = "default", improve: bool = True):
+    """Forward and inverse meshes from :class:`~meshgen.surface.ThoraxSurfaces`.
+
+    Returns
+    -------
+    (TetMesh, TetMesh)
+        ``(forward, inverse)``.
+    """
+    if not surfaces.organs:
+        raise SurfaceError("no organ surfaces: the forward mesh needs the lungs")
+    fwd = build_forward_mesh(
+        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
+    )
+    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
+    return fwd, inv
+
+
+@dataclass(frozen=True, eq=False)
+class ThoraxMeshes:
+    """Everything :func:`mesh_labels` makes.
+
+    Attributes
+    ----------
+    surfaces : ThoraxSurfaces
+        The surfaces both meshes were built from.
+    forward, inverse : TetMesh
+        Forward mesh (lungs as regions 2 and 3) and inverse mesh (region 1 only), metres.
+    timings : dict
+        Seconds per stage (``surfaces``, ``forward``, ``inverse``).
+    """
+
+    surfaces: object
+    forward: TetMesh
+    inverse: TetMesh
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def mesh_labels(
+    labels: Volume,
+    sizes: str | MeshSizes = "default",
+    *,
+    improve: bool = True,
+    prepare_surfaces: Callable[[Any], Any] | None = None,
+) -> ThoraxMeshes:
+    """Label volume to forward and inverse tet meshes (surfaces, TetGen, improvement).
+
+    Parameters
+    ----------
+    labels : Volume
+        :mod:`meshgen.labels` values, voxel-to-RAS-mm affine.
+    sizes : str or MeshSizes
+        Preset name (``"coarse"``, ``"default"``, ``"ultra-fine"``) or sizes.
+    improve : bool
+        Run the mesh improvement after TetGen.
+    prepare_surfaces : callable, optional
+        Applied to the :class:`~meshgen.surface.ThoraxSurfaces` before TetGen and
+        returning new ones, e.g. imprinting electrodes
+        (:func:`meshgen.electrodes.imprint_thorax_surfaces`).
+
+    Raises
+    ------
+    SurfaceError, TetgenError
+        Missing lungs, surfaces that cannot be made valid, sizes TetGen cannot meet.
+    """
+    from meshgen.surface.extract import extract_surfaces
+
+    sizes = get_sizes(sizes)
+    t0 = time.perf_counter()
+    surfaces = extract_surfaces(labels, sizes)
+    t1 = time.perf_counter()
+    timings = {"surfaces": t1 - t0}
+    if prepare_surfaces is not None:
+        surfaces = prepare_surfaces(surfaces)
+        timings["prepare_surfaces"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+    # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new.
+    check = prepare_surfaces is not None
+    fwd = build_forward_mesh(
+        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve,
+        check=check,
+    )  # fmt: skip
+    t2 = time.perf_counter()
+    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve, check=check)
+    t3 = time.perf_counter()
+    timings.update(forward=t2 - t1, inverse=t3 - t2)
+    return ThoraxMeshes(surfaces=surfaces, forward=fwd, inverse=inv, timings=timings)
+
+
+def volume_comparison(meshes: ThoraxMeshes) -> dict[str, dict[str, float]]:
+    """Mesh volumes against the segmented ones (mL and relative difference).
+
+    Returns ``{name: {"segmented_ml", "mesh_ml", "relative"}}`` for ``thorax`` (forward
+    mesh), ``inverse_thorax`` and each organ region of the forward mesh.
+    """
+    seg = meshes.surfaces.segmented_volumes  # type: ignore[attr-defined]
+    fwd, inv = meshes.forward, meshes.inverse
+    vol_f = np.abs(fwd.volumes)
+    out: dict[str, dict[str, float]] = {}
+
+    def entry(name: str, segmented: float, mesh_ml: float) -> None:
+        out[name] = {
+            "segmented_ml": round(float(segmented), 3),
+            "mesh_ml": round(float(mesh_ml), 3),
+            "relative": round(float(mesh_ml / segmented - 1.0), 5),
+        }
+
+    entry("thorax", seg["thorax"], vol_f.sum() / ML)
+    entry("inverse_thorax", seg["thorax"], np.abs(inv.volumes).sum() / ML)
+    for name, region in zip(L.NAMES.values(), L.NAMES.keys(), strict=True):
+        if name in seg and region != L.SOFT_TISSUE:
+            entry(name, seg[name], vol_f[fwd.elem_regions == region].sum() / ML)
+    return out
