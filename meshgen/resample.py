@@ -26,6 +26,7 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from meshgen.errors import SegmentationError
+from meshgen.segment.body import body_mask
 from meshgen.types import Volume
 
 __all__ = ["crop_to_body", "crop_to_mask", "keep_every", "resample"]
@@ -76,7 +77,6 @@ def crop_to_body(volume: Volume, margin_mm: float = 10.0) -> Volume:
     The body is :func:`meshgen.segment.body_mask`. For a label volume use
     ``crop_to_mask(labels, labels.data > 0)``.
     """
-    from meshgen.segment.pipeline import body_mask  # segment imports nothing from here
 
     return crop_to_mask(volume, body_mask(volume), margin_mm)
 

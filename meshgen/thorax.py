@@ -27,6 +27,9 @@ from meshgen.electrodes import (
     mesh_electrode_infos,
 )
 from meshgen.errors import ElectrodeError, SegmentationError
+from meshgen.io import read_volume
+from meshgen.phantom import make_phantom
+from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import MeshSizes
 from meshgen.tetra.mesh import ThoraxMeshes, mesh_labels
 from meshgen.types import TetMesh, Volume
@@ -111,18 +114,13 @@ def load_labels(
     SegmentationError
         A label volume in another numbering, or segmentation failed (no body, no lungs).
     """
-    from meshgen.segment.pipeline import segment_ct
 
     info: dict[str, Any] = {}
     if path is None:
-        from meshgen.phantom import make_phantom
-
         ct = make_phantom(spacing_mm=phantom_spacing).ct
         log.info("no input given: the built-in synthetic thorax phantom")
         info.update(input=f"phantom (spacing {phantom_spacing:g} mm)", kind="ct")
     else:
-        from meshgen.io import read_volume
-
         info["input"] = str(path)
         vol = read_volume(path, spacing=spacing)
         data = np.asarray(vol.data)

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from eidors_bridge.devices._frames import frame_indices
 from eidors_bridge.errors import FormatError
 
 __all__ = ["EITRecording"]
@@ -167,7 +168,6 @@ class EITRecording:
         -------
         EITRecording
         """
-        from eidors_bridge.devices._frames import frame_indices
 
         idx = frame_indices(frames, self.n_frames, what=self.source or "recording")
         return replace(self, frames=self.frames[:, idx], frame_index=self.frame_index[idx])

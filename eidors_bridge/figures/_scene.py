@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from eidors_bridge.figures._output import FigureError
+from eidors_bridge.figures._output import FigureError, new_figure
 
 __all__ = ["VIEWS", "Layer", "View", "colours", "render", "render_many", "rendering_backend"]
 
@@ -247,8 +247,6 @@ def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int
 
 def _render_matplotlib(layers: list[Layer], view: View, size: tuple[int, int]) -> np.ndarray:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
-
-    from eidors_bridge.figures._output import new_figure
 
     fig = new_figure(size)
     ax = fig.add_axes((0, 0, 1, 1), projection="3d", proj_type="ortho")

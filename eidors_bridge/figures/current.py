@@ -24,6 +24,7 @@ from eidors_bridge.figures._output import FigureError
 from eidors_bridge.figures._scene import VIEWS, Layer, colours, render_many
 from eidors_bridge.figures._style import CT_WINDOW, MAGNITUDE_CMAP
 from eidors_bridge.figures.forward_mesh import skin_layer
+from eidors_bridge.figures.sampling import sample_elements
 from eidors_bridge.figures.sensitivity import electrode_layers
 from meshgen.types import TetMesh, Volume
 from solver.model import ForwardModel
@@ -195,7 +196,6 @@ def plot_current_streamlines(
                               f"with faces (0..{n_el - 1})")  # fmt: skip
     _, normals, _ = electrode_frames(md)
     near = _seeds(md, source, 200)
-    from eidors_bridge.figures.sampling import sample_elements
 
     j_in = sample_elements(md.nodes, md.elems, np.nan_to_num(j), near)
     if float(np.nanmean(j_in @ normals[source])) > 0:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from eidors_bridge.figures._output import FigureError, new_figure, save_figure
+from meshgen import quality as q
 
 __all__ = ["HISTOGRAMS", "plot_quality_histograms", "quality_entries"]
 
@@ -27,8 +28,6 @@ _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
 
 
 def _default_bins(key: str) -> tuple[str, ...]:
-    from meshgen import quality as q
-
     return {"aspect_bins": q.ASPECT_LABELS, "face_angle_bins": q.FACE_LABELS,
             "dihedral_bins": q.DIHEDRAL_LABELS}[key]  # fmt: skip
 

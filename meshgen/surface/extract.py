@@ -32,7 +32,7 @@ from skimage.measure import marching_cubes
 from meshgen import labels as L
 from meshgen.errors import SurfaceError
 from meshgen.sizes import MeshSizes, get_sizes
-from meshgen.surface.check import closest_distance, intersecting_pairs
+from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
 from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
 from meshgen.surface.remesh import remesh
 from meshgen.surface.sizing import feature_sizing, local_sizing, match_volume, signed_volume
@@ -272,7 +272,6 @@ def check_surfaces(
             "Features there are thinner than the edge length: use a smaller edge length or "
             "a larger clearance"
         )
-    from meshgen.surface.check import winding_number
 
     for i, s in enumerate(organs):
         probe = s.points[:: max(1, s.points.shape[0] // 32)]
