@@ -22,8 +22,8 @@ import numpy as np
 
 from solver.errors import ConductivityError, ModelError, SolverError
 from solver.forward import forward
-from solver.inverse import _select, prior_matrix
-from solver.jacobian import n_parameters, pair_jacobian
+from solver.jacobian import jacobian, n_parameters, pair_jacobian
+from solver.linearise import prior_matrix, select_measurements
 from solver.model import InverseModel
 from solver.priors import active_parameters
 from solver.regularised import MeasurementSpace, ParameterSpace
@@ -60,8 +60,6 @@ class AbsoluteResult:
 
 def _fit_homogeneous(fm, v, s0: float, iters: int = 20) -> float:
     """Best single conductivity for the data (scalar Gauss-Newton in log sigma)."""
-    from solver.jacobian import jacobian
-
     s = float(np.log(s0))
     for _ in range(iters):
         sig = np.exp(s)
@@ -130,7 +128,7 @@ def gauss_newton(
         )
     log_p = parametrization == "log"
     fm = inv_model.fwd_model
-    v = np.asarray(_select(fm, np.asarray(v_data).reshape(-1, 1), "v_data")).ravel()
+    v = np.asarray(select_measurements(fm, np.asarray(v_data).reshape(-1, 1), "v_data")).ravel()
     n_par = n_parameters(fm)
     start = inv_model.jacobian_bkgnd if sigma0 is None else sigma0
     if isinstance(start, str):
@@ -233,8 +231,8 @@ def difference_gauss_newton(
         Conductivity change from the background, S/m.
     """
     fm = inv_model.fwd_model
-    ref = np.asarray(_select(fm, np.asarray(v_ref).reshape(-1, 1), "v_ref")).ravel()
-    dat = np.asarray(_select(fm, np.asarray(v_data).reshape(-1, 1), "v_data")).ravel()
+    ref = np.asarray(select_measurements(fm, np.asarray(v_ref).reshape(-1, 1), "v_ref")).ravel()
+    dat = np.asarray(select_measurements(fm, np.asarray(v_data).reshape(-1, 1), "v_data")).ravel()
     bkgnd = inv_model.jacobian_bkgnd
     n_par = n_parameters(fm)
     sig0 = np.broadcast_to(np.asarray(bkgnd, dtype=float), (n_par,)).astype(float)

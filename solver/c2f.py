@@ -35,6 +35,7 @@ from solver.assembly import p1_gradients
 from solver.clip import clipped_fractions
 from solver.errors import ModelError
 from solver.model import ForwardModel
+from solver.topology import face_adjacency
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,6 @@ __all__ = ["coarse2fine", "parameter_map", "tet_intersection_fractions"]
 # Barycentric tolerance: absorbs rounding for points on shared faces.
 _EPS = 1e-12
 _CHUNK = 150_000  # fine elements per batch
-_FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])  # face i omits vertex i
 
 
 def _barycentric_maps(nodes: np.ndarray, elems: np.ndarray):
@@ -51,24 +51,6 @@ def _barycentric_maps(nodes: np.ndarray, elems: np.ndarray):
     g, vol = p1_gradients(nodes, elems)
     h = 1.0 - np.einsum("mid,mid->mi", g, nodes[elems])  # lambda_i(x_i) = 1
     return np.ascontiguousarray(np.swapaxes(g, 1, 2)), h, vol
-
-
-def _face_neighbours(elems: np.ndarray) -> np.ndarray:
-    """``nb[k, i]``: element across the face opposite vertex ``i`` of ``k``, or -1."""
-    m = elems.shape[0]
-    faces = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
-    owner = np.repeat(np.arange(m), 4)
-    slot = np.tile(np.arange(4), m)
-    n = int(elems.max()) + 1
-    key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    same = np.flatnonzero(key[1:] == key[:-1])
-    nb = np.full((m, 4), -1, dtype=np.int64)
-    a, b = order[same], order[same + 1]
-    nb[owner[a], slot[a]] = owner[b]
-    nb[owner[b], slot[b]] = owner[a]
-    return nb
 
 
 def _locate(points: np.ndarray, centroids, g, h, nb, max_steps: int = 200) -> np.ndarray:
@@ -196,7 +178,7 @@ def tet_intersection_fractions(
     xc = coarse_nodes[coarse_elems]
     gc, hc, _ = _barycentric_maps(coarse_nodes, coarse_elems)
     gf, hf, _ = _barycentric_maps(fine_nodes, fine_elems)
-    nb = _face_neighbours(coarse_elems)
+    nb = face_adjacency(coarse_elems).neighbor  # nb[k, i]: across the face opposite i
     seeds = _locate(xf.mean(axis=1), xc.mean(axis=1), gc, hc, nb)
     t1 = time.perf_counter()
     # Fine elements in chunks bound the memory of the pair arrays (~1 kB per pair).

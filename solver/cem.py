@@ -30,6 +30,7 @@ from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
 from solver.model import ForwardModel
+from solver.topology import face_keys
 
 log = logging.getLogger(__name__)
 
@@ -77,14 +78,6 @@ def face_areas(nodes: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(xyz[:, 1] - xyz[:, 0], xyz[:, 2] - xyz[:, 0]), axis=1)
 
 
-def _face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
-    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
-    key = f[:, 0]
-    for j in range(1, f.shape[1]):
-        key = key * n_nodes + f[:, j]
-    return key
-
-
 def resolve_electrodes(model: ForwardModel) -> list[ResolvedElectrode]:
     """Classify every electrode as EIDORS does (see the module docstring).
 
@@ -97,7 +90,7 @@ def resolve_electrodes(model: ForwardModel) -> list[ResolvedElectrode]:
     """
     n = model.n_nodes
     bdy = model.boundary
-    bdy_keys = _face_keys(bdy, n) if bdy.size else np.zeros(0, np.int64)
+    bdy_keys = face_keys(bdy, n) if bdy.size else np.zeros(0, np.int64)
     order = np.argsort(bdy_keys)
     sorted_keys = bdy_keys[order]
     used = np.zeros(n, dtype=bool)
@@ -114,10 +107,11 @@ def resolve_electrodes(model: ForwardModel) -> list[ResolvedElectrode]:
         z = complex(e.z_contact)
         if e.faces.size:
             faces = e.faces
-            pos = np.searchsorted(sorted_keys, _face_keys(faces, n))
+            keys = face_keys(faces, n)
+            pos = np.searchsorted(sorted_keys, keys)
             pos = np.minimum(pos, max(sorted_keys.size - 1, 0))
             on = sorted_keys.size > 0
-            hit = (sorted_keys[pos] == _face_keys(faces, n)) if on else np.zeros(len(faces), bool)
+            hit = (sorted_keys[pos] == keys) if on else np.zeros(len(faces), bool)
             if not np.all(hit):
                 k = np.flatnonzero(~hit)
                 raise ModelError(

@@ -19,6 +19,7 @@ from solver.cem import CemSystem
 from solver.errors import ConductivityError, ModelError
 from solver.linsolve import Factor, factorize
 from solver.model import ForwardModel
+from solver.stim import check_stimulation
 
 log = logging.getLogger(__name__)
 
@@ -121,24 +122,6 @@ def element_conductivity(
             )
         )
     return sigma
-
-
-def _check_stimulation(model: ForwardModel) -> None:
-    if not model.stimulation:
-        raise ModelError("the model has no stimulation patterns; use mk_stim_patterns")
-    if model.n_elec == 0:
-        raise ModelError("the model has no electrodes")
-    s = model.stim_matrix
-    tot = np.abs(s.sum(axis=0))
-    scale = np.abs(s).sum(axis=0)
-    bad = tot > 1e-9 * np.maximum(scale, np.finfo(float).tiny)
-    if np.any(bad):
-        j = int(np.flatnonzero(bad)[0])
-        raise ModelError(
-            f"stimulation pattern {j + 1} injects a net current of {s[:, j].sum():.3g} A "
-            "(it must sum to zero, otherwise current flows through the ground node); "
-            "use balanced patterns, e.g. mk_stim_patterns(..., options=['balance_inj'])"
-        )
 
 
 def solve_fields(
@@ -246,7 +229,7 @@ def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> 
     2.0
     """
     sigma = element_conductivity(model, conductivity)
-    _check_stimulation(model)
+    check_stimulation(model)
     sys = cem_system(model)
     v, _ = solve_fields(model, sigma, model.stim_matrix)
     v_el = np.asarray(sys.n2e @ v)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.errors import ModelError
-from solver.inverse import _linearise, difference_data
+from solver.linearise import difference_data, linearise
 from solver.model import InverseModel
 
 __all__ = ["HyperparameterChoice", "lcurve_corner", "select_hyperparameter"]
@@ -107,7 +107,7 @@ def select_hyperparameter(
     lo, hi = hp_range
     if not 0 < lo < hi:
         raise ModelError(f"hp_range must satisfy 0 < low < high, got {hp_range}")
-    lin = _linearise(inv_model)
+    lin = linearise(inv_model)
     sysm = lin.system("measurement")
     dv = difference_data(inv_model, v_ref, v_data)
     w = lin.w[:, None]

@@ -14,98 +14,25 @@ dual model); coarse cells that no fine element touches are left out and reported
 from __future__ import annotations
 
 import logging
-import time
-import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import scipy.sparse as sp
 
 from solver.errors import ModelError
-from solver.forward import forward
-from solver.jacobian import PairJacobian, n_parameters, pair_jacobian
+from solver.hyperparameter import select_hyperparameter
+from solver.linearise import Linearisation, difference_data, linearise
 from solver.model import InverseModel
-from solver.priors import active_parameters, laplace_prior, noser_prior, tikhonov_prior
-from solver.regularised import MeasurementSpace, ParameterSpace
 
 log = logging.getLogger(__name__)
 
+# difference_data lives in solver.linearise; it stays importable from here because
+# scripts (benchmarks/bench_realtime.py) import it from solver.inverse.
 __all__ = [
     "ReconstructionMatrix",
     "difference_data",
-    "prior_matrix",
     "reconstruct",
     "reconstruction_matrix",
 ]
-
-_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _as_frames(v: np.ndarray, name: str) -> np.ndarray:
-    v = np.asarray(v)
-    if v.ndim == 1:
-        return v[:, None]
-    if v.ndim != 2:
-        raise ModelError(f"{name} must be a vector or a (n_meas, n_frames) array, got {v.shape}")
-    return v
-
-
-def _select(model, v: np.ndarray, name: str) -> np.ndarray:
-    n = model.n_meas
-    sel = model.meas_select
-    if v.shape[0] == n:
-        return v
-    if sel is not None and v.shape[0] == sel.size and int(sel.sum()) == n:
-        return v[sel]
-    raise ModelError(
-        f"{name} has {v.shape[0]} measurements; the model makes {n}"
-        + (f" (or {sel.size} before meas_select)" if sel is not None else "")
-    )
-
-
-def difference_data(inv_model: InverseModel, v_ref, v_data) -> np.ndarray:
-    """EIDORS ``calc_difference_data``: shape (n_meas, n_frames).
-
-    ``v_ref`` and ``v_data`` are vectors or ``(n_meas, n_frames)`` arrays (a single reference
-    is used for every frame), of the model's measurements or of the full set before
-    ``meas_select``.
-    """
-    fm = inv_model.fwd_model
-    ref = _select(fm, _as_frames(v_ref, "v_ref"), "v_ref")
-    dat = _select(fm, _as_frames(v_data, "v_data"), "v_data")
-    if ref.shape[1] not in (1, dat.shape[1]):
-        raise ModelError(f"v_ref has {ref.shape[1]} frames but v_data has {dat.shape[1]}")
-    if fm.normalize_measurements:
-        return dat / ref - 1.0
-    return dat - ref
-
-
-def prior_matrix(inv_model: InverseModel, pj: PairJacobian, active: np.ndarray) -> sp.csr_matrix:
-    """``RtR`` on the active parameters for ``inv_model.prior`` (see :mod:`solver.priors`)."""
-    fm = inv_model.fwd_model
-    prior = inv_model.prior
-    n_act = int(active.sum())
-    if isinstance(prior, str):
-        name = prior.lower()
-        if name == "tikhonov":
-            return tikhonov_prior(n_act)
-        if name == "noser":
-            return noser_prior(pj.dense()[:, active])
-        rec = inv_model.reconstruction_model
-        if rec.n_elems != n_parameters(fm):
-            raise ModelError(
-                f"rec_model has {rec.n_elems} elements but the Jacobian has "
-                f"{n_parameters(fm)} parameters; set fwd_model.coarse2fine (solver.coarse2fine)"
-            )
-        return laplace_prior(rec, active)
-    r = sp.csr_matrix(prior)
-    n_par = n_parameters(fm)
-    if fm.coarse2fine is not None and r.shape == (fm.n_elems, fm.n_elems):
-        c2f = sp.csr_matrix(fm.coarse2fine)
-        r = sp.csr_matrix(c2f.T @ r @ c2f)  # EIDORS c2f_RtR_prior
-    if r.shape != (n_par, n_par):
-        raise ModelError(f"prior matrix has shape {r.shape}; expected ({n_par}, {n_par})")
-    return r[active][:, active]
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,47 +98,7 @@ class ReconstructionMatrix:
         return x[:, 0] if np.asarray(v_data).ndim == 1 else x
 
 
-@dataclass(frozen=True, eq=False)
-class _Linearisation:
-    """Everything about an inverse model that does not depend on the hyperparameter."""
-
-    pj: PairJacobian
-    active: np.ndarray
-    rtr: sp.csr_matrix
-    w: np.ndarray
-    systems: dict = field(default_factory=dict)
-
-    def system(self, form: str):
-        sysm = self.systems.get(form)
-        if sysm is None:
-            cls = ParameterSpace if form == "parameter" else MeasurementSpace
-            t0 = time.perf_counter()
-            sysm = cls.build(self.pj.p_t[self.active], self.pj.a, self.w, self.rtr)
-            log.info("%s-space system in %.3f s", form, time.perf_counter() - t0)
-            self.systems[form] = sysm
-        return sysm
-
-
-def _linearise(inv_model: InverseModel) -> _Linearisation:
-    lin = _CACHE.get(inv_model)
-    if lin is not None:
-        return lin
-    fm = inv_model.fwd_model
-    bg = inv_model.jacobian_bkgnd
-    pj = pair_jacobian(fm, bg)
-    active = active_parameters(fm)
-    rtr = prior_matrix(inv_model, pj, active)
-    if fm.normalize_measurements:
-        vh1 = pj.vh if np.isscalar(bg) and bg == 1 else forward(fm, 1.0).meas
-        w = np.abs(vh1) ** 2
-    else:
-        w = np.ones(fm.n_meas)
-    lin = _Linearisation(pj, active, rtr, w)
-    _CACHE[inv_model] = lin
-    return lin
-
-
-def _choose_form(lin: _Linearisation, form: str) -> str:
+def _choose_form(lin: Linearisation, form: str) -> str:
     if form == "auto":
         return "parameter" if int(lin.active.sum()) <= lin.pj.a.shape[0] else "measurement"
     if form not in ("parameter", "measurement"):
@@ -254,7 +141,7 @@ def reconstruction_matrix(
         Call it with ``(v_ref, v_data)`` or use ``.solve(dv)``.
     """
     hp = _check_hp(inv_model, hyperparameter)
-    lin = _linearise(inv_model)
+    lin = linearise(inv_model)
     kind = _choose_form(lin, form)
     sysm = lin.system(kind)
     lam = hp * hp
@@ -301,10 +188,8 @@ def reconstruct(
     ((1458,), True)
     """
     if isinstance(hyperparameter, str):
-        from solver.hyperparameter import select_hyperparameter
-
         hyperparameter = select_hyperparameter(inv_model, v_ref, v_data, method=hyperparameter).hp
-    lin = _linearise(inv_model)
+    lin = linearise(inv_model)
     kind = _choose_form(lin, form)
     if kind == "parameter":
         rm = reconstruction_matrix(inv_model, hyperparameter=hyperparameter, form=form)

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from solver.forward import _check_stimulation, cem_system, element_conductivity, solve_fields
+from solver.forward import cem_system, element_conductivity, solve_fields
 from solver.model import ForwardModel
+from solver.stim import check_stimulation
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +228,7 @@ def _blocks(model: ForwardModel, zn: np.ndarray):
 
 def _setup(model: ForwardModel, conductivity, full: bool = False, normalize: bool | None = None):
     sigma = element_conductivity(model, conductivity)
-    _check_stimulation(model)
+    check_stimulation(model)
     sys = cem_system(model)
     z = electrode_fields(model, sigma)
     v_el = np.asarray(sys.n2e @ (z @ model.stim_matrix))

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from solver.errors import ModelError
+from solver.topology import face_keys
 
 __all__ = [
     "Electrode",
@@ -57,14 +58,8 @@ def boundary_faces(elems: np.ndarray) -> np.ndarray:
     faces = np.concatenate([np.delete(elems, i, axis=1) for i in range(k)], axis=0)
     faces.sort(axis=1)
     n = int(elems.max()) + 1 if elems.size else 1
-    if float(n) ** (k - 1) >= 2.0**62:  # keys would overflow: row-wise unique
-        uniq, counts = np.unique(faces, axis=0, return_counts=True)
-        return uniq[counts == 1]
-    # One integer key per face; sorting keys is ~20x faster than np.unique(axis=0).
-    key = faces[:, 0].copy()
-    for j in range(1, k - 1):
-        key *= n
-        key += faces[:, j]
+    # Sorting keys is ~20x faster than np.unique(axis=0); keys sort like the rows.
+    key = face_keys(faces, n)
     order = np.argsort(key, kind="stable")
     key = key[order]
     first = np.ones(key.size, dtype=bool)

@@ -17,6 +17,7 @@ import scipy.sparse as sp
 
 from solver.errors import ModelError
 from solver.model import ForwardModel
+from solver.topology import face_adjacency
 
 __all__ = [
     "active_parameters",
@@ -36,19 +37,8 @@ def face_neighbours(elems: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     >>> i.tolist(), j.tolist()
     ([0], [1])
     """
-    elems = np.asarray(elems, dtype=np.int64)
-    m, k = elems.shape
-    faces = np.sort(np.concatenate([np.delete(elems, v, axis=1) for v in range(k)]), axis=1)
-    owner = np.tile(np.arange(m), k)
-    n = int(elems.max()) + 1
-    key = faces[:, 0]
-    for c in range(1, faces.shape[1]):
-        key = key * n + faces[:, c]
-    order = np.argsort(key, kind="stable")
-    key, owner = key[order], owner[order]
-    same = np.flatnonzero(key[1:] == key[:-1])
-    a, b = owner[same], owner[same + 1]
-    return np.minimum(a, b), np.maximum(a, b)
+    pairs = face_adjacency(elems).pairs
+    return pairs[:, 0], pairs[:, 1]
 
 
 def laplace_prior(model: ForwardModel, active: np.ndarray | None = None) -> sp.csr_matrix:

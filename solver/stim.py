@@ -34,9 +34,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from solver.errors import ModelError
-from solver.model import Stimulation
+from solver.model import ForwardModel, Stimulation
 
-__all__ = ["mk_stim_patterns", "stim_meas_list", "trig_patterns"]
+__all__ = ["check_stimulation", "mk_stim_patterns", "stim_meas_list", "trig_patterns"]
 
 _OPTIONS = {
     "no_meas_current": ("meas_current", 0),
@@ -318,3 +318,35 @@ def stim_meas_list(
             out.append(Stimulation(s, sp.csr_matrix(m)))
             start = i
     return out
+
+
+def check_stimulation(model: ForwardModel) -> None:
+    """Check that ``model`` can be solved: patterns, electrodes, balanced currents.
+
+    Raises
+    ------
+    ModelError
+        No stimulation patterns, no electrodes, or a pattern whose currents do not sum to
+        zero (the net current would flow through the ground node).
+
+    Examples
+    --------
+    >>> from solver.examples import cube_resistor
+    >>> check_stimulation(cube_resistor(n=1)) is None
+    True
+    """
+    if not model.stimulation:
+        raise ModelError("the model has no stimulation patterns; use mk_stim_patterns")
+    if model.n_elec == 0:
+        raise ModelError("the model has no electrodes")
+    s = model.stim_matrix
+    tot = np.abs(s.sum(axis=0))
+    scale = np.abs(s).sum(axis=0)
+    bad = tot > 1e-9 * np.maximum(scale, np.finfo(float).tiny)
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        raise ModelError(
+            f"stimulation pattern {j + 1} injects a net current of {s[:, j].sum():.3g} A "
+            "(it must sum to zero, otherwise current flows through the ground node); "
+            "use balanced patterns, e.g. mk_stim_patterns(..., options=['balance_inj'])"
+        )
