@@ -106,6 +106,60 @@ class _Clock:
         self.t = now
 
 
+@dataclass(frozen=True)
+class _CoarseGrid:
+    """The CT on the grid where components are decided (block means in-plane).
+
+    Attributes
+    ----------
+    factor : int
+        In-plane block size: one coarse voxel is ``factor x factor`` CT voxels.
+    hu : ndarray
+        Block-mean HU, shape ``(ceil(nx / factor), ceil(ny / factor), nz)``.
+    spacing : ndarray of shape (3,)
+        Coarse voxel size (mm).
+    voxel_ml : float
+        Coarse voxel volume (mL).
+    dense : ndarray of bool
+        Voxels above their slice's isodata threshold.
+    """
+
+    factor: int
+    hu: np.ndarray
+    spacing: np.ndarray
+    voxel_ml: float
+    dense: np.ndarray
+
+
+@dataclass(frozen=True)
+class _CoarseAirways:
+    """Trachea and bronchi on the coarse grid, with the growth threshold and seed slice."""
+
+    mask: np.ndarray
+    threshold: float | None = None
+    seed_slice: int | None = None
+
+
+@dataclass(frozen=True)
+class _CoarseLungs:
+    """Right lung, left lung and airways on the coarse grid, and how the lungs were split."""
+
+    right: np.ndarray
+    left: np.ndarray
+    airway: np.ndarray
+    split_info: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class _FineMasks:
+    """Body, lungs and airways on the CT's own grid."""
+
+    body: np.ndarray
+    right: np.ndarray
+    left: np.ndarray
+    airway: np.ndarray
+
+
 def segment_ct(
     volume: Volume,
     *,
@@ -183,30 +237,139 @@ def segment_ct(
     ['airway', 'bone', 'left_lung', 'outside', 'right_lung', 'soft_tissue']
     """
     clock = _Clock()
-    data = validate_ct(volume)
-    hu = np.clip(data, HU_MIN, HU_MAX).astype(np.float32, copy=False)
-    shape = hu.shape
-    sp = volume.spacing
+    hu = np.clip(validate_ct(volume), HU_MIN, HU_MAX).astype(np.float32, copy=False)
     t_slice, t_global, t_raw = ct_thresholds(hu, slice_smoothing)
     clock.lap("thresholds")
-
-    # ---- coarse grid: block means in-plane, slices kept
-    f, hu_c, sp_c, vox_c = coarse_grid(hu, sp, coarse_mm)
-    dense_c = hu_c > t_slice[None, None, :]
+    grid = _coarse_grid(hu, volume.spacing, coarse_mm, t_slice)
     clock.lap("coarse")
-
-    # ---- body: drop the table, then everything not reachable from the side faces
-    body_c = coarse_body(dense_c, sp_c, vox_c, table_opening_mm, min_body_ml, t_global)
+    # the table goes first, then everything not reachable from the side faces
+    body_c = coarse_body(
+        grid.dense, grid.spacing, grid.voxel_ml, table_opening_mm, min_body_ml, t_global
+    )
     clock.lap("body")
+    cand, low_big = _lung_candidates(grid, body_c, min_lung_ml)
+    clock.lap("candidates")
+    air = _coarse_airways(grid, cand, low_big, body_c, enabled=airways)
+    clock.lap("airways")
+    lungs_c = _coarse_lungs(
+        volume,
+        grid,
+        cand,
+        body_c,
+        air.mask,
+        min_lung_ml=min_lung_ml,
+        max_hole_mm2=max_hole_mm2,
+        lung_closing_mm=lung_closing_mm,
+        intrapulmonary_airways=intrapulmonary_airways,
+    )
+    clock.lap("lungs")
+    t_lung = lung_boundary_hu(
+        grid.hu, lungs_c.right | lungs_c.left, body_c & grid.dense, t_global, lung_midpoint
+    )
+    fine = _refine_on_ct_grid(hu, t_slice, t_lung, grid, body_c, lungs_c)
+    clock.lap("refine")
+    bone, t_bone = bone_mask(
+        hu,
+        fine.body,
+        body_c,
+        grid.factor,
+        grid.spacing,
+        quantile=bone_quantile,
+        cortex_hu=bone_cortex_hu,
+        guard_mm=bone_guard_mm,
+        low_hu=bone_low_hu,
+        min_ml=min_bone_ml,
+        lungs_c=(lungs_c.right, lungs_c.left),
+    )
+    clock.lap("bone")
+    labels = _label_volume(volume, fine, bone)
+    volumes = label_volumes_ml(labels)
+    clock.lap("labels")
+    thresholds = _threshold_record(
+        t_global,
+        t_slice,
+        t_raw,
+        t_lung=t_lung,
+        t_bone=t_bone,
+        t_air=air.threshold,
+        bone_quantile=bone_quantile,
+        bone_cortex_hu=bone_cortex_hu,
+        bone_low_hu=bone_low_hu,
+    )
+    info = {
+        "coarse_factor": grid.factor,
+        "lung_split": lungs_c.split_info,
+        "airway_seed_slice": air.seed_slice,
+    }
+    log.info(
+        "segment: lungs R %.0f mL, L %.0f mL, airways %.1f mL, body %.0f mL, total %.2f s",
+        *(volumes[k] for k in ("right_lung", "left_lung", "airway")),
+        sum(v for k, v in volumes.items() if k != "outside"),
+        sum(clock.times.values()),
+    )
+    return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
 
-    # ---- enclosed low-density regions: lungs + airways (+ bowel gas, dropped here)
-    low = body_c & ~dense_c
+
+def _coarse_grid(
+    hu: np.ndarray, spacing: np.ndarray, coarse_mm: float, t_slice: np.ndarray
+) -> _CoarseGrid:
+    """Block means in-plane (slices kept) and the dense voxels on that grid.
+
+    Parameters
+    ----------
+    hu : ndarray
+        CT in HU, clipped, float32.
+    spacing : ndarray of shape (3,)
+        CT voxel size (mm).
+    coarse_mm : float
+        Wanted in-plane coarse voxel size (mm).
+    t_slice : ndarray of shape (nz,)
+        Isodata threshold per slice (HU).
+
+    Returns
+    -------
+    _CoarseGrid
+    """
+    f, hu_c, sp_c, vox_c = coarse_grid(hu, spacing, coarse_mm)
+    return _CoarseGrid(f, hu_c, sp_c, vox_c, hu_c > t_slice[None, None, :])
+
+
+def _lung_candidates(
+    grid: _CoarseGrid, body_c: np.ndarray, min_lung_ml: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosed low-density regions that may be lungs, and all sizable enclosed air.
+
+    Lungs and airways are the big enclosed low-density components; a bowel or stomach gas
+    bubble is dropped for being small or pure air (mean below -960 HU).
+
+    Parameters
+    ----------
+    grid : _CoarseGrid
+    body_c : ndarray of bool
+        Body on the coarse grid.
+    min_lung_ml : float
+        Smallest lung accepted (mL).
+
+    Returns
+    -------
+    cand : ndarray of bool
+        Lung candidates (airways still included).
+    low_big : ndarray of bool
+        Every enclosed low-density component of at least 1 mL, where the airways are
+        searched.
+
+    Raises
+    ------
+    SegmentationError
+        No component is large enough to be a lung.
+    """
+    low = body_c & ~grid.dense
     lab, n = ndi.label(low, structure=CONN6)
-    sizes = component_sizes(lab, n).astype(np.float64) * vox_c
+    sizes = component_sizes(lab, n).astype(np.float64) * grid.voxel_ml
     sizes[0] = 0.0
     mean_hu = np.zeros(n + 1)
     if n:
-        mean_hu[1:] = ndi.mean(hu_c, lab, np.arange(1, n + 1))
+        mean_hu[1:] = ndi.mean(grid.hu, lab, np.arange(1, n + 1))
     largest = float(sizes.max()) if n else 0.0
     keep = (sizes >= min_lung_ml) & (sizes >= 0.1 * largest) & (mean_hu > -960.0)
     if n and largest >= min_lung_ml:
@@ -217,33 +380,91 @@ def segment_ct(
             f"no lungs found: the largest enclosed low-density region is {largest:.1f} mL "
             f"(< {min_lung_ml:g} mL); is this a chest CT?"
         )
-    cand = keep[lab]
     # the airways may be walled off from the lungs (thin-slice CT): search all sizable
     # enclosed air, not only the lung candidates
     big_enough = sizes >= 1.0
     big_enough[0] = False
-    low_big = big_enough[lab]
-    del lab
-    clock.lap("candidates")
+    return keep[lab], big_enough[lab]
 
-    # ---- airways
-    airway_c = np.zeros_like(cand)
-    t_air = None
-    seed_k = None
-    if airways:
-        seeds = find_trachea_seeds(hu_c, low_big, body_c, sp_c)
-        grown = [grow_airways(hu_c, low_big, k, m, vox_c) for k, m in seeds]
-        if not grown:
-            log.warning("no trachea found in the top slices; airways stay in the lungs")
-        else:
-            best = max(range(len(grown)), key=lambda i: grown[i].volume_ml)
-            res = grown[best]
-            airway_c, t_air, seed_k = res.mask, res.threshold, res.seed_slice
-            log.info("airways: seed slice %d, %.1f mL at %s HU", seed_k, res.volume_ml, t_air)
-    clock.lap("airways")
 
-    # ---- right / left lung
+def _coarse_airways(
+    grid: _CoarseGrid, cand: np.ndarray, low_big: np.ndarray, body_c: np.ndarray, *, enabled: bool
+) -> _CoarseAirways:
+    """Trachea and bronchi grown from seeds in the top slices (the largest growth wins).
+
+    Parameters
+    ----------
+    grid : _CoarseGrid
+    cand : ndarray of bool
+        Lung candidates (gives the mask's shape).
+    low_big : ndarray of bool
+        Sizable enclosed air, where the airways are searched.
+    body_c : ndarray of bool
+        Body on the coarse grid.
+    enabled : bool
+        False: no airways (they stay in the lungs).
+
+    Returns
+    -------
+    _CoarseAirways
+        An empty mask when disabled or when no trachea is found.
+    """
+    none = _CoarseAirways(np.zeros_like(cand))
+    if not enabled:
+        return none
+    seeds = find_trachea_seeds(grid.hu, low_big, body_c, grid.spacing)
+    grown = [grow_airways(grid.hu, low_big, k, m, grid.voxel_ml) for k, m in seeds]
+    if not grown:
+        log.warning("no trachea found in the top slices; airways stay in the lungs")
+        return none
+    res = grown[max(range(len(grown)), key=lambda i: grown[i].volume_ml)]
+    log.info(
+        "airways: seed slice %d, %.1f mL at %s HU", res.seed_slice, res.volume_ml, res.threshold
+    )
+    return _CoarseAirways(res.mask, res.threshold, res.seed_slice)
+
+
+def _coarse_lungs(
+    volume: Volume,
+    grid: _CoarseGrid,
+    cand: np.ndarray,
+    body_c: np.ndarray,
+    airway_c: np.ndarray,
+    *,
+    min_lung_ml: float,
+    max_hole_mm2: float,
+    lung_closing_mm: float,
+    intrapulmonary_airways: bool,
+) -> _CoarseLungs:
+    """Split the candidates into right and left lung, fill and close them, trim the airways.
+
+    Parameters
+    ----------
+    volume : Volume
+        The CT (its affine tells right from left).
+    grid : _CoarseGrid
+    cand : ndarray of bool
+        Lung candidates, airways included.
+    body_c : ndarray of bool
+        Body on the coarse grid.
+    airway_c : ndarray of bool
+        Airways on the coarse grid.
+    min_lung_ml, max_hole_mm2, lung_closing_mm, intrapulmonary_airways
+        As in :func:`segment_ct`.
+
+    Returns
+    -------
+    _CoarseLungs
+
+    Raises
+    ------
+    SegmentationError
+        Nothing lung-sized is left once the airways are taken out.
+    """
+    f, hu_c, sp_c = grid.factor, grid.hu, grid.spacing
+    shape = volume.shape
     lungs0 = cand & ~ndi.binary_dilation(airway_c, structure=CONN6) if airway_c.any() else cand
+    # RAS x of every coarse column, taken at the centre of its block of CT voxels
     x_of_i = volume.index_to_ras(
         np.c_[
             (np.arange(shape[0] // f + (shape[0] % f > 0)) + 0.5) * f - 0.5,
@@ -254,7 +475,12 @@ def segment_ct(
     bx = np.flatnonzero(body_c.any(axis=(1, 2)))
     body_mid_x = float(x_of_i[(bx[0] + bx[-1]) // 2])
     right_c, left_c, split_info = split_lungs(
-        lungs0, hu_c, x_of_i, voxel_ml=vox_c, min_lung_ml=min_lung_ml, body_mid_x=body_mid_x
+        lungs0,
+        hu_c,
+        x_of_i,
+        voxel_ml=grid.voxel_ml,
+        min_lung_ml=min_lung_ml,
+        body_mid_x=body_mid_x,
     )
     if not (right_c.any() or left_c.any()):
         raise SegmentationError(
@@ -273,12 +499,43 @@ def segment_ct(
         airway_c &= ~(right_c | left_c)
     right_c &= ~airway_c
     left_c &= ~airway_c
-    clock.lap("lungs")
+    return _CoarseLungs(right_c, left_c, airway_c, split_info)
 
-    # ---- back to the CT grid: refine boundaries inside a one-coarse-voxel band. The lung
-    # surface is a lung/tissue interface, so its partial-volume midpoint is halfway
-    # between parenchyma and soft tissue, not the air/tissue isodata threshold
-    t_lung = lung_boundary_hu(hu_c, right_c | left_c, body_c & dense_c, t_global, lung_midpoint)
+
+def _refine_on_ct_grid(
+    hu: np.ndarray,
+    t_slice: np.ndarray,
+    t_lung: float,
+    grid: _CoarseGrid,
+    body_c: np.ndarray,
+    lungs_c: _CoarseLungs,
+) -> _FineMasks:
+    """Body, lungs and airways on the CT grid, refined in a one-coarse-voxel band.
+
+    The lung surface is a lung/tissue interface, so its partial-volume midpoint
+    ``t_lung`` is halfway between parenchyma and soft tissue, not the air/tissue isodata
+    threshold the body uses.
+
+    Parameters
+    ----------
+    hu : ndarray
+        CT in HU on its own grid.
+    t_slice : ndarray of shape (nz,)
+        Isodata threshold per slice (the body's boundary).
+    t_lung : float
+        HU of the lung boundary.
+    grid : _CoarseGrid
+    body_c : ndarray of bool
+        Body on the coarse grid.
+    lungs_c : _CoarseLungs
+        Lungs and airways on the coarse grid.
+
+    Returns
+    -------
+    _FineMasks
+        Lungs and airways are disjoint; the body holds both.
+    """
+    f, shape = grid.factor, hu.shape
     if f > 1:
         body = refine_band(body_c, lambda b: hu[b] > t_slice[None, None, b[2]], f, shape)
     else:
@@ -287,10 +544,10 @@ def segment_ct(
     def lung_ok(b):
         return (hu[b] < t_lung) & body[b]
 
-    right = refine_band(right_c, lung_ok, f, shape)
-    left = refine_band(left_c, lung_ok, f, shape) & ~right
+    right = refine_band(lungs_c.right, lung_ok, f, shape)
+    left = refine_band(lungs_c.left, lung_ok, f, shape) & ~right
     if f > 1:
-        lungs_c = right_c | left_c
+        both_c = lungs_c.right | lungs_c.left
 
         def airway_ok(b):  # fine boxes from refine_band start on coarse block edges
             bc = (
@@ -299,41 +556,76 @@ def segment_ct(
                 b[2],
             )
             sub = tuple(x.stop - x.start for x in b)
-            return lung_ok(b) & ~upsample_xy(lungs_c[bc], f, sub)
+            return lung_ok(b) & ~upsample_xy(both_c[bc], f, sub)
 
-        airway = refine_band(airway_c, airway_ok, f, shape)
+        airway = refine_band(lungs_c.airway, airway_ok, f, shape)
     else:
-        airway = airway_c
+        airway = lungs_c.airway
     right &= ~airway
     left &= ~airway
-    clock.lap("refine")
+    return _FineMasks(body, right, left, airway)
 
-    # ---- bone
-    bone, t_bone = bone_mask(
-        hu,
-        body,
-        body_c,
-        f,
-        sp_c,
-        quantile=bone_quantile,
-        cortex_hu=bone_cortex_hu,
-        guard_mm=bone_guard_mm,
-        low_hu=bone_low_hu,
-        min_ml=min_bone_ml,
-        lungs_c=(right_c, left_c),
-    )
-    clock.lap("bone")
 
-    out = np.zeros(shape, dtype=np.uint8)  # later classes win, all inside the body
+def _label_volume(volume: Volume, fine: _FineMasks, bone: np.ndarray) -> Volume:
+    """The uint8 label volume: later classes win, and every class stays inside the body.
+
+    Parameters
+    ----------
+    volume : Volume
+        The CT (affine and metadata are copied).
+    fine : _FineMasks
+        Body, lungs and airways on the CT grid.
+    bone : ndarray of bool
+        Bone on the CT grid.
+
+    Returns
+    -------
+    Volume
+        Labels of :mod:`meshgen.labels`, ``meta["kind"] == "labels"``.
+    """
+    body = fine.body
+    out = np.zeros(body.shape, dtype=np.uint8)
     out[body] = L.SOFT_TISSUE
     out[bone & body] = L.BONE
-    out[right & body] = L.RIGHT_LUNG
-    out[left & body] = L.LEFT_LUNG
-    out[airway & body] = L.AIRWAY
-    labels = Volume(out, volume.affine.copy(), {**volume.meta, "kind": "labels"})
-    volumes = label_volumes_ml(labels)
-    clock.lap("labels")
-    thresholds = {
+    out[fine.right & body] = L.RIGHT_LUNG
+    out[fine.left & body] = L.LEFT_LUNG
+    out[fine.airway & body] = L.AIRWAY
+    return Volume(out, volume.affine.copy(), {**volume.meta, "kind": "labels"})
+
+
+def _threshold_record(
+    t_global: float,
+    t_slice: np.ndarray,
+    t_raw: np.ndarray,
+    *,
+    t_lung: float,
+    t_bone: float,
+    t_air: float | None,
+    bone_quantile: float,
+    bone_cortex_hu: float | None,
+    bone_low_hu: float | None,
+) -> dict[str, Any]:
+    """Every threshold of a segmentation, rounded to 0.1 HU, for
+    :attr:`SegmentationResult.thresholds`.
+
+    Parameters
+    ----------
+    t_global : float
+        Global isodata threshold (HU).
+    t_slice, t_raw : ndarray of shape (nz,)
+        Per-slice isodata thresholds, smoothed and raw (NaN where a slice had none).
+    t_lung, t_bone : float
+        Lung boundary and bone thresholds (HU).
+    t_air : float or None
+        Airway growth threshold, ``None`` without airways.
+    bone_quantile, bone_cortex_hu, bone_low_hu
+        The bone options of :func:`segment_ct`.
+
+    Returns
+    -------
+    dict
+    """
+    return {
         "isodata_global_hu": round(t_global, 1),
         "isodata_slice_hu": [round(float(v), 1) for v in t_slice],
         "isodata_slice_raw_hu": [None if not np.isfinite(v) else round(float(v), 1) for v in t_raw],
@@ -345,13 +637,3 @@ def segment_ct(
         "bone_low_hu": bone_low_hu,
         "airway_hu": t_air,
     }
-    info = {"coarse_factor": f, "lung_split": split_info, "airway_seed_slice": seed_k}
-    log.info(
-        "segment: lungs R %.0f mL, L %.0f mL, airways %.1f mL, body %.0f mL, total %.2f s",
-        volumes["right_lung"],
-        volumes["left_lung"],
-        volumes["airway"],
-        sum(v for k, v in volumes.items() if k != "outside"),
-        sum(clock.times.values()),
-    )
-    return SegmentationResult(labels, volumes, thresholds, dict(clock.times), info)
