@@ -33,9 +33,9 @@ __all__ = [
     "QualityReport",
     "dihedral_angles",
     "face_angles",
-    "format_table",
     "parse_tetgen_report",
     "quality_report",
+    "quality_table",
     "tet_aspect_ratios",
     "write_quality_json",
 ]
@@ -278,7 +278,7 @@ def parse_tetgen_report(text: str) -> dict[str, Any]:
     }
 
 
-def format_table(reports: dict[str, QualityReport]) -> str:
+def quality_table(reports: dict[str, QualityReport]) -> str:
     """A console table of one or more reports side by side (columns = mesh names)."""
     names = list(reports)
     rows: list[tuple[str, list[str]]] = []
@@ -317,7 +317,7 @@ def format_table(reports: dict[str, QualityReport]) -> str:
 
 def write_quality_json(path: str | Path, reports: dict[str, QualityReport], **extra: Any) -> None:
     """Write ``{name: report}`` (plus ``extra`` keys) as JSON, atomically."""
-    from meshgen.io.meshes import atomic_write_text
+    from meshgen.io.atomic import atomic_write_text
 
     payload = {name: r.to_dict() for name, r in reports.items()}
     payload.update(extra)

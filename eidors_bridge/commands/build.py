@@ -32,7 +32,8 @@ from eidors_bridge.commands._mesh_options import (
     sizes_from_args,
 )
 from eidors_bridge.errors import BridgeError
-from eidors_bridge.pipeline.build import BuildOptions, build
+from eidors_bridge.pipeline.build import build, build_report
+from eidors_bridge.pipeline.models import BuildOptions
 from meshgen.errors import ElectrodeError
 
 NAME = "build"
@@ -126,6 +127,7 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Build the models into ``--out``."""
-    build(args.input, args.out, options_from_args(args), overwrite=args.overwrite)
+    """Build the models into ``--out`` and print the quality table and the summary."""
+    built = build(args.input, args.out, options_from_args(args), overwrite=args.overwrite)
+    print(build_report(built, args.out))
     return 0

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from eidors_bridge.pipeline.build import BuildOptions, build
+from eidors_bridge.pipeline.build import build, build_report
+from eidors_bridge.pipeline.models import BuildOptions
 from eidors_bridge.pipeline.progress import format_table
 from eidors_bridge.pipeline.reconstruct import reconstruct_study
 from eidors_bridge.pipeline.simulate import simulate_dir
@@ -47,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         BuildOptions(sizes=args.preset, layout=default_layout()),
         overwrite=args.overwrite,
     )
+    print(build_report(built, args.out))
     simulate_dir(args.out, noise_db=args.noise_db)
     res = reconstruct_study(args.out, prior=args.prior, hyperparameter="lcurve")
     report = write_folder_report(args.out)

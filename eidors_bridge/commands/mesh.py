@@ -37,8 +37,8 @@ from eidors_bridge.commands._mesh_options import (
     sizes_from_args,
 )
 from meshgen import electrodes as E
-from meshgen.io.meshes import write_msh, write_stl, write_vtu
-from meshgen.quality import format_table, quality_report, write_quality_json
+from meshgen.io.meshes import write_msh, write_stl, write_tetmesh_vtu
+from meshgen.quality import quality_report, quality_table, write_quality_json
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import load_labels, mesh_thorax
 
@@ -91,8 +91,8 @@ def run(args: argparse.Namespace) -> int:
                 2
             ],
         }
-    write_vtu(out / "fwd_mesh.vtu", meshes.forward)
-    write_vtu(out / "inv_mesh.vtu", meshes.inverse)
+    write_tetmesh_vtu(out / "fwd_mesh.vtu", meshes.forward)
+    write_tetmesh_vtu(out / "inv_mesh.vtu", meshes.inverse)
     write_msh(out / "fwd_mesh.msh", meshes.forward)
     write_msh(out / "inv_mesh.msh", meshes.inverse)
     s = meshes.surfaces
@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         timings_s={k: round(v, 3) for k, v in timings.items()},
         source=info,
     )
-    print(format_table(reports))
+    print(quality_table(reports))
     for name, v in volume_comparison(meshes).items():
         print(
             f"{name:>16}: mesh {v['mesh_ml']:9.1f} mL, segmented {v['segmented_ml']:9.1f} mL "

@@ -20,7 +20,7 @@ from meshgen.quality import quality_report
 from solver.forward import forward, sensitivity
 
 if TYPE_CHECKING:
-    from eidors_bridge.pipeline.build import BuiltModels
+    from eidors_bridge.pipeline.models import BuiltModels
 
 __all__ = ["build_figures", "paper_pairs"]
 

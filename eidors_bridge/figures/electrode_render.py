@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from meshgen.electrodes.imprint import ElectrodeInfo
+from meshgen.io.atomic import atomic_path
 from meshgen.types import TriSurface
 
 __all__ = ["render_electrodes"]
@@ -29,10 +30,6 @@ def _colours(n: int) -> np.ndarray:
 
     cmap = colormaps["tab20"]
     return np.array([cmap(i % 20)[:3] for i in range(n)])
-
-
-def _tmp_png(path: Path) -> Path:
-    return path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
 
 
 def _render_pyvista(
@@ -104,14 +101,11 @@ def _render_pyvista(
             font_size=10,
             color="black",
         )
-    tmp = _tmp_png(path)
     try:
-        pl.screenshot(str(tmp))
-        pl.close()
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".png") as tmp:
+            pl.screenshot(str(tmp))
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        pl.close()
 
 
 def _render_matplotlib(
@@ -158,14 +152,11 @@ def _render_matplotlib(
         )
         ax.set_axis_off()
         ax.set_title("(a) electrodes, anterior view" if col == 0 else "(b) zoom on electrode 1")
-    tmp = _tmp_png(path)
     try:
-        fig.savefig(tmp, format="png")
-        plt.close(fig)
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, format="png")
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        plt.close(fig)
 
 
 def render_electrodes(

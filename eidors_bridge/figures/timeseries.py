@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from eidors_bridge.figures._meshdata import mesh_data
-from eidors_bridge.figures._output import FigureError, atomic_output, new_figure, save_figure
+from eidors_bridge.figures._output import FigureError, new_figure, save_figure
 from eidors_bridge.figures._style import DIVERGING_CMAP
 from eidors_bridge.figures.sampling import AxialSlice, TetLocator, axial_slice
+from meshgen.io.atomic import atomic_path
 from meshgen.types import TetMesh
 from solver.model import ForwardModel
 
@@ -191,7 +192,7 @@ def animate_time_series(
     sm = ScalarMappable(norm=Normalize(*clim), cmap=colormaps[cmap])
     fig.colorbar(sm, ax=list(axes), fraction=0.04, pad=0.02).set_label(unit, fontsize=8)
     writer = PillowWriter(fps=fps)
-    with atomic_output(path, suffix=".gif") as tmp:
+    with atomic_path(path, suffix=".gif") as tmp:
         with writer.saving(fig, str(tmp), dpi=fig.dpi):
             for k in range(len(f)):
                 for ax, sl, zz in zip(axes, slices, z, strict=True):

@@ -11,30 +11,17 @@ nodes makes EIDORS stop at ``keyboard``: it is refused here, naming the electrod
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.index import from_one_based, row_keys
+from eidors_bridge.mat.values import dense_array, mat_string
 from solver.model import Electrode, ForwardModel
 
 __all__ = ["check_electrodes", "electrode_from_record", "faces_of_nodes"]
 
 log = logging.getLogger(__name__)
-
-
-def _dense(value: Any) -> np.ndarray:
-    return value.toarray() if sp.issparse(value) else np.asarray(value)
-
-
-def _string(value: Any, where: str) -> str:
-    if isinstance(value, str):
-        return value
-    if isinstance(value, np.ndarray) and value.dtype.kind == "U":
-        return "".join(value.ravel().tolist())
-    raise FormatError(f"{where} must be a string (char), got {type(value).__name__}")
 
 
 def electrode_from_record(
@@ -51,24 +38,24 @@ def electrode_from_record(
     here = f"{where}.electrode({i + 1})"
     if "z_contact" not in rec:
         raise FormatError(f"{here} has no z_contact (contact impedance, ohm m^2); add it")
-    z = np.asarray(_dense(rec["z_contact"])).ravel()
+    z = np.asarray(dense_array(rec["z_contact"])).ravel()
     if z.size != 1:
         raise FormatError(f"{here}.z_contact must be one number, got {z.size} values")
     z_contact = complex(z[0]) if np.iscomplexobj(z) else float(z[0])
     name = rec.get("name", "")
-    name = _string(name, f"{here}.name") if not isinstance(name, np.ndarray) else ""
+    name = mat_string(name, f"{here}.name") if not isinstance(name, np.ndarray) else ""
     dim = boundary.shape[1]
     faces_raw = rec.get("faces")
-    if faces_raw is not None and np.size(_dense(faces_raw)) > 0:
-        faces = from_one_based(_dense(faces_raw), f"{here}.faces", n_nodes, dim)
+    if faces_raw is not None and np.size(dense_array(faces_raw)) > 0:
+        faces = from_one_based(dense_array(faces_raw), f"{here}.faces", n_nodes, dim)
         _check_faces_on_boundary(faces, boundary, n_nodes, here)
-        nodes = from_one_based(_dense(rec.get("nodes", np.zeros(0))), f"{here}.nodes", n_nodes)
+        nodes = from_one_based(dense_array(rec.get("nodes", np.zeros(0))), f"{here}.nodes", n_nodes)
         if nodes.size and not np.array_equal(np.unique(nodes), np.unique(faces)):
             log.warning("%s: nodes differ from its faces; using faces, as EIDORS does", here)
         return Electrode(nodes=np.unique(faces), faces=faces, z_contact=z_contact, name=name)
     if "nodes" not in rec:
         raise FormatError(f"{here} has neither nodes nor faces; give its node indices")
-    nodes = from_one_based(_dense(rec["nodes"]), f"{here}.nodes", n_nodes)
+    nodes = from_one_based(dense_array(rec["nodes"]), f"{here}.nodes", n_nodes)
     if nodes.size == 0:
         raise FormatError(f"{here} has no nodes (EIDORS: 'zero length electrode')")
     faces = faces_of_nodes(nodes, boundary, n_nodes, here)

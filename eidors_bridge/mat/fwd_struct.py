@@ -18,13 +18,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from eidors_bridge.errors import FormatError
-from eidors_bridge.mat.electrode_struct import (
-    _dense,
-    _string,
-    check_electrodes,
-    electrode_from_record,
-)
+from eidors_bridge.mat.electrode_struct import check_electrodes, electrode_from_record
 from eidors_bridge.mat.index import from_one_based, to_one_based
+from eidors_bridge.mat.values import dense_array, mat_string
 from eidors_bridge.types import StructArray
 from solver.errors import ModelError
 from solver.model import ForwardModel, Stimulation, boundary_faces
@@ -80,7 +76,7 @@ def _stimulation_from_record(rec: dict, j: int, n_elec: int, where: str) -> Stim
     missing = [f for f in ("stim_pattern", "meas_pattern") if f not in rec]
     if missing:
         raise FormatError(f"{here} is missing required field(s) {', '.join(missing)}")
-    stim = _dense(rec["stim_pattern"])
+    stim = dense_array(rec["stim_pattern"])
     if stim.ndim == 2 and stim.shape[0] == 1 and stim.shape[1] > 1 and n_elec > 1:
         raise FormatError(f"{here}.stim_pattern is a row; EIDORS needs a column (n_elec x 1)")
     meas = rec["meas_pattern"]
@@ -102,7 +98,7 @@ def _regions(s: dict, n_elems: int, where: str) -> dict[str, np.ndarray]:
     else:
         entries = [raw]
     idx = [
-        from_one_based(_dense(e), f"{where}.mat_idx{{{k + 1}}}", n_elems)
+        from_one_based(dense_array(e), f"{where}.mat_idx{{{k + 1}}}", n_elems)
         for k, e in enumerate(entries)
     ]
     names = None
@@ -148,7 +144,7 @@ def fwd_model_from_struct(s: dict, where: str = "fwd_model") -> ForwardModel:
             f"{where} is missing required field(s) {', '.join(missing)}; "
             f"it has {', '.join(s) or 'no fields'}"
         )
-    nodes = np.asarray(_dense(s["nodes"]), dtype=np.float64)
+    nodes = np.asarray(dense_array(s["nodes"]), dtype=np.float64)
     if nodes.ndim != 2 or nodes.shape[1] not in (2, 3):
         raise FormatError(f"{where}.nodes must be N x 2 or N x 3, got shape {nodes.shape}")
     n_nodes = nodes.shape[0]
@@ -194,7 +190,7 @@ def fwd_model_from_struct(s: dict, where: str = "fwd_model") -> ForwardModel:
     norm = s.get("normalize_measurements", 0)
     meas_select = s.get("meas_select")
     if meas_select is not None:
-        meas_select = _dense(meas_select).ravel().astype(bool)
+        meas_select = dense_array(meas_select).ravel().astype(bool)
     c2f = s.get("coarse2fine")
     try:
         return ForwardModel(
@@ -205,10 +201,10 @@ def fwd_model_from_struct(s: dict, where: str = "fwd_model") -> ForwardModel:
             gnd_node=gnd,
             regions=_regions(s, elems.shape[0], where),
             boundary=boundary,
-            normalize_measurements=bool(np.ravel(_dense(norm))[0]) if np.size(norm) else False,
+            normalize_measurements=bool(np.ravel(dense_array(norm))[0]) if np.size(norm) else False,
             meas_select=meas_select,
             coarse2fine=None if c2f is None else sp.csr_matrix(c2f),
-            name=_string(s.get("name", ""), f"{where}.name"),
+            name=mat_string(s.get("name", ""), f"{where}.name"),
             extra=extra,
         )
     except ModelError as exc:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from eidors_bridge.mat import v7 as _mat5
 from eidors_bridge.mat import v73 as _mat73
 from eidors_bridge.mat.structs import from_plain, to_plain
 from eidors_bridge.types import StructArray
+from meshgen.io.atomic import atomic_path
 from solver.model import ForwardModel, InverseModel
 
 __all__ = [
@@ -174,15 +174,6 @@ def _nbytes(v: Any) -> int:
     return 16
 
 
-def _file_mode(p: Path) -> int:
-    """The mode a new file gets (mkstemp makes 0600): the old file's, else 0666 & ~umask."""
-    if p.exists():
-        return p.stat().st_mode & 0o777
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def write_plain(path: str | os.PathLike, variables: dict[str, Any], *, format: str = "auto") -> str:
     """Write plain-value variables atomically; returns the format used (``'7'``/``'7.3'``)."""
     if format not in ("auto", "7", "7.3"):
@@ -208,18 +199,11 @@ def write_plain(path: str | os.PathLike, variables: dict[str, Any], *, format: s
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
         raise FormatError(f"cannot write {p}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
+    with atomic_path(p, make_parents=False) as tmp:
         if fmt == "7.3":
             _mat73.save(tmp, variables)
         else:
             _mat5.save(tmp, variables)
-        os.chmod(tmp, _file_mode(p))
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return fmt
 
 

@@ -14,8 +14,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from eidors_bridge.errors import FormatError
-from eidors_bridge.mat.fwd_struct import _dense, _string, fwd_model_from_struct, fwd_model_to_struct
+from eidors_bridge.mat.fwd_struct import fwd_model_from_struct, fwd_model_to_struct
 from eidors_bridge.mat.v7 import plain_value
+from eidors_bridge.mat.values import dense_array, mat_string
 from eidors_bridge.types import Data, Image, StructArray
 from solver.errors import ModelError
 from solver.model import ForwardModel, InverseModel
@@ -100,17 +101,17 @@ def inv_model_from_struct(s: dict, where: str = "inv_model") -> InverseModel:
         prior: Any = _PRIOR_ALIASES[prior_raw]
     else:
         prior = sp.csr_matrix(prior_raw)
-    bk = np.asarray(_dense(bkgnd), dtype=float)
+    bk = np.asarray(dense_array(bkgnd), dtype=float)
     try:
         return InverseModel(
             fwd_model=fwd,
             rec_model=rec,
-            hyperparameter=float(np.ravel(_dense(hp))[0]),
+            hyperparameter=float(np.ravel(dense_array(hp))[0]),
             prior=prior,
             jacobian_bkgnd=float(bk.ravel()[0]) if bk.size == 1 else bk.ravel(),
-            reconst_type=_string(s["reconst_type"], f"{where}.reconst_type"),
-            solve=_string(s.get("solve", "inv_solve_diff_GN_one_step"), f"{where}.solve"),
-            name=_string(s.get("name", ""), f"{where}.name"),
+            reconst_type=mat_string(s["reconst_type"], f"{where}.reconst_type"),
+            solve=mat_string(s.get("solve", "inv_solve_diff_GN_one_step"), f"{where}.solve"),
+            name=mat_string(s.get("name", ""), f"{where}.name"),
             extra=extra,
         )
     except ModelError as exc:
@@ -182,10 +183,10 @@ def image_from_struct(s: dict, where: str = "image") -> Image:
     if fmdl is not None and model is None:
         extra["fwd_model"] = fmdl
     return Image(
-        elem_data=None if "elem_data" not in s else np.asarray(_dense(s["elem_data"])),
-        node_data=None if "node_data" not in s else np.asarray(_dense(s["node_data"])),
+        elem_data=None if "elem_data" not in s else np.asarray(dense_array(s["elem_data"])),
+        node_data=None if "node_data" not in s else np.asarray(dense_array(s["node_data"])),
         fwd_model=model,
-        name=_string(s.get("name", ""), f"{where}.name"),
+        name=mat_string(s.get("name", ""), f"{where}.name"),
         extra=extra,
     )
 
@@ -210,7 +211,9 @@ def data_from_struct(s: dict, where: str = "data") -> Data:
     if "meas" not in s:
         raise FormatError(f"{where} (type 'data') has no meas field")
     extra = {k: v for k, v in s.items() if k not in ("type", "name", "meas")}
-    return Data(np.asarray(_dense(s["meas"])), _string(s.get("name", ""), f"{where}.name"), extra)
+    return Data(
+        np.asarray(dense_array(s["meas"])), mat_string(s.get("name", ""), f"{where}.name"), extra
+    )
 
 
 def data_to_struct(data: Data, where: str = "data") -> dict[str, Any]:

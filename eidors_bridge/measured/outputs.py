@@ -33,11 +33,11 @@ from eidors_bridge.figures.measured import plot_global_signal, plot_ring_images
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.measured.breathing import breath_extrema, global_signal
 from eidors_bridge.measured.stats import cell_weights, lung_change, side_ventilation
-from eidors_bridge.meshes.meshio_io import write_vtu
+from eidors_bridge.meshes.meshio_io import write_model_vtu
 from eidors_bridge.meshes.vtu_series import write_vtu_series
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.types import Image
-from meshgen.io.meshes import atomic_write_text
+from meshgen.io.atomic import atomic_write_text
 
 __all__ = ["derived_images", "write_outputs"]
 
@@ -196,7 +196,7 @@ def write_outputs(
             cell["tidal"] = der["tidal"]
         if has_lungs:
             cell["lung_fraction"] = w.lung
-        write_vtu(work / "image.vtu", coarse, cell_data=cell)
+        write_model_vtu(work / "image.vtu", coarse, cell_data=cell)
         keep = np.arange(0, images.shape[1], step)
         static = {"lung_fraction": w.lung} if has_lungs else None
         write_vtu_series(work / "frames", coarse, images[:, keep], times=times[keep], static=static)

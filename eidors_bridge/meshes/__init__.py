@@ -4,7 +4,7 @@ from eidors_bridge.meshes.meshio_io import (
     REGION_KEYS,
     mesh_to_forward_model,
     read_mesh,
-    write_vtu,
+    write_model_vtu,
 )
 from eidors_bridge.meshes.vtu_series import (
     write_vtu_series,
@@ -14,6 +14,6 @@ __all__ = [
     "REGION_KEYS",
     "mesh_to_forward_model",
     "read_mesh",
-    "write_vtu",
+    "write_model_vtu",
     "write_vtu_series",
 ]

@@ -4,7 +4,7 @@
 (region id per tet from the cell data, boundary markers from tagged boundary triangles),
 :func:`mesh_to_forward_model` makes a :class:`solver.model.ForwardModel` of it (regions
 from the ids, electrodes from the boundary markers), so a mesh made elsewhere can get
-electrodes and an EIDORS model. :func:`write_vtu` writes a ForwardModel back.
+electrodes and an EIDORS model. :func:`write_model_vtu` writes a ForwardModel back.
 
 The cell-data layout is the one :mod:`meshgen.io.meshes` writes: tets carry ``region``,
 boundary triangles ``marker`` (0 skin, ``k`` electrode ``k``); in Gmsh files the physical
@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -25,11 +24,12 @@ import numpy as np
 
 from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.index import row_keys
+from meshgen.io.atomic import atomic_path
 from meshgen.types import TetMesh
 from solver.errors import ModelError
 from solver.model import Electrode, ForwardModel, boundary_faces
 
-__all__ = ["REGION_KEYS", "mesh_to_forward_model", "read_mesh", "write_vtu"]
+__all__ = ["REGION_KEYS", "mesh_to_forward_model", "read_mesh", "write_model_vtu"]
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +208,7 @@ def _region_ids(model: ForwardModel) -> np.ndarray:
     return out
 
 
-def write_vtu(
+def write_model_vtu(
     path: str | os.PathLike,
     model: ForwardModel,
     *,
@@ -232,7 +232,7 @@ def write_vtu(
         A 2D model, or cell data of the wrong length.
     """
     if model.dim != 3:
-        raise FormatError("write_vtu writes 3D tet models; this model is 2D")
+        raise FormatError("write_model_vtu writes 3D tet models; this model is 2D")
     markers = np.zeros(model.boundary.shape[0], dtype=np.int64)
     bkeys = row_keys(model.boundary, model.n_nodes)
     for k, e in enumerate(model.electrodes, start=1):
@@ -250,12 +250,5 @@ def write_vtu(
     mesh = meshio.Mesh(
         model.nodes, [("tetra", model.elems), ("triangle", model.boundary)], cell_data=data
     )
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".vtu", dir=p.parent or ".")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         meshio.write(tmp, mesh, file_format="vtu")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    finally:
-        Path(tmp).unlink(missing_ok=True)

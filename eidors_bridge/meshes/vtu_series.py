@@ -19,7 +19,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from eidors_bridge.errors import FormatError
-from meshgen.io.meshes import atomic_write_text
+from meshgen.io.atomic import atomic_write_text
 from solver.model import ForwardModel
 
 __all__ = ["write_vtu_series"]

@@ -1,16 +1,16 @@
 """The model-folder pipeline: build, simulate, reconstruct.
 
-``build`` (CT to EIDORS models in a folder), ``simulate`` (homogeneous and lung frames on a
-built folder), ``reconstruct`` (images on a built folder, with the paper's lung-volume
-``recovery``), ``eidors_files`` (forward data and images from EIDORS files alone);
-``outdir`` (all-or-nothing output folders) and ``progress`` (stage bars and log lines).
+``build`` (CT to EIDORS models in a folder; ``models`` holds its options and result),
+``simulate`` (homogeneous and lung frames on a built folder), ``reconstruct`` (images on a
+built folder, with the paper's lung-volume ``recovery``), ``eidors_files`` (forward data
+and images from EIDORS files alone); ``outdir`` (all-or-nothing output folders) and
+``progress`` (stage bars and log lines).
 """
 
 from eidors_bridge.pipeline.build import (
-    BuildOptions,
-    BuiltModels,
     build,
     build_models,
+    build_report,
     write_build,
 )
 from eidors_bridge.pipeline.eidors_files import (
@@ -20,6 +20,7 @@ from eidors_bridge.pipeline.eidors_files import (
     load_frames,
     reconstruct_image,
 )
+from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
 from eidors_bridge.pipeline.reconstruct import (
     StudyResult,
     reconstruct_study,
@@ -29,7 +30,6 @@ from eidors_bridge.pipeline.recovery import (
     LungRecovery,
     lung_recovery,
     otsu_threshold,
-    simplex_volumes,
 )
 from eidors_bridge.pipeline.simulate import (
     SIM_FILES,
@@ -49,6 +49,7 @@ __all__ = [
     "add_noise",
     "build",
     "build_models",
+    "build_report",
     "check_solvable",
     "forward_data",
     "load_conductivity",
@@ -57,7 +58,6 @@ __all__ = [
     "otsu_threshold",
     "reconstruct_image",
     "reconstruct_study",
-    "simplex_volumes",
     "simulate_dir",
     "simulate_lungs",
     "uses_device_data",

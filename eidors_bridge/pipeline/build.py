@@ -4,7 +4,8 @@ Stages: read and segment → surfaces, electrodes and both tet meshes → solver
 stimulation and the exact coarse-to-fine map → files (``fwd_model.mat``,
 ``inv_model.mat``, VTU, labels, quality, electrodes) → figures and ``report.html``.
 Everything is written into a hidden sibling folder that is renamed to ``DIR`` only when
-all stages succeeded (:func:`eidors_bridge.pipeline.outdir.atomic_directory`).
+all stages succeeded (:func:`meshgen.io.atomic.atomic_directory`). Nothing is printed here:
+the command line prints :func:`build_report`.
 """
 
 from __future__ import annotations
@@ -13,36 +14,42 @@ import json
 import logging
 import platform
 import sys
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from eidors_bridge.mat.matfile import write_mat
+from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages, format_table
-from meshgen.electrodes import Layout, default_layout, write_mesh_electrodes
-from meshgen.io.meshes import atomic_write_text, write_stl, write_vtu
-from meshgen.quality import format_table as quality_table
-from meshgen.quality import quality_report, write_quality_json
+from meshgen.electrodes import write_mesh_electrodes
+from meshgen.io.atomic import atomic_write_text
+from meshgen.io.meshes import write_stl, write_tetmesh_vtu
+from meshgen.quality import QualityReport, quality_report, quality_table, write_quality_json
 from meshgen.segment.landmarks import segmentation_landmarks
-from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import (
-    LabelInput,
-    MeshedThorax,
     forward_model,
     load_labels,
     mesh_thorax,
     ring_stimulation,
 )
 from solver.c2f import coarse2fine, parameter_map
-from solver.model import ForwardModel, InverseModel
+from solver.model import InverseModel
 
-__all__ = ["BuildOptions", "BuiltModels", "build", "build_models", "write_build"]
+__all__ = [
+    "BuildOptions",
+    "BuiltModels",
+    "build",
+    "build_models",
+    "build_report",
+    "write_build",
+]
 
 log = logging.getLogger(__name__)
+
+#: The options of a plain ``thoraxmesh build`` (frozen, so one shared default is safe).
+DEFAULT_OPTIONS = BuildOptions()
 
 STAGES = (
     "read and segment",
@@ -53,108 +60,9 @@ STAGES = (
 )
 
 
-@dataclass(frozen=True)
-class BuildOptions:
-    """Every choice ``thoraxmesh build`` makes (all recorded in ``build.json``).
-
-    Parameters
-    ----------
-    sizes : MeshSizes or str
-        Mesh preset name or explicit sizes (:mod:`meshgen.sizes`).
-    layout : Layout, optional
-        Electrodes; default 2 rings x 16 circles of radius 10 mm.
-    improve : bool
-        Mesh improvement after TetGen.
-    electrode_mesh_size, inverse_electrode_mesh_size : float, optional
-        Electrode triangle sizes in metres.
-    inj, meas : str
-        Drive and measurement patterns (EIDORS ``mk_stim_patterns`` syntax).
-    meas_current : bool
-        Keep measurements on driven electrodes.
-    amplitude : float
-        Drive current, A.
-    hyperparameter : float or {"lcurve", "gcv"}
-        One-step GN hyperparameter written into ``inv_model`` (EIDORS squares it).
-        ``"lcurve"`` / ``"gcv"``: chosen on a simulated frame (lungs at 0.3 S/m in 1 S/m),
-        so that EIDORS's ``inv_solve`` gives a sensible image of lung-sized changes
-        straight away (its default 0.03 is far too strong for 0.01 A drives).
-    prior : str
-        ``RtR_prior`` of the inverse model: ``"laplace"``, ``"noser"``, ``"tikhonov"``.
-    input_kind : str
-        ``"auto"``, ``"ct"`` or ``"labels"``.
-    spacing : tuple of float, optional
-        Voxel size (mm) for ``.npy`` input.
-    figures : bool
-        Make the PNGs and ``report.html``.
-    """
-
-    sizes: MeshSizes | str = "default"
-    layout: Layout | None = None
-    improve: bool = True
-    electrode_mesh_size: float | None = None
-    inverse_electrode_mesh_size: float | None = None
-    inj: str = "{ad}"
-    meas: str = "{ad}"
-    meas_current: bool = False
-    amplitude: float = 0.01
-    hyperparameter: float | str = "lcurve"
-    prior: str = "laplace"
-    input_kind: str = "auto"
-    spacing: tuple[float, float, float] | None = None
-    figures: bool = True
-    phantom_spacing: float = 3.0
-
-    def resolved_layout(self) -> Layout:
-        """The layout, the default 2 x 16 ring set-up when none was given."""
-        return self.layout if self.layout is not None else default_layout()
-
-    def to_json(self) -> dict[str, Any]:
-        """A JSON-ready record of the options."""
-        d = {k: v for k, v in asdict(self).items() if k not in ("sizes", "layout")}
-        d["sizes"] = asdict(get_sizes(self.sizes))
-        d["preset"] = self.sizes if isinstance(self.sizes, str) else "custom"
-        d["layout"] = _layout_json(self.resolved_layout())
-        return d
-
-
-def _layout_json(layout: Layout) -> Any:
-    from meshgen.electrodes.layout_file import layout_to_json
-
-    return layout_to_json(layout)
-
-
-@dataclass(frozen=True, eq=False)
-class BuiltModels:
-    """What :func:`build_models` makes.
-
-    Attributes
-    ----------
-    source : LabelInput
-        Labels (and CT) the meshes came from.
-    meshed : MeshedThorax
-        Surfaces, both tet meshes, electrodes as measured on each.
-    fwd_model : ForwardModel
-        Fine model with lungs as regions (no ``coarse2fine``).
-    rec_model : ForwardModel
-        Coarse thorax-only model with the same electrode layout.
-    inv_model : InverseModel
-        Dual 3D-3D model: ``fwd_model`` with ``coarse2fine``, ``rec_model`` coarse.
-    timings : dict
-        Seconds per stage.
-    """
-
-    source: LabelInput
-    meshed: MeshedThorax
-    fwd_model: ForwardModel
-    rec_model: ForwardModel
-    inv_model: InverseModel
-    options: BuildOptions
-    timings: dict[str, float] = field(default_factory=dict)
-
-
 def build_models(
     ct: str | Path | None,
-    options: BuildOptions = BuildOptions(),
+    options: BuildOptions = DEFAULT_OPTIONS,
     *,
     stages: Stages | None = None,
 ) -> BuiltModels:
@@ -317,13 +225,35 @@ def _summary(b: BuiltModels, quality: dict) -> list[tuple[str, str]]:
 
 
 def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, str]]:
-    """Write every file of a build into ``work``; returns the summary rows."""
+    """Write every file of a build into ``work``.
+
+    Parameters
+    ----------
+    b : BuiltModels
+        From :func:`build_models`.
+    work : Path
+        An existing folder (normally the work folder of an atomic output directory).
+    stages : Stages
+        Progress reporter; the "write files" and "figures and report" stages run here.
+
+    Returns
+    -------
+    list of (str, str)
+        The summary rows (also in ``build.json``).
+    """
+    return _write_build(b, work, stages)[0]
+
+
+def _write_build(
+    b: BuiltModels, work: Path, stages: Stages
+) -> tuple[list[tuple[str, str]], dict[str, QualityReport]]:
+    """:func:`write_build`, also returning the quality reports of both meshes."""
     meshes = b.meshed.meshes
     with stages.stage("write files"):
         write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
         write_mat(work / "inv_model.mat", inv_model=b.inv_model)
-        write_vtu(work / "fwd_mesh.vtu", meshes.forward)
-        write_vtu(work / "inv_mesh.vtu", meshes.inverse)
+        write_tetmesh_vtu(work / "fwd_mesh.vtu", meshes.forward)
+        write_tetmesh_vtu(work / "inv_mesh.vtu", meshes.inverse)
         write_mesh_electrodes(work, meshes.forward, b.meshed.fwd_electrodes)
         write_mesh_electrodes(work, meshes.inverse, b.meshed.inv_electrodes, "inv_")
         write_stl(work / "thorax.stl", meshes.surfaces.thorax)
@@ -365,19 +295,20 @@ def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, s
         from eidors_bridge.report.folder import write_folder_report
 
         write_folder_report(work)
-    print(quality_table(quality))
-    return summary
+    return summary, quality
 
 
 def build(
     ct: str | Path | None,
     out: str | Path,
-    options: BuildOptions = BuildOptions(),
+    options: BuildOptions = DEFAULT_OPTIONS,
     *,
     overwrite: bool = False,
     progress: bool = True,
 ) -> BuiltModels:
-    """Run the whole build into ``out`` (all or nothing) and print the summary.
+    """Run the whole build into ``out`` (all or nothing).
+
+    Nothing is printed; :func:`build_report` is the text the command line shows.
 
     Parameters
     ----------
@@ -393,13 +324,54 @@ def build(
     Returns
     -------
     BuiltModels
+        With ``quality`` (both meshes) and ``summary`` (the rows of :func:`build_report`,
+        ending with the total time) filled in.
+
+    Raises
+    ------
+    BridgeError
+        ``out`` is a file, or not empty and ``overwrite`` is false.
+    MeshgenError, SolverError
+        From the stage that failed; ``out`` is left as it was.
     """
     stages = Stages(STAGES, stream=sys.stderr if progress else None)
     with atomic_directory(out, overwrite=overwrite) as work:
         b = build_models(ct, options, stages=stages)
-        summary = write_build(b, work, stages)
+        summary, quality = _write_build(b, work, stages)
     summary.append(("total time", f"{stages.total:.1f} s"))
-    print(format_table(summary, title=f"\nthoraxmesh build -> {out}"))
-    return BuiltModels(
-        b.source, b.meshed, b.fwd_model, b.rec_model, b.inv_model, b.options, dict(stages.timings)
+    built = BuiltModels(
+        b.source,
+        b.meshed,
+        b.fwd_model,
+        b.rec_model,
+        b.inv_model,
+        b.options,
+        dict(stages.timings),
+        quality=quality,
+        summary=summary,
+    )
+    log.debug("%s", build_report(built, out))
+    return built
+
+
+def build_report(b: BuiltModels, out: str | Path) -> str:
+    """The text ``thoraxmesh build`` prints: the quality table, then the summary.
+
+    Parameters
+    ----------
+    b : BuiltModels
+        As returned by :func:`build` (``quality`` and ``summary`` filled in).
+    out : str or Path
+        The output folder, named in the summary's title.
+
+    Returns
+    -------
+    str
+        Two tables, no trailing newline.
+    """
+    return "\n".join(
+        (
+            quality_table(b.quality),
+            format_table(b.summary, title=f"\nthoraxmesh build -> {out}"),
+        )
     )

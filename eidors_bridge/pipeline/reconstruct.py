@@ -24,13 +24,13 @@ import numpy as np
 from eidors_bridge import figures as F
 from eidors_bridge.errors import BridgeError, FormatError
 from eidors_bridge.mat.matfile import read_inverse_model, write_mat
-from eidors_bridge.meshes.meshio_io import write_vtu
+from eidors_bridge.meshes.meshio_io import write_model_vtu
 from eidors_bridge.pipeline.eidors_files import load_frames
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.recovery import lung_recovery
 from eidors_bridge.pipeline.simulate import SIM_FILES
 from eidors_bridge.types import Image
-from meshgen.io.meshes import atomic_write_text
+from meshgen.io.atomic import atomic_write_text
 from solver.absolute import difference_gauss_newton
 from solver.hyperparameter import select_hyperparameter
 from solver.inverse import reconstruct
@@ -234,7 +234,7 @@ def reconstruct_study(
         cell = (
             {"delta_sigma": x} if single else {f"frame_{k:04d}": x[:, k] for k in range(x.shape[1])}
         )
-        write_vtu(work / "image.vtu", coarse, cell_data=cell)
+        write_model_vtu(work / "image.vtu", coarse, cell_data=cell)
         files += ["image.mat", "image.vtu"]
         if figures:
             t3 = time.perf_counter()

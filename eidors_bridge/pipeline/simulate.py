@@ -16,7 +16,7 @@ import numpy as np
 from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.matfile import read_forward_model, write_mat
 from eidors_bridge.types import Data, Image
-from meshgen.io.meshes import atomic_write_text
+from meshgen.io.atomic import atomic_write_text
 from solver.forward import forward
 from solver.model import ForwardModel
 

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from eidors_bridge.figures._output import FigureError, atomic_output
+from eidors_bridge.figures._output import FigureError
+from meshgen.io.atomic import atomic_path
 
 __all__ = ["ReportFigure", "format_value", "render_report", "write_report"]
 
@@ -212,6 +213,6 @@ def write_report(
     path = Path(path)
     text = render_report(figures, tables, base=path.parent, title=title, subtitle=subtitle,
                          notes=notes, embed=embed)  # fmt: skip
-    with atomic_output(path, suffix=".html") as tmp:
+    with atomic_path(path, suffix=".html") as tmp:
         tmp.write_text(text, encoding="utf-8")
     return path

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,8 +19,8 @@ import numpy as np
 
 from meshgen.electrodes.imprint import ElectrodeInfo
 from meshgen.electrodes.layout import ElectrodeShape
-from meshgen.electrodes.layout_file import atomic_write_text
 from meshgen.errors import ElectrodeError
+from meshgen.io.atomic import atomic_path, atomic_write_text
 from meshgen.types import TetMesh
 
 __all__ = [
@@ -56,7 +55,6 @@ def write_electrodes_vtu(
     import meshio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     markers = np.asarray(markers, dtype=np.int64)
     sel = markers > 0
     mesh = meshio.Mesh(
@@ -64,14 +62,8 @@ def write_electrodes_vtu(
         cells=[("triangle", np.asarray(faces, dtype=np.int64)[sel])],
         cell_data={"electrode": [markers[sel].astype(np.int32)]},
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".vtu")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         meshio.write(tmp, mesh, file_format="vtu")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

@@ -1,62 +1,32 @@
 """Write meshes and surfaces: VTU and Gmsh through meshio, STL; every write is atomic.
 
 A file is first written to a temporary name in the destination folder and then moved over
-the destination with :func:`os.replace`, so a reader never sees a half-written file and an
-interrupted run leaves the previous version in place.
+the destination (:func:`meshgen.io.atomic.atomic_path`), so a reader never sees a
+half-written file and an interrupted run leaves the previous version in place.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
-import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import meshio
 import numpy as np
 
+from meshgen.io.atomic import atomic_path
 from meshgen.types import TetMesh, TriSurface
 
 __all__ = [
-    "atomic_path",
-    "atomic_write_text",
     "tetmesh_to_meshio",
     "write_msh",
     "write_stl",
     "write_tetmesh",
-    "write_vtu",
+    "write_tetmesh_vtu",
 ]
 
 #: Physical-group id offset for boundary triangles in Gmsh files: marker k -> 100 + k,
 #: so that triangle groups never collide with the region ids of the tets.
 MSH_BOUNDARY_OFFSET = 100
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path`` (same suffix); on success move it over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        yield tmp_path
-        # mkstemp makes the file private (0600); give it the usual umask permissions.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp_path, 0o666 & ~umask)
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (UTF-8)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
 
 
 def tetmesh_to_meshio(mesh: TetMesh, *, with_boundary: bool = False) -> meshio.Mesh:
@@ -83,7 +53,7 @@ def _write(path: str | Path, mesh: meshio.Mesh, fmt: str, **kw) -> None:
         meshio.write(tmp, mesh, file_format=fmt, **kw)
 
 
-def write_vtu(path: str | Path, mesh: TetMesh) -> None:
+def write_tetmesh_vtu(path: str | Path, mesh: TetMesh) -> None:
     """VTU with the tets (cell data ``region`` = label id) and boundary triangles (``marker``).
 
     Coordinates in metres.
@@ -107,7 +77,7 @@ def write_stl(path: str | Path, surface: TriSurface) -> None:
 
 
 _WRITERS: dict[str, Callable[[str | Path, TetMesh], None]] = {
-    ".vtu": write_vtu,
+    ".vtu": write_tetmesh_vtu,
     ".msh": write_msh,
 }
 

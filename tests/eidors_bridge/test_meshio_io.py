@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from eidors_bridge import FormatError, read_mat, write_mat
-from eidors_bridge.meshes.meshio_io import mesh_to_forward_model, read_mesh, write_vtu
+from eidors_bridge.meshes.meshio_io import mesh_to_forward_model, read_mesh, write_model_vtu
 from tests.eidors_bridge.helpers import cube_model
 
 
@@ -18,7 +18,7 @@ def _face_sets(model):
 def test_vtu_round_trip_keeps_regions_and_electrodes(tmp_path):
     m = cube_model()
     sigma = np.linspace(0.5, 1.5, m.n_elems)
-    write_vtu(tmp_path / "m.vtu", m, cell_data={"conductivity": sigma})
+    write_model_vtu(tmp_path / "m.vtu", m, cell_data={"conductivity": sigma})
     mesh = read_mesh(tmp_path / "m.vtu")
     np.testing.assert_array_equal(mesh.nodes, m.nodes)
     assert (mesh.volumes > 0).all()
@@ -65,7 +65,7 @@ def test_negative_tets_are_reoriented(tmp_path):
 def test_mesh_to_eidors_file(tmp_path):
     """A foreign mesh gets electrodes from its markers and becomes an EIDORS fwd_model."""
     m = cube_model()
-    write_vtu(tmp_path / "m.vtu", m)
+    write_model_vtu(tmp_path / "m.vtu", m)
     model = mesh_to_forward_model(read_mesh(tmp_path / "m.vtu"), z_contact=0.02)
     write_mat(tmp_path / "m.mat", fwd_model=model)
     back = read_mat(tmp_path / "m.mat")["fwd_model"]
@@ -78,7 +78,7 @@ def test_errors_name_the_problem(tmp_path):
     )
     with pytest.raises(FormatError, match=r"no tetrahedra \(cell types: triangle\)"):
         read_mesh(tmp_path / "tri.vtu")
-    write_vtu(tmp_path / "m.vtu", cube_model(n=2))
+    write_model_vtu(tmp_path / "m.vtu", cube_model(n=2))
     with pytest.raises(FormatError, match="no cell data 'tissue'"):
         read_mesh(tmp_path / "m.vtu", region_key="tissue")
     (tmp_path / "junk.vtu").write_text("not xml")

@@ -14,9 +14,9 @@ from meshgen.quality import (
     FACE_LABELS,
     dihedral_angles,
     face_angles,
-    format_table,
     parse_tetgen_report,
     quality_report,
+    quality_table,
     tet_aspect_ratios,
     write_quality_json,
 )
@@ -92,7 +92,7 @@ def test_report_bins_shares_and_files(tetgen_run, tmp_path):
     assert r.n_aspect_gt10 == int((tet_aspect_ratios(mesh.nodes, mesh.elems) > 10).sum())
     assert set(r.region_volumes) == {1, 2}
     assert r.region_volumes[2] == pytest.approx(4 / 3 * np.pi * 0.05**3, rel=0.02)
-    table = format_table({"forward": r, "again": r})
+    table = quality_table({"forward": r, "again": r})
     assert "dihedral in [10.7, 164.8]" in table and "forward" in table.splitlines()[0]
     path = tmp_path / "q" / "quality.json"
     write_quality_json(path, {"forward": r}, note="x")

@@ -12,7 +12,7 @@ import pyvista as pv
 from eidors_bridge.cli import main
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
-from meshgen.io.meshes import write_msh, write_stl, write_tetmesh, write_vtu
+from meshgen.io.meshes import write_msh, write_stl, write_tetmesh, write_tetmesh_vtu
 from meshgen.quality import quality_report
 from meshgen.sizes import PRESETS, MeshSizes, get_sizes
 from meshgen.tetra.mesh import (
@@ -170,7 +170,7 @@ def test_labels_to_meshes(synthetic_meshes):
 
 def test_exports_round_trip(synthetic_meshes, tmp_path):
     fwd = synthetic_meshes.forward
-    write_vtu(tmp_path / "f.vtu", fwd)
+    write_tetmesh_vtu(tmp_path / "f.vtu", fwd)
     back = meshio.read(tmp_path / "f.vtu")
     tets = back.cells_dict["tetra"]
     assert np.array_equal(tets, fwd.elems) and np.allclose(back.points, fwd.nodes)

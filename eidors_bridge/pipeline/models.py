@@ -1,0 +1,122 @@
+"""What ``thoraxmesh build`` is asked for and what it makes: :class:`BuildOptions`,
+:class:`BuiltModels`.
+
+A module of its own so that the build (:mod:`eidors_bridge.pipeline.build`) and its
+figures (:mod:`eidors_bridge.figures.build`) both import it and neither imports the other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from meshgen.electrodes import Layout, default_layout
+from meshgen.electrodes.layout import layout_to_json
+from meshgen.quality import QualityReport
+from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.thorax import LabelInput, MeshedThorax
+from solver.model import ForwardModel, InverseModel
+
+__all__ = ["BuildOptions", "BuiltModels"]
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Every choice ``thoraxmesh build`` makes (all recorded in ``build.json``).
+
+    Parameters
+    ----------
+    sizes : MeshSizes or str
+        Mesh preset name or explicit sizes (:mod:`meshgen.sizes`).
+    layout : Layout, optional
+        Electrodes; default 2 rings x 16 circles of radius 10 mm.
+    improve : bool
+        Mesh improvement after TetGen.
+    electrode_mesh_size, inverse_electrode_mesh_size : float, optional
+        Electrode triangle sizes in metres.
+    inj, meas : str
+        Drive and measurement patterns (EIDORS ``mk_stim_patterns`` syntax).
+    meas_current : bool
+        Keep measurements on driven electrodes.
+    amplitude : float
+        Drive current, A.
+    hyperparameter : float or {"lcurve", "gcv"}
+        One-step GN hyperparameter written into ``inv_model`` (EIDORS squares it).
+        ``"lcurve"`` / ``"gcv"``: chosen on a simulated frame (lungs at 0.3 S/m in 1 S/m),
+        so that EIDORS's ``inv_solve`` gives a sensible image of lung-sized changes
+        straight away (its default 0.03 is far too strong for 0.01 A drives).
+    prior : str
+        ``RtR_prior`` of the inverse model: ``"laplace"``, ``"noser"``, ``"tikhonov"``.
+    input_kind : str
+        ``"auto"``, ``"ct"`` or ``"labels"``.
+    spacing : tuple of float, optional
+        Voxel size (mm) for ``.npy`` input.
+    figures : bool
+        Make the PNGs and ``report.html``.
+    """
+
+    sizes: MeshSizes | str = "default"
+    layout: Layout | None = None
+    improve: bool = True
+    electrode_mesh_size: float | None = None
+    inverse_electrode_mesh_size: float | None = None
+    inj: str = "{ad}"
+    meas: str = "{ad}"
+    meas_current: bool = False
+    amplitude: float = 0.01
+    hyperparameter: float | str = "lcurve"
+    prior: str = "laplace"
+    input_kind: str = "auto"
+    spacing: tuple[float, float, float] | None = None
+    figures: bool = True
+    phantom_spacing: float = 3.0
+
+    def resolved_layout(self) -> Layout:
+        """The layout, the default 2 x 16 ring set-up when none was given."""
+        return self.layout if self.layout is not None else default_layout()
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready record of the options."""
+        d = {k: v for k, v in asdict(self).items() if k not in ("sizes", "layout")}
+        d["sizes"] = asdict(get_sizes(self.sizes))
+        d["preset"] = self.sizes if isinstance(self.sizes, str) else "custom"
+        d["layout"] = layout_to_json(self.resolved_layout())
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class BuiltModels:
+    """What :func:`build_models` makes.
+
+    Attributes
+    ----------
+    source : LabelInput
+        Labels (and CT) the meshes came from.
+    meshed : MeshedThorax
+        Surfaces, both tet meshes, electrodes as measured on each.
+    fwd_model : ForwardModel
+        Fine model with lungs as regions (no ``coarse2fine``).
+    rec_model : ForwardModel
+        Coarse thorax-only model with the same electrode layout.
+    inv_model : InverseModel
+        Dual 3D-3D model: ``fwd_model`` with ``coarse2fine``, ``rec_model`` coarse.
+    options : BuildOptions
+        The choices the models were made with.
+    timings : dict
+        Seconds per stage.
+    quality : dict of str to QualityReport
+        ``{"forward": ..., "inverse": ...}`` once the files are written
+        (:func:`~eidors_bridge.pipeline.build.write_build`), else empty.
+    summary : list of (str, str)
+        The rows of the build summary once the files are written, else empty.
+    """
+
+    source: LabelInput
+    meshed: MeshedThorax
+    fwd_model: ForwardModel
+    rec_model: ForwardModel
+    inv_model: InverseModel
+    options: BuildOptions
+    timings: dict[str, float] = field(default_factory=dict)
+    quality: dict[str, QualityReport] = field(default_factory=dict)
+    summary: list[tuple[str, str]] = field(default_factory=list)
