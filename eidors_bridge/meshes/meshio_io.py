@@ -215,7 +215,9 @@ def write_model_vtu(
     cell_data: Mapping[str, np.ndarray] | None = None,
 ) -> None:
     """Write a forward model as VTU: tets with ``region`` (plus ``cell_data``), boundary
-    triangles with ``marker`` (0 skin, ``k`` electrode ``k``). Atomic.
+    triangles with ``marker`` (0 skin, ``k`` electrode ``k``). Atomic
+    (:func:`meshgen.io.atomic.atomic_path`); a meshgen ``TetMesh`` is written by
+    :func:`meshgen.io.meshes.write_tetmesh_vtu`.
 
     Parameters
     ----------

@@ -131,11 +131,12 @@ def atomic_path(
         raise FileExistsError(f"no free temporary name next to {path}")
     try:
         yield tmp
-        _fsync(tmp)
+        _fsync(tmp)  # the data is on disk before the name points at it
         os.replace(tmp, path)
-        _fsync(folder, directory=True)
-    finally:
+    except BaseException:  # also Ctrl-C: never leave the temporary behind
         tmp.unlink(missing_ok=True)
+        raise
+    _fsync(folder, directory=True)  # and the rename itself survives a crash
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:

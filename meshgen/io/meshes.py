@@ -54,9 +54,18 @@ def _write(path: str | Path, mesh: meshio.Mesh, fmt: str, **kw) -> None:
 
 
 def write_tetmesh_vtu(path: str | Path, mesh: TetMesh) -> None:
-    """VTU with the tets (cell data ``region`` = label id) and boundary triangles (``marker``).
+    """Write a meshgen tet mesh as VTU, atomically.
 
-    Coordinates in metres.
+    Tets carry cell data ``region`` (label id), the boundary triangles ``marker`` (0 skin,
+    ``k`` electrode ``k``). For a solver :class:`~solver.model.ForwardModel` use
+    :func:`eidors_bridge.meshes.meshio_io.write_model_vtu`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output ``.vtu`` file; missing folders are created.
+    mesh : TetMesh
+        Coordinates in metres.
     """
     _write(path, tetmesh_to_meshio(mesh, with_boundary=True), "vtu")
 
