@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from meshgen.types import TetMesh
+from solver.assembly import elem_volumes
+from solver.topology import TET_EDGES, TET_FACES, face_keys
 
 __all__ = [
     "ASPECT_EDGES",
@@ -55,19 +57,16 @@ FACE_LABELS = tuple(f"{10 * i} - {10 * i + 10}" for i in range(18))
 #: Dihedral angles (degrees) of a "well-sized" tet mesh, as used in the paper.
 DIHEDRAL_BAND = (10.7, 164.8)
 
-# The six edges of a tet (vertex pairs) and, for each, the two faces (opposite vertices)
-# that meet there: faces opposite vertices k and l meet on the edge joining the other two.
-_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+# For each of the six edges of a tet (TET_EDGES), the two faces (opposite vertices) that
+# meet there: faces opposite vertices k and l meet on the edge joining the other two.
 _FACE_PAIRS = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]])
-_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
 
 
 def _face_vectors(nodes: np.ndarray, elems: np.ndarray):
     p = nodes[elems]  # (m, 4, 3)
-    d = p[:, 1:] - p[:, :1]
-    vol6 = np.linalg.det(d)
+    vol6 = 6.0 * elem_volumes(nodes, elems, signed=True)
     # Area vectors of the faces opposite each vertex (outward for positive tets).
-    f = p[:, _FACES]  # (m, 4, 3, 3)
+    f = p[:, TET_FACES]  # (m, 4, 3, 3)
     area_vec = 0.5 * np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0])
     return p, vol6, area_vec
 
@@ -91,7 +90,7 @@ def dihedral_angles(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
 def tet_aspect_ratios(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     """Longest edge over smallest height of every tet (TetGen's aspect ratio), ``(n_elems,)``."""
     p, vol6, area_vec = _face_vectors(nodes, elems)
-    edges = np.linalg.norm(p[:, _EDGES[:, 0]] - p[:, _EDGES[:, 1]], axis=2)
+    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
     max_area = np.linalg.norm(area_vec, axis=2).max(axis=1)
     # Height onto face i is 3 V / A_i = |vol6| / (2 A_i).
     with np.errstate(divide="ignore"):
@@ -104,14 +103,18 @@ def radius_edge_ratios(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     d = p[:, 1:] - p[:, :1]
     rhs = 0.5 * np.einsum("mij,mij->mi", d, d)
     centre = np.linalg.solve(d, rhs[..., None])[..., 0]
-    edges = np.linalg.norm(p[:, _EDGES[:, 0]] - p[:, _EDGES[:, 1]], axis=2)
+    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
     return np.linalg.norm(centre, axis=1) / edges.min(axis=1)
 
 
 def mesh_faces(elems: np.ndarray) -> np.ndarray:
     """Every triangle of the tet mesh once (interior and boundary), shape ``(n_faces, 3)``."""
-    tri = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
-    return np.unique(tri, axis=0)
+    tri = np.sort(elems[:, TET_FACES].reshape(-1, 3), axis=1)
+    # Keys sort like the rows, so this equals np.unique(tri, axis=0) (a slow row sort).
+    _, first = np.unique(
+        face_keys(tri, int(elems.max()) + 1 if elems.size else 1), return_index=True
+    )
+    return tri[first]
 
 
 def face_angles(nodes: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -193,7 +196,7 @@ def quality_report(mesh: TetMesh) -> QualityReport:
     nodes, elems = mesh.nodes, mesh.elems
     p = nodes[elems]
     vol = np.abs(mesh.volumes)
-    edges = np.linalg.norm(p[:, _EDGES[:, 0]] - p[:, _EDGES[:, 1]], axis=2)
+    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
     aspect = tet_aspect_ratios(nodes, elems)
     dihed = dihedral_angles(nodes, elems)
     fang = face_angles(nodes, mesh_faces(elems))

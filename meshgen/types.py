@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from solver.assembly import elem_volumes
+
 __all__ = ["TetMesh", "TriSurface", "Volume"]
 
 
@@ -158,6 +160,4 @@ class TetMesh:
     @property
     def volumes(self) -> np.ndarray:
         """Signed volume of every tet in m^3."""
-        p = self.nodes[self.elems]
-        d = p[:, 1:] - p[:, :1]
-        return np.linalg.det(d) / 6.0
+        return elem_volumes(self.nodes, self.elems, signed=True)

@@ -78,17 +78,38 @@ def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.n
     return grads, vol
 
 
-def elem_volumes(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
-    """Element volumes (areas in 2D), shape ``(m,)``, without the degeneracy check.
+def elem_volumes(nodes: np.ndarray, elems: np.ndarray, *, signed: bool = False) -> np.ndarray:
+    """Element volumes (areas in 2D) from the determinant of the edge vectors.
+
+    The one volume routine of the project; unlike :func:`p1_gradients` it does not reject
+    degenerate elements.
+
+    Parameters
+    ----------
+    nodes : ndarray of shape (n_nodes, dim)
+        Node coordinates, ``dim`` 2 or 3.
+    elems : ndarray of shape (m, dim + 1)
+        Simplices, 0-based.
+    signed : bool
+        Keep the sign: positive for positively oriented elements (``x1 - x0, x2 - x0,
+        x3 - x0`` right-handed), negative for inverted ones.
+
+    Returns
+    -------
+    ndarray of shape (m,)
+        Volumes in the units of ``nodes`` cubed (squared in 2D).
 
     Examples
     --------
     >>> float(elem_volumes(np.eye(4, 3), np.array([[3, 0, 1, 2]]))[0])
     0.16666666666666666
+    >>> float(elem_volumes(np.eye(4, 3), np.array([[3, 1, 0, 2]]), signed=True)[0])
+    -0.16666666666666666
     """
     xyz = np.asarray(nodes, dtype=np.float64)[np.asarray(elems, dtype=np.int64)]
     det = np.linalg.det(xyz[:, 1:, :] - xyz[:, :1, :])
-    return np.abs(det) / (2.0 if xyz.shape[2] == 2 else 6.0)
+    fact = 2.0 if xyz.shape[2] == 2 else 6.0
+    return det / fact if signed else np.abs(det) / fact
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,11 +17,9 @@ from eidors_bridge.figures._output import FigureError
 from meshgen import labels as L
 from meshgen.types import TetMesh
 from solver.model import ForwardModel
+from solver.topology import TET_FACES, face_keys
 
-__all__ = ["MeshData", "electrode_frames", "face_keys", "mesh_data", "subset_boundary"]
-
-# Faces of a positively oriented tet, each listed counter-clockwise seen from outside.
-_TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
+__all__ = ["MeshData", "electrode_frames", "mesh_data", "subset_boundary"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,19 +42,6 @@ class MeshData:
     def centroids(self) -> np.ndarray:
         """Tet centroids ``(n_elems, 3)``, metres."""
         return self.nodes[self.elems].mean(axis=1)
-
-
-def face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
-    """One sortable key per triangle, independent of vertex order.
-
-    int64 keys for up to ~1.6 million nodes, else fixed-width byte strings (same use:
-    equality, sorting, ``searchsorted``).
-    """
-    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
-    n = np.int64(max(int(n_nodes), 1))
-    if float(n) ** 3 < 2.0**62:
-        return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
-    return np.ascontiguousarray(f).view(np.dtype((np.void, 24))).ravel()
 
 
 def subset_boundary(
@@ -87,7 +72,7 @@ def subset_boundary(
     idx = np.arange(elems.shape[0]) if mask is None else np.flatnonzero(mask)
     if idx.size == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    faces = elems[idx][:, _TET_FACES].reshape(-1, 3)
+    faces = elems[idx][:, TET_FACES].reshape(-1, 3)
     owner = np.repeat(idx, 4)
     keys = face_keys(faces, int(elems.max()) + 1)
     _, first, counts = np.unique(keys, return_index=True, return_counts=True)
@@ -135,9 +120,10 @@ def mesh_data(mesh: TetMesh | ForwardModel | MeshData) -> MeshData:
         for k, faces in enumerate(electrodes, start=1):
             if faces.size == 0:
                 continue
-            pos = np.searchsorted(keys, face_keys(faces, mesh.n_nodes), sorter=order)
+            fk = face_keys(faces, mesh.n_nodes)
+            pos = np.searchsorted(keys, fk, sorter=order)
             pos = order[np.minimum(pos, order.size - 1)]
-            hit = keys[pos] == face_keys(faces, mesh.n_nodes)
+            hit = keys[pos] == fk
             markers[pos[hit]] = k
     else:
         raise FigureError(

@@ -22,6 +22,7 @@ from eidors_bridge.figures.forward_mesh import skin_layer
 from eidors_bridge.figures.sampling import AxialSlice, TetLocator, axial_slice
 from meshgen import labels as L
 from meshgen.types import TetMesh
+from solver.assembly import elem_volumes
 from solver.model import ForwardModel
 
 __all__ = ["default_threshold", "plot_reconstruction", "slice_panel", "thresholded"]
@@ -175,14 +176,14 @@ def plot_reconstruction(
         raise FigureError(f"no element passes the threshold {thr:.4g} (values "
                           f"{np.nanmin(v):.4g} .. {np.nanmax(v):.4g})")  # fmt: skip
     sfaces, _ = subset_boundary(md.elems, sel)
-    vol_sel = float(np.abs(_volumes(md)[sel]).sum())
+    vol_sel = float(elem_volumes(md.nodes, md.elems)[sel].sum())
     layers_b = [skin_layer(md, 0.08), Layer("mesh", md.nodes * 1000.0, sfaces, color=_SELECT_RGB)]
     legend_b = [(f"{'≤' if thr < 0 else '≥'} {thr:.3g}: {vol_sel * 1e6:.0f} mL", _SELECT_RGB)]
     if truth is not None:
         tmd, share = truth
         tfaces, _ = subset_boundary(tmd.elems, share > 0.5)
         layers_b.append(Layer("mesh", tmd.nodes * 1000.0, tfaces, color=_TRUTH_RGB, opacity=0.3))
-        vol_t = float((np.abs(_volumes(tmd)) * share).sum())
+        vol_t = float((elem_volumes(tmd.nodes, tmd.elems) * share).sum())
         legend_b.append((f"true lungs: {vol_t * 1e6:.0f} mL", _TRUTH_RGB))
     n_panels = 2 + len(z_slices)
     px = panel_pixels(size, n_panels, 3)
@@ -207,8 +208,3 @@ def plot_reconstruction(
                                   outline, bar if i == len(z_slices) - 1 else None))  # fmt: skip
     title = f"Reconstruction on {md.elems.shape[0]} tets, threshold {thr:.3g}"
     return compose(panels, path, size, title=title, ncols=3)
-
-
-def _volumes(md: MeshData) -> np.ndarray:
-    p = md.nodes[md.elems]
-    return np.linalg.det(p[:, 1:] - p[:, :1]) / 6.0

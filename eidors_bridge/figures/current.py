@@ -16,7 +16,6 @@ from eidors_bridge.figures._compose import ColourBar, Panel, compose, panel_pixe
 from eidors_bridge.figures._meshdata import (
     MeshData,
     electrode_frames,
-    face_keys,
     mesh_data,
     subset_boundary,
 )
@@ -28,6 +27,7 @@ from eidors_bridge.figures.sampling import sample_elements
 from eidors_bridge.figures.sensitivity import electrode_layers
 from meshgen.types import TetMesh, Volume
 from solver.model import ForwardModel
+from solver.topology import face_keys
 
 __all__ = ["ct_slice_layer", "plot_current_streamlines", "trace_streamlines"]
 

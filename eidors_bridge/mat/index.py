@@ -8,6 +8,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from eidors_bridge.errors import FormatError
+from solver.errors import ModelError
+from solver.topology import face_keys
 
 __all__ = ["from_one_based", "row_keys", "to_one_based"]
 
@@ -79,7 +81,10 @@ def to_one_based(arr: np.ndarray) -> np.ndarray:
 
 
 def row_keys(rows: np.ndarray, n: int) -> np.ndarray:
-    """One ``int64`` key per row of small non-negative integers, independent of row order.
+    """:func:`solver.topology.face_keys` with this package's error type.
+
+    Kept for the readers and writers that match faces by key; the key rule (and its
+    behaviour past ``int64``) is that of :func:`solver.topology.face_keys`.
 
     Parameters
     ----------
@@ -88,16 +93,17 @@ def row_keys(rows: np.ndarray, n: int) -> np.ndarray:
     n : int
         Number of nodes.
 
+    Raises
+    ------
+    FormatError
+        For an index outside ``[0, n)``.
+
     Examples
     --------
     >>> row_keys(np.array([[2, 0, 1], [0, 1, 2]]), 3).tolist()
     [5, 5]
     """
-    rows = np.sort(np.asarray(rows, dtype=np.int64), axis=1)
-    d = rows.shape[1]
-    if float(n) ** d >= 2.0**62:
-        raise FormatError(f"mesh with {n} nodes is too large to key {d}-node faces")
-    key = np.zeros(rows.shape[0], dtype=np.int64)
-    for j in range(d):  # tiny loop over the face's corners
-        key = key * n + rows[:, j]
-    return key
+    try:
+        return face_keys(rows, n)
+    except ModelError as err:  # a bad index in a file is a format problem here
+        raise FormatError(str(err)) from err

@@ -41,7 +41,8 @@ from eidors_bridge.measured.protocol import (
     parse_frame_spec,
 )
 from solver.hyperparameter import select_hyperparameter
-from solver.inverse import difference_data, reconstruction_matrix
+from solver.inverse import reconstruction_matrix
+from solver.linearise import difference_data
 from solver.model import InverseModel
 
 __all__ = [

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from eidors_bridge.pipeline.recovery import simplex_volumes
+from solver.assembly import elem_volumes
 from solver.model import ForwardModel
 
 __all__ = ["CellWeights", "cell_weights", "lung_change", "side_ventilation"]
@@ -94,14 +94,14 @@ def cell_weights(
     -------
     CellWeights
     """
-    vc = simplex_volumes(coarse.nodes, coarse.elems)
+    vc = elem_volumes(coarse.nodes, coarse.elems)
     cc = coarse.nodes[coarse.elems].mean(axis=1)
     ec = np.array([coarse.nodes[e.nodes].mean(axis=0) for e in coarse.electrodes])
     ring_z = float(ec[:, 2].mean()) if ec.size else float(cc[:, 2].mean())
     mid = float(ec[:, 0].mean()) if ec.size else float(cc[:, 0].mean())
     fr = {}
     if c2f is not None and c2f.shape == (fine.n_elems, coarse.n_elems):
-        vf = simplex_volumes(fine.nodes, fine.elems)
+        vf = elem_volumes(fine.nodes, fine.elems)
         c2t = sp.csc_matrix(c2f).T
         held = np.maximum(np.asarray(c2t @ vf).ravel(), 1e-300)
         for side in ("right_lung", "left_lung"):

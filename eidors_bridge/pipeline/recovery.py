@@ -18,20 +18,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from solver.assembly import elem_volumes
 from solver.errors import ModelError
 from solver.model import ForwardModel
 
-__all__ = ["LungRecovery", "lung_recovery", "otsu_threshold", "simplex_volumes"]
-
-
-def simplex_volumes(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
-    """Unsigned tetrahedron volumes, m^3.
-
-    >>> simplex_volumes(np.eye(4, 3, -1), np.array([[0, 1, 2, 3]])).round(4).tolist()
-    [0.1667]
-    """
-    p = nodes[elems]
-    return np.abs(np.linalg.det(p[:, 1:] - p[:, :1])) / 6.0
+__all__ = ["LungRecovery", "lung_recovery", "otsu_threshold"]
 
 
 def otsu_threshold(values: np.ndarray, weights: np.ndarray, bins: int = 256) -> float:
@@ -122,8 +113,8 @@ def lung_recovery(
             "the fine model has no 'right_lung' and 'left_lung' regions: lung recovery "
             "needs a thoraxmesh-built fwd_model (regions from mat_idx)"
         )
-    vf = simplex_volumes(fine.nodes, fine.elems)
-    vc = simplex_volumes(coarse.nodes, coarse.elems)
+    vf = elem_volumes(fine.nodes, fine.elems)
+    vc = elem_volumes(coarse.nodes, coarse.elems)
     cf = fine.nodes[fine.elems].mean(axis=1)
     cc = coarse.nodes[coarse.elems].mean(axis=1)
     is_lung = np.zeros(fine.n_elems)

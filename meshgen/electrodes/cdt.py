@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from meshgen.electrodes.tri2d import circumcentres, triangle_min_angles
+from solver.topology import TRI_EDGES, face_keys
 
 __all__ = [
     "Segments",
@@ -51,12 +52,6 @@ class Segments:
     parent: np.ndarray
     t0: np.ndarray
     t1: np.ndarray
-
-
-def _edge_keys(tri: np.ndarray, n: int) -> np.ndarray:
-    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    e.sort(axis=1)
-    return np.unique(e[:, 0] * n + e[:, 1])
 
 
 def conforming_delaunay(
@@ -123,8 +118,8 @@ def conforming_delaunay(
         idx = np.flatnonzero(active)
         tri = idx[Delaunay(xy[idx]).simplices]
         n = xy.shape[0]
-        e = np.sort(segs.ends, axis=1)
-        have = np.isin(e[:, 0] * n + e[:, 1], _edge_keys(tri, n))
+        tri_edges = face_keys(tri[:, TRI_EDGES].reshape(-1, 2), n, unique=True)
+        have = np.isin(face_keys(segs.ends, n), tri_edges)
         if have.all():
             return xy, active, _ccw(xy, tri), segs
         new_pts, keep, halves = [], np.ones(segs.ends.shape[0], dtype=bool), []
@@ -189,8 +184,9 @@ def smooth_points(
     """
     xy = xy.copy()
     n = xy.shape[0]
-    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.sort(tri[:, TRI_EDGES].reshape(-1, 2), axis=1)
+    _, first = np.unique(face_keys(e, n), return_index=True)
+    e = e[first]  # distinct edges in row order, as np.unique(e, axis=0)
     deg = np.bincount(e.ravel(), minlength=n).astype(np.float64)
     mov = np.asarray(movable, dtype=bool) & (deg > 0)
     corner_pt = tri.ravel()

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshgen.surface.ops import face_area_vectors
+from solver.topology import face_keys
+
 __all__ = [
     "closest_point_on_surface",
     "closest_point_on_triangles",
@@ -40,12 +43,21 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     faces = np.asarray(faces, dtype=np.int64)
     half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     half.sort(axis=1)
-    edges, inverse = np.unique(half, axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
+    n = int(faces.max()) + 1 if faces.size else 1
+    # Keys sort like the rows: the same edges and inverse as np.unique(half, axis=0).
+    _, first, inverse = np.unique(face_keys(half, n), return_index=True, return_inverse=True)
+    return half[first], inverse.reshape(-1, 3)
 
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals and areas of triangles.
+
+    The unit-length, area-split form of :func:`meshgen.surface.ops.face_area_vectors`.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    faces : ndarray of shape (m, 3)
 
     Returns
     -------
@@ -54,8 +66,7 @@ def face_normals(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
     areas : ndarray of shape (m,)
         Areas in m^2.
     """
-    p = points[faces]
-    cr = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    cr = face_area_vectors(points, faces)
     norm = np.linalg.norm(cr, axis=1)
     normals = np.divide(cr, norm[:, None], out=np.zeros_like(cr), where=norm[:, None] > 0)
     return normals, 0.5 * norm

@@ -16,6 +16,7 @@ from scipy.sparse.csgraph import connected_components
 from meshgen.electrodes.geometry import face_normals, unique_edges
 from meshgen.electrodes.layout import ElectrodeShape
 from meshgen.errors import ElectrodeError
+from solver.topology import face_keys
 
 __all__ = [
     "Patch",
@@ -138,8 +139,8 @@ class Patch:
         self.area2 = float(area2[keep].sum())
         # Boundary half-edges (directed as in the patch faces).
         half = np.stack([self.loc, np.roll(self.loc, -1, axis=1)], axis=2).reshape(-1, 2)
-        key = np.sort(half, axis=1)
-        _, inv3, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        key = face_keys(half, used.size)
+        _, inv3, cnt = np.unique(key, return_inverse=True, return_counts=True)
         self.bdy = half[cnt[inv3.ravel()] == 1]  # local vertex ids
         in_patch = np.zeros(faces.shape[0], dtype=bool)
         in_patch[self.faces_idx] = True

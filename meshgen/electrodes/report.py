@@ -23,6 +23,7 @@ from meshgen.electrodes.imprint import ElectrodeInfo
 from meshgen.electrodes.perimeter import perimeter_at
 from meshgen.electrodes.tri2d import triangle_min_angles
 from meshgen.types import TriSurface
+from solver.topology import TRI_EDGES, face_keys
 
 __all__ = ["ElectrodeReport", "electrode_report", "ring_spacing"]
 
@@ -71,9 +72,13 @@ def ring_spacing(surface: TriSurface, centres: np.ndarray, z: float) -> np.ndarr
 
 
 def _loops(faces: np.ndarray) -> int:
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    u, c = np.unique(e, axis=0, return_counts=True)
-    b = u[c == 1]
+    if faces.size == 0:
+        return 0
+    e = faces[:, TRI_EDGES].reshape(-1, 2)
+    _, first, c = np.unique(
+        face_keys(e, int(faces.max()) + 1), return_index=True, return_counts=True
+    )
+    b = np.sort(e[first[c == 1]], axis=1)  # edges of one face: the patch boundary
     if b.size == 0:
         return 0
     ids, inv = np.unique(b, return_inverse=True)

@@ -19,19 +19,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshgen.improve.ops import _EDGES, _FACES, TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, tet_quality
+from solver.topology import TET_EDGES, TET_FACES, face_keys
 
-__all__ = ["collapse_pass"]
+__all__ = ["collapse_short_interior_edges"]
 
 
 def _conforming(elems: np.ndarray, n_nodes: int) -> bool:
     """No face is shared by more than two tets."""
-    tri = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
-    key = np.sort((tri[:, 0] * n_nodes + tri[:, 1]) * n_nodes + tri[:, 2])
+    key = np.sort(face_keys(elems[:, TET_FACES].reshape(-1, 3), n_nodes))
     return not bool(np.any(key[2:] == key[:-2]))
 
 
-def collapse_pass(nodes, elems, regions, topo: TetTopology, q, goal, max_ratio: float = 0.35):
+def collapse_short_interior_edges(
+    nodes, elems, regions, topo: TetTopology, q, goal, max_ratio: float = 0.35
+):
     """Collapse the short edges of bad tets; returns ``(nodes, elems, regions, q, count)``.
 
     ``max_ratio``: only edges shorter than this fraction of their tet's longest edge.
@@ -41,15 +43,17 @@ def collapse_pass(nodes, elems, regions, topo: TetTopology, q, goal, max_ratio: 
     if bad.size == 0:
         return nodes, elems, regions, q, 0
     p = nodes[elems[bad]]
-    length = np.linalg.norm(p[:, _EDGES[:, 0]] - p[:, _EDGES[:, 1]], axis=2)
+    length = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
     j = np.argmin(length, axis=1)
     short = length[np.arange(bad.size), j] < max_ratio * length.max(axis=1)
-    a = elems[bad, _EDGES[j, 0]]
-    b = elems[bad, _EDGES[j, 1]]
+    a = elems[bad, TET_EDGES[j, 0]]
+    b = elems[bad, TET_EDGES[j, 1]]
     keep = short & ~topo.fixed[a] & ~topo.fixed[b]
     if not keep.any():
         return nodes, elems, regions, q, 0
-    ab = np.unique(np.sort(np.stack([a[keep], b[keep]], axis=1), axis=1), axis=0)
+    ab = np.sort(np.stack([a[keep], b[keep]], axis=1), axis=1)
+    _, first = np.unique(face_keys(ab, n), return_index=True)  # distinct edges, row order
+    ab = ab[first]
     a, b = ab[:, 0], ab[:, 1]
     k = ab.shape[0]
     inc = topo.incidence.astype(np.int64)

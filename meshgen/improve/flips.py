@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshgen.improve.ops import _EDGES, _FACES, TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, tet_quality
+from solver.topology import TET_EDGES, TET_FACES, face_keys
 
 __all__ = ["choose_independent", "edge_removal_pass", "face_flip_pass"]
 
@@ -29,23 +30,25 @@ def _edge_rings(elems: np.ndarray, n_nodes: int, tets: np.ndarray):
     (k, size))}``; ring vertex ``s`` is the link ``p -> q`` of ring tet ``s``, so that
     ``(a, b, ring[s], ring[s + 1])`` is a positive tet.
     """
-    m = elems.shape[0]
-    a = elems[:, _EDGES[:, 0]]
-    b = elems[:, _EDGES[:, 1]]
+    a = elems[:, TET_EDGES[:, 0]]
+    b = elems[:, TET_EDGES[:, 1]]
     p = elems[:, _EDGE_OTHERS[:, 0]]
     qv = elems[:, _EDGE_OTHERS[:, 1]]
     swap = a > b
     a, b = np.where(swap, b, a), np.where(swap, a, b)
     p, qv = np.where(swap, qv, p), np.where(swap, p, qv)
-    key = (a * n_nodes + b).ravel()
-    want = np.unique(key.reshape(m, 6)[tets].ravel())
+    edge = np.stack([a, b], axis=2)  # (m, 6, 2), a < b
+    key = face_keys(edge.reshape(-1, 2), n_nodes)
+    want = face_keys(edge[tets].reshape(-1, 2), n_nodes, unique=True)
     sel = np.flatnonzero(np.isin(key, want))
     key_s = key[sel]
     tet_s = sel // 6
+    a_s, b_s = a.ravel()[sel], b.ravel()[sel]
     p_s, q_s = p.ravel()[sel], qv.ravel()[sel]
     order = np.lexsort((p_s, key_s))
     key_s, tet_s, p_s, q_s = key_s[order], tet_s[order], p_s[order], q_s[order]
-    ukey, start, count = np.unique(key_s, return_index=True, return_counts=True)
+    a_s, b_s = a_s[order], b_s[order]
+    _, start, count = np.unique(key_s, return_index=True, return_counts=True)
     out = {}
     for size in range(3, 8):
         ed = np.flatnonzero(count == size)
@@ -68,7 +71,7 @@ def _edge_rings(elems: np.ndarray, n_nodes: int, tets: np.ndarray):
         ok &= cur == 0  # back at the first link after `size` steps
         srt = np.sort(ring, axis=1)
         ok &= (np.diff(srt, axis=1) != 0).all(axis=1)  # one cycle, not two shorter ones
-        ab = np.stack([ukey[ed] // n_nodes, ukey[ed] % n_nodes], axis=1)
+        ab = np.stack([a_s[st], b_s[st]], axis=1)  # the edge of each group
         out[size] = (ab[ok], ring_t[ok], ring[ok])
     return out
 
@@ -131,7 +134,7 @@ def edge_removal_pass(nodes, elems, regions, topo: TetTopology, q, goal, con_edg
             e4 = elems[t_cap]
             at_ab = (e4 == a[ci, None]) | (e4 == b[ci, None])
             cd = np.sort(np.where(at_ab, -1, e4), axis=1)[:, 2:]
-            good[ci[np.isin(cd[:, 0] * n + cd[:, 1], con_edges)]] = False
+            good[ci[np.isin(face_keys(cd, n), con_edges)]] = False
         g = np.flatnonzero(good)
         pad = np.full((g.size, 7), -1, dtype=np.int64)
         pad[:, :size] = ring_t[g]
@@ -169,7 +172,7 @@ def face_flip_pass(nodes, elems, regions, topo: TetTopology, q, goal):
     t_idx, k_idx = np.nonzero(~topo.constrained_face[bad])
     t1 = bad[t_idx]
     t2 = topo.neighbor[t1, k_idx]
-    face = elems[t1[:, None], _FACES[k_idx]]
+    face = elems[t1[:, None], TET_FACES[k_idx]]
     p = elems[t1, k_idx]
     qv = elems[t2].sum(axis=1) - face.sum(axis=1)
     u, v, w = face[:, 0], face[:, 1], face[:, 2]

@@ -14,11 +14,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from solver.topology import TET_FACES, face_adjacency
+
 __all__ = ["TetTopology", "tet_quality"]
 
 _FACE_PAIRS = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]])
-_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 _SIN_LO = np.sin(np.radians(10.7))
 _SIN_HI = np.sin(np.radians(180.0 - 164.8))
 
@@ -81,17 +81,8 @@ class TetTopology:
         self.regions = regions
         self.n_nodes = n_nodes
         m = elems.shape[0]
-        tri = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
-        key = (tri[:, 0] * n_nodes + tri[:, 1]) * n_nodes + tri[:, 2]
-        order = np.argsort(key, kind="stable")
-        ks = key[order]
-        same_next = np.r_[ks[1:] == ks[:-1], False]
-        neighbor = np.full(4 * m, -1, dtype=np.int64)
-        i = np.flatnonzero(same_next)
-        neighbor[order[i]] = order[i + 1] // 4
-        neighbor[order[i + 1]] = order[i] // 4
         #: Tet across local face k (opposite vertex k), -1 on the boundary.
-        self.neighbor = neighbor.reshape(m, 4)
+        self.neighbor = face_adjacency(elems, n_nodes).neighbor
         nb = self.neighbor
         own = np.repeat(regions[:, None], 4, axis=1)
         other = np.where(nb >= 0, regions[np.maximum(nb, 0)], -1)
@@ -100,7 +91,7 @@ class TetTopology:
         fixed = np.zeros(n_nodes, dtype=bool)
         cf = self.constrained_face
         for k in range(4):
-            fixed[elems[cf[:, k]][:, _FACES[k]].ravel()] = True
+            fixed[elems[cf[:, k]][:, TET_FACES[k]].ravel()] = True
         #: Nodes on the boundary or an interface.
         self.fixed = fixed
         rows = elems.ravel()

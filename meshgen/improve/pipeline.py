@@ -30,10 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshgen.improve.collapse import collapse_pass
+from meshgen.improve.collapse import collapse_short_interior_edges
 from meshgen.improve.flips import edge_removal_pass, face_flip_pass
-from meshgen.improve.ops import _FACES, TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, tet_quality
 from meshgen.types import TetMesh
+from solver.assembly import elem_volumes
+from solver.topology import TET_FACES, TRI_EDGES, face_keys
 
 __all__ = ["ImproveStats", "improve_mesh", "orient_positive"]
 
@@ -56,8 +58,7 @@ class ImproveStats:
 
 def orient_positive(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     """``elems`` with the last two nodes swapped wherever the volume is negative."""
-    p = nodes[elems]
-    vol = np.linalg.det(p[:, 1:] - p[:, :1])
+    vol = elem_volumes(nodes, elems, signed=True)
     out = elems.copy()
     neg = vol < 0
     out[neg, 2], out[neg, 3] = elems[neg, 3], elems[neg, 2]
@@ -149,11 +150,6 @@ def _smooth_pass(nodes, elems, topo: TetTopology, q, goal):
     return nodes, q, int(moved.sum())
 
 
-def _face_keys(tri: np.ndarray, n: int) -> np.ndarray:
-    s = np.sort(tri, axis=1)
-    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
-
-
 def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
     """Cut off bad tets lying on two (or three) outer-boundary faces of one marker.
 
@@ -168,8 +164,8 @@ def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
         return elems, regions, q, bkeys, bmarks, 0
     order = np.argsort(bkeys)
     sk = bkeys[order]
-    tri = elems[cand][:, _FACES]  # (k, 4, 3)
-    keys = _face_keys(tri.reshape(-1, 3), n)
+    tri = elems[cand][:, TET_FACES]  # (k, 4, 3)
+    keys = face_keys(tri.reshape(-1, 3), n)
     pos = np.clip(np.searchsorted(sk, keys), 0, sk.size - 1)
     mark = np.where(sk[pos] == keys, bmarks[order[pos]], -999).reshape(-1, 4)
     cb = on_bdy[cand]
@@ -185,10 +181,9 @@ def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
     c = elems[cand, bl[:, 0]]
     d = elems[cand, bl[:, 1]]
     bi, bk = np.nonzero(on_bdy)
-    btri = elems[bi[:, None], _FACES[bk]]
-    e = np.sort(np.concatenate([btri[:, [0, 1]], btri[:, [1, 2]], btri[:, [2, 0]]]), axis=1)
-    bedges = np.unique(e[:, 0] * n + e[:, 1])
-    cdk = np.minimum(c, d) * n + np.maximum(c, d)
+    btri = elems[bi[:, None], TET_FACES[bk]]
+    bedges = face_keys(btri[:, TRI_EDGES].reshape(-1, 2), n, unique=True)
+    cdk = face_keys(np.stack([c, d], axis=1), n)
     ok &= ~two | ~np.isin(cdk, bedges)
     # Three faces: their common vertex (opposite the inner face) must be in no other tet.
     apex = elems[cand, bl[:, 3]]
@@ -201,11 +196,11 @@ def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
     if sel.size == 0:
         return elems, regions, q, bkeys, bmarks, 0
     ti, kk = np.nonzero(~on_bdy[sel])
-    new_tri = elems[sel[ti][:, None], _FACES[kk]]
+    new_tri = elems[sel[ti][:, None], TET_FACES[kk]]
     oi, ok_ = np.nonzero(on_bdy[sel])
-    old_tri = elems[sel[oi][:, None], _FACES[ok_]]
-    drop = np.isin(bkeys, _face_keys(old_tri, n))
-    bkeys = np.concatenate([bkeys[~drop], _face_keys(new_tri, n)])
+    old_tri = elems[sel[oi][:, None], TET_FACES[ok_]]
+    drop = np.isin(bkeys, face_keys(old_tri, n))
+    bkeys = np.concatenate([bkeys[~drop], face_keys(new_tri, n)])
     bmarks = np.concatenate([bmarks[~drop], mk[ti]])
     keep = np.ones(elems.shape[0], dtype=bool)
     keep[sel] = False
@@ -234,7 +229,7 @@ def _interface_cap_pass(nodes, elems, regions, topo: TetTopology, q, goal):
     # Two faces: the edge joining the vertices opposite them must not be on an interface
     # or the boundary already (the surface would pinch there).
     c, d = elems[cand, bl[:, 0]], elems[cand, bl[:, 1]]
-    cdk = np.minimum(c, d) * n + np.maximum(c, d)
+    cdk = face_keys(np.stack([c, d], axis=1), n)
     ok &= ~two | ~np.isin(cdk, _constrained_edges(elems, topo, n))
     # Three faces: their common vertex must be in no other tet of this tet's region.
     apex = elems[cand, bl[:, 3]]
@@ -258,9 +253,8 @@ def _interface_cap_pass(nodes, elems, regions, topo: TetTopology, q, goal):
 
 def _constrained_edges(elems: np.ndarray, topo: TetTopology, n: int) -> np.ndarray:
     ti, kk = np.nonzero(topo.constrained_face)
-    tri = elems[ti[:, None], _FACES[kk]]
-    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
-    return np.unique(e[:, 0] * n + e[:, 1])
+    tri = elems[ti[:, None], TET_FACES[kk]]
+    return face_keys(tri[:, TRI_EDGES].reshape(-1, 2), n, unique=True)
 
 
 def improve_mesh(
@@ -289,7 +283,7 @@ def improve_mesh(
     n = nodes.shape[0]
     elems = orient_positive(nodes, mesh.elems)
     regions = mesh.elem_regions.copy()
-    bkeys = _face_keys(mesh.boundary, n)
+    bkeys = face_keys(mesh.boundary, n)
     bmarks = mesh.boundary_markers.copy()
     q = tet_quality(nodes[elems])
     bad_before = int((q < 1.0).sum())
@@ -303,7 +297,9 @@ def improve_mesh(
             moved += k
             if k == 0:
                 break
-        nodes, elems, regions, q, k0 = collapse_pass(nodes, elems, regions, topo, q, goal)
+        nodes, elems, regions, q, k0 = collapse_short_interior_edges(
+            nodes, elems, regions, topo, q, goal
+        )
         if k0:
             topo = TetTopology(elems, regions, n)
         con = _constrained_edges(elems, topo, n)
@@ -335,10 +331,10 @@ def improve_mesh(
             break
     topo = TetTopology(elems, regions, n)
     ti, kk = np.nonzero(topo.neighbor < 0)
-    boundary = elems[ti[:, None], _FACES[kk]]
+    boundary = elems[ti[:, None], TET_FACES[kk]]
     order = np.argsort(bkeys)
     sk = bkeys[order]
-    keys = _face_keys(boundary, n)
+    keys = face_keys(boundary, n)
     pos = np.clip(np.searchsorted(sk, keys), 0, max(sk.size - 1, 0))
     if sk.size == 0 or np.any(sk[pos] != keys):
         raise RuntimeError("mesh improvement lost track of boundary faces (internal error)")

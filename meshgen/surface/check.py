@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from solver.topology import face_keys
+
 __all__ = [
     "candidate_pairs",
     "closest_distance",
@@ -62,9 +64,8 @@ def candidate_pairs(points: np.ndarray, faces: np.ndarray, cell: float | None = 
     pair = pair[pair[:, 0] != pair[:, 1]]
     if pair.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    n = faces.shape[0]
-    keys = np.unique(pair[:, 0] * n + pair[:, 1])
-    return np.stack([keys // n, keys % n], axis=1)
+    _, first = np.unique(face_keys(pair, faces.shape[0]), return_index=True)
+    return pair[first]  # distinct pairs in (i, j) order
 
 
 def _orient(a, b, c, d):

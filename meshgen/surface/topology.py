@@ -12,6 +12,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from solver.topology import face_keys
+
 __all__ = [
     "EdgeTable",
     "edge_table",
@@ -71,12 +73,11 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     """
     faces = np.asarray(faces, dtype=np.int64)
     half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
-    lo = half.min(axis=1)
-    hi = half.max(axis=1)
     n = int(faces.max()) + 1 if faces.size else 1
-    key = lo * n + hi
-    ukey, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    edges = np.stack([ukey // n, ukey % n], axis=1)
+    _, first, inverse, counts = np.unique(
+        face_keys(half, n), return_index=True, return_inverse=True, return_counts=True
+    )
+    edges = np.sort(half[first], axis=1)  # keys sort like the sorted rows
     return EdgeTable(edges=edges, face_edges=inverse.reshape(-1, 3), counts=counts)
 
 
@@ -139,8 +140,7 @@ def manifold_problems(faces: np.ndarray, n_points: int | None = None) -> list[st
             f"{int(degenerate.sum())} faces repeat a vertex (first: face "
             f"{int(np.flatnonzero(degenerate)[0])})"
         )
-    sorted_faces = np.sort(faces, axis=1)
-    _, counts = np.unique(sorted_faces, axis=0, return_counts=True)
+    _, counts = np.unique(face_keys(faces, int(faces.max()) + 1), return_counts=True)
     if (counts > 1).any():
         problems.append(f"{int((counts > 1).sum())} faces are duplicated")
     table = edge_table(faces)

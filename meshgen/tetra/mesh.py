@@ -26,11 +26,11 @@ import numpy as np
 
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
-from meshgen.improve.ops import _FACES, TetTopology
 from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.types import TetMesh, TriSurface, Volume
+from solver.topology import face_adjacency, face_keys
 
 __all__ = [
     "ThoraxMeshes",
@@ -162,12 +162,10 @@ def tetrahedralize(
             f"{sorted(expected)}: a surface is not closed or surfaces overlap"
         )
     elems = orient_positive(nodes, elems)
-    topo = TetTopology(elems, elem_regions, nodes.shape[0])
-    ti, kk = np.nonzero(topo.neighbor < 0)
-    boundary = elems[ti[:, None], _FACES[kk]]
+    boundary, _, _ = face_adjacency(elems, nodes.shape[0]).boundary()
     n = nodes.shape[0]
-    key = _tri_keys(boundary, n)
-    tkey = _tri_keys(tri, n)
+    key = face_keys(boundary, n)
+    tkey = face_keys(tri, n)
     order = np.argsort(tkey)
     pos = np.clip(np.searchsorted(tkey[order], key), 0, tkey.size - 1)
     found = tkey[order][pos] == key
@@ -179,11 +177,6 @@ def tetrahedralize(
         )
     mesh = TetMesh(nodes, elems, elem_regions, boundary, bmark, meta={"tetgen_switches": switches})
     return mesh, text
-
-
-def _tri_keys(tri: np.ndarray, n: int) -> np.ndarray:
-    s = np.sort(tri, axis=1)
-    return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
 
 
 def _region_volumes(sizes: MeshSizes, organ_regions: Sequence[int]) -> dict[int, float]:

@@ -260,7 +260,7 @@ def test_no_opengl_falls_back_or_raises(monkeypatch, caplog):
 
 
 def test_face_keys_ignore_vertex_order_at_any_mesh_size():
-    from eidors_bridge.figures._meshdata import face_keys
+    from solver.topology import face_keys
 
     f = np.array([[3, 1, 2], [0, 1, 2], [2, 3, 1]])
     for n in (4, 10**7):  # int64 keys, and byte-string keys past ~1.6 M nodes

@@ -17,8 +17,9 @@ from eidors_bridge.errors import BridgeError
 from eidors_bridge.mat.matfile import read_forward_model, read_inverse_model
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages
-from eidors_bridge.pipeline.recovery import lung_recovery, simplex_volumes
+from eidors_bridge.pipeline.recovery import lung_recovery
 from meshgen.sizes import get_sizes
+from solver.assembly import elem_volumes
 
 
 # ------------------------------------------------------------------ small parts
@@ -88,7 +89,7 @@ def test_lung_recovery_of_a_perfect_image_is_perfect():
     # Half the lungs found: half the volume, Dice 2/3.
     x[right] = 0.0
     r = lung_recovery(x, fine, fine, c2f, threshold=0.5)
-    v = simplex_volumes(fine.nodes, fine.elems)
+    v = elem_volumes(fine.nodes, fine.elems)
     assert r.recovered_share == pytest.approx(v[left].sum() / v[np.r_[right, left]].sum())
     assert r.dice == pytest.approx(
         2 * v[left].sum() / (v[left].sum() + v[np.r_[right, left]].sum())

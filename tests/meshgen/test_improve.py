@@ -7,12 +7,13 @@ import pytest
 import pyvista as pv
 from scipy.spatial import Delaunay
 
-from meshgen.improve.ops import _FACES, TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, tet_quality
 from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.quality import dihedral_angles, tet_aspect_ratios
 from meshgen.surface.topology import manifold_problems
 from meshgen.tetra.mesh import tetrahedralize
 from meshgen.types import TetMesh, TriSurface
+from solver.topology import TET_FACES
 
 
 def _sphere(radius, center=(0.0, 0.0, 0.0), nsub=3, name=""):
@@ -21,7 +22,7 @@ def _sphere(radius, center=(0.0, 0.0, 0.0), nsub=3, name=""):
 
 
 def _face_use(elems):
-    tri = np.sort(elems[:, _FACES].reshape(-1, 3), axis=1)
+    tri = np.sort(elems[:, TET_FACES].reshape(-1, 3), axis=1)
     _, counts = np.unique(tri, axis=0, return_counts=True)
     return counts
 
@@ -91,7 +92,7 @@ def test_improvement_of_a_raw_delaunay_mesh_is_valid_and_deterministic():
     regions = np.where(pts[elems].mean(axis=1)[:, 0] < 0.5, 1, 2)
     topo = TetTopology(elems, regions, pts.shape[0])
     ti, kk = np.nonzero(topo.neighbor < 0)
-    boundary = elems[ti[:, None], _FACES[kk]]
+    boundary = elems[ti[:, None], TET_FACES[kk]]
     mesh = TetMesh(pts, elems, regions, boundary, np.zeros(boundary.shape[0], dtype=int))
     a, sa = improve_mesh(mesh)
     b, sb = improve_mesh(mesh)
@@ -116,7 +117,7 @@ def test_cap_with_two_markers_is_kept():
     regions = np.ones(elems.shape[0], dtype=int)
     topo = TetTopology(elems, regions, pts.shape[0])
     ti, kk = np.nonzero(topo.neighbor < 0)
-    boundary = elems[ti[:, None], _FACES[kk]]
+    boundary = elems[ti[:, None], TET_FACES[kk]]
     alternating = np.arange(boundary.shape[0]) % 2 + 1
     mesh = TetMesh(pts, elems, regions, boundary, alternating)
     out, stats = improve_mesh(mesh)
