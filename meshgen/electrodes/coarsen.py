@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from meshgen.electrodes.geometry import closest_point_on_triangles
 from meshgen.electrodes.tri2d import triangle_min_angles as _min_angles
-from meshgen.surface.ops import collapse_pass, flip_pass
+from meshgen.surface.ops import collapse_short_edges, flip_pass
 from meshgen.surface.remesh import guarded_move, tangential_relax
 from meshgen.types import TriSurface
 
@@ -133,7 +133,7 @@ def coarsen_around_electrodes(
             # Edges refused once (their collapse would stretch or turn faces) are skipped
             # in the next passes, so that their neighbours get their turn.
             kept: dict = {}
-            pts, faces, size, k = collapse_pass(
+            pts, faces, size, k = collapse_short_edges(
                 pts, faces, size, fixed=fixed, kept=kept, skip=skip, min_angle=MIN_ANGLE
             )
             refused = kept["refused"]
@@ -172,7 +172,7 @@ def coarsen_around_electrodes(
         if not bad.any():
             break
         kept = {}
-        pts, faces, size, k1 = collapse_pass(
+        pts, faces, size, k1 = collapse_short_edges(
             pts, faces, size, stretch=2.0, min_cos=0.2, only_faces=bad, fixed=fixed, kept=kept
         )
         if k1:

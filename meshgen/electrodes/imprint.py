@@ -35,7 +35,7 @@ from meshgen.electrodes.patch import (
     shape_params,
 )
 from meshgen.electrodes.placement import ElectrodeSite
-from meshgen.electrodes.remesh import remesh_patch
+from meshgen.electrodes.remesh import RemeshSizes, remesh_patch
 from meshgen.electrodes.tri2d import signed_distance
 from meshgen.errors import ElectrodeError
 from meshgen.types import TriSurface
@@ -157,14 +157,9 @@ def _imprint_one(
             res = remesh_patch(
                 patch,
                 pts,
-                shape,
-                s,
-                h_e,
-                h_max,
-                growth,
-                margin + h_max,
                 site,
-                k,
+                s,
+                RemeshSizes(h_e, h_max, growth, annulus_width=margin + h_max),
                 pending,
                 grow_on_bad=n_qgrow < 6,
             )

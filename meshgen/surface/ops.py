@@ -8,16 +8,38 @@ no turned face), flips towards valence 6 or the Delaunay criterion on nearly fla
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy import sparse
 
 from meshgen.surface.topology import edge_table, remove_unused_points
 
-__all__ = ["collapse_pass", "face_normals", "flip_pass", "split_pass", "unit"]
+__all__ = ["collapse_short_edges", "face_area_vectors", "flip_pass", "split_pass", "unit"]
 
 
-def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area vectors (times 2) of the faces, shape (m, 3)."""
+def face_area_vectors(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Right-hand-rule normals of the faces scaled by twice their area (not unit length).
+
+    The one cross product of the package: :func:`meshgen.electrodes.geometry.face_normals`
+    normalises these into unit normals and areas; callers here normalise with
+    :func:`unit` or weight by area.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    faces : ndarray of shape (m, 3)
+
+    Returns
+    -------
+    ndarray of shape (m, 3)
+        ``(b - a) x (c - a)`` per face ``(a, b, c)``.
+
+    Examples
+    --------
+    >>> face_area_vectors(np.eye(3), np.array([[0, 1, 2]])).tolist()
+    [[1.0, 1.0, 1.0]]
+    """
     a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
     u, v = (b - a).T, (c - a).T
     return np.stack(
@@ -76,7 +98,7 @@ def _tri_min_angle(p: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.max(cos, axis=0)))
 
 
-def collapse_pass(
+def collapse_short_edges(
     points: np.ndarray,
     faces: np.ndarray,
     size: np.ndarray,
@@ -88,27 +110,106 @@ def collapse_pass(
     kept: dict | None = None,
     skip: np.ndarray | None = None,
     min_angle: float = 0.0,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Collapse an independent set of edges shorter than ``short`` times the sizing.
 
-    A collapse is refused when a new edge would exceed ``stretch`` times the sizing at its
-    ends or a face would turn by more than ``arccos(min_cos)``. With ``only_faces`` (a
-    face mask) the candidates are instead the shortest edges of those faces. ``fixed`` (a
-    vertex mask) keeps vertices where they are: an edge with one fixed end collapses onto
-    that end, an edge with two is never collapsed. ``skip`` (k, 2) lists vertex pairs
-    that are not candidates; ``min_angle`` (degrees) refuses collapses that leave a
-    triangle with a smaller angle (unless it had one before). A ``kept`` dict receives
-    the masks of the surviving faces (``"faces"``, in order) and points (``"points"``),
-    and the edges that were chosen but refused (``"refused"``, vertex pairs before the
-    renumbering).
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    faces : ndarray of shape (m, 3)
+        A closed, consistently oriented manifold.
+    size : ndarray of shape (n,)
+        Target edge length at each vertex.
+    short : float
+        Candidates are edges shorter than ``short`` times the mean size at their ends.
+    stretch : float
+        A collapse is refused when a new edge would exceed ``stretch`` times the sizing
+        at its ends ...
+    min_cos : float
+        ... or a face would turn by more than ``arccos(min_cos)``.
+    only_faces : ndarray of bool, optional
+        A face mask: the candidates are instead the shortest edges of those faces.
+    fixed : ndarray of bool, optional
+        A vertex mask of vertices that stay where they are: an edge with one fixed end
+        collapses onto that end, an edge with two is never collapsed.
+    kept : dict, optional
+        Receives the masks of the surviving faces (``"faces"``, in order) and points
+        (``"points"``), and the edges that were chosen but refused (``"refused"``,
+        vertex pairs before the renumbering).
+    skip : ndarray of shape (k, 2), optional
+        Vertex pairs that are not candidates.
+    min_angle : float
+        Refuse collapses that leave a triangle with an angle below this (degrees), unless
+        it had one before.
+
+    Returns
+    -------
+    points, faces, size : ndarray
+        The surface after the collapses (unused points removed).
+    n_collapsed : int
     """
     n = points.shape[0]
     table = edge_table(faces)
     e = table.edges
     length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
-    edge_size = 0.5 * (size[e[:, 0]] + size[e[:, 1]])
+    cand = _collapse_candidates(table, length, size, n, short, only_faces, fixed, skip)
+    if kept is not None:
+        kept["refused"] = np.zeros((0, 2), dtype=np.int64)
+    if not cand.any():
+        return points, faces, size, 0
+    idx = _independent_collapses(e, faces, length, cand, n)
+    if idx.size == 0:
+        return points, faces, size, 0
+    a, b = e[idx, 0], e[idx, 1]
+    if fixed is not None:  # the kept vertex ``a`` is the fixed one
+        swap = fixed[b]
+        a, b = np.where(swap, b, a), np.where(swap, a, b)
+    mid = 0.5 * (points[a] + points[b])
+    if fixed is not None:
+        mid[fixed[a]] = points[a[fixed[a]]]
+    ok = _link_condition(e, a, b, n)
+    ok &= ~_collapse_harms_faces(
+        points, faces, size, a, b, mid, fixed, stretch=stretch, min_cos=min_cos,
+        min_angle=min_angle,
+    )  # fmt: skip
+    if kept is not None:
+        kept["refused"] = np.stack([a[~ok], b[~ok]], axis=1)
+    if not ok.any():
+        return points, faces, size, 0
+    return _apply_collapses(points, faces, size, a[ok], b[ok], mid[ok], fixed, kept)
+
+
+def _collapse_candidates(
+    table: Any,
+    length: np.ndarray,
+    size: np.ndarray,
+    n: int,
+    short: float,
+    only_faces: np.ndarray | None,
+    fixed: np.ndarray | None,
+    skip: np.ndarray | None,
+) -> np.ndarray:
+    """Edges that may be collapsed: short ones (or the shortest of ``only_faces``), not
+    between two fixed vertices, not in ``skip``.
+
+    Parameters
+    ----------
+    table : EdgeTable
+        Edges of the surface (:func:`meshgen.surface.topology.edge_table`).
+    length : ndarray of shape (n_edges,)
+    size : ndarray of shape (n,)
+    n : int
+        Number of points (the key of a vertex pair is ``i * n + j``).
+    short, only_faces, fixed, skip
+        As in :func:`collapse_short_edges`.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_edges,)
+    """
+    e = table.edges
     if only_faces is None:
-        cand = length < short * edge_size
+        cand = length < short * (0.5 * (size[e[:, 0]] + size[e[:, 1]]))
     else:
         fe = table.face_edges[only_faces]
         cand = np.zeros(e.shape[0], dtype=bool)
@@ -118,18 +219,35 @@ def collapse_pass(
     if skip is not None and len(skip):
         sk = np.sort(np.asarray(skip, dtype=np.int64), axis=1)
         cand &= ~np.isin(e[:, 0] * n + e[:, 1], sk[:, 0] * n + sk[:, 1])
-    if kept is not None:
-        kept["refused"] = np.zeros((0, 2), dtype=np.int64)
-    if not cand.any():
-        return points, faces, size, 0
+    return cand
+
+
+def _independent_collapses(
+    e: np.ndarray, faces: np.ndarray, length: np.ndarray, cand: np.ndarray, n: int
+) -> np.ndarray:
+    """Candidates that are the shortest candidate at both endpoints and whose stars are
+    disjoint (a face touches the endpoints of one chosen edge only).
+
+    Parameters
+    ----------
+    e : ndarray of shape (n_edges, 2)
+    faces : ndarray of shape (m, 3)
+    length : ndarray of shape (n_edges,)
+    cand : ndarray of bool, shape (n_edges,)
+    n : int
+        Number of points.
+
+    Returns
+    -------
+    ndarray of int64
+        Chosen edge indices, ascending.
+    """
     rank = _edge_rank(length, descending=False).astype(np.float64)
     rank[~cand] = np.inf
-    # An edge is a candidate when it is the shortest short edge at both of its endpoints.
     vmin = np.full(n, np.inf)
     np.minimum.at(vmin, e[:, 0], rank)
     np.minimum.at(vmin, e[:, 1], rank)
     sel = cand & (rank == vmin[e[:, 0]]) & (rank == vmin[e[:, 1]])
-    # Stars must be disjoint: a face may touch the endpoints of one selected edge only.
     owner = np.full(n, np.inf)
     owner[e[sel, 0]] = rank[sel]
     owner[e[sel, 1]] = rank[sel]
@@ -138,15 +256,25 @@ def collapse_pass(
     lose = np.isfinite(fo) & (fo > fmin[:, None])
     lost_rank = np.unique(fo[lose])
     sel &= ~np.isin(rank, lost_rank)
-    idx = np.flatnonzero(sel)
-    if idx.size == 0:
-        return points, faces, size, 0
-    a, b = e[idx, 0], e[idx, 1]
-    if fixed is not None:  # the kept vertex ``a`` is the fixed one
-        swap = fixed[b]
-        a, b = np.where(swap, b, a), np.where(swap, a, b)
-    # Link condition: exactly two common neighbours (the opposite vertices), both of
-    # valence > 3, so that the collapse keeps a manifold without a fold.
+    return np.flatnonzero(sel)
+
+
+def _link_condition(e: np.ndarray, a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """Whether collapsing ``a``-``b`` keeps a manifold without a fold: exactly two common
+    neighbours (the opposite vertices), both of valence > 3.
+
+    Parameters
+    ----------
+    e : ndarray of shape (n_edges, 2)
+    a, b : ndarray of int64, shape (k,)
+        The endpoints of the chosen edges.
+    n : int
+        Number of points.
+
+    Returns
+    -------
+    ndarray of bool, shape (k,)
+    """
     adj = sparse.coo_matrix(
         (np.ones(2 * e.shape[0]), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
         shape=(n, n),
@@ -155,29 +283,60 @@ def collapse_pass(
     n_common = np.asarray(common.sum(axis=1)).ravel()
     valence = np.asarray(adj.sum(axis=1)).ravel()
     cc = common.tocoo()
-    low_valence = np.zeros(idx.size, dtype=bool)
+    low_valence = np.zeros(a.size, dtype=bool)
     np.logical_or.at(low_valence, cc.row, valence[cc.col] <= 3)
-    ok = (n_common == 2) & ~low_valence
-    # Geometry: collapse to the midpoint; faces around a or b must not flip or stretch.
-    mid = 0.5 * (points[a] + points[b])
-    if fixed is not None:
-        mid[fixed[a]] = points[a[fixed[a]]]
+    return (n_common == 2) & ~low_valence
+
+
+def _collapse_harms_faces(
+    points: np.ndarray,
+    faces: np.ndarray,
+    size: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mid: np.ndarray,
+    fixed: np.ndarray | None,
+    *,
+    stretch: float,
+    min_cos: float,
+    min_angle: float,
+) -> np.ndarray:
+    """Whether a collapse would turn, stretch or sharpen one of the faces that move.
+
+    Parameters
+    ----------
+    points, faces, size
+        The surface and its sizing.
+    a, b : ndarray of int64, shape (k,)
+        Kept and removed endpoint of each collapse.
+    mid : ndarray of shape (k, 3)
+        Where the merged vertex goes.
+    fixed : ndarray of bool, optional
+        Fixed vertices (keep their size).
+    stretch, min_cos, min_angle
+        As in :func:`collapse_short_edges`.
+
+    Returns
+    -------
+    ndarray of bool, shape (k,)
+    """
+    n = points.shape[0]
     which = np.full(n, -1, dtype=np.int64)
-    which[a] = np.arange(idx.size)
-    which[b] = np.arange(idx.size)
+    which[a] = np.arange(a.size)
+    which[b] = np.arange(a.size)
     fw = which[faces]
     touched = (fw >= 0).any(axis=1)
     fid = fw.max(axis=1)
     in_a = np.isin(faces, a) & (fw >= 0)
     in_b = np.isin(faces, b) & (fw >= 0)
+    # the two faces on the edge vanish; every other face at a or b moves
     both = (in_a.sum(axis=1) + in_b.sum(axis=1)) == 2
-    moved = touched & ~both
-    mf = np.flatnonzero(moved)
+    mf = np.flatnonzero(touched & ~both)
     owner_edge = fid[mf]
     new_p = points[faces[mf]].copy()
     at = fw[mf] >= 0
     new_p[at] = np.repeat(mid[owner_edge], at.sum(axis=1), axis=0)
-    old_n = unit(face_normals(points, faces[mf]))
+    old_n = unit(face_area_vectors(points, faces[mf]))
     nn = np.cross(new_p[:, 1] - new_p[:, 0], new_p[:, 2] - new_p[:, 0])
     bad_face = np.einsum("ij,ij->i", unit(nn), old_n) < min_cos
     # New edges (those at the merged vertex) against the sizing at both of their ends.
@@ -194,14 +353,41 @@ def collapse_pass(
         bad_face |= (_tri_min_angle(new_p) < min_angle) & (
             _tri_min_angle(points[faces[mf]]) >= min_angle
         )
-    bad = np.zeros(idx.size, dtype=bool)
+    bad = np.zeros(a.size, dtype=bool)
     np.logical_or.at(bad, owner_edge, bad_face)
-    ok &= ~bad
-    if kept is not None:
-        kept["refused"] = np.stack([a[~ok], b[~ok]], axis=1)
-    if not ok.any():
-        return points, faces, size, 0
-    a, b, mid = a[ok], b[ok], mid[ok]
+    return bad
+
+
+def _apply_collapses(
+    points: np.ndarray,
+    faces: np.ndarray,
+    size: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mid: np.ndarray,
+    fixed: np.ndarray | None,
+    kept: dict | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Merge each ``b`` into ``a`` at ``mid``, drop the degenerate faces and unused points.
+
+    Parameters
+    ----------
+    points, faces, size
+        The surface and its sizing (not modified).
+    a, b : ndarray of int64, shape (k,)
+        Kept and removed endpoint of each accepted collapse.
+    mid : ndarray of shape (k, 3)
+    fixed : ndarray of bool, optional
+        Fixed vertices keep their size.
+    kept : dict, optional
+        Receives the ``"faces"`` and ``"points"`` masks (see :func:`collapse_short_edges`).
+
+    Returns
+    -------
+    points, faces, size : ndarray
+    n_collapsed : int
+    """
+    n = points.shape[0]
     points = points.copy()
     size = size.copy()
     keep_size = fixed[a] if fixed is not None else np.zeros(a.size, dtype=bool)
@@ -219,7 +405,7 @@ def collapse_pass(
     if kept is not None:
         kept["faces"], kept["points"] = keep, used
     points, faces = remove_unused_points(points, faces)
-    return points, faces, size[used], int(ok.sum())
+    return points, faces, size[used], int(a.size)
 
 
 def flip_pass(
@@ -248,8 +434,8 @@ def flip_pass(
     b = faces[f0, (el[:, 0] + 1) % 3]
     c = faces[f0, (el[:, 0] + 2) % 3]
     d = faces[f1, (el[:, 1] + 2) % 3]
-    n0 = unit(face_normals(points, faces[f0]))
-    n1 = unit(face_normals(points, faces[f1]))
+    n0 = unit(face_area_vectors(points, faces[f0]))
+    n1 = unit(face_area_vectors(points, faces[f1]))
     flat = np.einsum("ij,ij->i", n0, n1) > np.cos(np.radians(max_crease_deg))
     if mode == "valence":
         val = np.bincount(e.ravel(), minlength=points.shape[0]).astype(np.int64)
@@ -268,8 +454,8 @@ def flip_pass(
         ok = np.ones(e.shape[0], dtype=bool)
     new0 = np.stack([a, d, c], axis=1)
     new1 = np.stack([d, b, c], axis=1)
-    m0 = unit(face_normals(points, new0))
-    m1 = unit(face_normals(points, new1))
+    m0 = unit(face_area_vectors(points, new0))
+    m1 = unit(face_area_vectors(points, new1))
     avg = unit(n0 + n1)
     cos_lim = np.cos(np.radians(max_crease_deg))
     turn_lim = np.cos(np.radians(max_crease_deg if max_turn_deg is None else max_turn_deg))

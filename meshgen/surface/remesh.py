@@ -23,7 +23,13 @@ from collections.abc import Callable
 import numpy as np
 
 from meshgen.surface.check import intersecting_pairs
-from meshgen.surface.ops import collapse_pass, face_normals, flip_pass, split_pass, unit
+from meshgen.surface.ops import (
+    collapse_short_edges,
+    face_area_vectors,
+    flip_pass,
+    split_pass,
+    unit,
+)
 
 __all__ = ["delaunay_flips", "remesh", "tangential_relax"]
 
@@ -46,7 +52,7 @@ def tangential_relax(
     fixed : ndarray of bool, shape (n,), optional
         Vertices that must not move.
     """
-    fn = face_normals(points, faces)
+    fn = face_area_vectors(points, faces)
     area = 0.5 * np.sqrt(np.einsum("ij,ij->i", fn, fn))
     cen = (points[faces[:, 0]] + points[faces[:, 1]] + points[faces[:, 2]]) / 3.0
     n = points.shape[0]
@@ -79,10 +85,10 @@ def guarded_move(
 
     Smoothing and projection must not fold the surface through itself in narrow places.
     """
-    old_n = unit(face_normals(points, faces))
+    old_n = unit(face_area_vectors(points, faces))
     out = new_points.copy()
     for _ in range(5):
-        new_n = unit(face_normals(out, faces))
+        new_n = unit(face_area_vectors(out, faces))
         bad = np.einsum("ij,ij->i", old_n, new_n) < min_cos
         if not bad.any():
             break
@@ -146,7 +152,7 @@ def sliver_cleanup(
         bad = _min_angles(points, faces) < min_angle
         if not bad.any():
             break
-        points, faces, size, k1 = collapse_pass(
+        points, faces, size, k1 = collapse_short_edges(
             points, faces, size, stretch=2.5, min_cos=0.0, only_faces=bad
         )
         bad = _min_angles(points, faces) < min_angle
@@ -218,7 +224,7 @@ def remesh(
             if k == 0:
                 break
         for _ in range(max_passes):
-            points, faces, size, k = collapse_pass(points, faces, size)
+            points, faces, size, k = collapse_short_edges(points, faces, size)
             n_coll += k
             if k == 0:
                 break
@@ -243,7 +249,7 @@ def remesh(
     # (sharp rims next to much larger triangles); remove them with looser limits.
     size = sizing(points)
     for _ in range(max_passes):
-        points, faces, size, k = collapse_pass(
+        points, faces, size, k = collapse_short_edges(
             points, faces, size, short=0.4, stretch=2.0, min_cos=0.2
         )
         if k == 0:
