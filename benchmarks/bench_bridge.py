@@ -8,20 +8,18 @@ Prints sizes, times and, per reference model, the cross-check table.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _common import DATA_DIR
 
-from eidors_bridge import OctaveError, read_mat, write_mat  # noqa: E402
-from eidors_bridge.octave.crosscheck import crosscheck  # noqa: E402
-from eidors_bridge.octave.runner import run_script  # noqa: E402
-from solver.model import InverseModel  # noqa: E402
+from eidors_bridge import OctaveError, read_mat, write_mat
+from eidors_bridge.octave.crosscheck import crosscheck
+from eidors_bridge.octave.runner import run_script
+from solver.model import InverseModel
 
-DATA = REPO.parent / "shared" / "data" / "eidors"
+DATA = DATA_DIR / "eidors"
 FILES = (
     "eidors_n3r2_reference.mat",
     "eidors_extruded_thorax_reference.mat",

@@ -15,18 +15,15 @@ without electrodes.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import DATA_DIR as DATA
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from eidors_bridge.figures.electrode_render import render_electrodes  # noqa: E402
-from meshgen.electrodes import (  # noqa: E402
+from eidors_bridge.figures.electrode_render import render_electrodes
+from meshgen.electrodes import (
     ElectrodeShape,
     Layout,
     RingSpec,
@@ -36,12 +33,10 @@ from meshgen.electrodes import (  # noqa: E402
     mesh_electrode_infos,
     perimeter_at,
 )
-from meshgen.electrodes.tri2d import triangle_min_angles  # noqa: E402
-from meshgen.types import TetMesh  # noqa: E402
-from solver.model import boundary_faces  # noqa: E402
-from tests.meshgen.electrode_surfaces import lidc_thorax_surface  # noqa: E402
-
-DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data"))
+from meshgen.electrodes.tri2d import triangle_min_angles
+from meshgen.surface import quick_body_surface
+from meshgen.types import TetMesh
+from solver.model import boundary_faces
 
 
 def tetrahedralize(surface, switches="pq1.5/15QY"):
@@ -141,7 +136,7 @@ def main() -> int:
         return 1
     png = Path(args.png)
     t = time.perf_counter()
-    fine = lidc_thorax_surface(ct)
+    fine = quick_body_surface(ct)
     print(
         f"LIDC thorax surface: {fine.faces.shape[0]} faces, {fine.enclosed_volume * 1e3:.2f} "
         f"L, z {fine.points[:, 2].min() * 1000:.0f} .. {fine.points[:, 2].max() * 1000:.0f} mm "
@@ -169,7 +164,7 @@ def main() -> int:
         print(f"  render: {path}")
     out, infos = results[setups[0][0]]
     for step in (3, 5):
-        coarse = lidc_thorax_surface(ct, step=step, smooth=10)
+        coarse = quick_body_surface(ct, step=step, smooth=10)
         e = coarse.points[coarse.faces]
         edge = np.linalg.norm(e - np.roll(e, 1, axis=1), axis=2).mean() * 1000
         for size in (None, 0.005):

@@ -27,19 +27,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import DATA_DIR
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from meshgen.improve.pipeline import improve_mesh
+from meshgen.io import read_ct
+from meshgen.quality import quality_report
+from meshgen.segment.pipeline import segment_ct
+from meshgen.sizes import get_sizes
+from meshgen.surface.extract import extract_surfaces
+from meshgen.tetra.mesh import ML, ThoraxMeshes, tetrahedralize, volume_comparison
 
-from meshgen.improve.pipeline import improve_mesh  # noqa: E402
-from meshgen.io import read_ct  # noqa: E402
-from meshgen.quality import quality_report  # noqa: E402
-from meshgen.segment.pipeline import segment_ct  # noqa: E402
-from meshgen.sizes import get_sizes  # noqa: E402
-from meshgen.surface.extract import extract_surfaces  # noqa: E402
-from meshgen.tetra.mesh import ML, ThoraxMeshes, tetrahedralize, volume_comparison  # noqa: E402
-
-DEFAULT_CT = REPO.parent / "shared" / "data" / "ct" / "lidc_chest_ct.nii.gz"
+DEFAULT_CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
 #: The paper's Table 2 (forward / inverse mesh) and the text around it.
 PAPER = {

@@ -46,12 +46,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", _n)
 os.environ.setdefault("OMP_NUM_THREADS", _n)
 
 import numpy as np  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data"))
-EIT = DATA / "eit"
-CT = DATA / "ct"
+from _common import DATA_DIR as DATA  # noqa: E402
 
 from eidors_bridge.devices import read_eit  # noqa: E402
 from eidors_bridge.figures.measured import plot_ring_images  # noqa: E402
@@ -66,6 +61,8 @@ from meshgen.segment.landmarks import segmentation_landmarks  # noqa: E402
 from solver import reconstruction_matrix, select_hyperparameter  # noqa: E402
 from solver.inverse import difference_data  # noqa: E402
 
+EIT = DATA / "eit"
+CT = DATA / "ct"
 RIB_LEFT, RIB_RIGHT, HEART, TRACHEA = 92, 104, 51, 16
 
 

@@ -19,6 +19,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from _common import DATA_DIR
 
 from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
@@ -26,8 +27,7 @@ from meshgen.phantom import make_phantom
 from meshgen.segment.evaluate import TOTALSEG, dice, reference_body
 from meshgen.segment.pipeline import segment_ct
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data")) / "ct"
+DATA = DATA_DIR / "ct"
 
 
 def timed_segment(ct, repeat: int):

@@ -36,9 +36,7 @@ os.environ.setdefault("OMP_NUM_THREADS", _n)
 import numpy as np  # noqa: E402
 import scipy.io as sio  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _common import DATA_DIR as DATA  # noqa: E402
 
 from solver import (  # noqa: E402
     Electrode,
@@ -53,7 +51,6 @@ from solver import (  # noqa: E402
 )
 from solver.assembly import elem_volumes  # noqa: E402
 
-DATA = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data"))
 THORAX = DATA / "eidors" / "eidors_extruded_thorax_reference.mat"
 EIDORS_C2F_SECONDS = 663.0  # mk_approx_c2f, 58,474 x 8,196, measured once on this machine
 

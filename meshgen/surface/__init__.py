@@ -4,6 +4,8 @@
 remeshing onto the implicit surface and its local operations), ``sizing`` (sizing fields,
 volume matching), ``topology`` (edges, adjacency, manifold checks), ``check``
 (self-intersections, clearances); ``extract`` composes them into :func:`extract_surfaces`.
+``quick`` gives a marching-cubes body surface straight from CT numbers
+(:func:`quick_body_surface`), a stand-in for tests and benchmarks.
 """
 
 from meshgen.surface.extract import (
@@ -12,10 +14,12 @@ from meshgen.surface.extract import (
     extract_surfaces,
     surface_from_implicit,
 )
+from meshgen.surface.quick import quick_body_surface
 
 __all__ = [
     "ThoraxSurfaces",
     "check_surfaces",
     "extract_surfaces",
+    "quick_body_surface",
     "surface_from_implicit",
 ]

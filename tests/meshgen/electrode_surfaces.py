@@ -1,17 +1,14 @@
-"""Test surfaces for the electrode tests: analytic shapes and the LIDC CT thorax.
+"""Test surfaces for the electrode tests: analytic shapes.
 
-Not a test module (no ``test_`` prefix); imported by ``tests/meshgen/test_electrodes*.py``
-and by ``benchmarks/bench_electrodes.py``.
+Not a test module (no ``test_`` prefix); imported by ``tests/meshgen/test_electrodes*.py``.
+The LIDC CT thorax these tests also use is :func:`meshgen.surface.quick_body_surface`.
 """
 
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
-import scipy.ndimage as ndi
-import scipy.sparse as sp
 
 from meshgen.types import TriSurface
 
@@ -106,56 +103,6 @@ def elliptic_cylinder_surface(a=0.15, b=0.10, height=0.3, n_theta=180, n_z=60) -
     fb = np.stack([np.full(n_theta, nb), np.roll(bot, -1), bot], 1)
     ft = np.stack([np.full(n_theta, nb + 1), top, np.roll(top, -1)], 1)
     return TriSurface(pts, np.vstack([faces, fb, ft]), name="elliptic_cylinder")
-
-
-def _taubin(points: np.ndarray, faces: np.ndarray, n_iter: int = 20) -> np.ndarray:
-    n = points.shape[0]
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    a = sp.coo_matrix(
-        (np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)
-    ).tocsr()
-    a.data[:] = 1.0
-    w = sp.diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a
-    p = points.copy()
-    for _ in range(n_iter):
-        p = p + 0.5 * (w @ p - p)
-        p = p - 0.53 * (w @ p - p)
-    return p
-
-
-@functools.lru_cache(maxsize=4)
-def lidc_thorax_surface(ct_path: Path, step: int = 1, smooth: int = 20) -> TriSurface:
-    """Body surface of the 3 mm LIDC CT: HU > -500, largest component, holes filled.
-
-    ``step`` > 1 coarsens marching cubes (a stand-in for the inverse mesh's surface).
-    """
-    import nibabel as nib
-    from skimage.measure import marching_cubes
-
-    img = nib.load(str(ct_path))
-    ct = np.asarray(img.dataobj).astype(np.float32)
-    m = ndi.binary_opening(ct > -500, iterations=2)
-    lab, _ = ndi.label(m)
-    sizes = np.bincount(lab.ravel())
-    sizes[0] = 0
-    m = lab == sizes.argmax()
-    for k in range(m.shape[2]):
-        m[:, :, k] = ndi.binary_fill_holes(m[:, :, k])
-    m = ndi.gaussian_filter(m.astype(np.float32), 0.8 * step)
-    # Coarser surfaces sample the smoothed mask every ``step`` voxels (marching cubes'
-    # own step_size can leave the surface open).
-    m = np.pad(m[::step, ::step, ::step], 1)
-    v, f, _, _ = marching_cubes(m, 0.5)
-    v = (v - 1.0) * step
-    aff = img.affine
-    xyz = (v @ aff[:3, :3].T + aff[:3, 3]) / 1000.0
-    if np.linalg.det(aff[:3, :3]) < 0:  # a mirrored index->RAS map flips orientation
-        f = f[:, ::-1]
-    xyz = _taubin(xyz, f, smooth)
-    s = TriSurface(xyz, f, name="thorax")
-    if s.enclosed_volume < 0:
-        s = TriSurface(xyz, f[:, ::-1], name="thorax")
-    return s
 
 
 def two_ellipsoids() -> TriSurface:

@@ -15,14 +15,15 @@ from meshgen.electrodes import (
     electrode_report,
 )
 from meshgen.electrodes.tri2d import triangle_min_angles
-from tests.meshgen.electrode_surfaces import is_closed_oriented, lidc_thorax_surface
+from meshgen.surface import quick_body_surface
+from tests.meshgen.electrode_surfaces import is_closed_oriented
 
 pytestmark = [pytest.mark.data, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")
 def thorax(shared_data_module):
-    return lidc_thorax_surface(shared_data_module("ct", "lidc_chest_ct_3mm.nii.gz"))
+    return quick_body_surface(shared_data_module("ct", "lidc_chest_ct_3mm.nii.gz"))
 
 
 @pytest.fixture(scope="module")
