@@ -31,8 +31,8 @@ from eidors_bridge.commands._mesh_options import (
     add_size_arguments,
     sizes_from_args,
 )
-from eidors_bridge.errors import BridgeError
 from eidors_bridge.pipeline.build import build, build_report
+from eidors_bridge.pipeline.hyperparameter import parse_hyperparameter
 from eidors_bridge.pipeline.models import BuildOptions
 from meshgen.errors import ElectrodeError
 
@@ -57,6 +57,7 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--amplitude", type=float, default=0.01, help="drive current, A (0.01)")
     g.add_argument(
         "--hyperparameter",
+        type=parse_hyperparameter,
         default="lcurve",
         metavar="VALUE|lcurve|gcv",
         help="hyperparameter.value of inv_model (EIDORS squares it); lcurve/gcv: chosen on "
@@ -88,15 +89,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
 
 
-def _hyperparameter(text: str) -> float | str:
-    if text in ("lcurve", "gcv"):
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise BridgeError(f"--hyperparameter {text!r}: give a number, lcurve or gcv") from None
-
-
 def options_from_args(args: argparse.Namespace) -> BuildOptions:
     """The :class:`BuildOptions` of a parsed command line."""
     if getattr(args, "electrode_radius", None) is not None:
@@ -118,7 +110,7 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         meas=args.meas,
         meas_current=args.meas_current,
         amplitude=args.amplitude,
-        hyperparameter=_hyperparameter(args.hyperparameter),
+        hyperparameter=args.hyperparameter,
         prior=args.prior,
         input_kind=args.input_kind,
         spacing=tuple(args.spacing) if args.spacing else None,

@@ -39,6 +39,7 @@ from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.matfile import read_inverse_model, write_mat
 from eidors_bridge.measured.protocol import ORDER_PRESETS
 from eidors_bridge.pipeline.eidors_files import load_frames, reconstruct_image
+from eidors_bridge.pipeline.hyperparameter import choose_hyperparameter, parse_hyperparameter
 from eidors_bridge.pipeline.progress import format_table
 
 NAME = "reconstruct"
@@ -77,6 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--hyperparameter",
+        type=parse_hyperparameter,
         default=None,
         metavar="VALUE|lcurve|gcv",
         help="a value, or choose by L-curve corner / GCV minimum (build "
@@ -211,21 +213,12 @@ def device_options(args: argparse.Namespace):
     )
 
 
-def _hp(text: str | None):
-    if text is None or text in ("lcurve", "gcv"):
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise FormatError(f"--hyperparameter {text!r}: give a number, lcurve or gcv") from None
-
-
 def _run_measured(args: argparse.Namespace, device) -> int:
     from eidors_bridge.measured.reconstruct import reconstruct_measured
 
     if args.ref is None or args.data is None:
         raise FormatError("measured data need both --ref and --data (e.g. FILE:auto-min, FILE)")
-    hp = _hp(args.hyperparameter) if args.hyperparameter is not None else "lcurve"
+    hp = args.hyperparameter if args.hyperparameter is not None else "lcurve"
     res = reconstruct_measured(
         args.model,
         args.ref,
@@ -298,7 +291,7 @@ def _run_folder(args: argparse.Namespace) -> int:
     extra = not device.is_default() or args.vtu_step is not None
     if uses_device_data(args.ref, args.data, extra):
         return _run_measured(args, device)
-    hp = _hp(args.hyperparameter) if args.hyperparameter is not None else "lcurve"
+    hp = args.hyperparameter if args.hyperparameter is not None else "lcurve"
     res = reconstruct_study(
         args.model,
         ref=args.ref,
@@ -363,14 +356,11 @@ def run(args: argparse.Namespace) -> int:
         n_meas = imdl.fwd_model.n_meas or None
         ref = load_frames(args.ref, n_meas)
         data = load_frames(args.data, n_meas)
-    hp = _hp(args.hyperparameter)
-    if hp is not None:
-        if isinstance(hp, str):
-            from solver.hyperparameter import select_hyperparameter
-
-            r = ref.mean(axis=1) if ref.ndim == 2 else ref
-            hp = select_hyperparameter(imdl, r, data, method=hp).hp
-        imdl = imdl.with_(hyperparameter=hp)
+    if args.hyperparameter is not None:
+        r = ref.mean(axis=1) if ref.ndim == 2 else ref
+        imdl = imdl.with_(
+            hyperparameter=choose_hyperparameter(imdl, r, data, args.hyperparameter).value
+        )
     t0 = time.perf_counter()
     img = reconstruct_image(imdl, ref, data)
     seconds = time.perf_counter() - t0

@@ -1,12 +1,16 @@
-"""Measured recordings on a built model folder: difference images over time.
+"""``thoraxmesh reconstruct DIR|INV_MODEL.mat`` with device files: measured recordings.
+
+Difference images over time of a device recording on a built model folder (or, through
+:func:`prepare_measured`, on a bare inv_model file).
 
 :func:`reconstruct_measured` reads reference and data frames from device files
-(``FILE[#VARIABLE][:FRAMES|:auto-min|...]``, any format of :mod:`eidors_bridge.devices`),
-matches the device protocol and electrode placement to the model
-(:mod:`eidors_bridge.measured.protocol`), optionally scales the model or fits its background
-conductivity, precomputes the one-step Gauss-Newton reconstruction matrix (float32) and
-applies it to every data frame (normalised difference against the mean reference frame),
-then writes the images, statistics and pictures (:mod:`eidors_bridge.measured.outputs`).
+(``FILE[#VARIABLE][:FRAMES|:auto-min|...]``, any format of
+:mod:`eidors_bridge.devices`), matches the device protocol and electrode placement to
+the model (:mod:`eidors_bridge.measured.protocol`), optionally scales the model or fits
+its background conductivity, precomputes the one-step Gauss-Newton reconstruction matrix
+(float32) and applies it to every data frame (normalised difference against the mean
+reference frame), then writes the images, statistics and pictures
+(:mod:`eidors_bridge.measured.outputs`).
 
 Frames per second are those of the real-time step alone: difference data plus the
 matrix product for all data frames, the matrix being built once beforehand.
@@ -40,7 +44,7 @@ from eidors_bridge.measured.protocol import (
     match_protocol,
     parse_frame_spec,
 )
-from solver.hyperparameter import select_hyperparameter
+from eidors_bridge.pipeline.hyperparameter import choose_hyperparameter
 from solver.inverse import reconstruction_matrix
 from solver.linearise import difference_data
 from solver.model import InverseModel
@@ -164,19 +168,6 @@ def _electrode_map(model, n: int, opts: DeviceOptions):
         reverse=opts.reverse_electrodes,
         model=model,
     )
-
-
-def _choose_hp(imdl, vh, vi, hyperparameter):
-    if isinstance(hyperparameter, str):
-        if hyperparameter not in ("lcurve", "gcv"):
-            raise FormatError(f"hyperparameter {hyperparameter!r}: give a number, lcurve or gcv")
-        # the frame farthest from the reference carries the breathing signal best
-        dv = difference_data(imdl, vh, vi)
-        k = int(np.argmax(np.linalg.norm(dv, axis=0)))
-        ch = select_hyperparameter(imdl, vh, vi[:, k], method=hyperparameter)
-        return ch.hp, hyperparameter, ch
-    hp = float(imdl.hyperparameter if hyperparameter is None else hyperparameter)
-    return hp, "fixed", None
 
 
 @dataclass(frozen=True, eq=False)
@@ -329,7 +320,8 @@ def reconstruct_measured(
     device : DeviceOptions
     prior : {"laplace", "noser", "tikhonov"}, optional
     hyperparameter : float, "lcurve", "gcv" or None
-        A rule is applied to the data frame farthest from the reference; None keeps the
+        A rule is applied to the data frame farthest from the reference
+        (:func:`eidors_bridge.pipeline.hyperparameter.choose_hyperparameter`); None keeps the
         model's value (meant for non-normalised data: normalised data need a far smaller
         one).
     out : path, optional
@@ -365,7 +357,9 @@ def reconstruct_measured(
     matched, vh, vi = prep.imdl, prep.vh, prep.vi
     timings = {"read": time.perf_counter() - t0}
     t1 = time.perf_counter()
-    hp, method, choice = _choose_hp(matched, vh, vi, hyperparameter)
+    # a rule looks at the frame farthest from the reference: the breathing signal is
+    # strongest there
+    hp, method, choice = choose_hyperparameter(matched, vh, vi, hyperparameter, frame="farthest")
     timings["hyperparameter"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     rm = reconstruction_matrix(matched, hyperparameter=hp).astype(np.float32)

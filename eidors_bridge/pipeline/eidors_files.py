@@ -1,6 +1,7 @@
-"""EIDORS files in, EIDORS files out: forward data for a fwd_model, images from data.
+"""``thoraxmesh forward MODEL.mat`` and ``thoraxmesh reconstruct INV_MODEL.mat``: EIDORS files.
 
-The library side of ``thoraxmesh forward`` and ``thoraxmesh reconstruct``: read what the
+Forward data for a fwd_model and images from data, on EIDORS ``.mat`` files alone (no
+build folder; for a folder see :mod:`eidors_bridge.pipeline.reconstruct`): read what the
 files hold, call the thoraxmesh solver, and return EIDORS ``data`` / ``image`` objects
 (:class:`~eidors_bridge.types.Data`, :class:`~eidors_bridge.types.Image`) for
 :func:`~eidors_bridge.mat.write_mat`.

@@ -1,5 +1,9 @@
-"""``thoraxmesh reconstruct DIR``: images on a built model folder, with pictures and, for
-simulated data, the lung-volume recovery of the paper's section 4.3.
+"""``thoraxmesh reconstruct DIR``: images of simulated or EIDORS data on a built folder.
+
+With pictures and, for simulated data, the lung-volume recovery of the paper's section
+4.3. Device recordings go to :mod:`eidors_bridge.measured.reconstruct` instead
+(:func:`uses_device_data`), a bare ``inv_model.mat`` to
+:mod:`eidors_bridge.pipeline.eidors_files`.
 
 Reads ``DIR/inv_model.mat`` and two data files (default: the ``simulate`` output), picks
 the hyperparameter (a value, the L-curve corner or the GCV minimum), reconstructs on the
@@ -26,13 +30,13 @@ from eidors_bridge.errors import BridgeError, FormatError
 from eidors_bridge.mat.matfile import read_inverse_model, write_mat
 from eidors_bridge.meshes.meshio_io import write_model_vtu
 from eidors_bridge.pipeline.eidors_files import load_frames
+from eidors_bridge.pipeline.hyperparameter import ChosenHyperparameter, choose_hyperparameter
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.recovery import lung_recovery
 from eidors_bridge.pipeline.simulate import SIM_FILES
 from eidors_bridge.types import Image
 from meshgen.io.atomic import atomic_write_text
 from solver.absolute import difference_gauss_newton
-from solver.hyperparameter import select_hyperparameter
 from solver.inverse import reconstruct
 from solver.model import InverseModel
 
@@ -113,20 +117,8 @@ def _frames(path: str | Path, n_meas: int) -> np.ndarray:
     return load_frames(path, n_meas)
 
 
-def _choose(imdl: InverseModel, vh, vi, hyperparameter) -> tuple[float, str, Any]:
-    if isinstance(hyperparameter, str) and hyperparameter in ("lcurve", "gcv"):
-        choice = select_hyperparameter(imdl, vh, vi, method=hyperparameter)
-        return choice.hp, hyperparameter, choice
-    try:
-        hp = float(hyperparameter) if hyperparameter is not None else imdl.hyperparameter
-    except (TypeError, ValueError):
-        raise BridgeError(
-            f"hyperparameter {hyperparameter!r}: give a number, 'lcurve' or 'gcv'"
-        ) from None
-    return hp, "fixed", None
-
-
 def _attempt(figs: list[str], make: Callable[[], Path]) -> None:
+    """Make one figure and note its name in ``figs``; a failure is logged, not raised."""
     try:
         figs.append(Path(make()).name)
     except (BridgeError, RuntimeError, ValueError) as exc:
@@ -176,13 +168,65 @@ def reconstruct_study(
     StudyResult
     """
     folder = Path(folder)
+    t0 = time.perf_counter()
+    imdl, vh, vi = _read_study(folder, ref, data, prior)
+    timings = {"read": time.perf_counter() - t0}
+    t1 = time.perf_counter()
+    chosen = choose_hyperparameter(imdl, vh, vi, hyperparameter)
+    timings["hyperparameter"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    x = _solve(imdl, vh, vi, chosen.value, iterations)
+    timings["reconstruct"] = time.perf_counter() - t2
+    log.info(
+        "reconstructed with %s prior, hp %.3g (%s) in %.2f s",
+        imdl.prior,
+        chosen.value,
+        chosen.method,
+        timings["reconstruct"],
+    )
+    recovery = _recovery(x, imdl, thresholds)
+    out = Path(out) if out is not None else folder / "reconstruction"
+    files = _write_study(
+        out, x, imdl, chosen, recovery, timings, figures=figures, iterations=iterations
+    )
+    return StudyResult(x, chosen.value, chosen.method, recovery, files, timings, out)
+
+
+def _read_study(
+    folder: Path,
+    ref: str | Path | np.ndarray | None,
+    data: str | Path | np.ndarray | None,
+    prior: str | None,
+) -> tuple[InverseModel, np.ndarray, np.ndarray]:
+    """The inverse model of a build folder and the reference and data frames.
+
+    Parameters
+    ----------
+    folder : Path
+        A ``thoraxmesh build`` folder.
+    ref, data, prior
+        As in :func:`reconstruct_study`; missing ``ref`` / ``data`` are the ``thoraxmesh
+        simulate`` files of ``folder``.
+
+    Returns
+    -------
+    imdl : InverseModel
+        With ``prior`` applied.
+    vh : ndarray of shape (n_meas,)
+        The (mean) reference frame.
+    vi : ndarray of shape (n_meas,) or (n_meas, n_frames)
+
+    Raises
+    ------
+    FormatError
+        No ``inv_model.mat``, or a data file that does not exist.
+    """
     if not (folder / "inv_model.mat").exists():
         raise FormatError(f"{folder} has no inv_model.mat; run thoraxmesh build first")
-    t0 = time.perf_counter()
     imdl = read_inverse_model(folder / "inv_model.mat")
     if prior is not None:
         imdl = imdl.with_(prior=prior)
-    fine, coarse = imdl.fwd_model, imdl.reconstruction_model
+    n_meas = imdl.fwd_model.n_meas
     simulated = ref is None and data is None
     if ref is None:
         ref = folder / SIM_FILES["ref"]
@@ -192,37 +236,115 @@ def reconstruct_study(
         if not isinstance(p, np.ndarray) and not Path(p).exists():
             hint = " (run thoraxmesh simulate DIR first)" if simulated else ""
             raise FormatError(f"--{name} file {p} does not exist{hint}")
-    vh = ref if isinstance(ref, np.ndarray) else _frames(ref, fine.n_meas)
-    vi = data if isinstance(data, np.ndarray) else _frames(data, fine.n_meas)
+    vh = ref if isinstance(ref, np.ndarray) else _frames(ref, n_meas)
+    vi = data if isinstance(data, np.ndarray) else _frames(data, n_meas)
     if vh.ndim == 2:
         vh = vh.mean(axis=1)
-    timings = {"read": time.perf_counter() - t0}
-    t1 = time.perf_counter()
-    hp, method, choice = _choose(imdl, vh, vi, hyperparameter)
-    timings["hyperparameter"] = time.perf_counter() - t1
-    t2 = time.perf_counter()
+    return imdl, vh, vi
+
+
+def _solve(
+    imdl: InverseModel, vh: np.ndarray, vi: np.ndarray, hp: float, iterations: int
+) -> np.ndarray:
+    """One-step Gauss-Newton image, or ``iterations`` of non-linear difference Gauss-Newton.
+
+    Parameters
+    ----------
+    imdl : InverseModel
+    vh, vi : ndarray
+        Reference and data frames.
+    hp : float
+        Hyperparameter.
+    iterations : int
+        0 for the one-step image; the non-linear solver takes one data frame.
+
+    Returns
+    -------
+    ndarray of shape (n_coarse,) or (n_coarse, n_frames)
+
+    Raises
+    ------
+    FormatError
+        Several data frames with ``iterations > 0``.
+    """
     if iterations > 0:
         if vi.ndim != 1:
             raise FormatError("non-linear difference imaging (--iterations) takes one data frame")
-        x = difference_gauss_newton(imdl, vh, vi, hyperparameter=hp, max_iter=iterations)
-    else:
-        x = reconstruct(imdl, vh, vi, hyperparameter=hp)
-    timings["reconstruct"] = time.perf_counter() - t2
-    log.info(
-        "reconstructed with %s prior, hp %.3g (%s) in %.2f s",
-        imdl.prior,
-        hp,
-        method,
-        timings["reconstruct"],
-    )
+        return difference_gauss_newton(imdl, vh, vi, hyperparameter=hp, max_iter=iterations)
+    return reconstruct(imdl, vh, vi, hyperparameter=hp)
+
+
+def _has_lungs(fine: Any) -> bool:
+    """Whether the forward model has both lung regions (the truth of simulated data)."""
+    return all(k in fine.regions for k in ("right_lung", "left_lung"))
+
+
+def _recovery(
+    x: np.ndarray, imdl: InverseModel, thresholds: tuple[float | str, ...]
+) -> dict[str, dict[str, Any]]:
+    """Lung-recovery figures per threshold rule; empty unless one frame on a dual model
+    whose forward mesh has both lungs.
+
+    Parameters
+    ----------
+    x : ndarray
+        The image on the reconstruction mesh.
+    imdl : InverseModel
+    thresholds : tuple
+        Threshold rules (:func:`eidors_bridge.pipeline.recovery.lung_recovery`).
+
+    Returns
+    -------
+    dict
+        ``LungRecovery.to_dict()`` per rule name.
+    """
+    fine, coarse = imdl.fwd_model, imdl.reconstruction_model
     recovery: dict[str, dict[str, Any]] = {}
-    single = x.ndim == 1
-    has_lungs = all(k in fine.regions for k in ("right_lung", "left_lung"))
-    if single and has_lungs and fine.coarse2fine is not None:
+    if x.ndim == 1 and _has_lungs(fine) and fine.coarse2fine is not None:
         for rule in thresholds:
             r = lung_recovery(x, fine, coarse, fine.coarse2fine, threshold=rule)
             recovery[r.threshold_rule] = r.to_dict()
-    out = Path(out) if out is not None else folder / "reconstruction"
+    return recovery
+
+
+def _write_study(
+    out: Path,
+    x: np.ndarray,
+    imdl: InverseModel,
+    chosen: ChosenHyperparameter,
+    recovery: dict[str, dict[str, Any]],
+    timings: dict[str, float],
+    *,
+    figures: bool,
+    iterations: int,
+) -> list[str]:
+    """Write ``image.mat``, ``image.vtu``, the PNGs and ``recovery.json`` (all or nothing).
+
+    Parameters
+    ----------
+    out : Path
+        Output folder, replaced.
+    x : ndarray
+        The image on the reconstruction mesh.
+    imdl : InverseModel
+    chosen : ChosenHyperparameter
+    recovery : dict
+        As :func:`_recovery` returns.
+    timings : dict
+        Seconds per stage; gets ``"figures"``.
+    figures : bool
+        Write the PNGs.
+    iterations : int
+        Non-linear iterations (for the record).
+
+    Returns
+    -------
+    list of str
+        Names of the files written.
+    """
+    coarse = imdl.reconstruction_model
+    hp = chosen.value
+    single = x.ndim == 1
     files: list[str] = []
     with atomic_directory(out, overwrite=True) as work:
         img = Image(
@@ -238,35 +360,12 @@ def reconstruct_study(
         files += ["image.mat", "image.vtu"]
         if figures:
             t3 = time.perf_counter()
-            if choice is not None and method == "lcurve":
-                idx = int(np.argmin(np.abs(choice.hps - hp)))
-                _attempt(
-                    files,
-                    lambda: F.plot_lcurve(
-                        choice.residual, choice.seminorm, choice.hps, idx, work / "lcurve.png"
-                    ),
-                )
-            if single:
-                thr = next(iter(recovery.values()))["threshold"] if recovery else None
-                _attempt(
-                    files,
-                    lambda: F.plot_reconstruction(
-                        coarse,
-                        x,
-                        work / "reconstruction.png",
-                        threshold=thr,
-                        true_lungs=fine if has_lungs else None,
-                    ),
-                )
-            else:
-                _attempt(
-                    files, lambda: F.plot_time_series(coarse, list(x.T), work / "time_series.png")
-                )
+            files += _study_figures(work, x, imdl, chosen, recovery)
             timings["figures"] = time.perf_counter() - t3
         record = {
             "prior": imdl.prior if isinstance(imdl.prior, str) else "matrix",
             "hyperparameter": hp,
-            "method": method,
+            "method": chosen.method,
             "solver": f"difference Gauss-Newton, {iterations} iterations"
             if iterations > 0
             else "one-step Gauss-Newton",
@@ -277,4 +376,59 @@ def reconstruct_study(
         }
         atomic_write_text(work / "recovery.json", json.dumps(record, indent=2))
         files.append("recovery.json")
-    return StudyResult(x, hp, method, recovery, files, timings, out)
+    return files
+
+
+def _study_figures(
+    work: Path,
+    x: np.ndarray,
+    imdl: InverseModel,
+    chosen: ChosenHyperparameter,
+    recovery: dict[str, dict[str, Any]],
+) -> list[str]:
+    """The L-curve (when it chose the value), and the image or its time series.
+
+    A figure that fails is logged and skipped: the image files matter more.
+
+    Parameters
+    ----------
+    work : Path
+        Where to write.
+    x : ndarray
+        The image on the reconstruction mesh.
+    imdl : InverseModel
+    chosen : ChosenHyperparameter
+    recovery : dict
+        Its first rule's threshold is drawn.
+
+    Returns
+    -------
+    list of str
+        Names of the PNGs written.
+    """
+    fine, coarse = imdl.fwd_model, imdl.reconstruction_model
+    hp, method, choice = chosen
+    files: list[str] = []
+    if choice is not None and method == "lcurve":
+        idx = int(np.argmin(np.abs(choice.hps - hp)))
+        _attempt(
+            files,
+            lambda: F.plot_lcurve(
+                choice.residual, choice.seminorm, choice.hps, idx, work / "lcurve.png"
+            ),
+        )
+    if x.ndim == 1:
+        thr = next(iter(recovery.values()))["threshold"] if recovery else None
+        _attempt(
+            files,
+            lambda: F.plot_reconstruction(
+                coarse,
+                x,
+                work / "reconstruction.png",
+                threshold=thr,
+                true_lungs=fine if _has_lungs(fine) else None,
+            ),
+        )
+    else:
+        _attempt(files, lambda: F.plot_time_series(coarse, list(x.T), work / "time_series.png"))
+    return files

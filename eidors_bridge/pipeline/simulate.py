@@ -1,8 +1,9 @@
-"""Synthetic lung data on a built model (the paper's section 4.3 experiment).
+"""``thoraxmesh simulate DIR``: synthetic lung data on a built model folder.
 
-A homogeneous reference frame and a frame with the lungs at another conductivity, both
-solved on the fine forward model, optionally with noise at a given SNR defined as EIDORS
-``add_noise`` does: ``||vi - vh|| / ||noise|| = 10^(dB/20)``.
+The paper's section 4.3 experiment: a homogeneous reference frame and a frame with the
+lungs at another conductivity, both solved on the fine forward model, optionally with
+noise at a given SNR defined as EIDORS ``add_noise`` does:
+``||vi - vh|| / ||noise|| = 10^(dB/20)``.
 """
 
 from __future__ import annotations
