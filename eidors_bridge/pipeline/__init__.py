@@ -3,8 +3,9 @@
 ``build`` (CT to EIDORS models in a folder; ``models`` holds its options and result),
 ``simulate`` (homogeneous and lung frames on a built folder), ``reconstruct`` (images on a
 built folder, with the paper's lung-volume ``recovery``), ``eidors_files`` (forward data
-and images from EIDORS files alone); ``outdir`` (all-or-nothing output folders) and
-``progress`` (stage bars and log lines).
+and images from EIDORS files alone); ``hyperparameter`` (the ``VALUE|lcurve|gcv`` choice
+of every command), ``outdir`` (all-or-nothing output folders) and ``progress`` (stage
+bars and log lines).
 """
 
 from eidors_bridge.pipeline.build import (
