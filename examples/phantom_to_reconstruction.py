@@ -29,11 +29,10 @@ import time
 import numpy as np
 
 from eidors_bridge.pipeline import lung_recovery
-from meshgen import labels, mesh_thorax, segment_ct
+from meshgen import TetMesh, Volume, labels, mesh_thorax, segment_ct
 from meshgen.electrodes import ElectrodeInfo, default_layout, electrodes_from_mesh
 from meshgen.io import read_ct
 from meshgen.phantom import make_phantom
-from meshgen.types import TetMesh, Volume
 from solver import (
     ForwardModel,
     InverseModel,

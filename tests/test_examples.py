@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import data_file
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
@@ -73,3 +75,12 @@ def test_measured_breathing_synthetic(tmp_path):
     # The simulated right lung is the larger one and ventilates more (25 % vs 15 %).
     ratio = float(re.search(r"ventilation left/right ([0-9.]+)", out).group(1))
     assert 0.2 < ratio < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_measured_breathing_adult_recording(tmp_path):
+    rec = data_file("eit", "adult_single_plane", "vivo150905_t1_001.get")
+    out = run_example("measured_breathing.py", str(rec), cwd=tmp_path)
+    assert "mk_stim_patterns(16,1,[0,1],[0,1]" in out and "750 frames" in out
+    assert "ventilation left/right" in out
