@@ -62,7 +62,25 @@ def _edge_rank(lengths: np.ndarray, descending: bool) -> np.ndarray:
     return rank
 
 
-def split_pass(points: np.ndarray, faces: np.ndarray, size: np.ndarray):
+def split_pass(
+    points: np.ndarray, faces: np.ndarray, size: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Split at their midpoint the edges longer than 4/3 of the sizing that are the
+    longest edge of both their faces (an independent set: no face is split twice).
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    faces : ndarray of shape (m, 3)
+    size : ndarray of shape (n,)
+        Target edge length at each vertex.
+
+    Returns
+    -------
+    points, faces, size : ndarray
+        New points appended, each with the mean size of its edge.
+    n_split : int
+    """
     table = edge_table(faces)
     e = table.edges
     length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
@@ -417,14 +435,34 @@ def flip_pass(
     max_turn_deg: float | None = None,
     frozen_faces: np.ndarray | None = None,
     min_angle: float = 0.0,
-):
+) -> tuple[np.ndarray, int]:
     """Flip an independent set of edges ("valence" or "delaunay" criterion).
 
-    Only where the two faces meet at less than ``max_crease_deg`` and the new faces turn
-    by less than ``max_turn_deg`` (default the same) from their mean normal; with
-    ``only_faces`` only the longest edge of each of those faces is a candidate. Edges of
-    ``frozen_faces`` (a face mask) are never flipped, nor edges whose flip would leave a
-    triangle with an angle below ``min_angle`` degrees (and below the old faces' one)."""
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    faces : ndarray of shape (m, 3)
+        A closed, consistently oriented manifold.
+    mode : {"valence", "delaunay"}
+        Flip towards valence 6, or where the angles opposite an edge sum beyond pi.
+    max_crease_deg : float
+        Only where the two faces meet at less than this.
+    only_faces : ndarray of bool, optional
+        A face mask: only the longest edge of each of those faces is a candidate.
+    max_turn_deg : float, optional
+        The new faces turn by less than this from the old pair's mean normal (default
+        ``max_crease_deg``).
+    frozen_faces : ndarray of bool, optional
+        A face mask whose edges are never flipped.
+    min_angle : float
+        Refuse flips that leave a triangle with an angle below this (degrees) and below
+        the old faces' smallest.
+
+    Returns
+    -------
+    faces : ndarray of shape (m, 3)
+    n_flipped : int
+    """
     table = edge_table(faces)
     ef = table.edge_faces()
     el = table.edge_local()
@@ -437,21 +475,7 @@ def flip_pass(
     n0 = unit(face_area_vectors(points, faces[f0]))
     n1 = unit(face_area_vectors(points, faces[f1]))
     flat = np.einsum("ij,ij->i", n0, n1) > np.cos(np.radians(max_crease_deg))
-    if mode == "valence":
-        val = np.bincount(e.ravel(), minlength=points.shape[0]).astype(np.int64)
-        before = (val[a] - 6) ** 2 + (val[b] - 6) ** 2 + (val[c] - 6) ** 2 + (val[d] - 6) ** 2
-        after = (val[a] - 7) ** 2 + (val[b] - 7) ** 2 + (val[c] - 5) ** 2 + (val[d] - 5) ** 2
-        gain = (before - after).astype(np.float64)
-        ok = (val[a] > 3) & (val[b] > 3)
-    else:  # Delaunay: flip when the two angles opposite the edge sum to more than pi
-
-        def angle(at, p, q):
-            u = unit(points[p] - points[at])
-            v = unit(points[q] - points[at])
-            return np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0))
-
-        gain = angle(c, a, b) + angle(d, b, a) - np.pi
-        ok = np.ones(e.shape[0], dtype=bool)
+    gain, ok = _flip_gain(points, e, (a, b, c, d), mode)
     new0 = np.stack([a, d, c], axis=1)
     new1 = np.stack([d, b, c], axis=1)
     m0 = unit(face_area_vectors(points, new0))
@@ -479,20 +503,83 @@ def flip_pass(
     new_key = np.minimum(c, d) * nkey + np.maximum(c, d)
     old_key = e[:, 0] * nkey + e[:, 1]
     ok &= ~np.isin(new_key, old_key)
-    score = np.where(ok, gain, -np.inf)
-    order = np.lexsort((np.arange(score.size), -score))
-    srank = np.empty(score.size, dtype=np.int64)
-    srank[order] = np.arange(score.size)
-    best_local = np.argmin(srank[table.face_edges], axis=1)
-    best = table.face_edges[np.arange(faces.shape[0]), best_local]
-    chosen = ok & (np.bincount(best, minlength=e.shape[0]) == 2)
-    # Two flips might create the same new edge; keep the first.
-    idx = np.flatnonzero(chosen)
-    _, first = np.unique(new_key[idx], return_index=True)
-    idx = idx[np.sort(first)]
+    idx = _independent_flips(table, ok, gain, new_key)
     if idx.size == 0:
         return faces, 0
     faces = faces.copy()
     faces[f0[idx]] = new0[idx]
     faces[f1[idx]] = new1[idx]
     return faces, int(idx.size)
+
+
+def _flip_gain(
+    points: np.ndarray,
+    e: np.ndarray,
+    abcd: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    mode: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """What flipping each edge ``a``-``b`` into ``c``-``d`` gains, and whether it may.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    e : ndarray of shape (n_edges, 2)
+    abcd : tuple of ndarray
+        Per edge: its ends ``a``, ``b`` and the opposite vertices ``c``, ``d``.
+    mode : {"valence", "delaunay"}
+        ``"valence"``: the drop of the squared distance of the four valences from 6 (no
+        end may fall to valence 3); ``"delaunay"``: how far the two angles opposite the
+        edge sum beyond pi.
+
+    Returns
+    -------
+    gain : ndarray of float64, shape (n_edges,)
+    ok : ndarray of bool, shape (n_edges,)
+    """
+    a, b, c, d = abcd
+    if mode == "valence":
+        val = np.bincount(e.ravel(), minlength=points.shape[0]).astype(np.int64)
+        before = (val[a] - 6) ** 2 + (val[b] - 6) ** 2 + (val[c] - 6) ** 2 + (val[d] - 6) ** 2
+        after = (val[a] - 7) ** 2 + (val[b] - 7) ** 2 + (val[c] - 5) ** 2 + (val[d] - 5) ** 2
+        return (before - after).astype(np.float64), (val[a] > 3) & (val[b] > 3)
+
+    def angle(at, p, q):
+        u = unit(points[p] - points[at])
+        v = unit(points[q] - points[at])
+        return np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0))
+
+    return angle(c, a, b) + angle(d, b, a) - np.pi, np.ones(e.shape[0], dtype=bool)
+
+
+def _independent_flips(
+    table: Any, ok: np.ndarray, gain: np.ndarray, new_key: np.ndarray
+) -> np.ndarray:
+    """Allowed flips that are the best of both their faces, each new edge made once.
+
+    Parameters
+    ----------
+    table : EdgeTable
+        Edges of the surface.
+    ok : ndarray of bool, shape (n_edges,)
+        Allowed flips.
+    gain : ndarray of shape (n_edges,)
+        Their gain (ties broken by edge index).
+    new_key : ndarray of int64, shape (n_edges,)
+        Key of the edge each flip creates.
+
+    Returns
+    -------
+    ndarray of int64
+        Edges to flip, ascending.
+    """
+    score = np.where(ok, gain, -np.inf)
+    order = np.lexsort((np.arange(score.size), -score))
+    srank = np.empty(score.size, dtype=np.int64)
+    srank[order] = np.arange(score.size)
+    best_local = np.argmin(srank[table.face_edges], axis=1)
+    best = table.face_edges[np.arange(table.face_edges.shape[0]), best_local]
+    chosen = ok & (np.bincount(best, minlength=ok.shape[0]) == 2)
+    # Two flips might create the same new edge; keep the first.
+    idx = np.flatnonzero(chosen)
+    _, first = np.unique(new_key[idx], return_index=True)
+    return idx[np.sort(first)]
