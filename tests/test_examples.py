@@ -4,7 +4,8 @@ Each is started with this interpreter (``sys.executable``) from a temporary work
 directory, so a script that relied on being run from the repository, or on files left by
 another, fails here. The measured-data example runs on its own synthetic recording, so
 the test needs no shared data; the EIDORS round trip also runs in Octave when Octave and
-EIDORS are found, and says so otherwise.
+EIDORS are found, and says so otherwise. Each takes about 45-55 s on 2 shared cores
+(building the coarse phantom model is most of it); only the EIDORS one is marked slow.
 """
 
 from __future__ import annotations
@@ -52,14 +53,13 @@ def test_every_example_has_a_docstring_and_a_test():
         assert text.startswith('"""') and "Run it::" in text, name
 
 
-@pytest.mark.slow
 def test_phantom_to_reconstruction(tmp_path):
     out = run_example("phantom_to_reconstruction.py", cwd=tmp_path)
     assert "lung recovery:" in out and "Dice" in out
     assert "Jacobian 928 x" in out  # 2 rings x 16, adjacent/adjacent, both rings
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # about two minutes with Octave + EIDORS (the Python part is ~50 s)
 def test_eidors_roundtrip(tmp_path):
     out = run_example("eidors_roundtrip.py", "--out", str(tmp_path / "files"), cwd=tmp_path)
     assert "read back: identical structs" in out
@@ -68,7 +68,6 @@ def test_eidors_roundtrip(tmp_path):
     assert "EIDORS agreement: ok" in out or "EIDORS cross-check skipped" in out
 
 
-@pytest.mark.slow
 def test_measured_breathing_synthetic(tmp_path):
     out = run_example("measured_breathing.py", "--synthetic", cwd=tmp_path)
     assert "recording: synthetic" in out and "lung share of the ventilation" in out
@@ -77,7 +76,6 @@ def test_measured_breathing_synthetic(tmp_path):
     assert 0.2 < ratio < 1.0
 
 
-@pytest.mark.slow
 @pytest.mark.data
 def test_measured_breathing_adult_recording(tmp_path):
     rec = data_file("eit", "adult_single_plane", "vivo150905_t1_001.get")
