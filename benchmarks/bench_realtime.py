@@ -59,7 +59,7 @@ from eidors_bridge.measured.reconstruct import DeviceOptions, reconstruct_measur
 from eidors_bridge.measured.stats import cell_weights, side_ventilation  # noqa: E402
 from meshgen.segment.landmarks import segmentation_landmarks  # noqa: E402
 from solver import reconstruction_matrix, select_hyperparameter  # noqa: E402
-from solver.inverse import difference_data  # noqa: E402
+from solver.linearise import difference_data  # noqa: E402
 
 EIT = DATA / "eit"
 CT = DATA / "ct"

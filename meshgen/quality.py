@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from meshgen.io.atomic import atomic_write_text
 from meshgen.types import TetMesh
 from solver.assembly import elem_volumes
 from solver.topology import TET_EDGES, TET_FACES, face_keys
@@ -320,7 +321,6 @@ def quality_table(reports: dict[str, QualityReport]) -> str:
 
 def write_quality_json(path: str | Path, reports: dict[str, QualityReport], **extra: Any) -> None:
     """Write ``{name: report}`` (plus ``extra`` keys) as JSON, atomically."""
-    from meshgen.io.atomic import atomic_write_text
 
     payload = {name: r.to_dict() for name, r in reports.items()}
     payload.update(extra)

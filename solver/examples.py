@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 
 from solver.model import Electrode, ForwardModel, boundary_faces
-from solver.stim import mk_stim_patterns
+from solver.stim import mk_stim_patterns, stim_meas_list
 
 __all__ = ["box_ring_model", "cube_resistor", "grid_mesh"]
 
@@ -73,7 +73,6 @@ def cube_resistor(z_contact: complex = 0.01, n: int = 2) -> ForwardModel:
     z = nodes[:, 2][bdy]
     bottom = bdy[np.all(z == 0.0, axis=1)]
     top = bdy[np.all(z == 1.0, axis=1)]
-    from solver.stim import stim_meas_list
 
     return ForwardModel(
         nodes=nodes,

@@ -25,11 +25,8 @@ from solver.model import InverseModel
 
 log = logging.getLogger(__name__)
 
-# difference_data lives in solver.linearise; it stays importable from here because
-# scripts (benchmarks/bench_realtime.py) import it from solver.inverse.
 __all__ = [
     "ReconstructionMatrix",
-    "difference_data",
     "reconstruct",
     "reconstruction_matrix",
 ]

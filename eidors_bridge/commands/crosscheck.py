@@ -16,6 +16,7 @@ import json
 import logging
 
 from eidors_bridge.octave.crosscheck import crosscheck
+from meshgen.io import atomic_path
 
 NAME = "crosscheck"
 HELP = "compare the thoraxmesh solver with EIDORS in GNU Octave on the same model"
@@ -59,7 +60,6 @@ def run(args: argparse.Namespace) -> int:
             "skipped": report.skipped,
             "ok": report.ok,
         }
-        from meshgen.io import atomic_path
 
         with atomic_path(args.json) as tmp:
             tmp.write_text(json.dumps(doc, indent=2, default=float) + "\n")

@@ -38,9 +38,12 @@ from pathlib import Path
 from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.matfile import read_inverse_model, write_mat
 from eidors_bridge.measured.protocol import ORDER_PRESETS
+from eidors_bridge.measured.reconstruct import DeviceOptions, prepare_measured, reconstruct_measured
 from eidors_bridge.pipeline.eidors_files import load_frames, reconstruct_image
 from eidors_bridge.pipeline.hyperparameter import choose_hyperparameter, parse_hyperparameter
 from eidors_bridge.pipeline.progress import format_table
+from eidors_bridge.pipeline.reconstruct import reconstruct_study, uses_device_data
+from eidors_bridge.report.folder import write_folder_report
 
 NAME = "reconstruct"
 HELP = "difference image from data files with an inv_model file or a built model folder"
@@ -182,7 +185,6 @@ def add_device_arguments(parser: argparse.ArgumentParser) -> None:
 
 def device_options(args: argparse.Namespace):
     """The :class:`~eidors_bridge.measured.reconstruct.DeviceOptions` of a command line."""
-    from eidors_bridge.measured.reconstruct import DeviceOptions
 
     bg = args.background
     if bg is not None and bg != "fit":
@@ -214,7 +216,6 @@ def device_options(args: argparse.Namespace):
 
 
 def _run_measured(args: argparse.Namespace, device) -> int:
-    from eidors_bridge.measured.reconstruct import reconstruct_measured
 
     if args.ref is None or args.data is None:
         raise FormatError("measured data need both --ref and --data (e.g. FILE:auto-min, FILE)")
@@ -285,7 +286,6 @@ def _run_measured(args: argparse.Namespace, device) -> int:
 
 
 def _run_folder(args: argparse.Namespace) -> int:
-    from eidors_bridge.pipeline.reconstruct import reconstruct_study, uses_device_data
 
     device = device_options(args)
     extra = not device.is_default() or args.vtu_step is not None
@@ -322,8 +322,6 @@ def _run_folder(args: argparse.Namespace) -> int:
     rows += [(f"time {k}", f"{v:.2f} s") for k, v in res.timings.items()]
     rows.append(("written", f"{res.out}: {', '.join(res.files)}"))
     if (Path(args.model) / "build.json").exists() and not args.no_figures:
-        from eidors_bridge.report.folder import write_folder_report
-
         rows.append(("report", str(write_folder_report(args.model))))
     print(format_table(rows, title="thoraxmesh reconstruct"))
     return 0
@@ -339,12 +337,9 @@ def run(args: argparse.Namespace) -> int:
     imdl = read_inverse_model(args.model)
     if args.prior is not None:
         imdl = imdl.with_(prior=args.prior)
-    from eidors_bridge.pipeline.reconstruct import uses_device_data
 
     device = device_options(args)
     if uses_device_data(args.ref, args.data, not device.is_default()):
-        from eidors_bridge.measured.reconstruct import prepare_measured
-
         prep = prepare_measured(imdl, args.ref, args.data, device)
         imdl, ref, data = prep.imdl, prep.vh, prep.vi
         if args.hyperparameter is None and device.normalize:

@@ -36,6 +36,7 @@ from eidors_bridge.measured.fit import (
     fit_background,
     scale_inverse_model,
 )
+from eidors_bridge.measured.outputs import write_outputs
 from eidors_bridge.measured.protocol import (
     FrameSpec,
     MatchedProtocol,
@@ -344,7 +345,6 @@ def reconstruct_measured(
         Unreadable files, frames out of range, a protocol or electrode count that does not
         fit the model (the message gives the expected numbers).
     """
-    from eidors_bridge.measured.outputs import write_outputs
 
     folder = Path(folder)
     if not (folder / "inv_model.mat").exists():

@@ -25,6 +25,7 @@ import numpy as np
 from eidors_bridge.errors import FormatError
 from eidors_bridge.mat.index import row_keys
 from meshgen.io.atomic import atomic_path
+from meshgen.labels import NAMES
 from meshgen.types import TetMesh
 from solver.errors import ModelError
 from solver.model import Electrode, ForwardModel, boundary_faces
@@ -198,7 +199,6 @@ def mesh_to_forward_model(
 
 def _region_ids(model: ForwardModel) -> np.ndarray:
     """An id per tet: ``region_<id>`` names keep their id, others count from 1."""
-    from meshgen.labels import NAMES
 
     by_name = {v: k for k, v in NAMES.items()}
     out = np.zeros(model.n_elems, dtype=np.int64)

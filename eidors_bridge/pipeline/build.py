@@ -18,11 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from eidors_bridge.figures.build import build_figures
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages, format_table
+from eidors_bridge.pipeline.simulate import simulate_lungs
+from eidors_bridge.report.folder import write_folder_report
 from meshgen.electrodes import write_mesh_electrodes
+from meshgen.io import write_labels
 from meshgen.io.atomic import atomic_write_text
 from meshgen.io.meshes import write_stl, write_tetmesh_vtu
 from meshgen.quality import QualityReport, quality_report, quality_table, write_quality_json
@@ -35,6 +39,7 @@ from meshgen.thorax import (
     ring_stimulation,
 )
 from solver.c2f import coarse2fine, parameter_map
+from solver.hyperparameter import select_hyperparameter
 from solver.model import InverseModel
 
 __all__ = [
@@ -149,8 +154,6 @@ def build_models(
 
 def _typical_hyperparameter(inv: InverseModel, method: str) -> float:
     """The L-curve (or GCV) choice for a typical lung-sized change on this model."""
-    from eidors_bridge.pipeline.simulate import simulate_lungs
-    from solver.hyperparameter import select_hyperparameter
 
     sim = simulate_lungs(inv.fwd_model.with_(coarse2fine=None))
     hp = select_hyperparameter(inv, sim.vh, sim.vi, method=method).hp
@@ -257,7 +260,6 @@ def _write_build(
         write_mesh_electrodes(work, meshes.forward, b.meshed.fwd_electrodes)
         write_mesh_electrodes(work, meshes.inverse, b.meshed.inv_electrodes, "inv_")
         write_stl(work / "thorax.stl", meshes.surfaces.thorax)
-        from meshgen.io import write_labels
 
         write_labels(work / "labels.nii.gz", b.source.labels)
         quality = {
@@ -268,8 +270,6 @@ def _write_build(
     figures: list[tuple[str, str, str]] = []
     if b.options.figures:
         with stages.stage("figures and report"):
-            from eidors_bridge.figures.build import build_figures
-
             figures = build_figures(b, work)
     summary = _summary(b, quality)
     record = {
@@ -292,8 +292,6 @@ def _write_build(
     }
     atomic_write_text(work / "build.json", json.dumps(record, indent=2, default=str))
     if b.options.figures:
-        from eidors_bridge.report.folder import write_folder_report
-
         write_folder_report(work)
     return summary, quality
 

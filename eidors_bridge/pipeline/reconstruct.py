@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 
 from eidors_bridge import figures as F
+from eidors_bridge.devices import detect_format
 from eidors_bridge.errors import BridgeError, FormatError
 from eidors_bridge.mat.matfile import read_inverse_model, write_mat
+from eidors_bridge.measured.protocol import parse_frame_spec
 from eidors_bridge.meshes.meshio_io import write_model_vtu
 from eidors_bridge.pipeline.eidors_files import load_frames
 from eidors_bridge.pipeline.hyperparameter import ChosenHyperparameter, choose_hyperparameter
@@ -92,8 +94,6 @@ def uses_device_data(ref: Any, data: Any, device_options_given: bool = False) ->
         return device_options_given
     if device_options_given:
         return True
-    from eidors_bridge.devices import detect_format
-    from eidors_bridge.measured.protocol import parse_frame_spec
 
     for spec in (ref, data):
         if spec is None or isinstance(spec, np.ndarray):

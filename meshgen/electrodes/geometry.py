@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from meshgen.surface.ops import face_area_vectors
+from solver.topology import face_keys
 
 __all__ = [
     "closest_point_on_surface",
@@ -42,8 +43,10 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     faces = np.asarray(faces, dtype=np.int64)
     half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     half.sort(axis=1)
-    edges, inverse = np.unique(half, axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
+    n = int(faces.max()) + 1 if faces.size else 1
+    # Keys sort like the rows: the same edges and inverse as np.unique(half, axis=0).
+    _, first, inverse = np.unique(face_keys(half, n), return_index=True, return_inverse=True)
+    return half[first], inverse.reshape(-1, 3)
 
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

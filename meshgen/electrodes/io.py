@@ -19,6 +19,7 @@ import numpy as np
 
 from meshgen.electrodes.imprint import ElectrodeInfo
 from meshgen.electrodes.layout import ElectrodeShape
+from meshgen.electrodes.model import mesh_electrode_infos
 from meshgen.errors import ElectrodeError
 from meshgen.io.atomic import atomic_path, atomic_write_text
 from meshgen.types import TetMesh
@@ -166,7 +167,6 @@ def write_mesh_electrodes(
     infos : list of ElectrodeInfo
         The descriptions as measured on the mesh.
     """
-    from meshgen.electrodes.model import mesh_electrode_infos
 
     out_dir = Path(out_dir)
     measured = mesh_electrode_infos(mesh, infos)

@@ -10,6 +10,7 @@ import numpy as np
 from meshgen.errors import CTReadError
 from meshgen.io._orient import as_3d
 from meshgen.io._registry import register_format
+from meshgen.io.atomic import atomic_path
 from meshgen.types import Volume
 
 __all__ = ["read", "write"]
@@ -52,7 +53,6 @@ def read(path: str | Path, spacing: float | Sequence[float] | None = None) -> Vo
 
 def write(path: str | Path, volume: Volume) -> Path:
     """Save the voxel array only (the affine is lost; keep the spacing yourself)."""
-    from meshgen.io.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -28,6 +28,7 @@ from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.surface.extract import check_surfaces, extract_surfaces
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.types import TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency, face_keys
@@ -240,8 +241,6 @@ def build_forward_mesh(
         if -1 in organ_regions:
             raise TetgenError("organ surfaces need names from meshgen.labels or organ_regions")
     if check:
-        from meshgen.surface.extract import check_surfaces
-
         check_surfaces(thorax, organs)
     mesh, _ = tetrahedralize(
         thorax, organs, organ_regions,
@@ -266,8 +265,6 @@ def build_inverse_mesh(
     """
     sizes = get_sizes(sizes)
     if check:
-        from meshgen.surface.extract import check_surfaces
-
         check_surfaces(thorax, [])
     mesh, _ = tetrahedralize(
         thorax, [], [], max_volume={L.SOFT_TISSUE: sizes.inverse_volume * ML},
@@ -368,7 +365,6 @@ def mesh_labels(
     SurfaceError, TetgenError
         Missing lungs, surfaces that cannot be made valid, sizes TetGen cannot meet.
     """
-    from meshgen.surface.extract import extract_surfaces
 
     sizes = get_sizes(sizes)
     t0 = time.perf_counter()
