@@ -29,14 +29,12 @@ import time
 import numpy as np
 
 from eidors_bridge.pipeline import lung_recovery
-from meshgen import TetMesh, Volume, labels, mesh_thorax, segment_ct
-from meshgen.electrodes import ElectrodeInfo, default_layout, electrodes_from_mesh
+from meshgen import Volume, forward_model, mesh_thorax, segment_ct
+from meshgen.electrodes import default_layout
 from meshgen.io import read_ct
 from meshgen.phantom import make_phantom
 from solver import (
-    ForwardModel,
     InverseModel,
-    Stimulation,
     coarse2fine,
     forward,
     jacobian,
@@ -45,36 +43,6 @@ from solver import (
     reconstruct,
     select_hyperparameter,
 )
-
-
-def solver_model(
-    mesh: TetMesh,
-    electrodes: list[ElectrodeInfo],
-    stimulation: list[Stimulation],
-    meas_select: np.ndarray,
-    name: str,
-) -> ForwardModel:
-    """A solver forward model of one meshed thorax: electrodes, patterns, named regions."""
-    # Region ids of the mesh are the segmentation labels; the solver keeps named element
-    # sets, which EIDORS sees as ``mat_idx`` and lung_recovery looks up by name.
-    regions = {
-        labels.NAMES[int(r)]: np.flatnonzero(mesh.elem_regions == r)
-        for r in np.unique(mesh.elem_regions)
-    }
-    # Measurements are voltage differences, so any node can be ground; the one nearest
-    # the centroid keeps the node potentials symmetric.
-    gnd = int(np.argmin(np.linalg.norm(mesh.nodes - mesh.nodes.mean(axis=0), axis=1)))
-    return ForwardModel(
-        nodes=mesh.nodes,
-        elems=mesh.elems,
-        electrodes=electrodes_from_mesh(mesh, infos=electrodes),
-        stimulation=stimulation,
-        gnd_node=gnd,
-        regions=regions,
-        boundary=mesh.boundary,
-        meas_select=meas_select,
-        name=name,
-    )
 
 
 def main() -> None:
@@ -105,8 +73,10 @@ def main() -> None:
     # 10 mA, no measurements on driven electrodes: EIDORS
     # mk_stim_patterns(16, 2, '{ad}', '{ad}', {'no_meas_current'}, 0.01).
     stim, sel = mk_stim_patterns(16, 2, "{ad}", "{ad}", ["no_meas_current"], 0.01)
-    fine = solver_model(fine_mesh, meshed.fwd_electrodes, stim, sel, "fine")
-    coarse = solver_model(coarse_mesh, meshed.inv_electrodes, stim, sel, "coarse")
+    # Region ids of the meshes are the segmentation labels; the models keep them as named
+    # element sets (EIDORS ``mat_idx``), which lung_recovery looks up by name.
+    fine = forward_model(fine_mesh, meshed.fwd_electrodes, stim, name="fine", meas_select=sel)
+    coarse = forward_model(coarse_mesh, meshed.inv_electrodes, stim, name="coarse", meas_select=sel)
     # The exact volume fractions, row-normalised: the two skins differ slightly, and a
     # fine element at the skin must still follow the coarse cells it overlaps.
     c2f = parameter_map(coarse2fine(fine, coarse), fine, coarse)

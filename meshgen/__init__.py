@@ -5,7 +5,8 @@ Stages, one folder each: :mod:`meshgen.io` (CT and label volumes in, meshes out)
 surfaces), :mod:`meshgen.electrodes` (rings placed and imprinted on the skin),
 :mod:`meshgen.tetra` (TetGen forward and inverse meshes), :mod:`meshgen.improve` (mesh
 improvement after TetGen); :mod:`meshgen.quality` gives TetGen's quality histograms and
-:mod:`meshgen.thorax` composes the stages.
+:mod:`meshgen.thorax` composes the stages (:func:`mesh_thorax`, and
+:func:`forward_model` for the solver model of a meshed thorax).
 
 >>> from meshgen import load_labels, mesh_thorax, segment_ct, extract_surfaces, mesh_labels
 """
@@ -21,7 +22,7 @@ from meshgen.errors import (
 from meshgen.segment import segment_ct
 from meshgen.surface import extract_surfaces
 from meshgen.tetra import mesh_labels
-from meshgen.thorax import load_labels, mesh_thorax
+from meshgen.thorax import forward_model, load_labels, mesh_thorax, ring_stimulation
 from meshgen.types import TetMesh, TriSurface, Volume
 
 __all__ = [
@@ -35,8 +36,10 @@ __all__ = [
     "TriSurface",
     "Volume",
     "extract_surfaces",
+    "forward_model",
     "load_labels",
     "mesh_labels",
     "mesh_thorax",
+    "ring_stimulation",
     "segment_ct",
 ]
