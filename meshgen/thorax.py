@@ -56,6 +56,8 @@ REGION_NAMES = {
     L.LEFT_LUNG: "left_lung",
     L.BONE: "bone",
     L.AIRWAY: "airway",
+    L.HEART: "heart",
+    L.GREAT_VESSELS: "great_vessels",
 }
 
 
