@@ -13,7 +13,6 @@ from solver.errors import ModelError
 from solver.examples import box_ring_model
 from solver.greit import (
     GreitOptions,
-    _fminbnd,
     belt_z_edges,
     circle_mapping,
     desired_images,
@@ -25,6 +24,7 @@ from solver.greit import (
     simulate_targets,
     training_targets,
 )
+from solver.greit.noise import fminbnd
 from solver.greit_merit import figures_of_merit, greit_figures_of_merit
 from solver.model import ForwardModel
 
@@ -105,9 +105,9 @@ def test_greit_matrix_is_the_regularised_least_squares_fit():
 
 
 def test_fminbnd_finds_an_interior_minimum_and_stays_in_bounds():
-    x, f = _fminbnd(lambda t: (t - 0.7) ** 2 + 1, -2, 2)
+    x, f = fminbnd(lambda t: (t - 0.7) ** 2 + 1, -2, 2)
     assert abs(x - 0.7) < 1e-4 and f == pytest.approx(1)
-    x, _ = _fminbnd(lambda t: t, -2, 2)
+    x, _ = fminbnd(lambda t: t, -2, 2)
     assert -2 <= x < -1.99
 
 
