@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from meshgen import labels as L
 from meshgen.errors import TetgenError
 
 __all__ = ["PRESETS", "MeshSizes", "get_sizes"]
@@ -62,6 +63,22 @@ class MeshSizes:
         Electrode triangle size on the forward skin over the electrode's equivalent
         radius (0.5: a circular electrode's outline is a 13-gon; 1/3: a 19-gon). The
         skin around is graded from there to ``thorax_edge``.
+    heart_edge : float
+        Target edge length (mm) of the heart and great-vessel surfaces (``--regions``).
+    bone_edge : float
+        Target edge length (mm) of the bone surface (ribs, sternum, vertebrae).
+    heart_volume : float
+        Maximum tet volume (mL) inside the heart and the great vessels.
+    bone_volume : float
+        Maximum tet volume (mL) inside bone.
+    organ_gap : float
+        Minimum gap (mm) between a heart, vessel or bone surface and the skin, the lungs
+        and each other. Ribs come within about 1.2 mm of the skin and touch the lungs:
+        their surface is pulled back there (the lungs keep theirs), so the surfaces do
+        not intersect and the tets in the gap keep their shape.
+    min_piece_ml : float
+        Bone (and vessel) pieces smaller than this (mL) are dropped, with a log line:
+        they would be a few tets each, mostly slivers.
     """
 
     thorax_edge: float = 15.0
@@ -79,11 +96,18 @@ class MeshSizes:
     close_radius: float = 4.0
     lung_close_radius: float = 2.75
     electrode_ratio: float = 0.5
+    heart_edge: float = 11.0
+    bone_edge: float = 7.0
+    heart_volume: float = 2.0
+    bone_volume: float = 0.5
+    organ_gap: float = 1.5
+    min_piece_ml: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
             "thorax_edge", "lung_edge", "inverse_edge", "tissue_volume", "lung_volume",
             "inverse_volume", "clearance", "sigma", "work_spacing", "electrode_ratio",
+            "heart_edge", "bone_edge", "heart_volume", "bone_volume", "organ_gap",
         ):  # fmt: skip
             value = getattr(self, name)
             if not value > 0:
@@ -98,11 +122,14 @@ class MeshSizes:
                 f"min_dihedral={self.min_dihedral} must be in [0, 20] degrees; "
                 "TetGen does not terminate reliably above 20"
             )
+        if not self.min_piece_ml >= 0:
+            raise TetgenError(f"min_piece_ml={self.min_piece_ml!r} must be >= 0")
         if not self.lung_close_radius >= 0:
             raise TetgenError(f"lung_close_radius={self.lung_close_radius!r} must be >= 0")
-        if min(self.thorax_edge, self.lung_edge) < 2.0 * self.work_spacing:
+        finest = min(self.thorax_edge, self.lung_edge, self.heart_edge, self.bone_edge)
+        if finest < 2.0 * self.work_spacing:
             raise TetgenError(
-                f"surface edges of {min(self.thorax_edge, self.lung_edge)} mm are finer than "
+                f"surface edges of {finest} mm are finer than "
                 f"twice the working grid ({self.work_spacing} mm): lower work_spacing too"
             )
 
@@ -110,13 +137,36 @@ class MeshSizes:
         """A copy with some sizes changed."""
         return replace(self, **changes)
 
+    def edge_of(self, region: int) -> float:
+        """Target surface edge length (mm) of an organ region (label value).
+
+        >>> MeshSizes().edge_of(L.BONE), MeshSizes().edge_of(L.LEFT_LUNG)
+        (7.0, 11.0)
+        """
+        if region in (L.HEART, L.GREAT_VESSELS):
+            return self.heart_edge
+        if region == L.BONE:
+            return self.bone_edge
+        return self.lung_edge
+
+    def volume_of(self, region: int) -> float:
+        """Maximum tet volume (mL) of a forward-mesh region (label value)."""
+        if region == L.SOFT_TISSUE:
+            return self.tissue_volume
+        if region in (L.HEART, L.GREAT_VESSELS):
+            return self.heart_volume
+        if region == L.BONE:
+            return self.bone_volume
+        return self.lung_volume
+
 
 PRESETS: dict[str, MeshSizes] = {
     # Fast, for tests and previews (about 30 k forward tets with 2 x 16 electrodes).
     "coarse": MeshSizes(
         thorax_edge=20.0, lung_edge=15.0, inverse_edge=30.0, tissue_volume=20.0,
         lung_volume=15.0, inverse_volume=40.0, clearance=5.0, sigma=3.0, work_spacing=3.0,
-        lung_close_radius=2.5,
+        lung_close_radius=2.5, heart_edge=15.0, bone_edge=9.0, heart_volume=15.0,
+        bone_volume=4.0, organ_gap=3.0,
     ),
     # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets (with 2 x 16 electrodes).
     "default": MeshSizes(),
@@ -125,6 +175,7 @@ PRESETS: dict[str, MeshSizes] = {
         thorax_edge=7.0, lung_edge=5.5, inverse_edge=20.0, tissue_volume=0.6,
         lung_volume=0.4, inverse_volume=8.0, clearance=3.0, work_spacing=1.2,
         min_dihedral=12.0, electrode_ratio=1.0 / 3.0, lung_close_radius=2.5,
+        heart_edge=5.5, bone_edge=4.0, heart_volume=0.4, bone_volume=0.15, organ_gap=1.5,
     ),
 }  # fmt: skip
 

@@ -9,6 +9,7 @@ run through here.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 from collections.abc import Sequence
@@ -30,6 +31,7 @@ from meshgen.electrodes.placement import check_crop_faces
 from meshgen.errors import ElectrodeError, SegmentationError
 from meshgen.io import read_volume
 from meshgen.phantom import make_phantom
+from meshgen.regions import DEFAULT_REGIONS, check_regions_present
 from meshgen.segment.pipeline import segment_ct
 from meshgen.segment.plausibility import check_plausibility, check_spacing_plausible
 from meshgen.sizes import MeshSizes
@@ -48,6 +50,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: Options of :func:`segment_ct` (the heart segmenter is an option there once it exists).
+_SEGMENT_OPTIONS = frozenset(inspect.signature(segment_ct).parameters)
 
 #: Region names of the forward model, in the order of ``ForwardModel.regions``.
 REGION_NAMES = {
@@ -92,6 +97,7 @@ def load_labels(
     spacing: float | Sequence[float] | None = None,
     phantom_spacing: float = 3.0,
     allow_implausible: bool = False,
+    heart: bool = False,
 ) -> LabelInput:
     """Read a label volume, or read and segment a CT; ``None`` gives the built-in phantom.
 
@@ -110,6 +116,9 @@ def load_labels(
     allow_implausible : bool
         Go on (with a logged warning) when the voxel size or the body volume is outside
         the plausible range of :mod:`meshgen.segment.plausibility`.
+    heart : bool
+        Segment the heart too when the input is a CT (``--regions ...,heart``), with the
+        heart segmenter of :func:`~meshgen.segment.pipeline.segment_ct` when it has one.
 
     Returns
     -------
@@ -168,7 +177,7 @@ def load_labels(
         ct = vol.with_data(data.astype(np.float32, copy=False))
         info["kind"] = "ct"
     t0 = time.perf_counter()
-    res = segment_ct(ct)
+    res = segment_ct(ct, **({"heart": True} if heart and "heart" in _SEGMENT_OPTIONS else {}))
     info.update(
         segmentation_s=round(time.perf_counter() - t0, 3),
         segmented_volumes_ml=res.volumes_ml,
@@ -209,6 +218,7 @@ def mesh_thorax(
     inverse_electrode_mesh_size: float | None = None,
     landmarks: dict[str, float] | None = None,
     allow_implausible: bool = False,
+    organs: Sequence[int] = DEFAULT_REGIONS,
 ) -> MeshedThorax:
     """Surfaces, electrodes and both tetrahedral meshes of a segmented thorax.
 
@@ -230,6 +240,9 @@ def mesh_thorax(
     allow_implausible : bool
         Go on (with a warning) when electrodes land on the flat faces where the image
         cuts through the body (:func:`~meshgen.electrodes.placement.check_crop_faces`).
+    organs : sequence of int
+        Organ labels meshed as forward-mesh regions (:func:`meshgen.regions.parse_regions`;
+        default the lungs).
 
     Returns
     -------
@@ -238,7 +251,10 @@ def mesh_thorax(
     Raises
     ------
     SurfaceError, TetgenError, ElectrodeError
+    RegionError
+        A chosen organ has no voxels in ``labels``.
     """
+    check_regions_present(labels, organs)
     found: dict[str, list[ElectrodeInfo]] = {}
 
     def imprint(surfaces):
@@ -259,7 +275,11 @@ def mesh_thorax(
         return surfaces
 
     meshes = mesh_labels(
-        labels, sizes, improve=improve, prepare_surfaces=imprint if layout is not None else None
+        labels,
+        sizes,
+        improve=improve,
+        prepare_surfaces=imprint if layout is not None else None,
+        organs=organs,
     )
     if layout is None:
         return MeshedThorax(meshes, [], [], None)

@@ -366,26 +366,37 @@ def extract_surfaces(
         **kw,
     )
     masks: dict[int, SmoothedMask] = {}
+    lungs = [o for o in organs if o in (L.RIGHT_LUNG, L.LEFT_LUNG)]
     for o in organs:
-        lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
+        lung = o in lungs
         # Lungs are also closed: a crevice narrower than the edge length (near the
         # hilum) becomes a pit of nearly folded triangles whose nodes the mesh
-        # improvement never moves, and flat tets stay in it.
+        # improvement never moves, and flat tets stay in it. Other organs (heart, thin
+        # ribs) are opened by a quarter of their own edge only.
         masks[o] = smoothed_mask(
             labels,
             [o],
             keep_largest=lung,
-            open_radius=max(sizes.open_radius, 0.25 * sizes.lung_edge),
+            open_radius=(
+                max(sizes.open_radius, 0.25 * sizes.lung_edge) if lung else 0.25 * sizes.edge_of(o)
+            ),
             close_radius=sizes.lung_close_radius if lung else 0.0,
             **kw,
         )
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
 
     implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
-    c = sizes.clearance
+    c, g = sizes.clearance, sizes.organ_gap
     for o in organs:
-        terms = [(masks[o], 1.0, 0.0), (body, 1.0, c)]
-        terms += [(masks[p], -1.0, 0.5 * c) for p in organs if p != o]
+        terms = [(masks[o], 1.0, 0.0)]
+        if o in lungs:
+            # lungs keep their shape whatever other organs are meshed
+            terms += [(body, 1.0, c)] + [(masks[p], -1.0, 0.5 * c) for p in lungs if p != o]
+        else:
+            # heart, vessels, bone step back from the skin and the lungs by the whole gap,
+            # from each other by half of it each
+            terms += [(body, 1.0, g)] + [(masks[p], -1.0, g) for p in lungs]
+            terms += [(masks[p], -1.0, 0.5 * g) for p in organs if p != o and p not in lungs]
         implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
 
     t1 = time.perf_counter()
@@ -396,8 +407,8 @@ def extract_surfaces(
     organ_surfs = []
     for o in organs:
         name = L.NAMES.get(o, f"label_{o}")
-        lung = o in (L.RIGHT_LUNG, L.LEFT_LUNG)
-        edge = sizes.lung_edge
+        lung = o in lungs
+        edge = sizes.edge_of(o)
         organ_surfs.append(
             surface_from_implicit(implicit[name], edge, name, keep="largest" if lung else "all")
         )
@@ -409,7 +420,7 @@ def extract_surfaces(
         ", ".join(f"{s.name} {s.faces.shape[0]}" for s in organ_surfs),
     )
     t2 = time.perf_counter()
-    check_surfaces(thorax, organ_surfs, clearance=c)
+    check_surfaces(thorax, organ_surfs, clearance=c if len(lungs) == len(organs) else min(c, g))
     check_surfaces(inverse, [])
     log.info("surfaces checked in %.2f s", time.perf_counter() - t2)
     # The segmentation's own volumes (before smoothing, opening, clearances), to compare

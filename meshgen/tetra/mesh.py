@@ -16,6 +16,7 @@ TetGen is AGPL-licensed; it is used through the separately installed ``tetgen`` 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -27,8 +28,10 @@ import numpy as np
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve.pipeline import improve_mesh, orient_positive
+from meshgen.regions import DEFAULT_REGIONS, REGION_GROUPS, drop_small_pieces
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.surface.extract import check_surfaces, extract_surfaces
+from meshgen.surface.field import ImplicitSurface
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.types import TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency, face_keys
@@ -181,10 +184,8 @@ def tetrahedralize(
 
 
 def _region_volumes(sizes: MeshSizes, organ_regions: Sequence[int]) -> dict[int, float]:
-    vol = {L.SOFT_TISSUE: sizes.tissue_volume * ML}
-    for r in organ_regions:
-        vol[int(r)] = sizes.lung_volume * ML
-    return vol
+    """Maximum tet volume (m^3) per region: soft tissue, lungs, heart, bone each their own."""
+    return {int(r): sizes.volume_of(int(r)) * ML for r in (L.SOFT_TISSUE, *organ_regions)}
 
 
 def build_forward_mesh(
@@ -330,12 +331,71 @@ class ThoraxMeshes:
         Forward mesh (lungs as regions 2 and 3) and inverse mesh (region 1 only), metres.
     timings : dict
         Seconds per stage (``surfaces``, ``forward``, ``inverse``).
+    organ_volumes : dict
+        Per organ other than the lungs (``--regions``): ``labels_ml`` (the segmentation),
+        ``dropped_ml`` (pieces below ``min_piece_ml``), ``smoothed_ml`` (the smoothed mask)
+        and ``cleared_ml`` (after the gap to skin, lungs and other organs), mL.
     """
 
     surfaces: object
     forward: TetMesh
     inverse: TetMesh
     timings: dict[str, float] = field(default_factory=dict)
+    organ_volumes: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def _drop_small_surface_pieces(surfaces, min_ml: float):
+    """Drop closed pieces of non-lung organ surfaces that enclose less than ``min_ml``.
+
+    The gap to skin and lungs can cut a rib into bits that the voxel rule
+    (:func:`meshgen.regions.drop_small_pieces`) did not see.
+    """
+    organs, regions = [], []
+    for s, r in zip(surfaces.organs, surfaces.organ_regions, strict=True):
+        if r in REGION_GROUPS["lungs"]:
+            organs.append(s)
+            regions.append(r)
+            continue
+        pieces = surface_components(s)
+        keep = [p for p in pieces if abs(p.enclosed_volume) / ML >= min_ml]
+        if len(keep) < len(pieces):
+            lost = sum(abs(p.enclosed_volume) for p in pieces if p not in keep) / ML
+            log.info(
+                "%s surface: dropped %d of %d pieces below %.2g mL after the gaps (%.2f mL)",
+                s.name,
+                len(pieces) - len(keep),
+                len(pieces),
+                min_ml,
+                lost,
+            )
+        if not keep:
+            log.warning("%s: nothing left after the gaps and the piece rule; not meshed", s.name)
+            continue
+        faces = np.concatenate([p.faces for p in keep])
+        used = np.unique(faces)
+        remap = np.full(s.points.shape[0], -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        organs.append(TriSurface(s.points[used], remap[faces], name=s.name))
+        regions.append(r)
+    return dataclasses.replace(surfaces, organs=tuple(organs), organ_regions=tuple(regions))
+
+
+def _organ_volumes(surfaces, labels: Volume, dropped: dict) -> dict[str, dict[str, float]]:
+    """Volumes of the non-lung organs at each step from the labels to the cleared surface."""
+    present = np.bincount(np.asarray(labels.data).ravel(), minlength=max(L.NAMES) + 1)
+    out: dict[str, dict[str, float]] = {}
+    for name, stats in dropped.items():
+        implicit = surfaces.implicit[name]
+        smoothed = ImplicitSurface([(implicit.primary, 1.0, 0.0)]).volume()
+        region = next(k for k, v in L.NAMES.items() if v == name)
+        out[name] = {
+            "labels_ml": round(float(present[region] * labels.voxel_volume_ml)
+                               + stats["dropped_ml"], 3),
+            "dropped_ml": stats["dropped_ml"],
+            "smoothed_ml": round(smoothed / 1000.0, 3),
+            "cleared_ml": round(implicit.volume() / 1000.0, 3),
+        }  # fmt: skip
+    return out
 
 
 def mesh_labels(
@@ -344,6 +404,7 @@ def mesh_labels(
     *,
     improve: bool = True,
     prepare_surfaces: Callable[[Any], Any] | None = None,
+    organs: Sequence[int] = DEFAULT_REGIONS,
 ) -> ThoraxMeshes:
     """Label volume to forward and inverse tet meshes (surfaces, TetGen, improvement).
 
@@ -359,6 +420,11 @@ def mesh_labels(
         Applied to the :class:`~meshgen.surface.ThoraxSurfaces` before TetGen and
         returning new ones, e.g. imprinting electrodes
         (:func:`meshgen.electrodes.imprint_thorax_surfaces`).
+    organs : sequence of int
+        Organ labels meshed as regions (:func:`meshgen.regions.parse_regions`); the lungs
+        by default. Heart, vessels and bone get their own edge length, tet volume and a
+        gap of ``sizes.organ_gap`` to the skin and the lungs; their pieces below
+        ``sizes.min_piece_ml`` are dropped. The inverse mesh never has organs.
 
     Raises
     ------
@@ -367,8 +433,13 @@ def mesh_labels(
     """
 
     sizes = get_sizes(sizes)
+    organs = tuple(int(o) for o in organs)
     t0 = time.perf_counter()
-    surfaces = extract_surfaces(labels, sizes)
+    cleaned, dropped = drop_small_pieces(labels, organs, sizes.min_piece_ml)
+    surfaces = extract_surfaces(cleaned, sizes, organs=organs)
+    organ_volumes = _organ_volumes(surfaces, cleaned, dropped)
+    if dropped:
+        surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
     t1 = time.perf_counter()
     timings = {"surfaces": t1 - t0}
     if prepare_surfaces is not None:
@@ -385,14 +456,18 @@ def mesh_labels(
     inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve, check=check)
     t3 = time.perf_counter()
     timings.update(forward=t2 - t1, inverse=t3 - t2)
-    return ThoraxMeshes(surfaces=surfaces, forward=fwd, inverse=inv, timings=timings)
+    return ThoraxMeshes(
+        surfaces=surfaces, forward=fwd, inverse=inv, timings=timings, organ_volumes=organ_volumes
+    )
 
 
 def volume_comparison(meshes: ThoraxMeshes) -> dict[str, dict[str, float]]:
     """Mesh volumes against the segmented ones (mL and relative difference).
 
     Returns ``{name: {"segmented_ml", "mesh_ml", "relative"}}`` for ``thorax`` (forward
-    mesh), ``inverse_thorax`` and each organ region of the forward mesh.
+    mesh), ``inverse_thorax`` and each organ region of the forward mesh. Heart, vessels
+    and bone also get ``cleared_ml`` and ``relative_cleared``: against the mask after the
+    gap to skin and lungs (``relative`` is against the labels, so it includes the gap).
     """
     seg = meshes.surfaces.segmented_volumes  # type: ignore[attr-defined]
     fwd, inv = meshes.forward, meshes.inverse
@@ -411,4 +486,11 @@ def volume_comparison(meshes: ThoraxMeshes) -> dict[str, dict[str, float]]:
     for name, region in zip(L.NAMES.values(), L.NAMES.keys(), strict=True):
         if name in seg and region != L.SOFT_TISSUE:
             entry(name, seg[name], vol_f[fwd.elem_regions == region].sum() / ML)
+    for name, v in meshes.organ_volumes.items():
+        if name in out:
+            # the labels before small pieces were dropped: what the user segmented
+            out[name]["segmented_ml"] = v["labels_ml"]
+            out[name]["relative"] = round(out[name]["mesh_ml"] / v["labels_ml"] - 1.0, 5)
+            out[name]["cleared_ml"] = v["cleared_ml"]
+            out[name]["relative_cleared"] = round(out[name]["mesh_ml"] / v["cleared_ml"] - 1.0, 5)
     return out

@@ -1,0 +1,156 @@
+"""Which organs the forward mesh has as regions (``--regions lungs,heart,bone``).
+
+The paper meshes the thorax with the two lungs inside; the heart (label 6), the great
+vessels (7) and bone (4) can be meshed as regions of their own too. Regions are chosen by
+group name; the lungs are always meshed. Labels of organs not chosen stay part of the
+soft-tissue region (they are inside the body surface either way).
+
+============  ======================  ==========================================
+group         labels                  region names (EIDORS ``mat_names``, VTU)
+============  ======================  ==========================================
+``lungs``     2, 3                    ``right_lung``, ``left_lung``
+``heart``     6                       ``heart``
+``vessels``   7                       ``great_vessels``
+``bone``      4                       ``bone``
+============  ======================  ==========================================
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+
+import numpy as np
+from scipy import ndimage
+
+from meshgen import labels as L
+from meshgen.errors import MeshgenError
+from meshgen.types import Volume
+
+__all__ = [
+    "DEFAULT_REGIONS",
+    "REGION_GROUPS",
+    "RegionError",
+    "check_regions_present",
+    "drop_small_pieces",
+    "parse_regions",
+    "region_groups",
+]
+
+log = logging.getLogger(__name__)
+
+#: Label values of each ``--regions`` group, in meshing order.
+REGION_GROUPS: dict[str, tuple[int, ...]] = {
+    "lungs": (L.RIGHT_LUNG, L.LEFT_LUNG),
+    "heart": (L.HEART,),
+    "vessels": (L.GREAT_VESSELS,),
+    "bone": (L.BONE,),
+}
+
+#: What the paper meshes.
+DEFAULT_REGIONS: tuple[int, ...] = REGION_GROUPS["lungs"]
+
+
+class RegionError(MeshgenError):
+    """A ``--regions`` choice that cannot be met (unknown name, organ not segmented)."""
+
+
+def parse_regions(spec: str | Iterable[str] | None) -> tuple[int, ...]:
+    """The organ labels of a ``--regions`` value, lungs first and always included.
+
+    Parameters
+    ----------
+    spec : str, iterable of str or None
+        Comma-separated group names (``"lungs,heart,bone"``) or a sequence of them;
+        ``None`` or empty: the lungs only.
+
+    Returns
+    -------
+    tuple of int
+        Label values in the order of :data:`REGION_GROUPS`.
+
+    Raises
+    ------
+    RegionError
+        An unknown group name.
+
+    >>> parse_regions("bone,heart")
+    (2, 3, 6, 4)
+    """
+    if spec is None:
+        names: list[str] = []
+    elif isinstance(spec, str):
+        names = [s.strip() for s in spec.split(",") if s.strip()]
+    else:
+        names = [str(s).strip() for s in spec]
+    unknown = sorted(set(names) - set(REGION_GROUPS))
+    if unknown:
+        raise RegionError(
+            f"unknown region {', '.join(repr(u) for u in unknown)}; choose from "
+            f"{', '.join(REGION_GROUPS)} (comma-separated; the lungs are always meshed)"
+        )
+    chosen = {"lungs", *names}
+    return tuple(lab for g, labs in REGION_GROUPS.items() if g in chosen for lab in labs)
+
+
+def region_groups(organs: Iterable[int]) -> list[str]:
+    """The group names of organ labels (``[2, 3, 6] -> ["lungs", "heart"]``)."""
+    organs = set(int(o) for o in organs)
+    return [g for g, labs in REGION_GROUPS.items() if organs & set(labs)]
+
+
+def drop_small_pieces(
+    labels: Volume, organs: Iterable[int], min_ml: float
+) -> tuple[Volume, dict[str, dict[str, float]]]:
+    """Relabel connected pieces of the non-lung ``organs`` below ``min_ml`` as soft tissue.
+
+    A bone fragment of a few voxels (a costal cartilage tip, a calcification) would be a
+    handful of flat tets in the mesh; it is dropped with a log line instead.
+
+    Returns
+    -------
+    Volume, dict
+        The labels (the input itself when nothing was dropped) and per organ name
+        ``{"pieces", "dropped", "dropped_ml"}``.
+    """
+    data = np.asarray(labels.data)
+    out = None
+    stats: dict[str, dict[str, float]] = {}
+    vox = labels.voxel_volume_ml
+    for o in organs:
+        if o in REGION_GROUPS["lungs"]:
+            continue
+        comp, n = ndimage.label(data == o, structure=np.ones((3, 3, 3), dtype=bool))
+        counts = np.bincount(comp.ravel(), minlength=n + 1)[1:]
+        small = np.flatnonzero(counts * vox < min_ml) + 1
+        name = L.NAMES.get(int(o), f"label_{o}")
+        stats[name] = {
+            "pieces": int(n),
+            "dropped": int(small.size),
+            "dropped_ml": round(float(counts[small - 1].sum() * vox), 3),
+        }
+        if small.size:
+            if out is None:
+                out = data.copy()
+            out[np.isin(comp, small)] = L.SOFT_TISSUE
+            log.info(
+                "%s: dropped %d of %d pieces below %.2g mL (%.2f mL in all) as soft tissue",
+                name,
+                small.size,
+                n,
+                min_ml,
+                stats[name]["dropped_ml"],
+            )
+    return (labels if out is None else labels.with_data(out)), stats
+
+
+def check_regions_present(labels: Volume, organs: Iterable[int]) -> None:
+    """Raise :class:`RegionError` naming each chosen organ that has no voxels in ``labels``."""
+    present = np.bincount(np.asarray(labels.data).ravel(), minlength=max(L.NAMES) + 1)
+    missing = [o for o in organs if o >= present.size or present[o] == 0]
+    if missing:
+        what = ", ".join(f"{L.NAMES.get(o, o)} (label {o})" for o in missing)
+        raise RegionError(
+            f"--regions asks for {what}, but the labels have no such voxels: segment them "
+            "(a CT with the heart segmenter, or TotalSegmentator labels) or leave them out"
+        )
