@@ -6,7 +6,9 @@ gives the electrode triangle size (metres) or None.
 
 Ring heights (``--ring-z``, one per ring) read ``0.45`` as a fraction of the thorax
 length (0 bottom, 1 top of the surface), ``-150mm`` as RAS z in mm, and ``bottom+120mm``,
-``top-80mm`` or ``<landmark>+30mm`` as mm from a reference.
+``top-80mm`` or ``<landmark>+30mm`` as mm from a reference, and a bare landmark name
+(``ics56``, ``carina``, ``rib5``, ``ics4``, ``xiphoid``, ``sternal-angle``) as that height
+(:mod:`meshgen.segment.landmarks`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from meshgen.electrodes.layout import (
 )
 from meshgen.electrodes.layout_file import read_layout
 from meshgen.errors import ElectrodeError
+from meshgen.segment.landmarks import LANDMARK_NAMES, is_anatomy_name
 
 __all__ = ["add_electrode_arguments", "layout_from_args", "mesh_size_from_args", "parse_height"]
 
@@ -58,12 +61,20 @@ def parse_height(text: str) -> dict[str, Any]:
     {'z_mm': -150.0, 'reference': 'absolute'}
     >>> parse_height("bottom+120mm")
     {'z_mm': 120.0, 'reference': 'bottom'}
+    >>> parse_height("sternal-angle")
+    {'z_mm': 0.0, 'reference': 'sternal-angle'}
+    >>> parse_height("rib5+10mm")
+    {'z_mm': 10.0, 'reference': 'rib5'}
     """
+    bare = text.strip()
+    if bare in LANDMARK_NAMES or is_anatomy_name(bare):
+        return {"z_mm": 0.0, "reference": bare}
     m = _HEIGHT.match(text)
     if not m:
         raise ElectrodeError(
             f"ring height {text!r} not understood; use a fraction like 0.45, RAS mm like "
-            "-150mm, or a reference like bottom+120mm / top-80mm / carina-30mm"
+            "-150mm, a reference like bottom+120mm / top-80mm / carina-30mm, or named "
+            "anatomy like rib5, rib5+10mm, ics4, xiphoid, sternal-angle"
         )
     num = float(m["num"])
     if m["ref"]:
@@ -114,7 +125,9 @@ def add_electrode_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="Z",
         help="ring heights, one per ring: fraction of the thorax length (0.45), "
-        "RAS mm (-150mm) or mm from a reference (bottom+120mm, top-80mm); "
+        "RAS mm (-150mm), mm from a reference (bottom+120mm, top-80mm, carina-70mm) "
+        "or named anatomy at the anterior midclavicular line (rib5, rib5+10mm, ics4 = "
+        "between ribs 4 and 5, xiphoid, sternal-angle; ribs counted from the top); "
         "default 0.45 for one ring, 0.45 0.70 for two",
     )
     g.add_argument(

@@ -29,6 +29,7 @@ from eidors_bridge.pipeline.progress import Stages, format_table
 from eidors_bridge.pipeline.simulate import simulate_lungs
 from eidors_bridge.report.folder import write_folder_report
 from meshgen.electrodes import write_mesh_electrodes
+from meshgen.electrodes.layout import layout_references
 from meshgen.io import to_storage_grid, write_labels
 from meshgen.io.atomic import atomic_write_text
 from meshgen.io.meshes import write_stl, write_tetmesh_vtu
@@ -108,8 +109,9 @@ def build_models(
             phantom_spacing=options.phantom_spacing,
             allow_implausible=options.allow_implausible,
         )
-        # heights ring specs may refer to (--ring-z ics56, carina-70mm; build.json)
-        landmarks = segmentation_landmarks(source.labels)
+        # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
+        # the rib-based ones are computed only when the layout names them
+        landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
         source.info["landmarks_mm"] = landmarks
     with stages.stage("meshes and electrodes"):
         meshed = mesh_thorax(
@@ -227,6 +229,12 @@ def _summary(b: BuiltModels, quality: dict, vol: dict) -> list[tuple[str, str]]:
             ),
         ),
     ]
+    lm = b.source.info.get("landmarks_mm", {})
+    for i, r in enumerate(b.options.resolved_layout().rings, start=1):
+        if r.z_mm is not None and r.reference in lm:
+            # which anatomy the ring was placed at, and where that is
+            at = f"{r.reference}{r.z_mm:+g} mm" if r.z_mm else r.reference
+            rows.append((f"ring {i} height", f"{at} (z = {lm[r.reference] + r.z_mm:.1f} mm)"))
     slab = b.source.info.get("inverse_2d")
     if b.options.inverse == "2d" and slab:
         rows.append(

@@ -58,6 +58,7 @@ __all__ = [
     "default_layout",
     "default_ring_fractions",
     "layout_from_json",
+    "layout_references",
     "layout_to_json",
     "resolve_z",
 ]
@@ -367,11 +368,25 @@ def resolve_z(
     if z_mm is None:
         raise ElectrodeError("a height needs z_fraction or z_mm")
     base = {"absolute": 0.0, "bottom": lo * 1000, "top": hi * 1000}
-    if landmarks:
-        base.update({k: float(v) for k, v in landmarks.items()})
-    if reference not in base:
-        raise ElectrodeError(f"unknown height reference {reference!r}; use one of {sorted(base)}")
-    return (base[reference] + float(z_mm)) / 1000.0
+    if reference in base:
+        return (base[reference] + float(z_mm)) / 1000.0
+    # look the one reference up: a lazy landmark mapping computes only what is asked for
+    if landmarks is None or reference not in landmarks:
+        known = sorted([*base, *(landmarks or {})])
+        raise ElectrodeError(f"unknown height reference {reference!r}; use one of {known}")
+    return (float(landmarks[reference]) + float(z_mm)) / 1000.0
+
+
+def layout_references(layout: Layout) -> set[str]:
+    """Landmark names the layout's heights refer to (not ``absolute``, ``bottom``, ``top``).
+
+    Examples
+    --------
+    >>> layout_references(Layout(rings=(RingSpec(16, z_mm=10.0, reference="rib5"),)))
+    {'rib5'}
+    """
+    refs = {s.reference for s in (*layout.rings, *layout.points) if s.z_mm is not None}
+    return refs - {"absolute", "bottom", "top"}
 
 
 def layout_to_json(layout: Layout) -> dict[str, Any]:

@@ -28,23 +28,53 @@ one (carina -113.8 / -116.5 mm, lung base -280 mm): the 6th rib, between the two
 the 7th rib (the ribs fall 55 mm from the side to the front). One CT fixes the
 constants, so this is a calibration, not a validation across subjects; being fractions of
 the carina-to-base distance they scale with the size of the lungs.
+
+Named anatomy (:mod:`meshgen.segment.skeleton`), computed only when a ring asks for one
+(``names`` of :func:`segmentation_landmarks`), since numbering the ribs takes seconds:
+
+``rib1`` ... ``rib12``
+    The rib's height at the anterior midclavicular line, left and right averaged; ribs
+    counted from the top (rib 1 the highest, below the clavicle).
+``ics1`` ... ``ics11``
+    Intercostal space ``n``: half way between ribs ``n`` and ``n + 1`` there (``ics4`` is
+    the 4th-5th space). ``ics56`` stays the carina rule above.
+``xiphoid``
+    The lower tip of the sternum.
+``sternal-angle``
+    The manubrium-body joint, where the 2nd costal cartilage meets the sternum: taken as
+    the height of the anterior end of the bony 2nd rib (left and right averaged), since
+    the cartilage runs about horizontally from it to the sternal angle.
+
 All heights are RAS z in millimetres, the unit ``--ring-z carina-70mm`` uses.
 """
 
 from __future__ import annotations
 
 import logging
+import re
+from collections.abc import Iterable
 
 import numpy as np
 from scipy import ndimage as ndi
 
 from meshgen import labels as L
+from meshgen.errors import SegmentationError
+from meshgen.segment.skeleton import (
+    RibNumbering,
+    number_ribs,
+    rib_heights,
+    skeleton_bone,
+    sternum_heights,
+)
 from meshgen.types import Volume
 
 __all__ = [
     "ICS56_FRACTION",
     "ICS56_LUNG_FRACTION",
+    "LANDMARK_NAMES",
+    "anatomy_landmarks",
     "carina_z",
+    "is_anatomy_name",
     "lung_extent",
     "segmentation_landmarks",
     "slice_heights",
@@ -57,6 +87,8 @@ log = logging.getLogger(__name__)
 ICS56_FRACTION = 0.44
 #: Fraction of the lung height above the lung base of the same level.
 ICS56_LUNG_FRACTION = 0.37
+#: Landmarks from the lungs and airway, always computed (the rib-based ones on request).
+LANDMARK_NAMES = ("carina", "lung_apex", "lung_base", "ics56", "ics56_lungs")
 
 
 def slice_heights(vol: Volume) -> np.ndarray:
@@ -139,17 +171,138 @@ def carina_z(labels: Volume, min_share: float = 0.1) -> float | None:
     return None
 
 
-def segmentation_landmarks(labels: Volume) -> dict[str, float]:
+_ANATOMY = re.compile(
+    r"^(?:rib(?P<rib>[1-9]|1[0-2])|ics(?P<ics>[1-9]|1[01])|xiphoid|sternal-angle)$"
+)
+
+
+def is_anatomy_name(name: str) -> bool:
+    """True for the rib-based names (``rib5``, ``ics4``, ``xiphoid``, ``sternal-angle``).
+
+    >>> [is_anatomy_name(n) for n in ("rib5", "ics4", "ics56", "rib13", "carina")]
+    [True, True, False, False, False]
+    """
+    return bool(_ANATOMY.match(name))
+
+
+def anatomy_landmarks(
+    labels: Volume,
+    names: Iterable[str],
+    ct: Volume | None = None,
+    numbering: RibNumbering | None = None,
+) -> dict[str, float]:
+    """Heights (RAS mm) of named anatomy: ``ribN``, ``icsN``, ``xiphoid``, ``sternal-angle``.
+
+    Parameters
+    ----------
+    labels : Volume
+        thoraxmesh labels with bone.
+    names : iterable of str
+        The names wanted (others are ignored).
+    ct : Volume, optional
+        The CT on the labels' grid: widens the bone (:func:`skeleton.skeleton_bone`).
+    numbering : RibNumbering, optional
+        Ribs numbered before (otherwise numbered here).
+
+    Raises
+    ------
+    SegmentationError
+        The ribs cannot be numbered, or the CT does not reach a named rib.
+    """
+    wanted = [n for n in dict.fromkeys(names) if is_anatomy_name(n)]
+    if not wanted:
+        return {}
+    if numbering is None:
+        numbering = number_ribs(labels, skeleton_bone(labels, ct))
+    h = rib_heights(labels, numbering)
+    mean = h["mean"]
+    have = sorted(mean)
+    lo_edge = numbering.z_range[0]
+    out: dict[str, float] = {}
+
+    def rib(n: int, name: str) -> float:
+        if n in mean:
+            return mean[n]
+        if not have:
+            raise SegmentationError(f"--ring-z {name}: no rib was found on both sides")
+        if n > have[-1]:
+            low = min(numbering.posterior_z["right"][-1], numbering.posterior_z["left"][-1])
+            where = (
+                f"not in the CT: the lowest rib found is rib {have[-1]} (posterior end at "
+                f"z = {low:.0f} mm; the CT's lower edge is at z = {lo_edge:.1f} mm)"
+            )
+        else:
+            where = "not found on both sides"
+        raise SegmentationError(
+            f"--ring-z {name}: rib {n} is {where}; use a rib between 1 and {have[-1]} "
+            "(or an intercostal space between them), or a height in mm such as carina-70mm"
+        )
+
+    for name in wanted:
+        m = _ANATOMY.match(name)
+        if m["rib"]:
+            out[name] = rib(int(m["rib"]), name)
+        elif m["ics"]:
+            n = int(m["ics"])
+            out[name] = round(0.5 * (rib(n, name) + rib(n + 1, name)), 2)
+        elif name == "xiphoid":
+            out[name] = sternum_heights(labels, numbering.groups["sternum"])["xiphoid"]
+        else:
+            rib(2, name)  # refuses when the CT lacks rib 2 on either side
+            ends = [_anterior_end(labels, numbering.labels == off + 2) for off in (0, 100)]
+            out[name] = round(0.5 * (ends[0] + ends[1]), 2)
+    log.info("named anatomy (RAS z, mm): %s", ", ".join(f"{k} {v:.1f}" for k, v in out.items()))
+    return out
+
+
+def _anterior_end(labels: Volume, rib: np.ndarray) -> float:
+    """Mean z of a rib's voxels within 10 mm of its most medial anterior voxel."""
+    idx = np.argwhere(rib)
+    d = np.asarray(labels.data)
+    body = d > 0
+    nx = d.shape[0]
+    cnt = body.sum(axis=(0, 1))
+    k = idx[:, 2]
+    xm = (body.sum(axis=1) * np.arange(nx)[:, None]).sum(axis=0)[k] / np.maximum(cnt[k], 1)
+    yc = (body.sum(axis=0) * np.arange(d.shape[1])[:, None]).sum(axis=0)[k] / np.maximum(cnt[k], 1)
+    ant = idx[:, 1] > yc
+    if not ant.any():  # rib_heights found anterior voxels, so this is a posterior stub
+        ant[:] = True
+    dm = np.abs(idx[ant, 0] - xm[ant]) * labels.spacing[0]
+    end = dm <= dm.min() + 10.0
+    return float(slice_heights(labels)[k[ant][end]].mean())
+
+
+def segmentation_landmarks(
+    labels: Volume, names: Iterable[str] = (), ct: Volume | None = None
+) -> dict[str, float]:
     """Landmark heights of a thoraxmesh label volume (RAS mm); see the module docstring.
 
     Landmarks that cannot be found (no airway, no lungs) are left out.
 
+    Parameters
+    ----------
+    labels : Volume
+        thoraxmesh labels.
+    names : iterable of str
+        Heights a layout refers to: the rib-based names among them (``rib5``, ``ics4``,
+        ``xiphoid``, ``sternal-angle``) are computed too, and only then.
+    ct : Volume, optional
+        The CT, for the rib-based names (see :func:`anatomy_landmarks`).
+
     Returns
     -------
     dict of str to float
-        Some of ``carina``, ``lung_apex``, ``lung_base``, ``ics56``, ``ics56_lungs``.
+        Some of ``carina``, ``lung_apex``, ``lung_base``, ``ics56``, ``ics56_lungs``, and
+        the named anatomy asked for.
+
+    Raises
+    ------
+    SegmentationError
+        A rib-based name was asked for and cannot be found (see :func:`anatomy_landmarks`).
     """
     out: dict[str, float] = {}
+    out.update(anatomy_landmarks(labels, names, ct))
     ext = lung_extent(labels)
     if ext is not None:
         out["lung_base"], out["lung_apex"] = ext
