@@ -254,6 +254,7 @@ def number_ribs(
     *,
     max_gap_factor: float = 1.8,
     merge_gap_mm: float = 8.0,
+    merge_extent: float = 0.9,
     **group_options: float,
 ) -> RibNumbering:
     """Number the ribs 1-12 on each side, from the top (see the module docstring).
@@ -269,7 +270,8 @@ def number_ribs(
         a rib is missing.
     merge_gap_mm : float
         A piece whose posterior-end voxels split into height clusters separated by more
-        than this holds two ribs.
+        than this holds two ribs; so does one whose posterior end spans more than
+        ``merge_extent`` times the median spacing of the posterior ends.
     **group_options
         Passed to :func:`bone_groups`.
 
@@ -312,29 +314,29 @@ def number_ribs(
     # the sides; the sign of x - midline decides)
     sums = np.bincount(comp, weights=xs, minlength=lab.max() + 1)[ribs_idx]
     high_i = _right_is_high_i(labels)
-    out = np.zeros(d.shape, dtype=np.int16)
+    table = np.zeros(int(lab.max()) + 1, dtype=np.int16)
     post: dict[str, list[float]] = {}
     for side, offset in (("right", 0), ("left", 100)):
         mine = ribs_idx[(sums > 0) == ((side == "right") == high_i)]
         ends = [(c, z[idx[comp == c, 2]]) for c in mine]
-        heights = []
-        for c, zc in ends:
-            zs = np.unique(zc)
-            gaps = np.diff(zs)
-            if gaps.size and gaps.max() > merge_gap_mm:
-                raise SegmentationError(
-                    f"rib numbering is ambiguous: one {side} bone piece joins the spine at "
-                    f"z = {zs.min():.0f} and {zs.max():.0f} mm (two ribs merged, or a rib "
-                    "fused with the scapula); the ribs cannot be counted from the top"
-                )
-            heights.append((float(zc.mean()), c))
-        heights.sort(reverse=True)
+        heights = sorted(((float(zc.mean()), c) for c, zc in ends), reverse=True)
         if not heights:
             raise SegmentationError(f"no {side} ribs found")
         hz = np.array([h for h, _ in heights])
+        med = float(np.median(-np.diff(hz))) if len(hz) > 2 else np.inf
+        for _c, zc in ends:
+            zs = np.unique(zc)
+            gaps = np.diff(zs)
+            # two posterior ends in one piece: a gap between them, or (bridged near the
+            # joint) one end taller than most of the spacing between ribs
+            if (gaps.size and gaps.max() > merge_gap_mm) or np.ptp(zs) > merge_extent * med:
+                raise SegmentationError(
+                    f"rib numbering is ambiguous: one {side} bone piece joins the spine from "
+                    f"z = {zs.min():.0f} to {zs.max():.0f} mm (two ribs merged, or a rib "
+                    "fused with the scapula); the ribs cannot be counted from the top"
+                )
         if len(hz) > 2:
             gaps = -np.diff(hz)
-            med = float(np.median(gaps))
             bad = np.flatnonzero(gaps > max_gap_factor * med)
             if bad.size:
                 k = int(bad[0])
@@ -351,10 +353,10 @@ def number_ribs(
                 f"upper edge at z = {z[top_k]:.1f} mm"
             )
         for n, (_h, c) in enumerate(heights, start=1):
-            out[lab == c] = offset + n
+            table[c] = offset + n
         post[side] = [round(h, 2) for h, _ in heights]
     log.info("ribs numbered from the top: %d right, %d left", len(post["right"]), len(post["left"]))
-    return RibNumbering(out, post, groups, zr)
+    return RibNumbering(table[lab], post, groups, zr)
 
 
 def _slice_z(vol: Volume) -> np.ndarray:

@@ -1,0 +1,190 @@
+"""Bone groups, rib numbering and named ring heights (meshgen.segment.skeleton, landmarks).
+
+The phantom (:mod:`meshgen.phantom`) has eleven rib pairs whose posterior ends lie at
+z = 105 - 21 (n - 1) mm and which fall 38 mm towards the front, a sternum from z = -45 to
+100 mm and a vertebral column at the posterior midline: known answers.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from eidors_bridge.commands._electrode_options import (
+    add_electrode_arguments,
+    layout_from_args,
+    parse_height,
+)
+from meshgen import labels as L
+from meshgen.electrodes.layout import layout_references, resolve_z
+from meshgen.errors import ElectrodeError, SegmentationError
+from meshgen.phantom import make_phantom
+from meshgen.segment.landmarks import anatomy_landmarks, segmentation_landmarks
+from meshgen.segment.skeleton import bone_groups, number_ribs, rib_heights, skeleton_bone
+from meshgen.types import Volume
+
+POSTERIOR_Z = 105.0 - 21.0 * np.arange(11)  # phantom rib n's posterior end, mm
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    return make_phantom(spacing_mm=3.0)
+
+
+@pytest.fixture(scope="module")
+def ribs(phantom):
+    return number_ribs(phantom.labels)
+
+
+def _z(vol: Volume) -> np.ndarray:
+    return vol.affine[2, 2] * np.arange(vol.shape[2]) + vol.affine[2, 3]
+
+
+def test_bone_groups_partition_the_bone(phantom):
+    lab = phantom.labels
+    bone = np.asarray(lab.data) == L.BONE
+    g = bone_groups(lab)
+    assert set(g) == {"vertebrae", "sternum", "ribs", "other"}
+    total = sum(m.astype(int) for m in g.values())
+    assert (total == bone.astype(int)).all()  # disjoint, and together the bone
+    ras = {k: lab.index_to_ras(np.argwhere(m)) for k, m in g.items() if m.any()}
+    # the column behind the body's centre at the midline, the sternum in front of it
+    assert np.abs(ras["vertebrae"][:, 0]).max() <= 26.0
+    assert ras["vertebrae"][:, 1].max() < -50.0
+    assert np.abs(ras["sternum"][:, 0]).max() <= 16.0
+    assert ras["sternum"][:, 1].min() > 40.0
+    assert ras["sternum"][:, 2].min() > -48.0
+    assert g["ribs"].sum() > 5 * g["sternum"].sum()
+
+
+def test_phantom_ribs_numbered_from_the_top(ribs):
+    for side in ("right", "left"):
+        z = np.array(ribs.posterior_z[side])
+        assert len(z) == 11
+        assert np.abs(z - POSTERIOR_Z).max() < 3.0
+    assert ribs.count() == 11
+    vals = set(np.unique(ribs.labels)) - {0}
+    assert vals == set(range(1, 12)) | set(range(101, 112))
+
+
+def test_phantom_rib_heights_at_the_midclavicular_line(phantom, ribs):
+    h = rib_heights(phantom.labels, ribs)
+    for n in range(1, 12):
+        r, lft = h["right"][n], h["left"][n]
+        assert abs(r - lft) < 1.5  # the phantom is left-right symmetric there
+        # in front the rib has fallen more than half its 38 mm slope
+        assert POSTERIOR_Z[n - 1] - 38.0 <= h["mean"][n] <= POSTERIOR_Z[n - 1] - 19.0
+    assert np.all(np.diff([h["mean"][n] for n in range(1, 12)]) < -15.0)
+
+
+def test_named_landmarks_on_the_phantom(phantom, ribs):
+    lab = phantom.labels
+    h = rib_heights(lab, ribs)["mean"]
+    lm = anatomy_landmarks(lab, ["rib5", "ics4", "xiphoid", "sternal-angle", "carina"], None, ribs)
+    assert set(lm) == {"rib5", "ics4", "xiphoid", "sternal-angle"}
+    assert lm["rib5"] == pytest.approx(h[5])
+    assert lm["ics4"] == pytest.approx(0.5 * (h[4] + h[5]), abs=0.01)
+    assert -45.0 <= lm["xiphoid"] <= -40.0  # the sternum ends at z = -45 mm
+    # the 2nd rib's anterior end: below its posterior end, above rib 3 in front
+    assert h[3] < lm["sternal-angle"] < POSTERIOR_Z[1]
+    # asked for nothing rib-based: no ribs numbered, only the lung and airway heights
+    plain = segmentation_landmarks(lab)
+    assert not {"rib5", "xiphoid"} & set(plain) and "ics56" in plain
+    both = segmentation_landmarks(lab, ["rib5", "ics56"])
+    assert both["rib5"] == pytest.approx(lm["rib5"]) and "ics56" in both
+
+
+def test_named_rib_below_the_ct_is_refused(phantom, ribs):
+    with pytest.raises(
+        SegmentationError, match=r"rib 12 is not in the CT.*rib 11.*between 1 and 11"
+    ):
+        anatomy_landmarks(phantom.labels, ["rib12"], None, ribs)
+    with pytest.raises(SegmentationError, match="rib 12"):
+        anatomy_landmarks(phantom.labels, ["ics11"], None, ribs)
+
+
+def test_ct_cut_above_rib_1_is_refused(phantom):
+    lab = phantom.labels
+    top = int(np.searchsorted(_z(lab), 60.0))  # drop everything above z = 60 mm
+    cut = Volume(np.ascontiguousarray(np.asarray(lab.data)[:, :, :top]), lab.affine)
+    with pytest.raises(SegmentationError, match="does not reach rib 1"):
+        number_ribs(cut)
+
+
+def test_merged_and_missing_ribs_are_refused(phantom, ribs):
+    lab = phantom.labels
+    d = np.asarray(lab.data)
+    z = _z(lab)
+    # a bone bridge along z joining right ribs 3 and 4 at their posterior ends
+    r3 = np.argwhere(ribs.labels == 3)
+    i, j, _ = r3[np.argmin(np.abs(r3[:, 0] - r3[:, 0].min()))]
+    k3, k4 = (int(np.argmin(np.abs(z - POSTERIOR_Z[n]))) for n in (2, 3))
+    merged = d.copy()
+    merged[i, j, k4 : k3 + 1] = L.BONE
+    with pytest.raises(SegmentationError, match="ambiguous"):
+        number_ribs(Volume(merged, lab.affine))
+    missing = d.copy()
+    missing[ribs.labels == 5] = L.SOFT_TISSUE
+    with pytest.raises(SegmentationError, match=r"ambiguous.*right.*ribs 4 and 5.*missing"):
+        number_ribs(Volume(missing, lab.affine))
+
+
+def test_no_bone_is_refused(phantom):
+    d = np.asarray(phantom.labels.data).copy()
+    d[d == L.BONE] = L.SOFT_TISSUE
+    with pytest.raises(SegmentationError, match="no ribs found"):
+        number_ribs(Volume(d, phantom.labels.affine))
+
+
+def test_skeleton_bone_adds_only_bright_non_lung_voxels(phantom):
+    lab, ct = phantom.labels, phantom.ct
+    plain = skeleton_bone(lab)
+    wide = skeleton_bone(lab, ct, hu=200.0)
+    assert (plain == (np.asarray(lab.data) == L.BONE)).all()
+    assert (wide >= plain).all()
+    added = wide & ~plain
+    assert not np.isin(np.asarray(lab.data)[added], (L.RIGHT_LUNG, L.LEFT_LUNG, 0)).any()
+    assert (np.asarray(ct.data)[added] > 200.0).all()
+
+
+def test_parse_named_heights():
+    assert parse_height("rib5") == {"z_mm": 0.0, "reference": "rib5"}
+    assert parse_height("rib5+10mm") == {"z_mm": 10.0, "reference": "rib5"}
+    assert parse_height("ics4-5mm") == {"z_mm": -5.0, "reference": "ics4"}
+    assert parse_height("xiphoid+20mm") == {"z_mm": 20.0, "reference": "xiphoid"}
+    assert parse_height("sternal-angle-10mm") == {"z_mm": -10.0, "reference": "sternal-angle"}
+    assert parse_height(" sternal-angle ") == {"z_mm": 0.0, "reference": "sternal-angle"}
+    with pytest.raises(ElectrodeError, match="named anatomy like rib5"):
+        parse_height("rib13")  # there is no 13th rib
+    with pytest.raises(ElectrodeError, match="offset in mm"):
+        parse_height("rib5+10")
+
+
+def test_cli_ring_options_name_anatomy():
+    p = argparse.ArgumentParser()
+    add_electrode_arguments(p)
+    args = p.parse_args(["--ring-z", "ics4", "sternal-angle-10mm"])
+    lay = layout_from_args(args)
+    assert [(r.reference, r.z_mm) for r in lay.rings] == [("ics4", 0.0), ("sternal-angle", -10.0)]
+    assert layout_references(lay) == {"ics4", "sternal-angle"}
+
+
+class _Counting(dict):
+    """A landmark mapping that counts lookups (resolve_z must not read the others)."""
+
+    reads: list[str]
+
+    def __getitem__(self, key):
+        self.reads.append(key)
+        return super().__getitem__(key)
+
+
+def test_resolve_z_reads_only_its_reference():
+    lm = _Counting(rib5=-150.0, xiphoid=-190.0)
+    lm.reads = []
+    assert resolve_z(None, 10.0, "rib5", (-0.3, 0.0), lm) == pytest.approx(-0.14)
+    assert lm.reads == ["rib5"]
+    with pytest.raises(ElectrodeError, match=r"unknown height reference 'ics4'.*rib5"):
+        resolve_z(None, 0.0, "ics4", (-0.3, 0.0), lm)
