@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["sorted_unique"]
+__all__ = ["sorted_unique", "stable_argsort", "unique_inverse"]
 
 
 def sorted_unique(a: np.ndarray) -> np.ndarray:
@@ -25,3 +25,48 @@ def sorted_unique(a: np.ndarray) -> np.ndarray:
     keep[0] = True
     np.not_equal(s[1:], s[:-1], out=keep[1:])
     return s[keep]
+
+
+def stable_argsort(keys: np.ndarray, key_bound: int) -> np.ndarray:
+    """Stable sorting permutation of non-negative integer keys below ``key_bound``.
+
+    Packs key and position into one int64 and sorts values, which numpy does with SIMD
+    several times faster than ``np.argsort``; falls back to ``np.argsort`` when the pair
+    does not fit in 63 bits.
+
+    Examples
+    --------
+    >>> stable_argsort(np.array([5, 1, 5, 0]), 6).tolist()
+    [3, 1, 0, 2]
+    """
+    keys = np.asarray(keys, dtype=np.int64).ravel()
+    n = keys.size
+    shift = max(int(n - 1).bit_length(), 1)
+    if int(max(key_bound, 1) - 1).bit_length() + shift > 63:
+        return np.argsort(keys, kind="stable")
+    packed = (keys << shift) | np.arange(n, dtype=np.int64)
+    packed.sort()
+    packed &= (1 << shift) - 1
+    return packed
+
+
+def unique_inverse(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(keys, return_inverse=True)`` for non-negative int keys below ``key_bound``.
+
+    Examples
+    --------
+    >>> u, inv = unique_inverse(np.array([5, 1, 5, 0]), 6)
+    >>> u.tolist(), inv.tolist()
+    ([0, 1, 5], [2, 1, 2, 0])
+    """
+    keys = np.asarray(keys, dtype=np.int64).ravel()
+    if keys.size == 0:
+        return keys.copy(), np.zeros(0, dtype=np.int64)
+    order = stable_argsort(keys, key_bound)
+    sk = keys[order]
+    new = np.empty(sk.size, dtype=bool)
+    new[0] = True
+    np.not_equal(sk[1:], sk[:-1], out=new[1:])
+    inv = np.empty(keys.size, dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return sk[new], inv

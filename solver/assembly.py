@@ -56,11 +56,8 @@ def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.n
     nodes = np.asarray(nodes, dtype=np.float64)
     elems = np.asarray(elems, dtype=np.int64)
     dim = nodes.shape[1]
-    xyz = nodes[elems]  # (m, dim+1, dim)
-    # Rows of the edge matrix are x_i - x_0; grad(phi_i) for i >= 1 are the columns of
-    # its inverse, and grad(phi_0) = -sum of the others (the basis sums to one).
-    edges = xyz[:, 1:, :] - xyz[:, :1, :]
-    det = np.linalg.det(edges)
+    edges = _edge_vectors(nodes, elems)
+    det, cof = _det_cofactors(edges)
     fact = 2.0 if dim == 2 else 6.0
     vol = np.abs(det) / fact
     scale = np.max(np.abs(edges), axis=(1, 2)) ** dim
@@ -71,11 +68,44 @@ def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.n
             f"{k.size} degenerate element(s) with zero volume, first is element {k[0]} "
             f"(nodes {elems[k[0]].tolist()}); remove or repair them"
         )
-    inv = np.linalg.inv(edges)  # (m, dim, dim); columns are the gradients of phi_1..
+    # Rows of the edge matrix are x_i - x_0, so grad(phi_i) for i >= 1 are the columns of
+    # its inverse (cofactors / det), and grad(phi_0) = -sum of the others (the basis sums
+    # to one).  The closed form is ~10x faster than a batched np.linalg.inv of 3x3s.
     grads = np.empty((elems.shape[0], dim + 1, dim))
-    grads[:, 1:, :] = np.swapaxes(inv, 1, 2)
+    np.divide(cof, det[:, None, None], out=grads[:, 1:, :])
     grads[:, 0, :] = -grads[:, 1:, :].sum(axis=1)
     return grads, vol
+
+
+def _edge_vectors(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
+    """``x_i - x_0`` for i = 1..dim of every simplex, shape ``(m, dim, dim)``."""
+    xyz = nodes[elems]  # (m, dim+1, dim)
+    return xyz[:, 1:, :] - xyz[:, :1, :]
+
+
+def _det_cofactors(edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinant of each ``(dim, dim)`` edge matrix and the rows of ``det * inv(E).T``.
+
+    For 3D the cofactor rows are ``e2 x e3, e3 x e1, e1 x e2``; in 2D they are the edge
+    vectors rotated by a right angle.  Written out per component because numpy's batched
+    ``det``/``inv`` call LAPACK once per 3x3 matrix.
+    """
+    if edges.shape[2] == 2:
+        a, b = edges[:, 0], edges[:, 1]
+        det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        cof = np.empty_like(edges)
+        # 0 - x rather than -x: no negative zeros in the gradients
+        cof[:, 0, 0], cof[:, 0, 1] = b[:, 1], 0.0 - b[:, 0]
+        cof[:, 1, 0], cof[:, 1, 1] = 0.0 - a[:, 1], a[:, 0]
+        return det, cof
+    e1, e2, e3 = edges[:, 0], edges[:, 1], edges[:, 2]
+    cof = np.empty_like(edges)
+    for row, (u, v) in enumerate(((e2, e3), (e3, e1), (e1, e2))):
+        cof[:, row, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+        cof[:, row, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+        cof[:, row, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    det = np.einsum("md,md->m", e1, cof[:, 0])
+    return det, cof
 
 
 def elem_volumes(nodes: np.ndarray, elems: np.ndarray, *, signed: bool = False) -> np.ndarray:
@@ -106,9 +136,9 @@ def elem_volumes(nodes: np.ndarray, elems: np.ndarray, *, signed: bool = False) 
     >>> float(elem_volumes(np.eye(4, 3), np.array([[3, 1, 0, 2]]), signed=True)[0])
     -0.16666666666666666
     """
-    xyz = np.asarray(nodes, dtype=np.float64)[np.asarray(elems, dtype=np.int64)]
-    det = np.linalg.det(xyz[:, 1:, :] - xyz[:, :1, :])
-    fact = 2.0 if xyz.shape[2] == 2 else 6.0
+    nodes = np.asarray(nodes, dtype=np.float64)
+    det, _ = _det_cofactors(_edge_vectors(nodes, np.asarray(elems, dtype=np.int64)))
+    fact = 2.0 if nodes.shape[1] == 2 else 6.0
     return det / fact if signed else np.abs(det) / fact
 
 

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from solver._util import unique_inverse
 from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
@@ -188,6 +189,16 @@ class CemSystem:
         Electrode voltage = ``n2e @ v`` (EIDORS ``N2E``); currents are ``n2e.T @ I``.
     v2meas : csr_matrix of shape (n_meas, n_elec * n_stim)
         Stacked measurement patterns acting on the electrode voltages, pattern-major.
+    indptr, indices : ndarray
+        CSR (= CSC, the matrix is symmetric) pattern of the reduced matrix.
+    elem_slot : ndarray of shape (n_elems * (dim+1)**2,)
+        Data position of every local stiffness entry (``nnz`` for entries on the ground).
+    cem_data : ndarray of shape (nnz,)
+        Contact-impedance part of the matrix data for the model's impedances.
+    cem_unit : csr_matrix of shape (nnz, n_cem)
+        The same per CEM electrode for unit impedance (``cem_data = cem_unit @ (1/z)``).
+    symbolic : SymbolicCache
+        The symbolic factorisation of the pattern, made by the first solve and reused.
     """
 
     pattern: StiffnessPattern
@@ -199,11 +210,11 @@ class CemSystem:
     keep: np.ndarray
     indptr: np.ndarray
     indices: np.ndarray
-    elem_mask: np.ndarray
     elem_slot: np.ndarray
     cem_data: np.ndarray
     n2e: sp.csr_matrix
     v2meas: sp.csr_matrix
+    cem_unit: sp.csr_matrix
     symbolic: SymbolicCache = field(default_factory=SymbolicCache, repr=False)
 
     @property
@@ -217,7 +228,8 @@ class CemSystem:
         pattern = StiffnessPattern.build(model.nodes, model.elems, csr=False)
         elecs = tuple(resolve_electrodes(model))
         n = model.n_nodes
-        n_cem = sum(e.kind == "cem" for e in elecs)
+        cem = [e for e in elecs if e.kind == "cem"]
+        n_cem = len(cem)
         n_total = n + n_cem
         full2red = np.arange(n_total, dtype=np.int64)
         full2red[model.gnd_node] = -1
@@ -225,65 +237,34 @@ class CemSystem:
         keep = np.flatnonzero(full2red >= 0)
         nr = n_total - 1
 
-        # Contact-impedance triplets, all CEM electrodes at once.
-        n2e_r, n2e_c, n2e_v = [], [], []
-        cr, cc, cv = [], [], []
-        i_cem = 0
-        for i, e in enumerate(elecs):
-            if e.kind == "point":
-                n2e_r.append(np.full(e.nodes.size, i))
-                n2e_c.append(e.nodes)
-                n2e_v.append(e.weights)
-                continue
-            ci = n + i_cem
-            i_cem += 1
-            n2e_r.append(np.array([i]))
-            n2e_c.append(np.array([ci]))
-            n2e_v.append(np.ones(1))
-            f = e.faces
-            k = f.shape[1]
-            a = face_areas(model.nodes, f) / e.z_contact
-            loc = (np.ones((k, k)) + np.eye(k)) / (k * (k + 1))
-            cr.append(np.repeat(f, k, axis=1).ravel())
-            cc.append(np.tile(f, (1, k)).ravel())
-            cv.append((a[:, None, None] * loc).ravel())
-            off = np.repeat(-a / k, k)
-            cr += [f.ravel(), np.full(f.size, ci)]
-            cc += [np.full(f.size, ci), f.ravel()]
-            cv += [off, off]
-            cr.append(np.array([ci]))
-            cc.append(np.array([ci]))
-            cv.append(np.array([a.sum()]))
-
-        def cat(xs, dt):
-            return np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)
-
-        cr, cc = cat(cr, np.int64), cat(cc, np.int64)
-        cv = cat(cv, np.complex128)
-        if not np.any(cv.imag):
-            cv = cv.real.copy()
+        # Contact triplets of all CEM electrodes at once, for z = 1 (column: which electrode);
+        # the matrix entries are these divided by the electrode's contact impedance.
+        cr, cc, cv, ccol = _contact_triplets(model, cem, n)
 
         k = pattern.elems.shape[1]
         er = full2red[np.repeat(pattern.elems, k, axis=1).ravel()]
         ec = full2red[np.tile(pattern.elems, (1, k)).ravel()]
-        elem_mask = (er >= 0) & (ec >= 0)
+        elem_on = (er >= 0) & (ec >= 0)
         rr, rc = full2red[cr], full2red[cc]
         cmask = (rr >= 0) & (rc >= 0)
-        keys = np.concatenate([er[elem_mask] * nr + ec[elem_mask], rr[cmask] * nr + rc[cmask]])
-        uniq, inv = np.unique(keys, return_inverse=True)
-        n_el = int(elem_mask.sum())
-        elem_slot = inv[:n_el]
+        keys = np.concatenate([er * nr + ec, rr * nr + rc])
+        on = np.concatenate([elem_on, cmask])
+        uniq, inv_on = unique_inverse(keys[on], nr * nr)
         nnz = uniq.size
-        if np.iscomplexobj(cv):
-            cem_data = np.bincount(inv[n_el:], cv[cmask].real, nnz) + 1j * np.bincount(
-                inv[n_el:], cv[cmask].imag, nnz
-            )
-        else:
-            cem_data = np.bincount(inv[n_el:], cv[cmask], nnz)
+        # entries touching the ground go to an extra bin that matrix() drops
+        inv = np.full(keys.size, nnz, dtype=np.int64)
+        inv[on] = inv_on
+        n_el = er.size
+        elem_slot = inv[:n_el]
+        cem_unit = sp.csr_matrix(
+            (cv[cmask], (inv[n_el:][cmask], ccol[cmask])), shape=(nnz, max(n_cem, 1))
+        )
+        z = np.array([e.z_contact for e in cem], dtype=np.complex128)
+        cem_data = _contact_data(cem_unit, z)
+        rows = uniq // nr
         indptr = np.zeros(nr + 1, dtype=np.int64)
-        np.add.at(indptr, uniq // nr + 1, 1)
-        np.cumsum(indptr, out=indptr)
-        indices = (uniq % nr).astype(np.int64)
+        np.cumsum(np.bincount(rows, minlength=nr), out=indptr[1:])
+        indices = uniq - rows * nr
         if np.any(np.diff(indptr) == 0):
             raise ModelError(
                 "the system matrix has an empty row: a node is used by no element; "
@@ -291,11 +272,7 @@ class CemSystem:
             )
         _check_connected(indptr, indices, nr, keep, n)
 
-        n_elec = len(elecs)
-        n2e = sp.csr_matrix(
-            (cat(n2e_v, np.float64), (cat(n2e_r, np.int64), cat(n2e_c, np.int64))),
-            shape=(n_elec, n_total),
-        )
+        n2e = _n2e(elecs, n, n_total)
         v2meas = _v2meas(model)
         log.debug("CEM system: %d nodes, %d CEM electrodes, nnz %d", n, n_cem, nnz)
         return cls(
@@ -308,35 +285,81 @@ class CemSystem:
             keep=keep,
             indptr=indptr,
             indices=indices,
-            elem_mask=elem_mask,
             elem_slot=elem_slot,
             cem_data=cem_data,
             n2e=n2e,
             v2meas=v2meas,
+            cem_unit=cem_unit,
         )
 
-    def matrix(self, sigma: np.ndarray) -> sp.csc_matrix:
+    def contact_data(self, z_contact: complex | np.ndarray) -> np.ndarray:
+        """Contact-impedance part of the matrix data for other contact impedances.
+
+        Parameters
+        ----------
+        z_contact : complex or ndarray of shape (n_elec,) or (n_cem,)
+            Ohm m^2; one value for all CEM electrodes, one per electrode (point electrodes'
+            entries ignored) or one per CEM electrode.
+
+        Returns
+        -------
+        ndarray of shape (nnz,)
+            Replaces :attr:`cem_data`; the sparsity pattern (and so a symbolic
+            factorisation) stays the same.
+
+        Raises
+        ------
+        ModelError
+            Wrong size, or a value that is not finite with a positive real part.
+        """
+        z = np.asarray(z_contact)
+        if z.dtype.kind not in "biufc":
+            raise ModelError(f"z_contact must be numeric, got dtype {z.dtype}")
+        z = z.astype(np.complex128).ravel()
+        is_cem = np.array([e.kind == "cem" for e in self.electrodes], dtype=bool)
+        if z.size == 1:
+            z = np.full(self.n_cem, z[0])
+        elif z.size == is_cem.size:
+            z = z[is_cem]
+        elif z.size != self.n_cem:
+            raise ModelError(
+                f"z_contact has {z.size} values; give one, one per electrode "
+                f"({is_cem.size}) or one per CEM electrode ({self.n_cem})"
+            )
+        bad = ~(np.isfinite(z) & (z.real > 0))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ModelError(
+                f"z_contact {z[i]} of CEM electrode {i + 1} must be finite with a positive "
+                "real part, in ohm m^2"
+            )
+        return _contact_data(self.cem_unit, z)
+
+    def matrix(self, sigma: np.ndarray, cem_data: np.ndarray | None = None) -> sp.csc_matrix:
         """Reduced system matrix (ground removed) for element conductivities ``sigma``.
 
         Parameters
         ----------
         sigma : ndarray of shape (n_elems,)
             Fine-element conductivity, S/m (complex allowed).
+        cem_data : ndarray of shape (nnz,), optional
+            Contact part from :meth:`contact_data` (default: the model's impedances).
 
         Returns
         -------
         csc_matrix of shape (n_reduced, n_reduced)
             Symmetric (complex symmetric, not Hermitian, when complex).
         """
-        vals = (self.pattern.local * np.asarray(sigma)[:, None, None]).ravel()[self.elem_mask]
+        vals = (self.pattern.local * np.asarray(sigma)[:, None, None]).ravel()
         nnz = self.indices.size
         if np.iscomplexobj(vals):
-            data = np.bincount(self.elem_slot, vals.real, nnz) + 1j * np.bincount(
-                self.elem_slot, vals.imag, nnz
+            data = (
+                np.bincount(self.elem_slot, vals.real, nnz + 1)[:nnz]
+                + 1j * np.bincount(self.elem_slot, vals.imag, nnz + 1)[:nnz]
             )
         else:
-            data = np.bincount(self.elem_slot, vals, nnz)
-        data = data + self.cem_data
+            data = np.bincount(self.elem_slot, vals, nnz + 1)[:nnz]
+        data = data + (self.cem_data if cem_data is None else cem_data)
         nr = self.n_reduced
         # The matrix is symmetric, so its CSR arrays are also valid CSC arrays.
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(nr, nr))
@@ -351,6 +374,75 @@ class CemSystem:
         out = np.zeros((self.n_total, *v_reduced.shape[1:]), dtype=v_reduced.dtype)
         out[self.keep] = v_reduced
         return out
+
+
+def _contact_triplets(
+    model: ForwardModel, cem: list[ResolvedElectrode], n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns, values (for z = 1) and CEM electrode of every contact entry.
+
+    With face mass matrix ``|f| (1 + delta_ij) / (k (k + 1))`` between face nodes,
+    ``-|f| / k`` between a face node and the electrode unknown (both ways) and ``|f|`` on
+    the electrode diagonal.
+    """
+    dim = model.dim
+    if not cem:
+        z0 = np.zeros(0, dtype=np.int64)
+        return z0, z0, np.zeros(0), z0
+    faces = np.concatenate([e.faces for e in cem]).astype(np.int64)
+    fe = np.repeat(np.arange(len(cem)), [len(e.faces) for e in cem])
+    area = face_areas(model.nodes, faces)
+    k = dim
+    ci = n + fe
+    loc = (np.ones((k, k)) + np.eye(k)) / (k * (k + 1))
+    off = np.repeat(-area / k, k)
+    node_of = faces.ravel()
+    elec_of = np.repeat(ci, k)
+    rows = [np.repeat(faces, k, axis=1).ravel(), node_of, elec_of, n + np.arange(len(cem))]
+    cols = [np.tile(faces, (1, k)).ravel(), elec_of, node_of, n + np.arange(len(cem))]
+    vals = [(area[:, None, None] * loc).ravel(), off, off, np.bincount(fe, area, len(cem))]
+    which = [np.repeat(fe, k * k), np.repeat(fe, k), np.repeat(fe, k), np.arange(len(cem))]
+    return (
+        np.concatenate(rows),
+        np.concatenate(cols),
+        np.concatenate(vals),
+        np.concatenate(which),
+    )
+
+
+def _contact_data(cem_unit: sp.csr_matrix, z: np.ndarray) -> np.ndarray:
+    """``cem_unit @ (1 / z)``, real when every impedance is."""
+    if z.size == 0:
+        return np.zeros(cem_unit.shape[0])
+    inv_z = 1.0 / np.asarray(z, dtype=np.complex128)
+    if not np.any(inv_z.imag):
+        return cem_unit @ inv_z.real
+    return cem_unit @ inv_z
+
+
+def _n2e(elecs: tuple[ResolvedElectrode, ...], n: int, n_total: int) -> sp.csr_matrix:
+    """Electrode voltage from the unknowns: the CEM unknown, or the point weights."""
+    rows, cols, vals = [], [], []
+    i_cem = 0
+    for i, e in enumerate(elecs):
+        if e.kind == "point":
+            rows.append(np.full(e.nodes.size, i))
+            cols.append(e.nodes)
+            vals.append(e.weights)
+        else:
+            rows.append(np.array([i]))
+            cols.append(np.array([n + i_cem]))
+            vals.append(np.ones(1))
+            i_cem += 1
+    if not elecs:
+        return sp.csr_matrix((0, n_total))
+    return sp.csr_matrix(
+        (
+            np.concatenate(vals).astype(np.float64),
+            (np.concatenate(rows).astype(np.int64), np.concatenate(cols).astype(np.int64)),
+        ),
+        shape=(len(elecs), n_total),
+    )
 
 
 def _check_connected(indptr, indices, nr, keep, n_nodes) -> None:

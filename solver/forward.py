@@ -125,7 +125,11 @@ def element_conductivity(
 
 
 def solve_fields(
-    model: ForwardModel, sigma: np.ndarray, currents: np.ndarray
+    model: ForwardModel,
+    sigma: np.ndarray,
+    currents: np.ndarray,
+    *,
+    z_contact: complex | np.ndarray | None = None,
 ) -> tuple[np.ndarray, Factor]:
     """Full unknown vectors (nodes then CEM electrodes) for electrode currents.
 
@@ -136,6 +140,8 @@ def solve_fields(
         Fine-element conductivity (already validated).
     currents : ndarray of shape (n_elec, k)
         Electrode currents, one column per right-hand side.
+    z_contact : complex or ndarray, optional
+        Contact impedances replacing the model's (see :meth:`CemSystem.contact_data`).
 
     Returns
     -------
@@ -145,7 +151,7 @@ def solve_fields(
     """
     sys = cem_system(model)
     t0 = time.perf_counter()
-    a = sys.matrix(sigma)
+    a = sys.matrix(sigma, None if z_contact is None else sys.contact_data(z_contact))
     f = factorize(a, cache=sys.symbolic)
     t1 = time.perf_counter()
     v = sys.expand(f.solve(sys.rhs(currents)))
@@ -197,8 +203,19 @@ class ForwardResult:
         return -self.sigma[:, None, None] * self.field_gradients()
 
 
-def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> ForwardResult:
+def forward(
+    model: ForwardModel,
+    conductivity: float | complex | np.ndarray,
+    *,
+    z_contact: complex | np.ndarray | None = None,
+) -> ForwardResult:
     """Solve the complete-electrode-model forward problem for every current pattern.
+
+    Repeated calls on the same model object reuse its conductivity-independent system
+    (gradients, sparsity pattern, electrode blocks) and the CHOLMOD symbolic analysis, so
+    only the numeric factorisation and the solves are paid again; that holds for new
+    contact impedances too (``z_contact``), which keep the sparsity pattern.  Simulating
+    many samples on one mesh is a loop of ``forward`` calls on one model object.
 
     Parameters
     ----------
@@ -206,6 +223,10 @@ def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> 
         Mesh, electrodes and stimulation.
     conductivity : scalar or ndarray of shape (n_elems,) or (n_coarse,)
         S/m. A per-coarse-element vector is mapped through ``model.coarse2fine``.
+    z_contact : complex or ndarray of shape (n_elec,) or (n_cem,), optional
+        Contact impedances (ohm m^2) used instead of the electrodes' ``z_contact``: one for
+        all CEM electrodes, one per electrode (point electrodes' values ignored) or one per
+        CEM electrode.
 
     Returns
     -------
@@ -215,7 +236,8 @@ def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> 
     Raises
     ------
     ModelError
-        Inconsistent electrodes or stimulation (net current, floating electrode, ...).
+        Inconsistent electrodes or stimulation (net current, floating electrode, ...), or
+        a ``z_contact`` of the wrong size or without a positive real part.
     ConductivityError
         Wrong size or non-positive conductivity.
 
@@ -231,7 +253,7 @@ def forward(model: ForwardModel, conductivity: float | complex | np.ndarray) -> 
     sigma = element_conductivity(model, conductivity)
     check_stimulation(model)
     sys = cem_system(model)
-    v, _ = solve_fields(model, sigma, model.stim_matrix)
+    v, _ = solve_fields(model, sigma, model.stim_matrix, z_contact=z_contact)
     v_el = np.asarray(sys.n2e @ v)
     meas = sys.v2meas @ v_el.reshape(-1, order="F")
     n = model.n_nodes

@@ -26,7 +26,7 @@ try:  # optional fast path
 except ImportError:  # pragma: no cover - depends on the installation
     _cholmod = None
 
-__all__ = ["HAVE_CHOLMOD", "Factor", "SymbolicCache", "factorize"]
+__all__ = ["HAVE_CHOLMOD", "Factor", "SymbolicCache", "SymbolicFactor", "analyze", "factorize"]
 
 HAVE_CHOLMOD = _cholmod is not None
 
@@ -71,12 +71,122 @@ class Factor:
         return self._impl if self.method == "cholmod" else None
 
 
+@dataclass(frozen=True, eq=False)
+class SymbolicFactor:
+    """Fill-reducing ordering and symbolic analysis of one sparsity pattern.
+
+    Made by :func:`analyze`; :meth:`factorize` then only does the numeric factorisation of
+    any matrix with the same pattern (new conductivities, contact impedances, ...), which is
+    what repeated forward solves on one mesh pay.  With SuperLU (complex systems, or no
+    scikit-sparse) there is no reusable analysis and :meth:`factorize` factorises afresh.
+
+    Attributes
+    ----------
+    method : str
+        ``"cholmod"`` or ``"superlu"``.
+    shape : tuple of int
+        Matrix shape.
+    indptr, indices : ndarray
+        CSC pattern that was analysed (matrices given to :meth:`factorize` must match).
+
+    Examples
+    --------
+    >>> a = sp.csc_matrix(np.array([[2.0, -1.0], [-1.0, 2.0]]))
+    >>> sym = analyze(a)
+    >>> f = sym.factorize(a * 3.0)
+    >>> np.round(f.solve(np.array([3.0, 3.0])), 12).tolist()
+    [1.0, 1.0]
+    """
+
+    method: str
+    shape: tuple[int, int]
+    indptr: np.ndarray = field(repr=False)
+    indices: np.ndarray = field(repr=False)
+    _impl: Any = field(default=None, repr=False)
+
+    def matches(self, a: sp.spmatrix) -> bool:
+        """Whether ``a`` (CSC) has exactly the analysed sparsity pattern."""
+        if not (sp.issparse(a) and a.format == "csc"):
+            a = sp.csc_matrix(a)
+        if a.shape != self.shape:
+            return False
+        if a.indptr is self.indptr and a.indices is self.indices:
+            return True
+        return bool(
+            np.array_equal(a.indptr, self.indptr) and np.array_equal(a.indices, self.indices)
+        )
+
+    def factorize(self, a: sp.spmatrix) -> Factor:
+        """Numeric factorisation of ``a``, reusing the ordering and symbolic analysis.
+
+        Parameters
+        ----------
+        a : sparse matrix
+            Same shape and stored pattern as the analysed matrix.
+
+        Returns
+        -------
+        Factor
+
+        Raises
+        ------
+        SolverError
+            If the pattern differs, or the matrix is not positive definite / singular.
+        """
+        a = sp.csc_matrix(a)
+        if not self.matches(a):
+            raise SolverError(
+                f"matrix {a.shape} with {a.indices.size} stored entries does not have the "
+                f"analysed sparsity pattern ({self.shape}, {self.indices.size} entries); "
+                "call analyze() on the new pattern"
+            )
+        if self.method != "cholmod":
+            return factorize(a, method="superlu")
+        if not _is_real(a):
+            raise SolverError(
+                "CHOLMOD cannot factor a complex symmetric (non-Hermitian) matrix; "
+                "analyse it with method='superlu'"
+            )
+        if np.iscomplexobj(a.data):
+            a = sp.csc_matrix((a.data.real, a.indices, a.indptr), shape=a.shape)
+        return _numeric_cholmod(self._impl, a)
+
+
+def analyze(a: sp.spmatrix, *, method: str = "auto") -> SymbolicFactor:
+    """Symbolic analysis of a symmetric sparse matrix, for repeated numeric factorisation.
+
+    Parameters
+    ----------
+    a : sparse matrix of shape (n, n)
+        Only its pattern and whether it is real matter.
+    method : {"auto", "cholmod", "superlu"}
+        As in :func:`factorize`.
+
+    Returns
+    -------
+    SymbolicFactor
+        ``analyze(a).factorize(b)`` equals ``factorize(b)`` for every ``b`` with the pattern
+        of ``a``.
+
+    Raises
+    ------
+    SolverError
+        Unknown method, or ``"cholmod"`` without scikit-sparse or for a complex matrix.
+    """
+    a = sp.csc_matrix(a)
+    method = _pick_method(a, method)
+    if method == "superlu":
+        return SymbolicFactor("superlu", a.shape, a.indptr.copy(), a.indices.copy())
+    if np.iscomplexobj(a.data):
+        a = sp.csc_matrix((a.data.real, a.indices, a.indptr), shape=a.shape)
+    return SymbolicFactor("cholmod", a.shape, a.indptr.copy(), a.indices.copy(), _analyze(a))
+
+
 @dataclass(eq=False)
 class SymbolicCache:
-    """Holds a CHOLMOD symbolic analysis so refactorising the same pattern is cheaper."""
+    """Holds a :class:`SymbolicFactor` so refactorising the same pattern is cheaper."""
 
-    symbolic: Any = None
-    pattern_key: tuple | None = None
+    symbolic: SymbolicFactor | None = None
 
 
 def _is_real(a: sp.spmatrix) -> bool:
@@ -115,22 +225,15 @@ def factorize(
     [1.0, 1.0]
     """
     a = sp.csc_matrix(a)
-    real = _is_real(a)
-    if real and np.iscomplexobj(a.data):
-        a = sp.csc_matrix((a.data.real, a.indices, a.indptr), shape=a.shape)
-    if method == "auto":
-        method = "cholmod" if (real and HAVE_CHOLMOD) else "superlu"
+    method = _pick_method(a, method)
     if method == "cholmod":
-        if not HAVE_CHOLMOD:
-            raise SolverError("method='cholmod' needs scikit-sparse (pip install scikit-sparse)")
-        if not real:
-            raise SolverError(
-                "CHOLMOD cannot factor a complex symmetric (non-Hermitian) matrix; "
-                "use method='superlu'"
-            )
-        return _factor_cholmod(a, cache)
-    if method != "superlu":
-        raise SolverError(f"unknown method {method!r}; use 'auto', 'cholmod' or 'superlu'")
+        if np.iscomplexobj(a.data):
+            a = sp.csc_matrix((a.data.real, a.indices, a.indptr), shape=a.shape)
+        if cache is None:
+            return analyze(a, method="cholmod").factorize(a)
+        if cache.symbolic is None or not cache.symbolic.matches(a):
+            cache.symbolic = analyze(a, method="cholmod")
+        return cache.symbolic.factorize(a)
     try:
         lu = spla.splu(
             a,
@@ -145,6 +248,25 @@ def factorize(
     return Factor("superlu", a.shape, lu)
 
 
+def _pick_method(a: sp.csc_matrix, method: str) -> str:
+    """Resolve ``"auto"`` and refuse impossible choices."""
+    real = _is_real(a)
+    if method == "auto":
+        return "cholmod" if (real and HAVE_CHOLMOD) else "superlu"
+    if method == "cholmod":
+        if not HAVE_CHOLMOD:
+            raise SolverError("method='cholmod' needs scikit-sparse (pip install scikit-sparse)")
+        if not real:
+            raise SolverError(
+                "CHOLMOD cannot factor a complex symmetric (non-Hermitian) matrix; "
+                "use method='superlu'"
+            )
+        return method
+    if method != "superlu":
+        raise SolverError(f"unknown method {method!r}; use 'auto', 'cholmod' or 'superlu'")
+    return method
+
+
 def _analyze(a: sp.csc_matrix):
     """Symbolic analysis; METIS nested dissection gives ~25% less fill than AMD on 3D P1
     matrices (measured: 1.48 M vs 2.00 M entries of L for the 12 k-node thorax)."""
@@ -154,16 +276,9 @@ def _analyze(a: sp.csc_matrix):
         return _cholmod.analyze(a, mode="supernodal")
 
 
-def _factor_cholmod(a: sp.csc_matrix, cache: SymbolicCache | None) -> Factor:
-    key = (a.shape, a.indptr.size, a.indices.size)
+def _numeric_cholmod(symbolic: Any, a: sp.csc_matrix) -> Factor:
     try:
-        if cache is not None:
-            if cache.symbolic is None or cache.pattern_key != key:
-                cache.symbolic = _analyze(a)
-                cache.pattern_key = key
-            f = cache.symbolic.cholesky(a)
-        else:
-            f = _analyze(a).cholesky(a)
+        f = symbolic.cholesky(a)
     except _cholmod.CholmodNotPositiveDefiniteError as exc:
         raise SolverError(
             "system matrix is not positive definite: a conductivity or contact impedance "

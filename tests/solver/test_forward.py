@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from solver import ConductivityError, Electrode, ModelError, Stimulation, forward
 from solver.cem import resolve_electrodes
 from solver.examples import box_ring_model, cube_resistor, grid_mesh
-from solver.forward import sensitivity
+from solver.forward import cem_system, sensitivity
 from solver.model import ForwardModel, boundary_faces
 from solver.stim import stim_meas_list
 
@@ -198,3 +198,39 @@ def test_disconnected_mesh_piece_rejected():
     mm = ForwardModel(nodes, np.vstack([m.elems, extra]), m.electrodes, m.stimulation)
     with pytest.raises(ModelError, match="unconnected"):
         forward(mm, 1.0)
+
+
+# --- contact impedances per call (pattern and symbolic analysis kept) -----------------
+
+
+def test_z_contact_override_equals_model_with_those_impedances():
+    m = box_ring_model()
+    z = np.linspace(0.005, 0.05, m.n_elec)
+    m2 = m.with_(
+        electrodes=[
+            Electrode([], e.faces, zi, e.name) for e, zi in zip(m.electrodes, z, strict=True)
+        ]
+    )
+    ref = forward(m2, 1.0).meas
+    forward(m, 1.0)
+    sym = cem_system(m).symbolic.symbolic
+    got = forward(m, 1.0, z_contact=z).meas
+    assert _rel(got, ref) <= 1e-12
+    assert cem_system(m).symbolic.symbolic is sym  # numeric refactorisation only
+    # a scalar applies to every CEM electrode; the model's own value gives the plain result
+    assert _rel(forward(m, 1.0, z_contact=0.01).meas, forward(m, 1.0).meas) <= 1e-13
+    assert _rel(forward(m, 1.0, z_contact=0.02).meas, ref) > 1e-3
+
+
+def test_z_contact_complex_override_matches_cube_resistor():
+    r = forward(cube_resistor(z_contact=0.1), 2.0, z_contact=[0.05 + 0.02j, 0.05 + 0.02j])
+    assert r.meas[0] == pytest.approx(0.5 + 2 * (0.05 + 0.02j), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("z", "match"),
+    [([0.01, 0.02, 0.03], "3 values"), (-0.01, "positive real part"), (np.nan, "finite")],
+)
+def test_z_contact_override_rejected(z, match):
+    with pytest.raises(ModelError, match=match):
+        forward(cube_resistor(), 1.0, z_contact=z)

@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from solver import SolverError, forward
 from solver.assembly import stiffness
 from solver.examples import box_ring_model, grid_mesh
-from solver.linsolve import HAVE_CHOLMOD, SymbolicCache, factorize
+from solver.linsolve import HAVE_CHOLMOD, SymbolicCache, analyze, factorize
 
 
 def _spd(seed=0):
@@ -69,3 +69,34 @@ def test_forward_same_with_either_method(monkeypatch):
     lin = importlib.import_module("solver.linsolve")
     monkeypatch.setattr(lin, "HAVE_CHOLMOD", False)
     np.testing.assert_allclose(forward(m.with_(), 1.0).meas, ref, rtol=1e-11)
+
+
+def test_symbolic_factor_refactorises_same_pattern():
+    a = _spd()
+    b = np.random.default_rng(3).standard_normal((a.shape[0], 2))
+    sym = analyze(a)
+    assert sym.method == ("cholmod" if HAVE_CHOLMOD else "superlu")
+    x = sym.factorize(a).solve(b)
+    np.testing.assert_allclose(a @ x, b, atol=1e-10)
+    np.testing.assert_allclose(sym.factorize(a * 4.0).solve(b), x / 4, rtol=1e-10)
+    # another pattern (an extra off-diagonal pair) is refused, not silently mis-factorised
+    c = sp.lil_matrix(a)
+    c[0, a.shape[0] - 1] = c[a.shape[0] - 1, 0] = -1e-6
+    with pytest.raises(SolverError, match="sparsity pattern"):
+        sym.factorize(sp.csc_matrix(c))
+    assert not sym.matches(sp.csc_matrix(c)) and sym.matches(a * 2.0)
+
+
+def test_symbolic_factor_superlu_and_complex():
+    a = sp.csc_matrix(_spd() * (1.0 + 0.3j))
+    b = np.ones(a.shape[0])
+    sym = analyze(a)
+    assert sym.method == "superlu"
+    np.testing.assert_allclose(a @ sym.factorize(a).solve(b), b, atol=1e-10)
+    if HAVE_CHOLMOD:
+        with pytest.raises(SolverError, match="complex"):
+            analyze(a, method="cholmod")
+        with pytest.raises(SolverError, match="complex"):
+            analyze(_spd(), method="cholmod").factorize(a)
+    with pytest.raises(SolverError, match="unknown method"):
+        analyze(a, method="lu")
