@@ -6,6 +6,7 @@ import argparse
 from dataclasses import fields
 
 from eidors_bridge.commands._numbers import non_negative_float, positive_float
+from meshgen.regions import REGION_GROUPS, RegionError, parse_regions
 from meshgen.segment.plausibility import BODY_VOLUME_RANGE_L, SPACING_RANGE_MM
 from meshgen.sizes import PRESETS, MeshSizes, get_sizes
 
@@ -14,6 +15,7 @@ __all__ = [
     "SIZE_OPTIONS",
     "add_allow_implausible_argument",
     "add_input_arguments",
+    "add_region_arguments",
     "add_size_arguments",
     "sizes_from_args",
 ]
@@ -58,6 +60,28 @@ def add_input_arguments(parser: argparse.ArgumentParser, *, optional: bool = Tru
         help="voxel size in mm, for .npy input",
     )
     add_allow_implausible_argument(parser)
+
+
+def _regions(text: str) -> str:
+    """``--regions`` value, checked at parse time (an unknown name fails before reading)."""
+    try:
+        parse_regions(text)
+    except RegionError as exc:  # argparse then says "invalid value" with the message
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_region_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--regions lungs,heart,bone``: the organs of the forward mesh."""
+    parser.add_argument(
+        "--regions",
+        type=_regions,
+        default="lungs",
+        metavar="LIST",
+        help=f"organs of the forward mesh, comma-separated from {', '.join(REGION_GROUPS)} "
+        "(default lungs, what the paper meshes; lungs always; heart and bone get their own "
+        "edge length and a gap to skin and lungs; the inverse mesh never has organs)",
+    )
 
 
 def add_allow_implausible_argument(parser: argparse.ArgumentParser) -> None:

@@ -36,6 +36,7 @@ from eidors_bridge.commands._electrode_options import (
 )
 from eidors_bridge.commands._mesh_options import (
     add_input_arguments,
+    add_region_arguments,
     add_size_arguments,
     sizes_from_args,
 )
@@ -48,6 +49,7 @@ from eidors_bridge.commands._outputs import (
 from eidors_bridge.pipeline.build import build, build_report
 from eidors_bridge.pipeline.hyperparameter import parse_hyperparameter
 from eidors_bridge.pipeline.models import BuildOptions
+from meshgen.conductivity import read_conductivities
 from meshgen.errors import ElectrodeError
 
 NAME = "build"
@@ -116,6 +118,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="circular electrode radius in mm (same as --electrode-size R)",
     )
     add_size_arguments(parser, fine_coarse=True)
+    add_region_arguments(parser)
+    parser.add_argument(
+        "--conductivities",
+        metavar="FILE.json",
+        default=None,
+        help="tissue conductivities (JSON object name -> S/m: soft_tissue, right_lung, "
+        "left_lung, lung_inflated, heart, great_vessels, bone) over the Gabriel et al. "
+        "1996 defaults; written to conductivities.json for thoraxmesh simulate",
+    )
     add_electrode_arguments(parser)
     add_model_arguments(parser)
 
@@ -149,6 +160,12 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         allow_implausible=getattr(args, "allow_implausible", False),
         inverse=getattr(args, "inverse", "3d"),
         slab=getattr(args, "slab", None),
+        regions=getattr(args, "regions", "lungs"),
+        conductivities=(
+            read_conductivities(args.conductivities)
+            if getattr(args, "conductivities", None)
+            else None
+        ),
     )
 
 

@@ -38,6 +38,7 @@ from eidors_bridge.commands._electrode_options import (
 )
 from eidors_bridge.commands._mesh_options import (
     add_input_arguments,
+    add_region_arguments,
     add_size_arguments,
     sizes_from_args,
 )
@@ -52,6 +53,7 @@ from meshgen import electrodes as E
 from meshgen.io.atomic import atomic_write_text
 from meshgen.io.meshes import write_msh, write_stl, write_tetmesh_vtu
 from meshgen.quality import quality_report, quality_table, write_quality_json
+from meshgen.regions import parse_regions
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import load_labels, mesh_thorax
 
@@ -68,6 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder (all or nothing)")
     add_overwrite_argument(parser)
     add_size_arguments(parser)
+    add_region_arguments(parser)
     parser.add_argument(
         "--phantom-spacing",
         type=positive_float,
@@ -104,6 +107,7 @@ def _mesh(args: argparse.Namespace, source: str | None, out: Path, t_start: floa
         spacing=args.spacing,
         phantom_spacing=args.phantom_spacing,
         allow_implausible=args.allow_implausible,
+        heart="heart" in args.regions,
     )
     info = src.info
     t_read = time.perf_counter()
@@ -115,6 +119,7 @@ def _mesh(args: argparse.Namespace, source: str | None, out: Path, t_start: floa
         electrode_mesh_size=mesh_size_from_args(args),
         inverse_electrode_mesh_size=mesh_size_from_args(args, inverse=True),
         allow_implausible=args.allow_implausible,
+        organs=parse_regions(args.regions),
     )
     meshes = meshed.meshes
     t0 = time.perf_counter()
@@ -149,6 +154,8 @@ def _mesh(args: argparse.Namespace, source: str | None, out: Path, t_start: floa
         preset=args.preset,
         timings_s={k: round(v, 3) for k, v in timings.items()},
         source=info,
+        regions=args.regions,
+        organ_volumes=meshes.organ_volumes,
     )
     table = quality_table(reports)
     atomic_write_text(out / "quality.txt", table + "\n")

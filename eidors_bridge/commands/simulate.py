@@ -5,6 +5,11 @@ Writes into DIR: ``sim_ref.mat`` (EIDORS data ``vh``), ``sim_data.mat`` (``vi``)
 ``sim_truth.mat`` (image of the perturbed conductivity on the fine model) and ``sim.json``,
 all four or none; earlier ones are replaced only with ``--overwrite``.
 Noise follows EIDORS ``add_noise``: ``||vi - vh|| / ||noise|| = 10^(dB/20)``.
+
+``--conductivities FILE.json`` (or the build's ``conductivities.json``) gives every region
+its tissue conductivity in the reference frame (:mod:`meshgen.conductivity`); a model
+with a heart region also gets ``sim_cardiac.mat`` (``vc``), the heart's conductivity
+changed by ``--cardiac-change`` (default +10 %).
 """
 
 from __future__ import annotations
@@ -32,8 +37,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--lung-conductivity",
         type=positive_float,
-        default=0.3,
-        help="lung conductivity of the data frame, S/m (0.3)",
+        default=None,
+        help="lung conductivity of the data frame, S/m (0.3; with tissue conductivities "
+        "their lung_inflated, 0.11)",
+    )
+    parser.add_argument(
+        "--conductivities",
+        metavar="FILE.json",
+        default=None,
+        help="tissue conductivities of the reference frame, a JSON object name -> S/m "
+        "(soft_tissue, right_lung, left_lung, lung_inflated, heart, great_vessels, bone; "
+        "others keep the Gabriel et al. 1996 defaults); default the build's "
+        "conductivities.json when it has one, else a homogeneous --background",
+    )
+    parser.add_argument(
+        "--cardiac-change",
+        type=finite_float,
+        default=None,
+        help="relative change of the heart's conductivity in the cardiac frame "
+        "(sim_cardiac.mat; default 0.1 when the model has a heart region)",
     )
     parser.add_argument(
         "--noise-db",
@@ -54,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         noise_db=args.noise_db,
         seed=args.seed,
         overwrite=args.overwrite,
+        conductivities=args.conductivities,
+        cardiac_change=args.cardiac_change,
     )
     say(args, "wrote " + ", ".join(str(p) for p in paths.values()))
     return 0

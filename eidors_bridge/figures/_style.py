@@ -39,6 +39,8 @@ REGION_COLOURS: dict[int, tuple[float, float, float]] = {
     L.LEFT_LUNG: (0.10, 0.70, 0.55),
     L.BONE: (0.97, 0.95, 0.75),
     L.AIRWAY: (0.80, 0.25, 0.75),
+    L.HEART: (0.85, 0.15, 0.20),
+    L.GREAT_VESSELS: (0.55, 0.05, 0.15),
 }
 
 _FALLBACK = np.array(

@@ -26,14 +26,17 @@ from eidors_bridge.pipeline.inverse2d import slab_dual
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages, format_table
-from eidors_bridge.pipeline.simulate import simulate_lungs
+from eidors_bridge.pipeline.simulate import CONDUCTIVITY_FILE, simulate_lungs
 from eidors_bridge.report.folder import write_folder_report
+from meshgen.conductivity import SOURCE as CONDUCTIVITY_SOURCE
+from meshgen.conductivity import conductivities as conductivity_table
 from meshgen.electrodes import write_mesh_electrodes
 from meshgen.electrodes.layout import layout_references
 from meshgen.io import to_storage_grid, write_labels
 from meshgen.io.atomic import atomic_write_text
 from meshgen.io.meshes import write_stl, write_tetmesh_vtu
 from meshgen.quality import QualityReport, quality_report, quality_table, write_quality_json
+from meshgen.regions import DEFAULT_REGIONS
 from meshgen.segment.landmarks import segmentation_landmarks
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import (
@@ -108,6 +111,7 @@ def build_models(
             spacing=options.spacing,
             phantom_spacing=options.phantom_spacing,
             allow_implausible=options.allow_implausible,
+            heart="heart" in options.regions,
         )
         # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
         # the rib-based ones are computed only when the layout names them
@@ -123,6 +127,7 @@ def build_models(
             inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
             landmarks=landmarks,
             allow_implausible=options.allow_implausible,
+            organs=options.organs,
         )
     with stages.stage("models and coarse2fine"):
         n_elec = len(meshed.fwd_electrodes)
@@ -266,6 +271,18 @@ def _summary(b: BuiltModels, quality: dict, vol: dict) -> list[tuple[str, str]]:
     return rows
 
 
+def _write_conductivities(path: Path, b: BuiltModels) -> None:
+    """The tissue conductivities of the model's regions, for ``thoraxmesh simulate``."""
+    values = conductivity_table(b.options.conductivities)
+    record = {
+        "conductivities_S_per_m": values,
+        "source": CONDUCTIVITY_SOURCE,
+        "overridden": sorted(b.options.conductivities or {}),
+        "regions": list(b.fwd_model.regions),
+    }
+    atomic_write_text(path, json.dumps(record, indent=2, allow_nan=False) + "\n")
+
+
 def _labels_on_input_grid(source: LabelInput) -> Volume:
     """The labels in the input file's own voxel order and affine (not the RAS working grid)."""
     labels, ct = source.labels, source.ct
@@ -315,8 +332,16 @@ def _write_build(
             "inverse": quality_report(meshes.inverse),
         }
         volumes = volume_comparison(meshes)
-        write_quality_json(work / "quality.json", quality, volumes=volumes)
+        write_quality_json(
+            work / "quality.json",
+            quality,
+            volumes=volumes,
+            regions=b.options.regions,
+            organ_volumes=meshes.organ_volumes,
+        )
         atomic_write_text(work / "quality.txt", quality_table(quality) + "\n")
+        if b.options.conductivities is not None or b.options.organs != DEFAULT_REGIONS:
+            _write_conductivities(work / CONDUCTIVITY_FILE, b)
     figures: list[tuple[str, str, str]] = []
     if b.options.figures:
         with stages.stage("figures and report"):

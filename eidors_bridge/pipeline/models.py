@@ -12,9 +12,11 @@ from typing import Any
 
 from eidors_bridge.errors import FormatError
 from eidors_bridge.pipeline.hyperparameter import RULES
+from meshgen.conductivity import conductivities as conductivity_table
 from meshgen.electrodes import Layout, default_layout
 from meshgen.electrodes.layout import layout_to_json
 from meshgen.quality import QualityReport
+from meshgen.regions import parse_regions
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.thorax import LabelInput, MeshedThorax, ring_stimulation
 from solver.checks import check_number
@@ -77,6 +79,13 @@ class BuildOptions:
     slab : float, optional
         Full slab thickness in mm for ``inverse="2d"`` (EIDORS ``z_depth`` is half of
         it); default: the inverse edge length plus the distance between the outer rings.
+    regions : str
+        Organs of the forward mesh, comma-separated groups of :mod:`meshgen.regions`
+        (``"lungs,heart,bone"``; the lungs always).
+    conductivities : dict of str to float, optional
+        Tissue conductivities (S/m) overriding the defaults of :mod:`meshgen.conductivity`;
+        recorded in ``conductivities.json`` (written whenever this is given or the mesh
+        has organs besides the lungs) for ``thoraxmesh simulate``.
 
     Raises
     ------
@@ -105,6 +114,8 @@ class BuildOptions:
     allow_implausible: bool = False
     inverse: str = "3d"
     slab: float | None = None
+    regions: str = "lungs"
+    conductivities: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
         # every value is checked here, before any reading or meshing (a zero amplitude
@@ -143,6 +154,9 @@ class BuildOptions:
                     f"{name} {getattr(self, name)!r}: choose from {', '.join(allowed)}"
                 )
         get_sizes(self.sizes)  # a preset name or valid sizes, else a clear error now
+        parse_regions(self.regions)
+        if self.conductivities is not None:
+            conductivity_table(self.conductivities, "conductivities")
         layout = self.resolved_layout()
         try:
             ring_stimulation(
@@ -157,6 +171,11 @@ class BuildOptions:
             raise FormatError(
                 f"stimulation --inj {self.inj!r} --meas {self.meas!r}: {exc}"
             ) from None
+
+    @property
+    def organs(self) -> tuple[int, ...]:
+        """Organ labels of the forward mesh (:func:`meshgen.regions.parse_regions`)."""
+        return parse_regions(self.regions)
 
     def resolved_layout(self) -> Layout:
         """The layout, the default 2 x 16 ring set-up when none was given."""

@@ -393,9 +393,12 @@ def extract_surfaces(
             # lungs keep their shape whatever other organs are meshed
             terms += [(body, 1.0, c)] + [(masks[p], -1.0, 0.5 * c) for p in lungs if p != o]
         else:
-            # heart, vessels, bone step back from the skin and the lungs by the whole gap,
-            # from each other by half of it each
-            terms += [(body, 1.0, g)] + [(masks[p], -1.0, g) for p in lungs]
+            # heart, vessels, bone step back from the lungs by the whole gap, from each
+            # other by half of it each, and from the skin by at least a quarter of its edge
+            # (the skin's chords cut inside the smooth surface by up to that much at the
+            # rim where the image crops the body)
+            skin_gap = max(g, 0.25 * sizes.thorax_edge)
+            terms += [(body, 1.0, skin_gap)] + [(masks[p], -1.0, g) for p in lungs]
             terms += [(masks[p], -1.0, 0.5 * g) for p in organs if p != o and p not in lungs]
         implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
 
@@ -410,7 +413,15 @@ def extract_surfaces(
         lung = o in lungs
         edge = sizes.edge_of(o)
         organ_surfs.append(
-            surface_from_implicit(implicit[name], edge, name, keep="largest" if lung else "all")
+            surface_from_implicit(
+                implicit[name],
+                edge,
+                name,
+                keep="largest" if lung else "all",
+                # thin bone is not followed below half its edge: a rib's margin would
+                # cost thousands of tiny triangles and tets
+                min_edge=None if lung else 0.5 * edge,
+            )
         )
     log.info(
         "surfaces remeshed in %.2f s: thorax %d, inverse thorax %d, %s faces",

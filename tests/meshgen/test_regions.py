@@ -1,0 +1,158 @@
+"""Heart and bone as forward-mesh regions (``--regions``), tissue conductivities."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from meshgen import labels as L
+from meshgen.conductivity import (
+    BOUNDS,
+    GABRIEL_1996,
+    ConductivityError,
+    conductivities,
+    read_conductivities,
+)
+from meshgen.phantom import make_phantom
+from meshgen.regions import RegionError, check_regions_present, drop_small_pieces, parse_regions
+from meshgen.sizes import get_sizes
+from meshgen.surface.check import closest_distance
+from meshgen.tetra.mesh import mesh_labels, volume_comparison
+from meshgen.types import Volume
+
+MM = 1e-3
+
+
+def phantom_labels_with_heart(spacing: float = 3.0) -> Volume:
+    """The phantom's true labels with its analytic heart as label 6 (where it is tissue)."""
+    lab = make_phantom(spacing_mm=spacing).labels
+    data = np.asarray(lab.data).copy()
+    if not (data == L.HEART).any():
+        idx = np.indices(data.shape).reshape(3, -1).T
+        x, y, z = (idx @ lab.affine[:3, :3].T + lab.affine[:3, 3]).T
+        heart = ((x + 28) / 68) ** 2 + ((y - 22) / 52) ** 2 + ((z + 35) / 58) ** 2 <= 1.0
+        data[(heart.reshape(data.shape)) & (data == L.SOFT_TISSUE)] = L.HEART
+    return lab.with_data(data)
+
+
+# ------------------------------------------------------------------ option parsing
+def test_parse_regions_always_has_the_lungs_in_a_fixed_order():
+    assert parse_regions(None) == (L.RIGHT_LUNG, L.LEFT_LUNG)
+    assert parse_regions("lungs") == (L.RIGHT_LUNG, L.LEFT_LUNG)
+    assert parse_regions("bone,heart") == (L.RIGHT_LUNG, L.LEFT_LUNG, L.HEART, L.BONE)
+    assert parse_regions(["vessels"]) == (L.RIGHT_LUNG, L.LEFT_LUNG, L.GREAT_VESSELS)
+
+
+def test_unknown_region_is_refused_with_the_choices():
+    with pytest.raises(RegionError, match="unknown region 'liver'.*lungs, heart, vessels, bone"):
+        parse_regions("lungs,liver")
+
+
+def test_missing_organ_is_refused_by_name():
+    lab = make_phantom(spacing_mm=8.0).labels
+    with pytest.raises(RegionError, match=r"heart \(label 6\)"):
+        check_regions_present(lab, parse_regions("heart"))
+
+
+def test_small_bone_pieces_become_soft_tissue():
+    data = np.ones((30, 30, 30), dtype=np.uint8)
+    data[2:12, 2:12, 2:12] = L.BONE  # 1 mL at 1 mm voxels
+    data[20:23, 20:23, 20:23] = L.BONE  # 27 uL
+    data[25, 25, 25] = L.BONE
+    lab = Volume(data, np.eye(4))
+    out, stats = drop_small_pieces(lab, parse_regions("bone"), min_ml=0.5)
+    d = np.asarray(out.data)
+    assert (d == L.BONE).sum() == 1000
+    assert d[21, 21, 21] == L.SOFT_TISSUE and d[25, 25, 25] == L.SOFT_TISSUE
+    assert stats["bone"] == {"pieces": 3, "dropped": 2, "dropped_ml": 0.028}
+    # nothing to drop: the same volume back
+    same, _ = drop_small_pieces(out, parse_regions("bone"), min_ml=0.5)
+    assert same is out
+
+
+def test_sizes_give_heart_and_bone_their_own_edges_and_volumes():
+    s = get_sizes("default")
+    assert s.edge_of(L.HEART) == s.heart_edge and s.edge_of(L.BONE) == s.bone_edge
+    assert s.volume_of(L.BONE) == s.bone_volume and s.volume_of(L.RIGHT_LUNG) == s.lung_volume
+    with pytest.raises(Exception, match="organ_gap"):
+        s.with_(organ_gap=0.0)
+
+
+# ------------------------------------------------------------------ conductivities
+def test_default_conductivities_are_the_cited_table():
+    c = conductivities()
+    assert c == GABRIEL_1996
+    assert c["heart"] == 0.7 and c["bone"] == 0.02 and c["lung_inflated"] < c["left_lung"]
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('{"liver": 0.2}', "unknown conductivity name 'liver'"),
+        ('{"heart": 0}', "must be a positive number"),
+        ('{"heart": -0.7}', "must be a positive number"),
+        ('{"heart": NaN}', "JSON has no NaN"),
+        ('{"heart": "0.7"}', "must be a number"),
+        ('{"heart": true}', "must be a number"),
+        ('{"heart": 500}', f"outside {BOUNDS[0]:g}..{BOUNDS[1]:g}"),
+        ('{"heart": 0.7, "heart": 0.6}', "given twice"),
+        ("[0.7]", "a JSON object"),
+        ('{"heart": 0.7', "not valid JSON"),
+    ],
+)
+def test_conductivity_file_errors_name_the_problem(tmp_path, text, message):
+    path = tmp_path / "c.json"
+    path.write_text(text)
+    with pytest.raises(ConductivityError, match=message):
+        read_conductivities(path)
+
+
+def test_conductivity_file_overrides_only_what_it_names(tmp_path):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"heart": 0.6, "bone": 0.015}))
+    c = read_conductivities(path)
+    assert c["heart"] == 0.6 and c["bone"] == 0.015
+    assert c["soft_tissue"] == GABRIEL_1996["soft_tissue"]
+    with pytest.raises(ConductivityError, match="does not exist"):
+        read_conductivities(tmp_path / "missing.json")
+
+
+# ------------------------------------------------------------------ meshing
+@pytest.fixture(scope="module")
+def organ_meshes():
+    lab = phantom_labels_with_heart()
+    return lab, mesh_labels(lab, "coarse", organs=parse_regions("heart,bone"))
+
+
+@pytest.mark.slow
+def test_heart_and_bone_become_regions_with_their_volumes(organ_meshes):
+    lab, m = organ_meshes
+    regions = set(np.unique(m.forward.elem_regions).tolist())
+    assert regions == {L.SOFT_TISSUE, L.RIGHT_LUNG, L.LEFT_LUNG, L.HEART, L.BONE}
+    assert set(np.unique(m.inverse.elem_regions).tolist()) == {L.SOFT_TISSUE}
+    vol = volume_comparison(m)
+    counts = np.bincount(np.asarray(lab.data).ravel(), minlength=8) * lab.voxel_volume_ml
+    assert vol["heart"]["segmented_ml"] == pytest.approx(counts[L.HEART], rel=1e-6)
+    assert abs(vol["heart"]["relative"]) < 0.03
+    # bone loses what the gaps cut off; the mesh matches the cleared mask
+    assert abs(vol["bone"]["relative_cleared"]) < 0.03
+    assert vol["bone"]["cleared_ml"] < vol["bone"]["segmented_ml"]
+    # the lungs are not changed by the extra organs
+    for lung in ("right_lung", "left_lung"):
+        assert abs(vol[lung]["relative"]) < 0.03
+
+
+@pytest.mark.slow
+def test_bone_keeps_its_gap_to_skin_and_lungs(organ_meshes):
+    _, m = organ_meshes
+    s = m.surfaces
+    sizes = get_sizes("coarse")
+    bone = next(o for o, r in zip(s.organs, s.organ_regions, strict=True) if r == L.BONE)
+    to_skin = closest_distance(bone.points, s.thorax.points, s.thorax.faces) / MM
+    assert to_skin.min() >= sizes.organ_gap
+    for lung in s.lungs:
+        to_lung = closest_distance(bone.points, lung.points, lung.faces) / MM
+        # the lung's chords may cut up to a fraction of a mm into the smooth gap
+        assert to_lung.min() >= 0.5 * sizes.organ_gap
