@@ -36,16 +36,19 @@ SIZE_OPTIONS = {
 INVERSE_FIELDS = ("inverse_edge", "inverse_volume")
 
 
-def add_input_arguments(parser: argparse.ArgumentParser, *, optional: bool = True) -> None:
-    """The CT / labels input and how to read it."""
-    parser.add_argument(
-        "input",
-        nargs="?" if optional else None,
-        default=None,
-        help="chest CT or label volume (values 0-5): .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
-        "(with --spacing), or a DICOM folder"
-        + ("; omitted: the built-in phantom" if optional else ""),
-    )
+def add_input_arguments(
+    parser: argparse.ArgumentParser, *, optional: bool = True, positional: bool = True
+) -> None:
+    """The CT / labels input and how to read it (``positional=False``: only the options)."""
+    if positional:
+        parser.add_argument(
+            "input",
+            nargs="?" if optional else None,
+            default=None,
+            help="chest CT or label volume (values 0-5): .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
+            "(with --spacing), or a DICOM folder"
+            + ("; omitted: the built-in phantom" if optional else ""),
+        )
     parser.add_argument(
         "--input-kind",
         choices=("auto", "ct", "labels"),

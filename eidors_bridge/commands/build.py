@@ -109,6 +109,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_phantom_argument(parser)
     parser.add_argument("--out", required=True, help="output folder (all or nothing)")
     add_overwrite_argument(parser)
+    add_build_options(parser)
+
+
+def add_build_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a build other than its input and output (shared with ``build-many``)."""
     parser.add_argument("--no-figures", action="store_true", help="skip PNGs and report.html")
     parser.add_argument(
         "--electrode-radius",
