@@ -1,0 +1,386 @@
+"""``thoraxmesh dataset``: many simulated samples on built models, on a Dask cluster.
+
+:func:`make_dataset` plans the samples (sample ``i`` goes to model ``i % M``; each model's
+samples are cut into chunks of ``chunk`` samples, one Dask task each), makes the store
+(a new folder with the output marker, published complete by
+:func:`meshgen.io.atomic.atomic_directory`), then writes each chunk as its task finishes
+and records it in the manifest. ``resume=True`` continues a store of the same settings
+with the chunks that the manifest does not list: a killed run loses at most the chunks
+that were running, and none is written twice or missed (a chunk is recorded only after
+its rows are written, and rewriting a chunk rewrites it whole).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from distributed import as_completed
+
+from eidors_bridge.dataset.scenarios import SCENARIOS, check_scenarios
+from eidors_bridge.dataset.simulate import (
+    ChunkSpec,
+    ModelRunner,
+    load_runner,
+    model_file,
+    simulate_chunk,
+    usable_scenarios,
+)
+from eidors_bridge.dataset.store import (
+    FORMATS,
+    DatasetStoreError,
+    Store,
+    geometry_arrays,
+    open_store,
+    read_manifest,
+    store_lock,
+    write_manifest,
+)
+from eidors_bridge.errors import FormatError
+from eidors_bridge.pipeline.cluster import ClusterError, RateProgress, dask_client
+from meshgen.io.atomic import atomic_directory, read_marker
+from meshgen.version import distribution_version
+from solver.checks import check_number
+
+__all__ = ["COMMAND", "DatasetOptions", "DatasetRun", "make_dataset", "plan_chunks"]
+
+log = logging.getLogger(__name__)
+
+#: Command name in the store's output marker.
+COMMAND = "dataset"
+
+
+@dataclass(frozen=True)
+class DatasetOptions:
+    """What to simulate (all recorded in the store; a resumed run must match).
+
+    Parameters
+    ----------
+    samples : int
+        Total samples over all models (> 0).
+    seed : int
+        Seed (>= 0): sample ``i`` uses ``SeedSequence(seed).spawn``'s ``i``-th child.
+    scenarios : tuple of str
+        Scenario names (:data:`~eidors_bridge.dataset.scenarios.SCENARIOS`); each sample
+        draws one uniformly among those its model supports.
+    snr_db : float, optional
+        Noisy copies ``vh_noisy``, ``vi_noisy`` at this SNR (EIDORS ``add_noise``:
+        ``||vi - vh|| / ||noise|| = 10^(dB/20)``).
+    chunk : int
+        Samples per task and per stored chunk.
+    format : {"zarr", "hdf5"}
+
+    Raises
+    ------
+    FormatError
+        On construction, for a value that cannot work.
+    """
+
+    samples: int
+    seed: int = 0
+    scenarios: tuple[str, ...] = tuple(SCENARIOS)
+    snr_db: float | None = None
+    chunk: int = 32
+    format: str = "zarr"
+
+    def __post_init__(self) -> None:
+        for name, low in (("samples", 1), ("chunk", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise FormatError(f"{name} {v!r}: give a whole number >= {low}")
+        object.__setattr__(self, "scenarios", check_scenarios(self.scenarios))
+        if self.snr_db is not None:
+            check_number(self.snr_db, "snr_db", le=300.0, unit="dB", error=FormatError)
+        if self.format not in FORMATS:
+            raise FormatError(f"format {self.format!r}: choose from {', '.join(FORMATS)}")
+
+    def record(self, folders: Sequence[str]) -> dict[str, Any]:
+        """The settings a resumed run must share, JSON-ready."""
+        return {
+            "models": list(folders),
+            "samples": int(self.samples),
+            "seed": int(self.seed),
+            "scenarios": list(self.scenarios),
+            "snr_db": None if self.snr_db is None else float(self.snr_db),
+            "chunk": int(self.chunk),
+            "format": self.format,
+        }
+
+
+@dataclass(frozen=True)
+class DatasetRun:
+    """What :func:`make_dataset` did.
+
+    Attributes
+    ----------
+    store : Path
+    samples_written : int
+        Samples simulated by this run (a resumed run counts only the new ones).
+    samples_total : int
+    seconds : float
+        Wall time of the simulation (cluster start excluded).
+    samples_per_second : float
+    cpu_seconds : float
+        Worker CPU time of the tasks of this run.
+    workers : int
+    resumed_chunks : int
+        Chunks found finished in the manifest at the start.
+    """
+
+    store: Path
+    samples_written: int
+    samples_total: int
+    seconds: float
+    samples_per_second: float
+    cpu_seconds: float
+    workers: int
+    resumed_chunks: int
+
+
+def plan_chunks(n_models: int, samples: int, chunk: int) -> list[tuple[int, int, list[int]]]:
+    """``(model, chunk index, global sample indices)`` of every task.
+
+    >>> plan_chunks(2, 5, 2)
+    [(0, 0, [0, 2]), (0, 1, [4]), (1, 0, [1, 3])]
+    """
+    out = []
+    for m in range(n_models):
+        ids = list(range(m, samples, n_models))
+        for c in range(math.ceil(len(ids) / chunk)):
+            out.append((m, c, ids[c * chunk : (c + 1) * chunk]))
+    return out
+
+
+def _samples_of(m: int, n_models: int, samples: int) -> int:
+    return len(range(m, samples, n_models))
+
+
+def _create(
+    work: Path, opts: DatasetOptions, folders: list[str], runners: list[ModelRunner]
+) -> None:
+    """The empty store: settings, geometry, sample arrays of the right shapes, manifest."""
+    rec = opts.record(folders)
+    with open_store(work, opts.format, create=True) as st:
+        st.set_attrs(
+            None,
+            {
+                **rec,
+                "software": "thoraxmesh",
+                "version": distribution_version(),
+                "complete": False,
+                "sample_to_model": "sample i belongs to model_{i % len(models)}",
+            },
+        )
+        for m, r in enumerate(runners):
+            _create_model_group(
+                st, f"model_{m}", r, opts, _samples_of(m, len(runners), opts.samples)
+            )
+    write_manifest(work, {"settings": rec, "done": {}, "complete": False})
+
+
+def _create_model_group(st: Store, g: str, r: ModelRunner, opts: DatasetOptions, n: int) -> None:
+    st.set_attrs(
+        g,
+        {
+            "folder": str(r.folder),
+            "n_samples": n,
+            "regions": list(r.fwd.regions),
+            "reference_conductivity": "sigma_ref (S/m) per fine element, the vh frame",
+            "units": "volts; S/m; ohm m^2; metres (RAS)",
+        },
+    )
+    for name, (data, dims) in geometry_arrays(r.inv_model).items():
+        st.create(g, name, data, dims=dims)
+    st.create(g, "sigma_ref", r.anatomy.reference, dims=("elem",))
+    k = opts.chunk
+    n_meas, n_el, n_elec = r.vh.size, r.fwd.n_elems, r.anatomy.z_contact.size
+    shapes = {
+        "sample": ((n,), np.int64, ("sample",)),
+        "vh": ((n, n_meas), np.float64, ("sample", "meas")),
+        "vi": ((n, n_meas), np.float64, ("sample", "meas")),
+        "sigma_fine": ((n, n_el), np.float64, ("sample", "elem")),
+        "z_contact": ((n, n_elec), np.float64, ("sample", "electrode")),
+        "scenario": ((n,), str, ("sample",)),
+        "params": ((n,), str, ("sample",)),
+    }
+    if r.coarse_map is not None:
+        shapes["sigma_coarse"] = ((n, r.n_coarse), np.float64, ("sample", "coarse_elem"))
+    if opts.snr_db is not None:
+        shapes["vh_noisy"] = shapes["vi_noisy"] = ((n, n_meas), np.float64, ("sample", "meas"))
+    for name, (shape, dtype, dims) in shapes.items():
+        st.create(g, name, shape=shape, dtype=dtype, chunks=(k, *shape[1:]), dims=dims)
+
+
+def _check_resumable(out: Path, opts: DatasetOptions, folders: list[str]) -> dict[str, Any]:
+    marker = read_marker(out)
+    if marker is None or marker.get("command") != COMMAND:
+        raise DatasetStoreError(
+            f"--out {out} exists and is not a thoraxmesh dataset store; it is left alone: "
+            "choose another --out"
+        )
+    manifest = read_manifest(out)
+    want = opts.record(folders)
+    have = manifest.get("settings", {})
+    diff = [k for k in want if have.get(k) != want[k]]
+    if diff:
+        raise DatasetStoreError(
+            f"--resume: the store {out} was made with other settings ("
+            + "; ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} now" for k in diff)
+            + "); rerun with the same ones or choose another --out"
+        )
+    return manifest
+
+
+def make_dataset(
+    model_dirs: Sequence[str | os.PathLike],
+    out: str | os.PathLike,
+    options: DatasetOptions,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    processes: bool = True,
+    stream: IO[str] | None = sys.stderr,
+) -> DatasetRun:
+    """Simulate ``options.samples`` samples on the models and write them to ``out``.
+
+    Parameters
+    ----------
+    model_dirs : sequence of path-like
+        Folders written by ``thoraxmesh build``.
+    out : path-like
+        The store folder: new (or an empty folder), or with ``resume`` a store of an
+        earlier run with the same settings (or none yet).
+    options : DatasetOptions
+    workers, scheduler : optional
+        LocalCluster size (default: all cores) or the address of an existing scheduler
+        (:func:`~eidors_bridge.pipeline.cluster.dask_client`).
+    resume : bool
+        Continue ``out`` where an earlier run stopped.
+    processes : bool
+        LocalCluster workers as processes (default) or threads.
+    stream : file, optional
+        Progress bar / lines (``None``: silent).
+
+    Returns
+    -------
+    DatasetRun
+
+    Raises
+    ------
+    FormatError
+        A model folder is missing or not a thoraxmesh build, or no scenario applies.
+    DatasetStoreError
+        ``out`` exists (without ``resume``), is foreign, or holds other settings.
+    ClusterError
+        The cluster cannot be had, or a task failed (finished chunks are kept: rerun with
+        ``resume``).
+    """
+    if not model_dirs:
+        raise FormatError("give at least one model folder (written by thoraxmesh build)")
+    folders = [str(model_file(d).parent.resolve()) for d in model_dirs]
+    out = Path(out)
+    exists = out.exists() and not (out.is_dir() and not any(out.iterdir()))
+    if exists and not resume:
+        raise DatasetStoreError(
+            f"--out {out} already exists; give --resume to continue a dataset run there, "
+            "or a new --out"
+        )
+    manifest = _check_resumable(out, options, folders) if exists else None
+    # the client loads every model too: shapes for the store, errors before any cluster
+    runners = [load_runner(f) for f in folders]
+    for r in runners:
+        usable_scenarios(r, options.scenarios)
+    if manifest is None:
+        with atomic_directory(
+            out, command=COMMAND, protect=folders, error=DatasetStoreError
+        ) as work:
+            _create(work, options, folders, runners)
+        manifest = read_manifest(out)
+    with store_lock(out):
+        return _run(out, options, folders, manifest, workers, scheduler, processes, stream)
+
+
+def _run(
+    out: Path,
+    opts: DatasetOptions,
+    folders: list[str],
+    manifest: dict[str, Any],
+    workers: int | None,
+    scheduler: str | None,
+    processes: bool,
+    stream: IO[str] | None,
+) -> DatasetRun:
+    manifest = read_manifest(out)  # again, under the lock
+    done = {int(m): set(map(int, cs)) for m, cs in manifest["done"].items()}
+    plan = plan_chunks(len(folders), opts.samples, opts.chunk)
+    todo = [p for p in plan if p[1] not in done.get(p[0], set())]
+    n_done = sum(len(ids) for m, c, ids in plan if c in done.get(m, set()))
+    resumed = len(plan) - len(todo)
+    progress = RateProgress(opts.samples, unit="samples", done=n_done, stream=stream)
+    cpu = 0.0
+    n_workers = 0
+    t0 = time.perf_counter()
+    with open_store(out, opts.format) as st:
+        if todo:
+            with dask_client(workers, scheduler, processes=processes) as client:
+                n_workers = len(client.scheduler_info().get("workers", {}))
+                t0 = time.perf_counter()
+                specs = [
+                    ChunkSpec(m, folders[m], c, tuple(ids), opts.seed, opts.scenarios, opts.snr_db)
+                    for m, c, ids in todo
+                ]
+                # keys from the task's arguments (dask's tokenize): equal specs, equal keys,
+                # also on a shared scheduler
+                futures = client.map(_task, specs)
+                by_key = {f.key: s for f, s in zip(futures, specs, strict=True)}
+                try:
+                    for fut in as_completed(futures):
+                        spec = by_key[fut.key]
+                        try:
+                            arrays, dt = fut.result()
+                        except Exception as exc:  # any task error (also a killed worker)
+                            raise ClusterError(
+                                f"chunk {spec.chunk} of model {folders[spec.model]} failed: "
+                                f"{exc}; the finished chunks are kept: rerun with --resume"
+                            ) from exc
+                        cpu += dt
+                        st.write_rows(f"model_{spec.model}", arrays, spec.chunk * opts.chunk)
+                        st.flush()
+                        done.setdefault(spec.model, set()).add(spec.chunk)
+                        manifest["done"] = {str(m): sorted(cs) for m, cs in done.items()}
+                        write_manifest(out, manifest)
+                        progress.update(len(spec.samples))
+                finally:
+                    client.cancel(futures)
+                    progress.close()
+        seconds = time.perf_counter() - t0
+        st.set_attrs(None, {"complete": True})
+    manifest["complete"] = True
+    write_manifest(out, manifest)
+    written = opts.samples - n_done
+    return DatasetRun(
+        store=out,
+        samples_written=written,
+        samples_total=opts.samples,
+        seconds=seconds,
+        samples_per_second=written / seconds if seconds > 0 else 0.0,
+        cpu_seconds=cpu,
+        workers=n_workers,
+        resumed_chunks=resumed,
+    )
+
+
+def _task(spec: ChunkSpec) -> tuple[dict[str, np.ndarray], float]:
+    """A chunk and the worker CPU seconds it took."""
+    t = time.process_time()
+    arrays = simulate_chunk(spec)
+    return arrays, time.process_time() - t

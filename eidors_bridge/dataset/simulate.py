@@ -1,0 +1,260 @@
+"""What a Dask task of ``thoraxmesh dataset`` computes: the samples of one chunk.
+
+A worker loads each model folder once (:func:`~eidors_bridge.pipeline.cluster.worker_cached`)
+into a :class:`ModelRunner`: the fine model's CEM system, whose CHOLMOD symbolic analysis
+(:class:`solver.linsolve.SymbolicCache`) is made by the first sample and reused by every
+later one (only the numeric factorisation is per sample), the reference frame ``vh`` and
+the volume-weighted fine-to-coarse averaging. A changed contact impedance rescales that
+electrode's entries of the system matrix, so it keeps the pattern and the analysis too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from eidors_bridge.dataset.scenarios import (
+    SCENARIOS,
+    Anatomy,
+    check_scenarios,
+    choose_scenario,
+    draw,
+    sample_rng,
+)
+from eidors_bridge.errors import FormatError
+from eidors_bridge.mat.matfile import read_inverse_model
+from eidors_bridge.pipeline.cluster import worker_cached
+from eidors_bridge.pipeline.simulate import add_noise
+from solver.assembly import elem_volumes
+from solver.cem import CemSystem
+from solver.forward import cem_system
+from solver.linsolve import factorize
+from solver.model import InverseModel
+from solver.stim import check_stimulation
+
+__all__ = [
+    "ChunkSpec",
+    "ModelRunner",
+    "load_runner",
+    "model_file",
+    "simulate_chunk",
+    "usable_scenarios",
+]
+
+
+def model_file(folder: str | os.PathLike) -> Path:
+    """``folder/inv_model.mat`` of a built model folder.
+
+    Raises
+    ------
+    FormatError
+        The folder or the file does not exist.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FormatError(f"model folder {folder} does not exist; give folders written by build")
+    path = folder / "inv_model.mat"
+    if not path.is_file():
+        raise FormatError(f"{folder} has no inv_model.mat; run thoraxmesh build --out {folder}")
+    return path
+
+
+def _coarse_average(imdl: InverseModel) -> tuple[sp.csr_matrix | None, np.ndarray]:
+    """Volume-weighted fine-to-coarse average ``W`` (rows sum to 1) and coarse elements no
+    fine element covers (they keep the tissue reference)."""
+    fwd = imdl.fwd_model
+    if fwd.coarse2fine is None or imdl.rec_model is None:
+        return None, np.zeros(0, dtype=np.int64)
+    vol = elem_volumes(fwd.nodes, fwd.elems)
+    w = sp.csr_matrix(sp.csr_matrix(fwd.coarse2fine).multiply(vol[:, None]).T)
+    total = np.asarray(w.sum(axis=1)).ravel()
+    empty = np.flatnonzero(total <= 0)
+    inv = np.divide(1.0, total, out=np.zeros_like(total), where=total > 0)
+    return sp.csr_matrix(sp.diags(inv) @ w), empty
+
+
+def _slot_owner(sys: CemSystem) -> np.ndarray:
+    """Electrode owning each contact-impedance entry of the system matrix (-1: none).
+
+    Contact entries couple an electrode's face nodes with each other and with its CEM
+    unknown; electrodes that share a node cannot be told apart and make a
+    :class:`FormatError` (the contact scenario is then unusable).
+    """
+    nr = sys.n_reduced
+    rows = np.repeat(np.arange(nr), np.diff(sys.indptr))
+    full = sys.keep[rows]
+    owner_of = np.full(sys.n_total, -1, dtype=np.int64)
+    i_cem = 0
+    for i, e in enumerate(sys.electrodes):
+        if e.kind != "cem":
+            continue
+        nodes = np.unique(e.faces)
+        if np.any(owner_of[nodes] >= 0):
+            raise FormatError("electrodes share nodes: contact impedances cannot be varied")
+        owner_of[nodes] = i
+        owner_of[sys.n_nodes + i_cem] = i
+        i_cem += 1
+    owner = owner_of[full]
+    owner[sys.cem_data == 0] = -1
+    return owner
+
+
+class ModelRunner:
+    """One model folder, ready to simulate samples (made once per worker process).
+
+    Parameters
+    ----------
+    folder : path-like
+        Folder written by ``thoraxmesh build`` (``inv_model.mat``).
+    """
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        imdl = read_inverse_model(model_file(folder))
+        self.folder = Path(folder)
+        self.inv_model = imdl
+        self.fwd = imdl.fwd_model
+        check_stimulation(self.fwd)
+        self.system = cem_system(self.fwd)
+        try:
+            self._owner = _slot_owner(self.system)
+            cem = np.unique(self._owner[self._owner >= 0])
+        except FormatError:
+            self._owner, cem = None, np.zeros(0, dtype=np.int64)
+        self.anatomy = Anatomy.of(self.fwd, cem)
+        self.coarse_map, self.coarse_empty = _coarse_average(imdl)
+        self._currents = self.fwd.stim_matrix
+        self.vh = self.measure(self.anatomy.reference)
+
+    @property
+    def n_coarse(self) -> int:
+        """Coarse elements (0 without a coarse model)."""
+        return 0 if self.coarse_map is None else self.coarse_map.shape[0]
+
+    def measure(self, sigma: np.ndarray, z_scale: np.ndarray | None = None) -> np.ndarray:
+        """Measurements (EIDORS order, V) for fine conductivity ``sigma`` and contact
+        impedances ``z_contact * z_scale``; equal to ``solver.forward(fwd, sigma).meas``
+        when ``z_scale`` is ``None``."""
+        sys = self.system
+        if z_scale is not None and self._owner is not None:
+            # the contact entries are area / z_contact: scaling z divides them
+            div = np.ones(sys.cem_data.size)
+            own = self._owner >= 0
+            div[own] = np.asarray(z_scale, dtype=float)[self._owner[own]]
+            sys = replace(sys, cem_data=sys.cem_data / div)
+        f = factorize(sys.matrix(sigma), cache=self.system.symbolic)
+        v = sys.expand(f.solve(sys.rhs(self._currents)))
+        v_el = np.asarray(sys.n2e @ v)
+        return np.asarray(sys.v2meas @ v_el.reshape(-1, order="F")).ravel()
+
+    def coarse(self, sigma: np.ndarray) -> np.ndarray:
+        """Volume-weighted average of fine conductivity ``(k, n_elems)`` on each coarse
+        element ``(k, n_coarse)``; uncovered coarse elements get the tissue reference."""
+        out = np.asarray(self.coarse_map @ sigma.T).T
+        out[:, self.coarse_empty] = self.anatomy.reference.max()
+        return out
+
+
+def load_runner(folder: str | os.PathLike) -> ModelRunner:
+    """The worker's :class:`ModelRunner` of ``folder`` (loaded at its first use)."""
+    path = Path(folder).resolve()
+    key = ("thoraxmesh-dataset", str(path), (path / "inv_model.mat").stat().st_mtime_ns)
+    return worker_cached(key, lambda: ModelRunner(path))
+
+
+@dataclass(frozen=True)
+class ChunkSpec:
+    """One task: the samples ``samples`` (global indices) of model ``model`` (index).
+
+    Attributes
+    ----------
+    model : int
+        Index of the model folder in the run.
+    folder : str
+        The model folder.
+    chunk : int
+        Chunk index within the model's samples.
+    samples : tuple of int
+        Global sample indices.
+    seed : int
+    scenarios : tuple of str
+    snr_db : float or None
+    """
+
+    model: int
+    folder: str
+    chunk: int
+    samples: tuple[int, ...]
+    seed: int
+    scenarios: tuple[str, ...]
+    snr_db: float | None
+
+
+def usable_scenarios(runner: ModelRunner, names: tuple[str, ...]) -> tuple[str, ...]:
+    """The scenarios of ``names`` that this model supports (``heart`` needs a heart region).
+
+    Raises
+    ------
+    FormatError
+        None of them applies to the model.
+    """
+    from_table = check_scenarios(names)
+    ok = tuple(n for n in from_table if SCENARIOS[n].applies_to(runner.anatomy))
+    if not ok:
+        raise FormatError(
+            f"model {runner.folder}: none of the scenarios {', '.join(names)} applies "
+            "(heart needs a region named heart; contact needs complete-electrode electrodes)"
+        )
+    return ok
+
+
+def simulate_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
+    """The arrays of one chunk (a Dask task).
+
+    Returns
+    -------
+    dict
+        ``sample`` (k,), ``vh``, ``vi`` (k, n_meas), ``vh_noisy``, ``vi_noisy`` (with an
+        SNR), ``sigma_fine`` (k, n_elems), ``sigma_coarse`` (k, n_coarse), ``z_contact``
+        (k, n_elec), ``scenario`` and ``params`` (k,) strings (parameters as JSON).
+    """
+    runner = load_runner(spec.folder)
+    names = usable_scenarios(runner, spec.scenarios)
+    k = len(spec.samples)
+    a = runner.anatomy
+    vi = np.empty((k, runner.vh.size))
+    sigma = np.empty((k, runner.fwd.n_elems))
+    zc = np.empty((k, a.z_contact.size))
+    vh_noisy, vi_noisy = np.empty_like(vi), np.empty_like(vi)
+    scen, params = [], []
+    for j, i in enumerate(spec.samples):
+        rng = sample_rng(spec.seed, i)
+        name = choose_scenario(rng, names)
+        d = draw(name, a, rng)
+        sigma[j] = d.sigma
+        zc[j] = a.z_contact * (1.0 if d.z_scale is None else d.z_scale)
+        vi[j] = runner.measure(d.sigma, d.z_scale)
+        if spec.snr_db is not None:
+            s1, s2 = (int(x) for x in rng.integers(0, 2**63 - 1, size=2))
+            vi_noisy[j] = add_noise(vi[j], runner.vh, spec.snr_db, s1)
+            vh_noisy[j] = add_noise(runner.vh, vi[j], spec.snr_db, s2)
+        scen.append(name)
+        params.append(json.dumps(d.params, sort_keys=True))
+    out = {
+        "sample": np.asarray(spec.samples, dtype=np.int64),
+        "vh": np.broadcast_to(runner.vh, vi.shape).copy(),
+        "vi": vi,
+        "sigma_fine": sigma,
+        "z_contact": zc,
+        "scenario": np.asarray(scen, dtype=object),
+        "params": np.asarray(params, dtype=object),
+    }
+    if runner.coarse_map is not None:
+        out["sigma_coarse"] = runner.coarse(sigma)
+    if spec.snr_db is not None:
+        out["vh_noisy"], out["vi_noisy"] = vh_noisy, vi_noisy
+    return out
