@@ -351,14 +351,14 @@ def _greit_options(args: argparse.Namespace) -> GreitOptions:
     return GreitOptions(noise_figure=args.noise_figure)
 
 
-def _run_greit_folder(args: argparse.Namespace, imdl=None, vh=None, vi=None) -> int:
+def _run_greit_folder(args: argparse.Namespace, prep=None) -> int:
     """``--method greit`` on a build folder: its simulated or given data, or device
-    recordings already matched to the model (``imdl``, ``vh``, ``vi``)."""
+    recordings already matched to the model (``prep``: also their TREND measures)."""
     res = greit_study(
         args.model,
-        ref=args.ref if imdl is None else vh,
-        data=args.data if imdl is None else vi,
-        inverse_model=imdl,
+        ref=args.ref,
+        data=args.data,
+        measured=prep,
         out=args.out,
         options=_greit_options(args),
         voxel_layers=args.greit_layers,
@@ -379,6 +379,12 @@ def _run_greit_folder(args: argparse.Namespace, imdl=None, vh=None, vi=None) -> 
         )
         merit = ", ".join(f"{k} {fom[k]['mean']:.3g}" for k in _MERIT_KEYS)
         rows.append(("  figures of merit (mean)", merit))
+    for scope, m in res.measured.get("clinical", {}).get("scopes", {}).items():
+        cov, gi = m.get("cov"), m.get("gi")
+        if cov:
+            rows.append((f"TREND, GREIT {scope}", f"CoV right->left {cov['x_right_to_left']:.3f}, "
+                         f"ventral->dorsal {cov['y_ventral_to_dorsal']:.3f}"
+                         + (f", GI {gi:.3f}" if gi is not None else "")))  # fmt: skip
     rows.append(("written", f"{res.out}: {', '.join(res.files)}"))
     if (Path(args.model) / "build.json").exists() and res.out == Path(args.model) / "greit":
         rows.append(("report", str(write_folder_report(args.model))))
@@ -396,7 +402,7 @@ def _run_folder(args: argparse.Namespace) -> int:
                 raise FormatError("GREIT on device recordings needs both --ref and --data")
             imdl = read_inverse_model(Path(args.model) / "inv_model.mat")
             prep = prepare_measured(imdl, args.ref, args.data, device)
-            return _run_greit_folder(args, prep.imdl, prep.vh, prep.vi)
+            return _run_greit_folder(args, prep)
         return _run_measured(args, device)
     if args.method == "greit":
         return _run_greit_folder(args)

@@ -6,6 +6,9 @@ centre of ventilation (+), the ventilation horizon through it and the silent spa
 left, anterior up); (b) the plane's global impedance change over time with end-expiration
 and end-inspiration frames, TIV as bars; (c) for a 3D model the ventilation of the whole
 lungs per height with the cranio-caudal centre of ventilation - what a 3D model adds.
+
+:func:`plot_clinical` draws it for the cells of a 3D model or of a 3D-2D slab model,
+:func:`plot_clinical_slice` for images already on a pixel grid (GREIT).
 """
 
 from __future__ import annotations
@@ -18,10 +21,11 @@ from typing import Any
 import numpy as np
 
 from eidors_bridge.figures._output import FigureError, new_figure, save_figure
-from eidors_bridge.figures.sampling import TetLocator, axial_slice
+from eidors_bridge.figures.measured import plane_slice
+from eidors_bridge.figures.sampling import AxialSlice, TetLocator, axial_slice
 from solver.model import ForwardModel
 
-__all__ = ["plot_clinical"]
+__all__ = ["plot_clinical", "plot_clinical_slice"]
 
 
 def plot_clinical(
@@ -41,7 +45,7 @@ def plot_clinical(
     Parameters
     ----------
     model : ForwardModel
-        The 3D reconstruction mesh.
+        The reconstruction mesh: 3D, or the 2D mesh of a 3D-2D slab model.
     dz : ndarray of shape (n_cells, n_frames)
         Impedance change (``-image``).
     measures : mapping
@@ -64,24 +68,90 @@ def plot_clinical(
     Raises
     ------
     FigureError
-        A 2D model, or no plane with a ventilation image.
+        A 2D model that is no slab model, or no plane with a ventilation image.
     """
-    if model.dim != 3:
-        raise FigureError("the clinical figure is drawn for 3D models")
+    plane = _plane_scope(measures, maps)
+    m = measures["scopes"][plane]
+    if model.dim != 3 and "plane_z_mm" not in m:
+        raise FigureError("the clinical figure is drawn for 3D models and 3D-2D slab models")
+    vent = np.asarray(maps[plane]["ventilation"], dtype=float)
+    silent = np.asarray(maps[plane].get("silent", np.zeros(vent.size)), dtype=float)
+    z0 = float(m["plane_z_mm"]) / 1000.0
+    both = np.column_stack([vent, silent])
+    if model.dim == 3:
+        loc = TetLocator.from_mesh(model.nodes, model.elems)
+        sl = axial_slice(model.nodes, model.elems, both, z0, n_pixels=n_pixels, locator=loc)
+        half = float(measures.get("slab_mm", 50.0)) / 1000.0
+        member = np.abs(model.nodes[model.elems].mean(axis=1)[:, 2] - z0) <= half
+    else:
+        sl = plane_slice(model, both, z=z0, n_pixels=n_pixels)
+        member = np.ones(model.n_elems, dtype=bool)
+    g = (np.asarray(weights) * member) @ dz * 1e6
+    profile = None
+    if lung_weights is not None and "whole lungs" in maps and model.dim == 3:
+        whole = np.asarray(maps["whole lungs"]["ventilation"], dtype=float)
+        profile = (model, np.asarray(lung_weights), whole)
+    return _draw(sl, g, measures, plane, path, times=times, profile=profile)
+
+
+def plot_clinical_slice(
+    sl: AxialSlice,
+    g: np.ndarray,
+    measures: Mapping[str, Any],
+    scope: str,
+    path: str | os.PathLike,
+    *,
+    times: np.ndarray | None = None,
+) -> Path:
+    """Draw ``clinical.png`` for images on a pixel grid (e.g. GREIT's), panels (a) and (b).
+
+    Parameters
+    ----------
+    sl : AxialSlice
+        ``data[:, :, 0]`` the ventilation, ``data[:, :, 1]`` the silent-space codes
+        (1 dependent, 2 non-dependent), NaN outside; ``z`` the plane height.
+    g : ndarray of shape (n_frames,)
+        The plane's global impedance change, in ``measures["tiv_unit"]``.
+    measures : mapping
+        A TREND record (:func:`eidors_bridge.measured.clinical.pixel_measures`).
+    scope : str
+        The scope of ``measures`` the image belongs to.
+    path : path-like
+    times : ndarray of shape (n_frames,), optional
+
+    Returns
+    -------
+    Path
+    """
+    if scope not in measures.get("scopes", {}):
+        raise FigureError(f"no scope {scope!r} in the measures")
+    return _draw(sl, np.asarray(g, dtype=float), measures, scope, path, times=times)
+
+
+def _plane_scope(measures: Mapping[str, Any], maps: Mapping[str, Any]) -> str:
+    """The first electrode-plane scope with a ventilation image."""
     planes = [s for s in measures.get("scopes", {}) if s.startswith("plane")]
     plane = next((s for s in planes if "ventilation" in maps.get(s, {})), None)
     if plane is None:
         raise FigureError("no electrode plane with a ventilation image (no breath found)")
+    return plane
+
+
+def _draw(
+    sl: AxialSlice,
+    g: np.ndarray,
+    measures: Mapping[str, Any],
+    plane: str,
+    path: str | os.PathLike,
+    *,
+    times: np.ndarray | None,
+    profile: tuple[ForwardModel, np.ndarray, np.ndarray] | None = None,
+) -> Path:
+    """Panels (a), (b) and, with ``profile`` (3D model, lung weights, whole-lung
+    ventilation), (c)."""
     m = measures["scopes"][plane]
-    vent = np.asarray(maps[plane]["ventilation"], dtype=float)
-    silent = np.asarray(maps[plane].get("silent", np.zeros(vent.size)), dtype=float)
-    z0 = float(m["plane_z_mm"]) / 1000.0
-    loc = TetLocator.from_mesh(model.nodes, model.elems)
-    sl = axial_slice(
-        model.nodes, model.elems, np.column_stack([vent, silent]), z0, n_pixels=n_pixels,
-        locator=loc,
-    )  # fmt: skip
-    three = lung_weights is not None and "whole lungs" in maps
+    z0 = sl.z
+    three = profile is not None
     fig = new_figure((1200 if three else 860, 420))
     axes = fig.subplots(1, 3 if three else 2, gridspec_kw={"width_ratios": [1.1, 1.4, 0.8][
         : 3 if three else 2]})  # fmt: skip
@@ -115,9 +185,6 @@ def plot_clinical(
     bar.ax.tick_params(labelsize=6)
     bar.set_label("tidal dZ (red/orange: dependent / non-dependent silent)", fontsize=7)
     ax = axes[1]
-    half = float(measures.get("slab_mm", 50.0)) / 1000.0
-    member = np.abs(model.nodes[model.elems].mean(axis=1)[:, 2] - z0) <= half
-    g = (np.asarray(weights) * member) @ dz * 1e6
     t = np.arange(g.size, dtype=float) if times is None else np.asarray(times, dtype=float)
     ax.plot(t, g, color="0.3", linewidth=1)
     pairs = np.asarray(measures.get("breath_frames", []), dtype=int).reshape(-1, 2)
@@ -139,9 +206,10 @@ def plot_clinical(
     ax.set_title(f"{m['breaths']} breaths, TIV {_num(tiv.get('mean'))} +- {_num(tiv.get('sd'))}",
                  fontsize=8)  # fmt: skip
     ax.tick_params(labelsize=7)
-    if three:
+    if profile is not None:
+        model, lung_weights, whole = profile
         ax = axes[2]
-        wv = np.asarray(maps["whole lungs"]["ventilation"]) * np.asarray(lung_weights)
+        wv = whole * lung_weights
         zc = model.nodes[model.elems].mean(axis=1)[:, 2] * 1000.0
         inl = np.asarray(lung_weights) > 0
         edges = np.linspace(zc[inl].min(), zc[inl].max(), 25)

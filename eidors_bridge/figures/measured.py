@@ -1,5 +1,6 @@
 """Figures of a measured-data reconstruction: the global signal with the chosen frames,
-and images at the ring plane with the model's lung outlines drawn over them.
+and images at the ring plane with the model's lung outlines drawn over them (for a 3D-2D
+slab model: the one image of the slab, :func:`plane_slice`).
 
 Slices are in the radiological view of :mod:`eidors_bridge.figures` (patient's right on
 the image left, anterior up).
@@ -12,13 +13,55 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.tri import Triangulation
 
 from eidors_bridge.figures._output import FigureError, new_figure, save_figure
 from eidors_bridge.figures._style import DIVERGING_CMAP
-from eidors_bridge.figures.sampling import TetLocator, axial_slice, sample_elements
+from eidors_bridge.figures.sampling import AxialSlice, TetLocator, axial_slice, sample_elements
 from solver.model import ForwardModel
 
-__all__ = ["plot_global_signal", "plot_ring_images"]
+__all__ = ["plane_slice", "plot_global_signal", "plot_ring_images"]
+
+
+def plane_slice(
+    model: ForwardModel, values: np.ndarray, *, z: float = 0.0, n_pixels: int = 120
+) -> AxialSlice:
+    """Cell values of a 2D triangle mesh on a regular grid (NaN outside the mesh).
+
+    Parameters
+    ----------
+    model : ForwardModel
+        2D model (a 3D-2D slab model's reconstruction mesh).
+    values : ndarray of shape (n_cells,) or (n_cells, k)
+    z : float
+        Height the plane stands for (the slab's), recorded in the slice.
+    n_pixels : int
+        Pixels along the longer side.
+
+    Returns
+    -------
+    AxialSlice
+
+    Raises
+    ------
+    FigureError
+        Not a 2D model, or values of the wrong length.
+    """
+    if model.dim != 2:
+        raise FigureError(f"plane_slice needs a 2D model, got a {model.dim}D one")
+    v = np.asarray(values, dtype=float)
+    if v.shape[0] != model.n_elems:
+        raise FigureError(f"{v.shape[0]} values for {model.n_elems} cells")
+    lo, hi = model.nodes.min(axis=0), model.nodes.max(axis=0)
+    step = float((hi - lo).max()) / n_pixels
+    x = np.arange(lo[0] + step / 2, hi[0], step)
+    y = np.arange(lo[1] + step / 2, hi[1], step)
+    gx, gy = np.meshgrid(x, y)
+    tri = Triangulation(model.nodes[:, 0], model.nodes[:, 1], model.elems)
+    cell = np.asarray(tri.get_trifinder()(gx, gy))
+    flat = v.reshape(v.shape[0], -1)
+    data = np.where((cell >= 0)[..., None], flat[np.maximum(cell, 0)], np.nan)
+    return AxialSlice(data if v.ndim > 1 else data[..., 0], x, y, float(z))
 
 
 def plot_global_signal(
@@ -92,11 +135,11 @@ def plot_ring_images(
     Parameters
     ----------
     coarse : ForwardModel
-        The mesh the images live on.
+        The mesh the images live on; a 2D (3D-2D slab) mesh gives one row, its slab.
     images : sequence of ndarray of shape (n_coarse,)
     path : path-like
     z : sequence of float
-        Slice heights, metres.
+        Slice heights, metres (a 2D mesh: only the first, the slab height, is used).
     labels : sequence of str
         Column titles.
     fine : ForwardModel, optional
@@ -116,12 +159,15 @@ def plot_ring_images(
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import Normalize
 
-    loc = TetLocator.from_mesh(coarse.nodes, coarse.elems)
     stack = np.column_stack(imgs)
-    slices = [
-        axial_slice(coarse.nodes, coarse.elems, stack, zz, n_pixels=n_pixels, locator=loc)
-        for zz in z
-    ]
+    if coarse.dim == 2:
+        slices = [plane_slice(coarse, stack, z=float(z[0]), n_pixels=n_pixels)]
+    else:
+        loc = TetLocator.from_mesh(coarse.nodes, coarse.elems)
+        slices = [
+            axial_slice(coarse.nodes, coarse.elems, stack, zz, n_pixels=n_pixels, locator=loc)
+            for zz in z
+        ]
     lung = None
     if fine is not None and all(k in fine.regions for k in ("right_lung", "left_lung")):
         lab = np.zeros(fine.n_elems)

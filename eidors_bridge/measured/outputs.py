@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +49,7 @@ from eidors_bridge.types import Image
 from meshgen.io.atomic import atomic_write_text
 from meshgen.io.json_text import undefined_as_null
 
-__all__ = ["derived_images", "write_outputs"]
+__all__ = ["derived_images", "plot_recording_signal", "recording_record", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,78 @@ def _frame_list(idx: np.ndarray) -> dict[str, Any]:
     if idx.size <= 64:
         d["frames"] = idx.tolist()
     return d
+
+
+def recording_record(ctx: Mapping[str, Any]) -> dict[str, Any]:
+    """``reference``, ``data`` and ``protocol`` of ``measured.json`` (GN and GREIT alike).
+
+    Parameters
+    ----------
+    ctx : mapping
+        ``ref_spec``, ``data_spec``, ``ref_rec``, ``data_rec``, ``ref_frames``,
+        ``data_frames`` and ``protocol`` of the prepared recordings
+        (:class:`eidors_bridge.measured.reconstruct.PreparedData`).
+
+    Returns
+    -------
+    dict
+    """
+    drec, rrec, proto = ctx["data_rec"], ctx["ref_rec"], ctx["protocol"]
+    return {
+        "reference": {
+            "spec": str(ctx["ref_spec"]),
+            "format": rrec.format,
+            **_frame_list(ctx["ref_frames"]),
+        },
+        "data": {
+            "spec": str(ctx["data_spec"]),
+            "format": drec.format,
+            "device": drec.device,
+            "frame_rate": drec.frame_rate,
+            **_frame_list(ctx["data_frames"]),
+        },
+        "protocol": {
+            "device_call": proto.call,
+            "n_meas": proto.n_meas,
+            "electrode_map": proto.electrode_map.description,
+            "model_electrode_of_device_electrode": proto.electrode_map.model_electrodes.tolist(),
+            "recording_says": drec.electrode_order,
+        },
+    }
+
+
+def plot_recording_signal(
+    path: Path,
+    ctx: Mapping[str, Any],
+    troughs: np.ndarray | None = None,
+    peaks: np.ndarray | None = None,
+) -> Path:
+    """``global_signal.png`` of the data file with the reference / data frames marked.
+
+    Parameters
+    ----------
+    path : Path
+    ctx : mapping
+        As :func:`recording_record`.
+    troughs, peaks : ndarray of int, optional
+        End-expiration / end-inspiration frames of the file.
+
+    Returns
+    -------
+    Path
+    """
+    drec, didx = ctx["data_rec"], ctx["data_frames"]
+    same = str(ctx["ref_spec"].path) == str(ctx["data_spec"].path)
+    return plot_global_signal(
+        global_signal(drec.selected),
+        path,
+        frame_rate=drec.frame_rate,
+        ref=ctx["ref_frames"] if same else None,
+        data=didx,
+        troughs=troughs,
+        peaks=peaks,
+        title=f"global signal of {Path(str(ctx['data_spec'].path)).name}",
+    )
 
 
 def _attempt(files: list[str], make: Callable[[], Any]) -> None:
@@ -140,8 +212,7 @@ def write_outputs(
     imdl = ctx["imdl"]
     fine, coarse = imdl.fwd_model, imdl.reconstruction_model
     w = cell_weights(fine, coarse, fine.coarse2fine, slab_mm=ctx["slab_mm"])
-    drec, rrec = ctx["data_rec"], ctx["ref_rec"]
-    didx, ridx = ctx["data_frames"], ctx["ref_frames"]
+    drec, didx = ctx["data_rec"], ctx["data_frames"]
     g_file = global_signal(drec.selected)
     g = g_file[didx]
     contiguous = bool(didx.size > 1 and np.all(np.diff(didx) == 1))
@@ -169,23 +240,9 @@ def write_outputs(
         times=times if rate else None,
         contiguous=contiguous,
     )
-    proto, dev = ctx["protocol"], ctx["device"]
+    dev = ctx["device"]
     summary: dict[str, Any] = {
-        "reference": {"spec": str(ctx["ref_spec"]), "format": rrec.format, **_frame_list(ridx)},
-        "data": {
-            "spec": str(ctx["data_spec"]),
-            "format": drec.format,
-            "device": drec.device,
-            "frame_rate": rate,
-            **_frame_list(didx),
-        },
-        "protocol": {
-            "device_call": proto.call,
-            "n_meas": proto.n_meas,
-            "electrode_map": proto.electrode_map.description,
-            "model_electrode_of_device_electrode": proto.electrode_map.model_electrodes.tolist(),
-            "recording_says": drec.electrode_order,
-        },
+        **recording_record(ctx),
         "model": {
             "n_coarse": coarse.n_elems,
             "n_fine": fine.n_elems,
@@ -276,20 +333,7 @@ def _figures(work, files, images, der, g_file, ctx, w, times, gif_frames) -> Non
     rate = drec.frame_rate
     peaks = didx[der["peaks"]] if "peaks" in der else None
     troughs = didx[der["troughs"]] if "troughs" in der else None
-    same = str(ctx["ref_spec"].path) == str(ctx["data_spec"].path)
-    _attempt(
-        files,
-        lambda: plot_global_signal(
-            g_file,
-            work / "global_signal.png",
-            frame_rate=rate,
-            ref=ctx["ref_frames"] if same else None,
-            data=didx,
-            troughs=troughs,
-            peaks=peaks,
-            title=f"global signal of {Path(str(ctx['data_spec'].path)).name}",
-        ),
-    )
+    _attempt(files, lambda: plot_recording_signal(work / "global_signal.png", ctx, troughs, peaks))
     names = ["inspiration", "tidal", "variation"]
     shown = [n for n in names if n in der]
     label = {
@@ -303,13 +347,16 @@ def _figures(work, files, images, der, g_file, ctx, w, times, gif_frames) -> Non
             coarse,
             [der[n] for n in shown],
             work / "ring_images.png",
-            z=[w.ring_z - 0.04, w.ring_z, w.ring_z + 0.04],
+            # a 3D-2D slab model has one image, the slab's
+            z=[w.ring_z] if coarse.dim == 2 else [w.ring_z - 0.04, w.ring_z, w.ring_z + 0.04],
             labels=[label[n] for n in shown],
             fine=fine if w.lung is not None else None,
             unit=unit,
         ),
     )
-    if images.shape[1] > 1:
+    if coarse.dim == 2:
+        log.info("time_series.png / .gif are drawn for 3D reconstruction meshes only")
+    elif images.shape[1] > 1:
         lab = [f"{t:.1f} s" if rate else f"frame {int(t)}" for t in times]
         _attempt(
             files,

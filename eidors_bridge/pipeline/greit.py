@@ -11,7 +11,9 @@ applied to the reference and data frames.  The output folder holds, per plane ``
 
 and ``greit.json`` (weight, noise figure, pixels, targets, build time, frames per second
 of the real-time step, figures of merit), ``greit_images.png`` and
-``greit_figures_of_merit.png``.
+``greit_figures_of_merit.png``.  On device recordings (``measured``) also
+``measured.json``, ``global_signal.png`` and ``clinical.png``: the recording and the
+TREND measures per plane (:mod:`eidors_bridge.measured.greit`), as a GN run writes them.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from eidors_bridge.figures._output import FigureError
 from eidors_bridge.figures.greit import plot_greit_figures_of_merit, plot_greit_images
 from eidors_bridge.mat.greit_struct import greit_inv_model_to_struct, grid_to_struct
 from eidors_bridge.mat.matfile import write_mat
+from eidors_bridge.measured.greit import write_greit_measured
+from eidors_bridge.measured.reconstruct import PreparedData
 from eidors_bridge.pipeline.outdir import atomic_directory, preflight_directory
 from eidors_bridge.pipeline.reconstruct import read_study
 from meshgen.io.atomic import atomic_write_text
@@ -65,6 +69,8 @@ class GreitStudy:
         The content of ``greit.json``.
     files : list of str
     out : Path
+    measured : dict
+        The content of ``measured.json`` (device recordings only, else empty).
     """
 
     models: list[GreitModel]
@@ -73,6 +79,7 @@ class GreitStudy:
     record: dict[str, Any] = field(default_factory=dict)
     files: list[str] = field(default_factory=list)
     out: Path | None = None
+    measured: dict[str, Any] = field(default_factory=dict)
 
 
 def build_greit(
@@ -149,6 +156,7 @@ def greit_study(
     figures: bool = True,
     overwrite: bool = False,
     inverse_model: InverseModel | None = None,
+    measured: PreparedData | None = None,
 ) -> GreitStudy:
     """GREIT on a ``thoraxmesh build`` folder; writes the files listed in the module doc.
 
@@ -171,6 +179,10 @@ def greit_study(
         Train on this model's ``fwd_model`` instead of the folder's (e.g. matched to a
         device protocol by :func:`eidors_bridge.measured.reconstruct.prepare_measured`);
         ``ref`` and ``data`` are then arrays in its measurement order.
+    measured : PreparedData, optional
+        Device recordings prepared for the folder's model: trains on ``measured.imdl``,
+        images ``measured.vh`` / ``measured.vi`` and writes ``measured.json`` with the
+        TREND measures per plane (``ref``, ``data`` and ``inverse_model`` are then unused).
 
     Returns
     -------
@@ -180,6 +192,8 @@ def greit_study(
     out = Path(out) if out is not None else folder / "greit"
     protect = [folder, *(p for p in (ref, data) if isinstance(p, (str, Path)))]
     preflight_directory(out, command="reconstruct", overwrite=overwrite, protect=protect)
+    if measured is not None:
+        inverse_model, ref, data = measured.imdl, measured.vh, measured.vi
     if inverse_model is None:
         imdl, vh, vi = read_study(folder, ref, data, None)
     else:
@@ -212,7 +226,14 @@ def greit_study(
             }
         )
     files: list[str] = []
+    summary: dict[str, Any] = {}
     with atomic_directory(out, command="reconstruct", overwrite=overwrite, protect=protect) as work:
+        if measured is not None:
+            fps = min(p["frames_per_second"] for p in record["planes"])
+            summary, written = write_greit_measured(
+                work, models, images, measured, figures=figures, frames_per_second=fps
+            )
+            files += written
         for k, (g, x) in enumerate(zip(models, images, strict=True), start=1):
             write_mat(work / f"greit_model_{k}.mat", inv_model=greit_inv_model_to_struct(g))
             img = greit_image_struct(g, x, f"thoraxmesh GREIT, z = {g.grid.level:g}")
@@ -223,7 +244,7 @@ def greit_study(
         text = json.dumps(record, indent=2, allow_nan=False)
         atomic_write_text(work / "greit.json", text)
         files.append("greit.json")
-    return GreitStudy(models, images, merit, record, files, out)
+    return GreitStudy(models, images, merit, record, files, out, summary)
 
 
 def _plane_image(g: GreitModel, x: np.ndarray) -> np.ndarray:

@@ -184,6 +184,10 @@ def write_folder_report(folder: str | Path, *, now: datetime.datetime | None = N
     greit_tables, greit_figures = _greit_results(folder / "greit")
     tables.update(greit_tables)
     figures += greit_figures
+    # GREIT on recordings: its measured.json (TREND per GREIT plane), apart from GN's
+    greit_tables, greit_figures = measured_results(folder / "greit", label="GREIT: ")
+    tables.update(greit_tables)
+    figures += greit_figures
     # measured recordings: their own tables and PNGs (nothing without measured.json)
     measured_tables, measured_figures = measured_results(rec_dir)
     tables.update(measured_tables)

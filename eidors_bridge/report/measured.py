@@ -5,7 +5,8 @@
 shows. Everything comes from the folder as it is now: a figure whose PNG is not there (a
 ``--no-figures`` run) is left out, and without ``measured.json`` (a simulated-data
 reconstruction, or none) there is no measured section at all, so numbers of an earlier
-run never show.
+run never show.  A GREIT run on recordings (``DIR/greit``) writes the same
+``measured.json``; ``label="GREIT: "`` keeps its tables and figures apart from the GN ones.
 """
 
 from __future__ import annotations
@@ -110,13 +111,17 @@ def clinical_table(clinical: Mapping[str, Any]) -> dict[str, dict[str, str]]:
     return rows
 
 
-def measured_results(rec_dir: str | Path) -> tuple[dict[str, Any], list[tuple[str, Path, str]]]:
+def measured_results(
+    rec_dir: str | Path, label: str = ""
+) -> tuple[dict[str, Any], list[tuple[str, Path, str]]]:
     """Tables and figures of a measured reconstruction, for the folder report.
 
     Parameters
     ----------
     rec_dir : path
-        A reconstruction folder (``DIR/reconstruction``).
+        A reconstruction folder (``DIR/reconstruction``, or ``DIR/greit``).
+    label : str
+        Put before every table and figure title (e.g. ``"GREIT: "``).
 
     Returns
     -------
@@ -146,12 +151,14 @@ def measured_results(rec_dir: str | Path) -> tuple[dict[str, Any], list[tuple[st
         "real time (frames/s)": s.get("frames_per_second"),
         "files": ", ".join(present),
     }
-    tables: dict[str, Any] = {"Measured data": rows}
+    tables: dict[str, Any] = {f"{label}Measured data": rows}
     clinical = s.get("clinical")
     if clinical:
-        tables["Clinical measures (TREND)"] = clinical_table(clinical)
-        tables["Clinical measure definitions"] = {
+        tables[f"{label}Clinical measures (TREND)"] = clinical_table(clinical)
+        tables[f"{label}Clinical measure definitions"] = {
             k: v for k, v in clinical.get("definitions", {}).items()
         }
-    figures = [(t, rec_dir / f, c) for f, t, c in MEASURED_FIGURES if (rec_dir / f).exists()]
+    figures = [
+        (label + t, rec_dir / f, c) for f, t, c in MEASURED_FIGURES if (rec_dir / f).exists()
+    ]
     return tables, figures

@@ -20,7 +20,7 @@ A pixel image's sums are the special case of equal weights.
 Scopes: every measure is given for each electrode *plane* (the cells within ``slab_mm`` of
 the plane: what a 2D EIT image shows, all cells of the cross-section) and for the *whole
 lungs* (every cell, weighted by its lung fraction: a figure only a 3D model gives); a 2D
-model has the one scope ``image``.
+model has the one scope ``image`` (``plane``, at the slab's height, for a 3D-2D slab model).
 
 Measures (``DEFINITIONS`` holds the text written to ``measured.json``):
 

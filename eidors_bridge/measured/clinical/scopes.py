@@ -80,7 +80,11 @@ def _extent(model: ForwardModel, cells: np.ndarray) -> np.ndarray:
 
 
 def scopes(model: ForwardModel, w: CellWeights, *, slab_mm: float | None = None) -> list[Scope]:
-    """The electrode planes and the whole lungs of a model (``image`` for a 2D one).
+    """The electrode planes and the whole lungs of a model (one scope for a 2D model).
+
+    A 2D model's scope is ``plane`` when it is a 3D-2D slab model (its cells' centroids
+    carry the slab height, :func:`eidors_bridge.measured.stats.cell_weights`), else
+    ``image``.
 
     Parameters
     ----------
@@ -110,6 +114,10 @@ def scopes(model: ForwardModel, w: CellWeights, *, slab_mm: float | None = None)
         return Scope(name, v * member, r + lt, r, lt, _extent(model, cells), **kw)
 
     if model.dim != 3:
+        if w.centroid.shape[1] == 3:
+            # a 3D-2D slab model: its one scope is the belt plane the slab is centred on
+            ones = np.ones_like(v)
+            return [make("plane", ones, every, ones, plane_z=float(w.centroid[0, 2]))]
         return [make("image", np.ones_like(v), every, np.ones_like(v))]
     out = []
     planes = electrode_planes(model) or [float(w.ring_z)]

@@ -78,8 +78,10 @@ def clinical_measures(
         raise FormatError(f"{g.size} global-signal values for {x.shape[1]} frames")
     dz = -x
     pairs, infl, infl_why = breath_timing(g, times, troughs, peaks, contiguous, min_inflation_s)
-    scale = 1e6 if model.dim == 3 else 1e4
-    out = measures_record(pairs, infl, "image unit x mL" if model.dim == 3 else "image unit x cm^2")
+    # a 3D-2D slab model's cells are prisms (volumes, centroids with the slab height)
+    solid = model.dim == 3 or w.centroid.shape[1] == 3
+    scale = 1e6 if solid else 1e4
+    out = measures_record(pairs, infl, "image unit x mL" if solid else "image unit x cm^2")
     out["slab_mm"] = float(w.slab_mm)
     maps: dict[str, dict[str, np.ndarray]] = {}
     for sc in scopes(model, w):
