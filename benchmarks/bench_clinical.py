@@ -43,10 +43,10 @@ from _common import DATA_DIR as DATA
 from _common import run_recorded
 
 from eidors_bridge.devices import read_eit
-from eidors_bridge.figures.sampling import TetLocator, sample_elements
 from eidors_bridge.mat.matfile import read_inverse_model
 from eidors_bridge.measured.breathing import breath_extrema, global_signal, select_auto
 from eidors_bridge.measured.clinical import clinical_measures, pixel_measures
+from eidors_bridge.measured.greit import pixel_lung_fractions
 from eidors_bridge.measured.protocol import electrode_map, match_inverse_model, match_protocol
 from eidors_bridge.measured.reconstruct import DeviceOptions, reconstruct_measured
 from eidors_bridge.measured.stats import cell_weights
@@ -277,23 +277,6 @@ def pigs(folder: Path, lines: list[str]) -> dict:
     return res
 
 
-def _pixel_lungs(fine, grid, sub: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Right and left lung fraction of each GREIT pixel (``sub`` x ``sub`` samples)."""
-    lab = np.zeros(fine.n_elems)
-    lab[fine.regions["right_lung"]], lab[fine.regions["left_lung"]] = 1.0, 2.0
-    b = grid.bounds
-    f = (np.arange(sub) + 0.5) / sub
-    fx, fy = np.meshgrid(f, f)
-    px = b[:, :1] + (b[:, 1:2] - b[:, :1]) * fx.ravel()
-    py = b[:, 2:3] + (b[:, 3:4] - b[:, 2:3]) * fy.ravel()
-    pts = np.column_stack([px.ravel(), py.ravel(), np.full(px.size, grid.level)])
-    v = sample_elements(
-        fine.nodes, fine.elems, lab, pts, TetLocator.from_mesh(fine.nodes, fine.elems)
-    )
-    v = np.nan_to_num(v).reshape(-1, sub * sub)
-    return (v == 1).mean(axis=1), (v == 2).mean(axis=1)
-
-
 def greit(models: Path, lines: list[str], skip: list[str]) -> dict:
     """The same recordings through GREIT (one plane, EIDORS defaults) on the one-ring model."""
     imdl = read_inverse_model(models / "ring16" / "inv_model.mat")
@@ -325,7 +308,7 @@ def greit(models: Path, lines: list[str], skip: list[str]) -> dict:
             t0 = time.perf_counter()
             pr = match_protocol(fine, rec, electrode_map(16, order, model=fine))
             gm = build_greit(match_inverse_model(imdl, pr).fwd_model, planes="mean")[0]
-            built[key] = (gm, _pixel_lungs(fine, gm.grid))
+            built[key] = (gm, pixel_lung_fractions(fine, gm.grid.bounds, gm.grid.level))
             print(f"GREIT for {rec.format} ({order}): {gm.grid.n_pixels} pixels at z = "
                   f"{gm.grid.level * 1000:.0f} mm, NF {gm.noise_figure:.2f}, weight "
                   f"{gm.weight:.3g}, built in {time.perf_counter() - t0:.0f} s")  # fmt: skip
