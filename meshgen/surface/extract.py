@@ -31,9 +31,11 @@ from skimage.measure import marching_cubes
 
 from meshgen import labels as L
 from meshgen.errors import SurfaceError
+from meshgen.segment.topology import mask_topology
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
 from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
+from meshgen.surface.genus import GENUS_ZERO_REGIONS, check_genus, cut_handles
 from meshgen.surface.remesh import remesh
 from meshgen.surface.sizing import feature_sizing, local_sizing, match_volume, signed_volume
 from meshgen.surface.topology import (
@@ -78,6 +80,9 @@ class ThoraxSurfaces:
     sizes : MeshSizes or None
         The sizes the surfaces were made with (electrode imprinting reads its triangle
         size from them).
+    topology : dict
+        Per organ surface, ``genus`` (of each piece) and ``repairs`` (tunnels of its mask
+        plugged, :func:`meshgen.surface.genus.check_genus`).
     """
 
     thorax: TriSurface
@@ -87,6 +92,7 @@ class ThoraxSurfaces:
     segmented_volumes: dict[str, float] = field(default_factory=dict)
     implicit: dict[str, ImplicitSurface] = field(default_factory=dict)
     sizes: MeshSizes | None = None
+    topology: dict[str, dict] = field(default_factory=dict)
 
     @property
     def lungs(self) -> tuple[TriSurface, ...]:
@@ -109,6 +115,7 @@ def surface_from_implicit(
     grid_ratio: float = 2.5,
     preserve_volume: bool = True,
     retries: int = 2,
+    genus_zero: bool = False,
 ) -> TriSurface:
     """Triangulate ``implicit`` (mm) with target edge ``edge`` (mm); the result is in metres.
 
@@ -133,6 +140,9 @@ def surface_from_implicit(
     preserve_volume : bool
         Offset the vertices along the normals (by a fraction of a mm) so that the
         triangulation encloses the volume of the smooth surface.
+    genus_zero : bool
+        Sample the level set for marching cubes finer (up to 4 times) until it has no
+        handle: a grid coarser than a thin sheet of the organ breaks windows into it.
 
     Raises
     ------
@@ -143,7 +153,7 @@ def surface_from_implicit(
     for attempt in range(retries + 1):
         points, faces, n_pairs = _triangulate(
             implicit, edge, name, keep, refine_levels,
-            0.25 * edge if min_edge is None else float(min_edge), grid_ratio,
+            0.25 * edge if min_edge is None else float(min_edge), grid_ratio, genus_zero,
         )  # fmt: skip
         if n_pairs == 0 or attempt == retries:
             break
@@ -167,10 +177,16 @@ def surface_from_implicit(
     return TriSurface(points=points * MM, faces=faces, name=name)
 
 
-def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio):
+def _triangulate(implicit, edge, name, keep, refine_levels, min_edge, grid_ratio, genus_zero):
     """Marching cubes, remeshing, local refinement; ``(points, faces, n_bad_pairs)``."""
     h0 = edge / grid_ratio
     values, origin = implicit.sample_grid(h0, margin=3.0 * h0)
+    for _ in range(2 if genus_zero else 0):
+        if mask_topology(values > 0).handles <= 0:
+            break
+        h0 *= 0.5
+        log.info("%s: level set sampled with a handle; marching cubes at %.2f mm", name, h0)
+        values, origin = implicit.sample_grid(h0, margin=3.0 * h0)
     if not (values > 0).any():
         raise SurfaceError(
             f"the {name} surface is empty: nothing of the mask is left after "
@@ -381,6 +397,8 @@ def extract_surfaces(
                 max(sizes.open_radius, 0.25 * sizes.lung_edge) if lung else 0.25 * sizes.edge_of(o)
             ),
             close_radius=sizes.lung_close_radius if lung else 0.0,
+            genus_zero=o in GENUS_ZERO_REGIONS,
+            name=L.NAMES.get(o, f"label_{o}"),
             **kw,
         )
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
@@ -401,6 +419,11 @@ def extract_surfaces(
             terms += [(body, 1.0, skin_gap)] + [(masks[p], -1.0, g) for p in lungs]
             terms += [(masks[p], -1.0, 0.5 * g) for p in organs if p != o and p not in lungs]
         implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
+    cuts: dict[str, list[dict]] = {}
+    for o in organs:
+        if o in GENUS_ZERO_REGIONS:
+            name = L.NAMES.get(o, f"label_{o}")
+            implicit[name], cuts[name] = cut_handles(implicit[name])
 
     t1 = time.perf_counter()
     thorax = surface_from_implicit(implicit["thorax"], sizes.thorax_edge, "thorax", grid_ratio=2.0)
@@ -418,6 +441,7 @@ def extract_surfaces(
                 edge,
                 name,
                 keep="largest" if lung else "all",
+                genus_zero=o in GENUS_ZERO_REGIONS,
                 # thin bone is not followed below half its edge: a rib's margin would
                 # cost thousands of tiny triangles and tets
                 min_edge=None if lung else 0.5 * edge,
@@ -433,7 +457,22 @@ def extract_surfaces(
     t2 = time.perf_counter()
     check_surfaces(thorax, organ_surfs, clearance=c if len(lungs) == len(organs) else min(c, g))
     check_surfaces(inverse, [])
-    log.info("surfaces checked in %.2f s", time.perf_counter() - t2)
+    topology = check_genus(
+        organ_surfs, organs, implicit=implicit, masks=masks, edge=0.4 * sizes.lung_edge
+    )
+    for name, c in cuts.items():
+        topology[name]["repairs"] += c
+    for name, t in topology.items():
+        for p in t["repairs"]:
+            log.warning(
+                "%s: repaired a tunnel (%s) near RAS (%.1f, %.1f, %.1f) mm (%.3f mL)",
+                name, p["stage"], *p["location_mm"], p["volume_ml"],
+            )  # fmt: skip
+    log.info(
+        "surfaces checked in %.2f s; genus %s",
+        time.perf_counter() - t2,
+        ", ".join(f"{k} {v['genus']}" for k, v in topology.items()),
+    )
     # The segmentation's own volumes (before smoothing, opening, clearances), to compare
     # the meshes with.
     vox = labels.voxel_volume_ml
@@ -453,4 +492,5 @@ def extract_surfaces(
         segmented_volumes=volumes,
         implicit=implicit,
         sizes=sizes,
+        topology=topology,
     )

@@ -21,6 +21,8 @@ import numpy as np
 from scipy import ndimage as ndi
 from scipy.special import ndtr, ndtri
 
+from meshgen.errors import SegmentationError
+from meshgen.segment.topology import HandleRepair, fill_handles, keep_topology, mask_topology
 from meshgen.types import Volume
 
 __all__ = ["ImplicitSurface", "SmoothedMask", "smoothed_mask"]
@@ -43,12 +45,18 @@ class SmoothedMask:
         Gaussian width in mm.
     volume_ml : float
         Volume of the (cleaned) binary mask in millilitres.
+    repairs : tuple of dict
+        Tunnels plugged to keep the mask genus 0 (``genus_zero``): ``stage``
+        (``"opening"``: a piece the opening would have removed, put back; ``"mask"``: a
+        tunnel of the cleaned binary mask; ``"smoothed"``: of its 0.5 level), ``location_mm``
+        (RAS), ``volume_ml`` and ``radius_mm`` of the closing that plugged it.
     """
 
     values: np.ndarray
     affine: np.ndarray
     sigma: float
     volume_ml: float
+    repairs: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_inv", np.linalg.inv(self.affine))
@@ -245,6 +253,8 @@ def smoothed_mask(
     keep_largest: bool = True,
     open_radius: float = 0.0,
     close_radius: float = 0.0,
+    genus_zero: bool = False,
+    name: str = "mask",
 ) -> SmoothedMask:
     """Smooth the mask ``labels in members`` (``None``: every label >= 1).
 
@@ -270,6 +280,12 @@ def smoothed_mask(
     close_radius : float
         Radius (mm) of a morphological closing (ball): fills gaps and clefts narrower
         than twice the radius, such as a skin fold between chin and chest.
+    genus_zero : bool
+        Plug every tunnel (:func:`meshgen.segment.topology.fill_handles`) of the cleaned
+        mask and of the smoothed 0.5 level (an opening or the smoothing can pierce a thin
+        sheet), so the surface is a sphere topologically; for lungs (and the heart).
+    name : str
+        What the mask is, for messages.
 
     Returns
     -------
@@ -315,14 +331,46 @@ def smoothed_mask(
         added = closed & ~inside
         volume_ml += float(added.sum()) * wvox
         frac[added] = 1.0
+    found: list[tuple[str, HandleRepair]] = []
     if open_radius > 0 and frac.max() > 0.5:
         opened = _opening(frac > 0.5, open_radius, work)
+        if genus_zero:
+            # the opening must not pierce a thin sheet of the organ
+            opened, back = keep_topology(frac > 0.5, opened)
+            found += [("opening", h) for h in back]
         removed = (frac > 0.5) & ~opened
         volume_ml -= float(removed.sum()) * wvox
         frac[removed] = 0.0
+    # Tunnels up to about 30 mm across are plugged; a wider one is a segmentation error.
+    max_r = int(np.ceil(15.0 / work.min())) + 1
+    if genus_zero and frac.max() > 0.5:
+        inside = frac > 0.5
+        filled, plugs = fill_handles(inside, name=name, max_radius=max_r)
+        frac[filled & ~inside] = 1.0
+        volume_ml += float((filled & ~inside).sum()) * wvox
+        found += [("mask", h) for h in plugs]
     pad = int(np.ceil(4.0 * sigma / work.min())) + 2
     frac = np.pad(frac, pad)
     smooth = ndi.gaussian_filter(frac, sigma / work, mode="constant", truncate=4.0)
+    # Smoothing thins sheets thinner than about sigma and can pierce them again: plug the
+    # 0.5 level's tunnels and smooth again (at most three rounds). The plug's voxels are
+    # often full already (a thin sheet), so they get extra weight: a smooth local bump
+    # that lifts the field above 0.5 there.
+    for _ in range(3 if genus_zero else 0):
+        inside = smooth > 0.5
+        filled, plugs = fill_handles(inside, name=name, max_radius=max_r)
+        if not plugs:
+            break
+        frac[filled & ~inside] += 1.0
+        volume_ml += float((filled & ~inside).sum()) * wvox
+        found += [("smoothed", h) for h in plugs]
+        smooth = ndi.gaussian_filter(frac, sigma / work, mode="constant", truncate=4.0)
+    if genus_zero and (left := mask_topology(smooth > 0.5).handles) > 0:
+        raise SegmentationError(
+            f"the {name} surface keeps {left} tunnel(s) after plugging the smoothed mask "
+            "three times: a sheet of it is thinner than the smoothing; check the "
+            "segmentation or use smaller sizes"
+        )
     # Voxel index of the working grid -> label-grid index -> RAS mm. A block of f voxels
     # starting at label index 0 has its centre at (f - 1) / 2.
     f = np.asarray(factors, dtype=np.float64)
@@ -331,4 +379,23 @@ def smoothed_mask(
     # Working index i -> block index (i - pad + 0.5) / up - 0.5 -> label index.
     to_label[:3, 3] = lo + (f - 1) / 2.0 + f * ((0.5 - pad) / up - 0.5)
     affine = labels.affine @ to_label
-    return SmoothedMask(values=smooth, affine=affine, sigma=float(sigma), volume_ml=volume_ml)
+    repairs = []
+    for stage, h in found:
+        # plugs of the opening and the mask were found before the padding
+        ijk = np.asarray(h.index) + (0 if stage == "smoothed" else pad)
+        ras = affine[:3, :3] @ ijk + affine[:3, 3]
+        repairs.append(
+            {
+                "stage": stage,
+                "location_mm": [round(float(v), 1) for v in ras],
+                "volume_ml": round(h.voxels * wvox, 4),
+                "radius_mm": round(h.radius * float(work.min()), 2),
+            }
+        )
+    return SmoothedMask(
+        values=smooth,
+        affine=affine,
+        sigma=float(sigma),
+        volume_ml=volume_ml,
+        repairs=tuple(repairs),
+    )

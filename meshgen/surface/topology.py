@@ -17,6 +17,7 @@ from solver.topology import face_keys
 __all__ = [
     "EdgeTable",
     "edge_table",
+    "component_genus",
     "face_components",
     "manifold_problems",
     "remove_unused_points",
@@ -100,6 +101,47 @@ def face_components(faces: np.ndarray) -> np.ndarray:
     rank = np.empty_like(first)
     rank[np.argsort(first)] = np.arange(first.size)
     return rank[labels]
+
+
+def component_genus(faces: np.ndarray) -> np.ndarray:
+    """Genus of every edge-connected component of a closed surface, shape ``(n_comp,)``.
+
+    Per component ``g = (2 - V + E - F) / 2`` (Euler characteristic ``V - E + F``); a
+    sphere has 0, a torus 1. Components are numbered as in :func:`face_components`.
+
+    Raises
+    ------
+    ValueError
+        When an edge is not shared by exactly two faces (the genus of an open or
+        non-manifold surface is not defined).
+
+    Examples
+    --------
+    >>> tetra = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    >>> component_genus(tetra).tolist()
+    [0]
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if faces.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    table = edge_table(faces)
+    if np.any(table.counts != 2):
+        raise ValueError(
+            f"genus needs a closed surface: {int((table.counts != 2).sum())} edges are not "
+            "shared by exactly two faces"
+        )
+    comp = face_components(faces)
+    n_comp = int(comp.max()) + 1
+    n_faces = np.bincount(comp, minlength=n_comp)
+    # Each edge and vertex lies in one component (that of any face using it).
+    edge_comp = np.zeros(table.edges.shape[0], dtype=np.int64)
+    edge_comp[table.face_edges.ravel()] = np.repeat(comp, 3)
+    n_edges = np.bincount(edge_comp, minlength=n_comp)
+    vert_comp = np.full(int(faces.max()) + 1, -1, dtype=np.int64)
+    vert_comp[faces.ravel()] = np.repeat(comp, 3)
+    n_verts = np.bincount(vert_comp[vert_comp >= 0], minlength=n_comp)
+    chi = n_verts - n_edges + n_faces
+    return (2 - chi) // 2
 
 
 def remove_unused_points(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
