@@ -16,8 +16,8 @@ from solver.topology import face_keys
 
 __all__ = [
     "EdgeTable",
-    "edge_table",
     "component_genus",
+    "edge_table",
     "face_components",
     "manifold_problems",
     "remove_unused_points",
