@@ -32,9 +32,13 @@ def test_cholmod_matches_superlu_and_reuses_symbolic():
     b = np.random.default_rng(2).standard_normal(a.shape[0])
     cache = SymbolicCache()
     x1 = factorize(a, method="cholmod", cache=cache).solve(b)
-    sym = cache.symbolic
+    assert cache.symbolic.ordering == "amd"  # cheap ordering for a one-shot solve
     x2 = factorize(a * 2.0, method="cholmod", cache=cache).solve(b)
+    sym = cache.symbolic
+    assert sym.ordering == "metis"  # the pattern is reused: less fill from now on
+    x3 = factorize(a * 4.0, method="cholmod", cache=cache).solve(b)
     assert cache.symbolic is sym
+    np.testing.assert_allclose(x3, x1 / 4, rtol=1e-10)
     np.testing.assert_allclose(x1, factorize(a, method="superlu").solve(b), rtol=1e-10)
     np.testing.assert_allclose(x2, x1 / 2, rtol=1e-10)
     with pytest.raises(SolverError, match="complex"):
@@ -76,6 +80,11 @@ def test_symbolic_factor_refactorises_same_pattern():
     b = np.random.default_rng(3).standard_normal((a.shape[0], 2))
     sym = analyze(a)
     assert sym.method == ("cholmod" if HAVE_CHOLMOD else "superlu")
+    if HAVE_CHOLMOD:
+        amd = analyze(a, ordering="amd")
+        np.testing.assert_allclose(amd.factorize(a).solve(b), sym.factorize(a).solve(b))
+    with pytest.raises(SolverError, match="unknown ordering"):
+        analyze(a, ordering="rcm")
     x = sym.factorize(a).solve(b)
     np.testing.assert_allclose(a @ x, b, atol=1e-10)
     np.testing.assert_allclose(sym.factorize(a * 4.0).solve(b), x / 4, rtol=1e-10)
