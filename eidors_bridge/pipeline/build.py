@@ -38,6 +38,7 @@ from meshgen.io.meshes import write_stl, write_tetmesh_vtu
 from meshgen.quality import QualityReport, quality_report, quality_table, write_quality_json
 from meshgen.regions import DEFAULT_REGIONS
 from meshgen.segment.landmarks import segmentation_landmarks
+from meshgen.surface.genus import topology_record
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import (
     LabelInput,
@@ -338,6 +339,7 @@ def _write_build(
             volumes=volumes,
             regions=b.options.regions,
             organ_volumes=meshes.organ_volumes,
+            topology=topology_record(meshes.surfaces, meshes.forward),
         )
         atomic_write_text(work / "quality.txt", quality_table(quality) + "\n")
         if b.options.conductivities is not None or b.options.organs != DEFAULT_REGIONS:
