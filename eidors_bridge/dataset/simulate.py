@@ -140,7 +140,12 @@ class ModelRunner:
         impedances ``z_contact * z_scale``; equal to ``solver.forward(fwd, sigma).meas``
         when ``z_scale`` is ``None``."""
         sys = self.system
-        if z_scale is not None and self._owner is not None:
+        if z_scale is not None and self._owner is None:
+            raise FormatError(
+                f"model {self.folder}: electrodes share nodes, so their contact impedances "
+                "cannot be varied one by one (leave out the contact scenario)"
+            )
+        if z_scale is not None:
             # the contact entries are area / z_contact: scaling z divides them
             div = np.ones(sys.cem_data.size)
             own = self._owner >= 0

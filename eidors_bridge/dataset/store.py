@@ -175,10 +175,17 @@ def open_store(folder: str | os.PathLike, kind: str, *, create: bool = False) ->
         raise DatasetStoreError(f"format {kind!r}: choose from {', '.join(FORMATS)}")
     try:
         if kind == "zarr":
-            root = zarr.open_group(str(folder), mode="w" if create else "r+")
+            # "w-", not "w": "w" empties the folder, marker included
+            root = zarr.open_group(str(folder), mode="w-" if create else "r+")
         else:
             root = h5py.File(folder / HDF5_NAME, "w-" if create else "r+")
-    except (OSError, ValueError, KeyError, zarr.errors.GroupNotFoundError) as exc:
+    except (
+        OSError,
+        ValueError,
+        KeyError,
+        zarr.errors.GroupNotFoundError,
+        zarr.errors.ContainsGroupError,
+    ) as exc:
         raise DatasetStoreError(f"cannot open the {kind} store {folder}: {exc}") from None
     store = Store(kind, root)
     try:

@@ -115,7 +115,7 @@ def dask_client(
             n_workers=n,
             threads_per_worker=threads_per_worker,
             processes=processes,
-            dashboard_address=None,
+            dashboard_address=":0",  # a free port: many clusters may share the machine
             silence_logs=logging.WARNING,
         )
     except (OSError, TimeoutError, RuntimeError) as exc:
