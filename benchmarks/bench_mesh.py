@@ -11,6 +11,12 @@ mesh), the mesh sizes, the quality of TetGen's output alone and after the improv
 side by side with the paper's Table 2, the volumes against the segmentation, and the peak
 memory.
 
+``--regions-table`` meshes the LIDC CT with ``--regions lungs``, ``lungs,heart`` and
+``lungs,heart,bone`` (heart from the CT's segmenter, or TotalSegmentator's label 51 on the
+same grid) with the default 2 x 16 electrodes: tets per region, quality, each region's
+volume against its labels (and bone against its mask after the gaps), electrode centres
+against the lungs-only mesh, times.
+
 ``--table`` runs the whole meshgen pipeline (:func:`meshgen.thorax.mesh_thorax`) for every
 preset on the full LIDC CT and on the built-in phantom, without and with the default
 2 x 16 electrodes, and prints one row each: forward / inverse tets, quality, electrode
@@ -28,14 +34,19 @@ from pathlib import Path
 
 import numpy as np
 from _common import DATA_DIR, run_recorded
+from bench_regions import DEFAULT_TS, MODELS, RINGS, labels_with_heart
 
+from meshgen import labels as L
+from meshgen.electrodes import default_layout
 from meshgen.improve.pipeline import improve_mesh
 from meshgen.io import read_ct
 from meshgen.quality import quality_report
+from meshgen.regions import parse_regions
 from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
 from meshgen.surface.extract import extract_surfaces
 from meshgen.tetra.mesh import ML, ThoraxMeshes, tetrahedralize, volume_comparison
+from meshgen.thorax import mesh_thorax
 
 DEFAULT_CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -102,14 +113,62 @@ def table(ct_path: str, presets: list[str]) -> None:
                 )
 
 
+def regions_table(ct_path: str, ts_path: str, preset: str) -> None:
+    """Lungs only, with the heart, with heart and bone: sizes, quality, volumes, times."""
+    labels, heart_from = labels_with_heart(ct_path, ts_path)
+    print(
+        f"input {Path(ct_path).name}, preset {preset}, heart from {heart_from}, 2 x 16 electrodes"
+    )
+    print(
+        f"{'regions':18} {'fwd tets':>8} {'band %':>8} {'asp>10':>6} {'asp>10 %':>8} "
+        f"{'elec mm':>7} {'mesh s':>6}  tets per region; volume vs labels (vs cleared mask)"
+    )
+    centres = None
+    for regions in MODELS:
+        t = time.perf_counter()
+        m = mesh_thorax(
+            labels, preset, layout=default_layout(2, 16, RINGS), organs=parse_regions(regions)
+        )
+        secs = time.perf_counter() - t
+        q = quality_report(m.meshes.forward)
+        c = np.array([e.centre for e in m.fwd_electrodes])
+        moved = 0.0 if centres is None else float(np.linalg.norm(c - centres, axis=1).max())
+        centres = c if centres is None else centres
+        counts = np.bincount(m.meshes.forward.elem_regions)
+        per = ", ".join(f"{L.NAMES[r]} {counts[r]}" for r in np.flatnonzero(counts))
+        vols = ", ".join(
+            f"{k} {100 * v['relative']:+.2f} %"
+            + (f" ({100 * v['relative_cleared']:+.2f} %)" if "relative_cleared" in v else "")
+            for k, v in volume_comparison(m.meshes).items()
+        )
+        print(
+            f"{regions:18} {q.n_tets:8d} {100 * q.dihedral_in_band:8.3f} {q.n_aspect_gt10:6d} "
+            f"{100 * q.n_aspect_gt10 / q.n_tets:8.4f} {1e3 * moved:7.3f} {secs:6.0f}  "
+            f"{per}; {vols}",
+            flush=True,
+        )
+        for name, v in m.meshes.organ_volumes.items():
+            print(
+                f"{'':18} {name}: labels {v['labels_ml']:.1f} mL, crop ends "
+                f"{v['crop_ends_ml']:.1f}, small pieces {v['dropped_ml']:.1f}, smoothed "
+                f"{v['smoothed_ml']:.1f}, after the gaps {v['cleared_ml']:.1f} mL "
+                f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels)"
+            )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", default=str(DEFAULT_CT))
     ap.add_argument("--preset", default="default")
     ap.add_argument("--table", action="store_true", help="preset x input x electrodes table")
     ap.add_argument("--presets", default="coarse,default,ultra-fine")
+    ap.add_argument("--regions-table", action="store_true", help="lungs / +heart / +bone table")
+    ap.add_argument("--ts-labels", default=str(DEFAULT_TS), help="TotalSegmentator labels")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.regions_table:
+        regions_table(args.ct, args.ts_labels, args.preset)
+        return 0
     if args.table:
         table(args.ct, args.presets.split(","))
         return 0

@@ -32,6 +32,7 @@ __all__ = [
     "REGION_GROUPS",
     "RegionError",
     "check_regions_present",
+    "clear_crop_ends",
     "drop_small_pieces",
     "parse_regions",
     "region_groups",
@@ -154,3 +155,53 @@ def check_regions_present(labels: Volume, organs: Iterable[int]) -> None:
             f"--regions asks for {what}, but the labels have no such voxels: segment them "
             "(a CT with the heart segmenter, or TotalSegmentator labels) or leave them out"
         )
+
+
+def clear_crop_ends(
+    labels: Volume, organs: Iterable[int], margin_mm: float
+) -> tuple[Volume, dict[str, float]]:
+    """Relabel non-lung organ voxels within ``margin_mm`` of a cropped body end as tissue.
+
+    Where the image cuts through the body (its first or last slice holds body voxels) the
+    skin surface has a rim whose chords cut deep inside; a vertebra running into that
+    slice would intersect them. Organs are kept ``margin_mm`` (the skin edge) away from
+    such ends instead. Slices are along the third voxel axis.
+
+    Returns
+    -------
+    Volume, dict
+        The labels (the input itself when nothing changed) and mL cleared per organ name.
+    """
+    data = np.asarray(labels.data)
+    body_slices = np.flatnonzero((data >= L.SOFT_TISSUE).any(axis=(0, 1)))
+    if body_slices.size == 0:
+        return labels, {}
+    step = float(np.linalg.norm(labels.affine[:3, 2]))
+    n = int(np.ceil(margin_mm / step))
+    ends = []
+    if body_slices[0] == 0:
+        ends.append(slice(0, n))
+    if body_slices[-1] == data.shape[2] - 1:
+        ends.append(slice(max(data.shape[2] - n, 0), data.shape[2]))
+    others = [o for o in organs if o not in REGION_GROUPS["lungs"]]
+    if not ends or not others:
+        return labels, {}
+    out = data.copy()
+    cleared: dict[str, float] = {}
+    for o in others:
+        n_vox = 0
+        for sl in ends:
+            hit = out[:, :, sl] == o
+            n_vox += int(hit.sum())
+            out[:, :, sl][hit] = L.SOFT_TISSUE
+        name = L.NAMES.get(int(o), f"label_{o}")
+        cleared[name] = round(n_vox * labels.voxel_volume_ml, 3)
+        if n_vox:
+            log.info(
+                "%s: %.2f mL within %.0f mm of the image's cut through the body left as "
+                "soft tissue",
+                name,
+                cleared[name],
+                margin_mm,
+            )
+    return labels.with_data(out), cleared

@@ -28,7 +28,7 @@ import numpy as np
 from meshgen import labels as L
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve.pipeline import improve_mesh, orient_positive
-from meshgen.regions import DEFAULT_REGIONS, REGION_GROUPS, drop_small_pieces
+from meshgen.regions import DEFAULT_REGIONS, REGION_GROUPS, clear_crop_ends, drop_small_pieces
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.surface.extract import check_surfaces, extract_surfaces
 from meshgen.surface.field import ImplicitSurface
@@ -333,6 +333,7 @@ class ThoraxMeshes:
         Seconds per stage (``surfaces``, ``forward``, ``inverse``).
     organ_volumes : dict
         Per organ other than the lungs (``--regions``): ``labels_ml`` (the segmentation),
+        ``crop_ends_ml`` (within a skin edge of where the image cuts the body),
         ``dropped_ml`` (pieces below ``min_piece_ml``), ``smoothed_ml`` (the smoothed mask)
         and ``cleared_ml`` (after the gap to skin, lungs and other organs), mL.
     """
@@ -380,7 +381,9 @@ def _drop_small_surface_pieces(surfaces, min_ml: float):
     return dataclasses.replace(surfaces, organs=tuple(organs), organ_regions=tuple(regions))
 
 
-def _organ_volumes(surfaces, labels: Volume, dropped: dict) -> dict[str, dict[str, float]]:
+def _organ_volumes(
+    surfaces, labels: Volume, dropped: dict, cropped: dict
+) -> dict[str, dict[str, float]]:
     """Volumes of the non-lung organs at each step from the labels to the cleared surface."""
     present = np.bincount(np.asarray(labels.data).ravel(), minlength=max(L.NAMES) + 1)
     out: dict[str, dict[str, float]] = {}
@@ -390,7 +393,8 @@ def _organ_volumes(surfaces, labels: Volume, dropped: dict) -> dict[str, dict[st
         region = next(k for k, v in L.NAMES.items() if v == name)
         out[name] = {
             "labels_ml": round(float(present[region] * labels.voxel_volume_ml)
-                               + stats["dropped_ml"], 3),
+                               + stats["dropped_ml"] + cropped.get(name, 0.0), 3),
+            "crop_ends_ml": cropped.get(name, 0.0),
             "dropped_ml": stats["dropped_ml"],
             "smoothed_ml": round(smoothed / 1000.0, 3),
             "cleared_ml": round(implicit.volume() / 1000.0, 3),
@@ -435,9 +439,10 @@ def mesh_labels(
     sizes = get_sizes(sizes)
     organs = tuple(int(o) for o in organs)
     t0 = time.perf_counter()
-    cleaned, dropped = drop_small_pieces(labels, organs, sizes.min_piece_ml)
+    cleaned, cropped = clear_crop_ends(labels, organs, sizes.thorax_edge)
+    cleaned, dropped = drop_small_pieces(cleaned, organs, sizes.min_piece_ml)
     surfaces = extract_surfaces(cleaned, sizes, organs=organs)
-    organ_volumes = _organ_volumes(surfaces, cleaned, dropped)
+    organ_volumes = _organ_volumes(surfaces, cleaned, dropped, cropped)
     if dropped:
         surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
     t1 = time.perf_counter()

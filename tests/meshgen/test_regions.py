@@ -21,20 +21,9 @@ from meshgen.sizes import get_sizes
 from meshgen.surface.check import closest_distance
 from meshgen.tetra.mesh import mesh_labels, volume_comparison
 from meshgen.types import Volume
+from tests.meshgen.organ_labels import phantom_labels_with_heart
 
 MM = 1e-3
-
-
-def phantom_labels_with_heart(spacing: float = 3.0) -> Volume:
-    """The phantom's true labels with its analytic heart as label 6 (where it is tissue)."""
-    lab = make_phantom(spacing_mm=spacing).labels
-    data = np.asarray(lab.data).copy()
-    if not (data == L.HEART).any():
-        idx = np.indices(data.shape).reshape(3, -1).T
-        x, y, z = (idx @ lab.affine[:3, :3].T + lab.affine[:3, 3]).T
-        heart = ((x + 28) / 68) ** 2 + ((y - 22) / 52) ** 2 + ((z + 35) / 58) ** 2 <= 1.0
-        data[(heart.reshape(data.shape)) & (data == L.SOFT_TISSUE)] = L.HEART
-    return lab.with_data(data)
 
 
 # ------------------------------------------------------------------ option parsing
@@ -46,7 +35,7 @@ def test_parse_regions_always_has_the_lungs_in_a_fixed_order():
 
 
 def test_unknown_region_is_refused_with_the_choices():
-    with pytest.raises(RegionError, match="unknown region 'liver'.*lungs, heart, vessels, bone"):
+    with pytest.raises(RegionError, match=r"unknown region 'liver'.*lungs, heart, vessels, bone"):
         parse_regions("lungs,liver")
 
 

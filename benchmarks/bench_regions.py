@@ -1,0 +1,162 @@
+"""Benchmark: what the heart and bone change (the paper's argument for leaving bone out).
+
+Builds the LIDC model three times from the same labels, ``--regions lungs``,
+``lungs,heart`` and ``lungs,heart,bone``, and simulates on each with the tissue
+conductivities of :mod:`meshgen.conductivity` (Gabriel et al. 1996 at 100 kHz; lungs
+deflated in the reference frame, inflated in the lung frame)::
+
+    python benchmarks/bench_regions.py [--ct PATH] [--ts-labels PATH] [--preset default]
+
+Prints per model: mesh sizes and quality, region volumes against the labels, build time;
+then against the lungs-only model: the relative difference of the reference voltages
+``vh`` and of the lung-frame change ``vi - vh``, and of the one-step Gauss-Newton images
+of that change reconstructed on the lungs-only (usual, organ-free) coarse inverse model
+(relative norm, correlation, lung recovery); and the size of the cardiac frame (heart
++10 %) against the lung frame.
+
+The heart label comes from the CT's own heart segmenter when ``segment_ct`` has one,
+else from TotalSegmentator's heart (51) on the same grid (``--ts-labels``; the shared
+data's ``lidc_chest_ct_labels.nii.gz``), painted over soft tissue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import DATA_DIR, run_recorded
+
+from eidors_bridge.pipeline.build import build_models
+from eidors_bridge.pipeline.models import BuildOptions
+from eidors_bridge.pipeline.recovery import lung_recovery
+from eidors_bridge.pipeline.simulate import simulate_lungs
+from meshgen import labels as L
+from meshgen.conductivity import GABRIEL_1996
+from meshgen.electrodes import default_layout
+from meshgen.io import read_ct, read_volume, write_labels
+from meshgen.quality import quality_report
+from meshgen.segment.pipeline import segment_ct
+from meshgen.tetra.mesh import volume_comparison
+from solver.inverse import reconstruct
+
+DEFAULT_CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
+DEFAULT_TS = DATA_DIR / "ct" / "lidc_chest_ct_labels.nii.gz"
+TS_HEART = 51
+MODELS = ("lungs", "lungs,heart", "lungs,heart,bone")
+#: Ring heights of the LIDC model (bench_mesh: above ~0.65 the field of view cuts the body).
+RINGS = (0.40, 0.60)
+
+
+def labels_with_heart(ct_path: str, ts_path: str):
+    """The CT's segmentation (with bone) and a heart label (own segmenter or TS 51)."""
+    ct = read_ct(ct_path)
+    if "heart" in inspect.signature(segment_ct).parameters:
+        return segment_ct(ct, heart=True).labels, "segment_ct(heart=True)"
+    labels = segment_ct(ct).labels
+    ts = read_volume(ts_path)
+    if ts.shape != labels.shape or not np.allclose(ts.affine, labels.affine, atol=1e-3):
+        raise SystemExit(f"{ts_path} is not on the grid of {ct_path}")
+    data = np.asarray(labels.data).copy()
+    data[(np.asarray(ts.data) == TS_HEART) & (data == L.SOFT_TISSUE)] = L.HEART
+    return labels.with_data(data), f"TotalSegmentator label {TS_HEART} ({Path(ts_path).name})"
+
+
+def rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ct", default=str(DEFAULT_CT))
+    ap.add_argument("--ts-labels", default=str(DEFAULT_TS))
+    ap.add_argument("--preset", default="default")
+    ap.add_argument("--models", default=";".join(MODELS), help="';'-separated --regions values")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    t = time.perf_counter()
+    labels, heart_from = labels_with_heart(args.ct, args.ts_labels)
+    print(f"input {args.ct}; heart from {heart_from}; labels in {time.perf_counter() - t:.0f} s")
+    print(
+        "conductivities (S/m): "
+        + ", ".join(f"{k} {v:g}" for k, v in GABRIEL_1996.items())
+        + "; reference frame lungs deflated, lung frame inflated"
+    )
+    built = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "labels.nii.gz"
+        write_labels(path, labels)
+        for regions in args.models.split(";"):
+            opts = BuildOptions(
+                sizes=args.preset,
+                layout=default_layout(2, 16, RINGS),
+                regions=regions,
+                figures=False,
+                hyperparameter="lcurve" if regions == "lungs" else 0.03,
+                input_kind="labels",
+            )
+            t = time.perf_counter()
+            b = build_models(path, opts)
+            built[regions] = (b, time.perf_counter() - t)
+    print()
+    print(
+        f"{'regions':18} {'fwd tets':>8} {'band %':>8} {'asp>10':>6} {'build s':>7}  "
+        "volume vs labels (vs cleared mask)"
+    )
+    for regions, (b, secs) in built.items():
+        m = b.meshed.meshes
+        q = quality_report(m.forward)
+        vc = volume_comparison(m)
+        vols = ", ".join(
+            f"{k} {v['mesh_ml']:.0f} mL {100 * v['relative']:+.1f} %"
+            + (f" ({100 * v['relative_cleared']:+.1f} %)" if "relative_cleared" in v else "")
+            for k, v in vc.items()
+            if k != "inverse_thorax"
+        )
+        print(
+            f"{regions:18} {q.n_tets:8d} {100 * q.dihedral_in_band:8.3f} "
+            f"{q.n_aspect_gt10:6d} {secs:7.0f}  {vols}"
+        )
+        for name, v in m.organ_volumes.items():
+            print(
+                f"{'':18} {name}: labels {v['labels_ml']:.0f} mL, crop ends "
+                f"{v['crop_ends_ml']:.0f}, small pieces {v['dropped_ml']:.1f}, smoothed "
+                f"{v['smoothed_ml']:.0f}, after the gaps {v['cleared_ml']:.0f} mL "
+                f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels)"
+            )
+    base, _ = built["lungs"]
+    inv = base.inv_model
+    sims = {
+        r: simulate_lungs(b.fwd_model, conductivities=dict(GABRIEL_1996))
+        for r, (b, _) in built.items()
+    }
+    s0 = sims["lungs"]
+    x0 = reconstruct(inv, s0.vh, s0.vi)
+    fine, coarse = inv.fwd_model, inv.reconstruction_model
+    r0 = lung_recovery(x0, fine, coarse, fine.coarse2fine)
+    print()
+    print(f"against the lungs-only model (hyperparameter {inv.hyperparameter:.3g}):")
+    print(
+        f"{'regions':18} {'vh':>9} {'vi-vh':>9} {'image':>9} {'corr':>7} {'recovered':>9} "
+        f"{'|vi-vh|/|vh|':>12} {'cardiac/lung':>12}"
+    )
+    for regions, s in sims.items():
+        x = reconstruct(inv, s.vh, s.vi)
+        r = lung_recovery(x, fine, coarse, fine.coarse2fine)
+        dv, dv0 = s.vi - s.vh, s0.vi - s0.vh
+        cardiac = "-" if s.vc is None else f"{np.linalg.norm(s.vc - s.vh) / np.linalg.norm(dv):.4f}"
+        print(
+            f"{regions:18} {rel(s.vh, s0.vh):9.4f} {rel(dv, dv0):9.4f} {rel(x, x0):9.4f} "
+            f"{np.corrcoef(x, x0)[0, 1]:7.4f} {100 * r.recovered_share:8.1f}% "
+            f"{np.linalg.norm(dv) / np.linalg.norm(s.vh):12.4f} {cardiac:>12}"
+        )
+    print(f"(lungs-only image: lung recovery {100 * r0.recovered_share:.1f} %, Dice {r0.dice:.3f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_recorded(__file__, main))
