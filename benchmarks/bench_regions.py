@@ -70,6 +70,33 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
+def _print_build(regions: str, b, secs: float) -> None:
+    """One row per model: sizes, quality, volumes; the organs' volume steps below it."""
+    m = b.meshed.meshes
+    q = quality_report(m.forward)
+    vc = volume_comparison(m)
+    vols = ", ".join(
+        f"{k} {v['mesh_ml']:.0f} mL {100 * v['relative']:+.1f} %"
+        + (f" ({100 * v['relative_cleared']:+.1f} %)" if "relative_cleared" in v else "")
+        for k, v in vc.items()
+        if k != "inverse_thorax"
+    )
+    print(
+        f"{regions:18} {q.n_tets:8d} {100 * q.dihedral_in_band:8.3f} "
+        f"{q.n_aspect_gt10:6d} {secs:7.0f}  {vols}; meshing "
+        f"{b.timings.get('meshes and electrodes', float('nan')):.0f} s",
+        flush=True,
+    )
+    for name, v in m.organ_volumes.items():
+        print(
+            f"{'':18} {name}: labels {v['labels_ml']:.0f} mL, crop ends "
+            f"{v['crop_ends_ml']:.0f}, small pieces {v['dropped_ml']:.1f}, smoothed "
+            f"{v['smoothed_ml']:.0f}, after the gaps {v['cleared_ml']:.0f} mL "
+            f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels)",
+            flush=True,
+        )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", default=str(DEFAULT_CT))
@@ -86,6 +113,10 @@ def main(argv=None) -> int:
         + ", ".join(f"{k} {v:g}" for k, v in GABRIEL_1996.items())
         + "; reference frame lungs deflated, lung frame inflated"
     )
+    print(
+        f"{'regions':18} {'fwd tets':>8} {'band %':>8} {'asp>10':>6} {'build s':>7}  "
+        "volume vs labels (vs cleared mask)"
+    )
     built = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "labels.nii.gz"
@@ -101,33 +132,9 @@ def main(argv=None) -> int:
             )
             t = time.perf_counter()
             b = build_models(path, opts)
-            built[regions] = (b, time.perf_counter() - t)
-    print()
-    print(
-        f"{'regions':18} {'fwd tets':>8} {'band %':>8} {'asp>10':>6} {'build s':>7}  "
-        "volume vs labels (vs cleared mask)"
-    )
-    for regions, (b, secs) in built.items():
-        m = b.meshed.meshes
-        q = quality_report(m.forward)
-        vc = volume_comparison(m)
-        vols = ", ".join(
-            f"{k} {v['mesh_ml']:.0f} mL {100 * v['relative']:+.1f} %"
-            + (f" ({100 * v['relative_cleared']:+.1f} %)" if "relative_cleared" in v else "")
-            for k, v in vc.items()
-            if k != "inverse_thorax"
-        )
-        print(
-            f"{regions:18} {q.n_tets:8d} {100 * q.dihedral_in_band:8.3f} "
-            f"{q.n_aspect_gt10:6d} {secs:7.0f}  {vols}"
-        )
-        for name, v in m.organ_volumes.items():
-            print(
-                f"{'':18} {name}: labels {v['labels_ml']:.0f} mL, crop ends "
-                f"{v['crop_ends_ml']:.0f}, small pieces {v['dropped_ml']:.1f}, smoothed "
-                f"{v['smoothed_ml']:.0f}, after the gaps {v['cleared_ml']:.0f} mL "
-                f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels)"
-            )
+            secs = time.perf_counter() - t
+            built[regions] = (b, secs)
+            _print_build(regions, b, secs)
     base, _ = built["lungs"]
     inv = base.inv_model
     sims = {
