@@ -78,8 +78,12 @@ def build_figures(b: BuiltModels, work: Path) -> list[tuple[str, str, str]]:
     _attempt(
         figs,
         "Forward mesh",
-        f"{fm.elems.shape[0]:,} tets; lungs as regions "
-        f"{L.RIGHT_LUNG} and {L.LEFT_LUNG} (paper Fig. 7).",
+        f"{fm.elems.shape[0]:,} tets; regions "
+        + ", ".join(
+            f"{L.NAMES.get(int(r), r).replace('_', ' ')} {int(r)}"
+            for r in np.unique(fm.elem_regions)
+        )
+        + " (lungs as in paper Fig. 7).",
         lambda: F.plot_forward_mesh(fm, work / "forward_mesh.png"),
     )
     _attempt(
