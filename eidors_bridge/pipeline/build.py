@@ -15,11 +15,12 @@ import json
 import logging
 import platform
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from eidors_bridge.figures.background import BackgroundFigures, start_build_figures
 from eidors_bridge.figures.build import build_figures
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.pipeline.inverse2d import slab_dual
@@ -83,6 +84,7 @@ def build_models(
     options: BuildOptions = DEFAULT_OPTIONS,
     *,
     stages: Stages | None = None,
+    on_forward: Callable[[BuiltModels], None] | None = None,
 ) -> BuiltModels:
     """CT (or labels, or ``None`` for the phantom) to forward, reconstruction and inverse models.
 
@@ -93,6 +95,10 @@ def build_models(
     options : BuildOptions
     stages : Stages, optional
         Progress reporter; a silent one is made when omitted.
+    on_forward : callable, optional
+        Called with a :class:`BuiltModels` whose ``rec_model`` and ``inv_model`` are still
+        ``None`` as soon as the forward model exists (:func:`build` starts the figures
+        then, in parallel with the coarse-to-fine map and the hyperparameter choice).
 
     Returns
     -------
@@ -147,6 +153,8 @@ def build_models(
             name="thoraxmesh forward model",
             meas_select=sel,
         )
+        if on_forward is not None:
+            on_forward(BuiltModels(source, meshed, fwd, None, None, options, {}))
         rec = forward_model(
             meshed.meshes.inverse,
             meshed.inv_electrodes,
@@ -314,9 +322,13 @@ def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, s
 
 
 def _write_build(
-    b: BuiltModels, work: Path, stages: Stages
+    b: BuiltModels, work: Path, stages: Stages, background: BackgroundFigures | None = None
 ) -> tuple[list[tuple[str, str]], dict[str, QualityReport]]:
-    """:func:`write_build`, also returning the quality reports of both meshes."""
+    """:func:`write_build`, also returning the quality reports of both meshes.
+
+    ``background``: the figures already rendering in a child (collected here instead of
+    rendering them now).
+    """
     meshes = b.meshed.meshes
     with stages.stage("write files"):
         write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
@@ -347,7 +359,10 @@ def _write_build(
     figures: list[tuple[str, str, str]] = []
     if b.options.figures:
         with stages.stage("figures and report"):
-            figures = build_figures(b, work)
+            figures = build_figures(b, work) if background is None else background.result()
+        if background is not None and background.seconds is not None:
+            # the child's own rendering time; the stage above is only the wait for it
+            stages.timings["figures (in parallel)"] = background.seconds
     summary = _summary(b, quality, volumes)
     record = {
         "command": sys.argv,
@@ -420,8 +435,21 @@ def build(
     with atomic_directory(
         out, command=command, overwrite=overwrite, replaces=BUILD_COMMANDS, protect=[ct]
     ) as work:
-        b = build_models(ct, options, stages=stages)
-        summary, quality = _write_build(b, work, stages)
+        # the figures render in a child from the forward model on (see figures.background)
+        jobs: list[BackgroundFigures] = []
+
+        def start_figures(partial: BuiltModels) -> None:
+            job = start_build_figures(partial, work) if options.figures else None
+            if job is not None:
+                jobs.append(job)
+
+        try:
+            b = build_models(ct, options, stages=stages, on_forward=start_figures)
+            summary, quality = _write_build(b, work, stages, jobs[0] if jobs else None)
+        finally:
+            for job in jobs:  # a failed build stops its figures too
+                job.close()
+    summary.append(("stage times", _stage_times(stages.timings)))
     summary.append(("total time", f"{stages.total:.1f} s"))
     built = BuiltModels(
         b.source,
@@ -436,6 +464,11 @@ def build(
     )
     log.debug("%s", build_report(built, out))
     return built
+
+
+def _stage_times(timings: dict[str, float]) -> str:
+    """``read and segment 9.1 s, meshes and electrodes 20.3 s, ...`` for the summary."""
+    return ", ".join(f"{name} {t:.1f} s" for name, t in timings.items())
 
 
 def build_report(b: BuiltModels, out: str | Path, *, with_quality_table: bool = False) -> str:

@@ -1,0 +1,117 @@
+"""The build figures rendered in a child process while the build goes on.
+
+The figures of a build need only the forward model (meshes, electrodes, regions); the
+coarse-to-fine map, the hyperparameter choice and the files, which take about as long as
+the figures, do not feed them. :func:`start_build_figures` forks a child as soon as the
+forward model exists; it renders off screen into the build's work folder (pyvista, and
+matplotlib for the 2D panels) while the parent computes the rest, and
+:meth:`BackgroundFigures.result` collects the ``(title, file, caption)`` rows.
+
+The child never outlives the build (:func:`meshgen.childproc.die_with_parent`, and
+:meth:`BackgroundFigures.close` kills it when the build fails). Figures stay optional: a
+child that crashes (a broken OpenGL set-up can abort a process) costs the pictures, with a
+warning, not the models. Where forking is not possible (not Linux, or a daemonic process
+such as a default Dask worker) :func:`start_build_figures` returns ``None`` and the caller
+renders in its own process.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from eidors_bridge.figures.build import build_figures
+from meshgen.childproc import die_with_parent
+
+if TYPE_CHECKING:
+    from eidors_bridge.pipeline.models import BuiltModels
+
+__all__ = ["BackgroundFigures", "start_build_figures"]
+
+log = logging.getLogger(__name__)
+
+
+def _child(conn, parent_pid: int, b: BuiltModels, work: Path) -> None:  # pragma: no cover
+    die_with_parent(parent_pid)
+    # Ctrl-C goes to the whole process group: the parent decides and kills us
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    t0 = time.perf_counter()
+    try:
+        figs = build_figures(b, work)
+        conn.send(("ok", figs, time.perf_counter() - t0))
+    except BaseException as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0))
+    finally:
+        conn.close()
+        # no atexit handlers, no flushing of the parent's inherited buffers twice
+        os._exit(0)
+
+
+class BackgroundFigures:
+    """A running figure child (see :func:`start_build_figures`).
+
+    Attributes
+    ----------
+    seconds : float or None
+        How long the child rendered (after :meth:`result`).
+    """
+
+    def __init__(self, b: BuiltModels, work: Path) -> None:
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_child, args=(child, os.getpid(), b, Path(work)))
+        self._proc.start()
+        child.close()
+        self.seconds: float | None = None
+
+    def result(self) -> list[tuple[str, str, str]]:
+        """Wait for the child; its ``(title, file, caption)`` rows ([] if it failed)."""
+        try:
+            status, payload, seconds = self._conn.recv()
+        except EOFError:
+            self._proc.join()
+            log.warning(
+                "figures skipped: the rendering process died (exit code %s)", self._proc.exitcode
+            )
+            return []
+        finally:
+            self.close()
+        self.seconds = seconds
+        if status != "ok":
+            log.warning("figures skipped: %s", payload)
+            return []
+        return payload
+
+    def close(self) -> None:
+        """Stop the child if it still runs and reap it (safe to call twice)."""
+        self._conn.close()
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join()
+
+
+def start_build_figures(b: BuiltModels, work: str | os.PathLike) -> BackgroundFigures | None:
+    """Start rendering the figures of ``b`` into ``work`` in a child process.
+
+    Parameters
+    ----------
+    b : BuiltModels
+        Needs ``source``, ``meshed``, ``fwd_model`` and ``options`` (the inverse model may
+        still be missing).
+    work : path-like
+        Folder the PNGs go to.
+
+    Returns
+    -------
+    BackgroundFigures or None
+        ``None`` where a child cannot be forked here (render in-process instead).
+    """
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return None
+    return BackgroundFigures(b, Path(work))
