@@ -1,24 +1,25 @@
 """What a Dask task of ``thoraxmesh dataset`` computes: the samples of one chunk.
 
 A worker loads each model folder once (:func:`~eidors_bridge.pipeline.cluster.worker_cached`)
-into a :class:`ModelRunner`: the fine model's CEM system, whose CHOLMOD symbolic analysis
-(:class:`solver.linsolve.SymbolicCache`) is made by the first sample and reused by every
-later one (only the numeric factorisation is per sample), the reference frame ``vh`` and
-the volume-weighted fine-to-coarse averaging. A changed contact impedance rescales that
-electrode's entries of the system matrix, so it keeps the pattern and the analysis too.
+into a :class:`ModelRunner`: the fine model object, whose CEM system and CHOLMOD symbolic
+analysis :func:`solver.forward.forward` makes at the first sample and reuses for every
+later one (only the numeric factorisation is per sample, also when a sample changes
+contact impedances: they keep the sparsity pattern), the reference frame ``vh`` and the
+volume-weighted fine-to-coarse averaging.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
 from eidors_bridge.dataset.scenarios import (
+    REFERENCE,
     SCENARIOS,
     Anatomy,
     check_scenarios,
@@ -31,9 +32,7 @@ from eidors_bridge.mat.matfile import read_inverse_model
 from eidors_bridge.pipeline.cluster import worker_cached
 from eidors_bridge.pipeline.simulate import add_noise
 from solver.assembly import elem_volumes
-from solver.cem import CemSystem
-from solver.forward import cem_system
-from solver.linsolve import factorize
+from solver.forward import forward
 from solver.model import InverseModel
 from solver.stim import check_stimulation
 
@@ -78,32 +77,6 @@ def _coarse_average(imdl: InverseModel) -> tuple[sp.csr_matrix | None, np.ndarra
     return sp.csr_matrix(sp.diags(inv) @ w), empty
 
 
-def _slot_owner(sys: CemSystem) -> np.ndarray:
-    """Electrode owning each contact-impedance entry of the system matrix (-1: none).
-
-    Contact entries couple an electrode's face nodes with each other and with its CEM
-    unknown; electrodes that share a node cannot be told apart and make a
-    :class:`FormatError` (the contact scenario is then unusable).
-    """
-    nr = sys.n_reduced
-    rows = np.repeat(np.arange(nr), np.diff(sys.indptr))
-    full = sys.keep[rows]
-    owner_of = np.full(sys.n_total, -1, dtype=np.int64)
-    i_cem = 0
-    for i, e in enumerate(sys.electrodes):
-        if e.kind != "cem":
-            continue
-        nodes = np.unique(e.faces)
-        if np.any(owner_of[nodes] >= 0):
-            raise FormatError("electrodes share nodes: contact impedances cannot be varied")
-        owner_of[nodes] = i
-        owner_of[sys.n_nodes + i_cem] = i
-        i_cem += 1
-    owner = owner_of[full]
-    owner[sys.cem_data == 0] = -1
-    return owner
-
-
 class ModelRunner:
     """One model folder, ready to simulate samples (made once per worker process).
 
@@ -119,15 +92,10 @@ class ModelRunner:
         self.inv_model = imdl
         self.fwd = imdl.fwd_model
         check_stimulation(self.fwd)
-        self.system = cem_system(self.fwd)
-        try:
-            self._owner = _slot_owner(self.system)
-            cem = np.unique(self._owner[self._owner >= 0])
-        except FormatError:
-            self._owner, cem = None, np.zeros(0, dtype=np.int64)
-        self.anatomy = Anatomy.of(self.fwd, cem)
+        self.anatomy = Anatomy.of(self.fwd)
+        z = np.array([e.z_contact for e in self.fwd.electrodes], dtype=np.complex128)
+        self._z_nominal = z.real if not np.any(z.imag) else z
         self.coarse_map, self.coarse_empty = _coarse_average(imdl)
-        self._currents = self.fwd.stim_matrix
         self.vh = self.measure(self.anatomy.reference)
 
     @property
@@ -137,30 +105,19 @@ class ModelRunner:
 
     def measure(self, sigma: np.ndarray, z_scale: np.ndarray | None = None) -> np.ndarray:
         """Measurements (EIDORS order, V) for fine conductivity ``sigma`` and contact
-        impedances ``z_contact * z_scale``; equal to ``solver.forward(fwd, sigma).meas``
-        when ``z_scale`` is ``None``."""
-        sys = self.system
-        if z_scale is not None and self._owner is None:
-            raise FormatError(
-                f"model {self.folder}: electrodes share nodes, so their contact impedances "
-                "cannot be varied one by one (leave out the contact scenario)"
-            )
-        if z_scale is not None:
-            # the contact entries are area / z_contact: scaling z divides them
-            div = np.ones(sys.cem_data.size)
-            own = self._owner >= 0
-            div[own] = np.asarray(z_scale, dtype=float)[self._owner[own]]
-            sys = replace(sys, cem_data=sys.cem_data / div)
-        f = factorize(sys.matrix(sigma), cache=self.system.symbolic)
-        v = sys.expand(f.solve(sys.rhs(self._currents)))
-        v_el = np.asarray(sys.n2e @ v)
-        return np.asarray(sys.v2meas @ v_el.reshape(-1, order="F")).ravel()
+        impedances ``z_contact * z_scale`` (per electrode; ``None``: nominal).
+
+        Repeated calls refactorise numerically only: :func:`solver.forward.forward` keeps
+        the model's system and CHOLMOD analysis, also for new contact impedances.
+        """
+        z = None if z_scale is None else self._z_nominal * np.asarray(z_scale, dtype=float)
+        return forward(self.fwd, sigma, z_contact=z).meas
 
     def coarse(self, sigma: np.ndarray) -> np.ndarray:
         """Volume-weighted average of fine conductivity ``(k, n_elems)`` on each coarse
         element ``(k, n_coarse)``; uncovered coarse elements get the tissue reference."""
         out = np.asarray(self.coarse_map @ sigma.T).T
-        out[:, self.coarse_empty] = self.anatomy.reference.max()
+        out[:, self.coarse_empty] = REFERENCE["tissue"]
         return out
 
 

@@ -133,7 +133,7 @@ def test_every_scenario_stays_in_its_documented_ranges(model_dirs):
 def test_heart_and_contact_scenarios_only_where_they_apply(model_dirs, tmp_path):
     assert not SCENARIOS["heart"].applies_to(ModelRunner(model_dirs[0]).anatomy)
     assert SCENARIOS["heart"].applies_to(ModelRunner(model_dirs[1]).anatomy)
-    # electrodes sharing nodes: their contacts cannot vary one by one
+    # electrodes sharing nodes still vary one by one
     shared = cube_model(n=4, n_elec=8)
     d = tmp_path / "shared"
     d.mkdir()
@@ -141,9 +141,15 @@ def test_heart_and_contact_scenarios_only_where_they_apply(model_dirs, tmp_path)
     fine = shared.with_(regions={"right_lung": np.flatnonzero(c > 0.5)})
     write_mat(d / "inv_model.mat", inv_model=InverseModel(fwd_model=fine))
     r = ModelRunner(d)
-    assert not SCENARIOS["contact"].applies_to(r.anatomy)
-    with pytest.raises(FormatError, match="share nodes"):
-        r.measure(r.anatomy.reference, np.ones(8))
+    assert SCENARIOS["contact"].applies_to(r.anatomy)
+    scale = np.ones(8)
+    scale[2] = 4.0
+    els = [
+        Electrode(nodes=e.nodes, faces=e.faces, z_contact=e.z_contact * s, name=e.name)
+        for e, s in zip(fine.electrodes, scale, strict=True)
+    ]
+    want = forward(fine.with_(electrodes=els), r.anatomy.reference).meas
+    np.testing.assert_allclose(r.measure(r.anatomy.reference, scale), want, rtol=1e-10)
     assert r.n_coarse == 0  # no coarse model: no coarse truth
 
 
