@@ -4,7 +4,9 @@ The input is a label volume (values 0..5 of :mod:`meshgen.labels`) or a chest CT
 segmented first. Writes to ``--out``:
 
 * ``fwd_mesh.vtu`` / ``fwd_mesh.msh``: forward mesh, lungs as regions 2 (right) and 3
-  (left), soft tissue 1; cell data ``region``; boundary triangles with ``marker``;
+  (left), soft tissue 1 (with ``--regions lungs,heart,bone,vessels`` also bone 4, heart 6,
+  great vessels 7: :mod:`meshgen.regions`); cell data ``region``; boundary triangles with
+  ``marker``;
 * ``inv_mesh.vtu`` / ``inv_mesh.msh``: the coarse inverse mesh (thorax only);
 * ``quality.json``: TetGen-style quality of both meshes, volumes against the
   segmentation, sizes and timings; ``quality.txt``: the same as a table (printed with
