@@ -4,8 +4,12 @@ Run ``python benchmarks/bench_solver.py`` (add ``--no-eidors`` to skip Octave, `
 for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that).
 
 Reported: sizes, the best of ``--repeat`` wall-clock times for warm calls (the model's
-conductivity-independent structure already built) and the first, cold call on a fresh
-model object; EIDORS times are measured in the same run with ``eidors_cache('off')``.
+conductivity-independent structure and symbolic factorisation already built) and for the
+first, cold call on a fresh model object (best over ``--repeat`` fresh objects); EIDORS
+times are measured in the same run with ``eidors_cache('off')``, so every EIDORS call
+pays its full set-up.  The forward solve is also compared with CHOLMOD alone on the same
+system matrix (numeric factorisation + 32 solves with the analysis reused, and AMD
+analysis + factorisation + solves), the floor for warm and cold calls.
 BLAS runs single-threaded on both sides unless ``--threads N`` (the machine is shared).
 The 1 M-tetrahedron case meshes a cylinder with TetGen (cached in the temp folder) and
 reports time, the numpy peak (tracemalloc) and the process's maximum RSS per stage.
@@ -50,7 +54,10 @@ from solver import (  # noqa: E402
     reconstruct,
     reconstruction_matrix,
 )
-from solver.assembly import elem_volumes  # noqa: E402
+from solver.assembly import StiffnessPattern, elem_volumes  # noqa: E402
+from solver.cem import CemSystem  # noqa: E402
+from solver.forward import cem_system  # noqa: E402
+from solver.linsolve import HAVE_CHOLMOD, analyze  # noqa: E402
 
 THORAX = DATA / "eidors" / "eidors_extruded_thorax_reference.mat"
 EIDORS_C2F_SECONDS = 663.0  # mk_approx_c2f, 58,474 x 8,196, measured once on this machine
@@ -137,6 +144,48 @@ def run_eidors(repeat: int) -> dict | None:
 # --- thorax benchmarks ----------------------------------------------------------------
 
 
+def cholmod_reference(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> dict | None:
+    """CHOLMOD's own time on the forward's system matrix: what the solver cannot beat."""
+    if not HAVE_CHOLMOD:
+        print("scikit-sparse missing: no CHOLMOD reference")
+        return None
+    sys_ = cem_system(fwd)
+    a = sys_.matrix(sig)
+    b = sys_.rhs(fwd.stim_matrix)
+    sym = analyze(a, ordering="metis")
+    t_fs, _ = best(lambda: sym.factorize(a).solve(b), repeat)
+    t_cold, _ = best(lambda: analyze(a, ordering="amd").factorize(a).solve(b), repeat)
+    return {"n": a.shape[0], "fs": t_fs, "cold": t_cold}
+
+
+def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
+    """Where a cold forward's time goes, stage by stage (best of ``repeat`` each)."""
+    t_model, m = best(lambda: fresh(fwd), repeat)
+    t_grad, _ = best(lambda: StiffnessPattern.build(fwd.nodes, fwd.elems, csr=False), repeat)
+    t_sys, sys_ = best(lambda: CemSystem.build(m), repeat)
+    t_mat, a = best(lambda: sys_.matrix(sig), repeat)
+    b = sys_.rhs(m.stim_matrix)
+    t_amd, sym = best(lambda: analyze(a, ordering="amd"), repeat)
+    t_num, f = best(lambda: sym.factorize(a), repeat)
+    t_sol, v = best(lambda: sys_.expand(f.solve(b)), repeat)
+    t_meas, _ = best(lambda: sys_.v2meas @ np.asarray(sys_.n2e @ v).reshape(-1, order="F"), repeat)
+    print(
+        "cold forward by stage (s): "
+        + ", ".join(
+            f"{k} {t:.4f}"
+            for k, t in (
+                ("model copy + checks", t_model),
+                (f"CEM system (of which gradients + local matrices {t_grad:.4f})", t_sys),
+                ("matrix", t_mat),
+                ("AMD analysis", t_amd),
+                ("numeric factor", t_num),
+                ("32 solves", t_sol),
+                ("measurements", t_meas),
+            )
+        )
+    )
+
+
 def bench_thorax(repeat: int, with_eidors: bool) -> None:
     fwd, coarse, lungs, c2f_approx, ref = load_thorax()
     sig = np.ones(fwd.n_elems)
@@ -149,13 +198,15 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
     )
     rows = []
 
-    # forward
-    t0 = time.perf_counter()
-    r = forward(fresh(fwd), sig)
-    cold = time.perf_counter() - t0
+    # forward: cold = the first call on a fresh model object (best of `repeat` objects),
+    # warm = later calls on one object
+    cold, _ = best(lambda: forward(fresh(fwd), sig), repeat)
+    forward(fwd, sig)
     warm, r = best(lambda: forward(fwd, sig), repeat)
     err = np.max(np.abs(r.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
     rows.append(("forward, 32 patterns", warm, cold, "t_fwd", f"vi rel err {err:.1e}"))
+    chol = cholmod_reference(fwd, sig, repeat)
+    cold_breakdown(fwd, sig, repeat)
 
     # coarse2fine
     t_c2f, c2f = best(lambda: coarse2fine(fwd, coarse), repeat)
@@ -236,6 +287,20 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
             f"one-step GN image {rel_x:.1e}"
         )
     print(f"EIDORS mk_approx_c2f (not rerun): {EIDORS_C2F_SECONDS:.0f} s")
+    fw, fc = rows[0][1], rows[0][2]
+    if chol is not None:
+        print(
+            f"forward vs CHOLMOD alone on the same matrix ({chol['n']} unknowns, 32 RHS): "
+            f"numeric factor + solve {chol['fs']:.3f} s (METIS analysis reused; warm forward "
+            f"= {fw / chol['fs']:.2f}x that), AMD analysis + factor + solve "
+            f"{chol['cold']:.3f} s (cold forward = {fc / chol['cold']:.2f}x that)"
+        )
+    if eid is not None:
+        e = eid["t_fwd"]
+        print(
+            f"forward vs EIDORS fwd_solve ({e:.3f} s) in this run: cold {e / fc:.1f}x "
+            f"(goal >= 10x), warm {e / fw:.1f}x (goal >= 20x or within 1.3x of CHOLMOD)"
+        )
 
 
 # --- 1 M tetrahedra -------------------------------------------------------------------

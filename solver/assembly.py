@@ -10,6 +10,7 @@ weighted sum (used by forward solves inside Gauss-Newton iterations and benchmar
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -60,7 +61,7 @@ def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.n
     det, cof = _det_cofactors(edges)
     fact = 2.0 if dim == 2 else 6.0
     vol = np.abs(det) / fact
-    scale = np.max(np.abs(edges), axis=(1, 2)) ** dim
+    scale = np.abs(edges.reshape(edges.shape[0], -1)).max(axis=1) ** dim
     bad = ~(np.abs(det) > 1e-13 * scale)
     if np.any(bad):
         k = np.flatnonzero(bad)
@@ -73,7 +74,9 @@ def p1_gradients(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.n
     # to one).  The closed form is ~10x faster than a batched np.linalg.inv of 3x3s.
     grads = np.empty((elems.shape[0], dim + 1, dim))
     np.divide(cof, det[:, None, None], out=grads[:, 1:, :])
-    grads[:, 0, :] = -grads[:, 1:, :].sum(axis=1)
+    np.negative(grads[:, 1, :], out=grads[:, 0, :])
+    for i in range(2, dim + 1):
+        grads[:, 0, :] -= grads[:, i, :]
     return grads, vol
 
 
@@ -155,7 +158,10 @@ class StiffnessPattern:
     slot : ndarray of shape (m * (dim+1)**2,)
         Position in the CSR data array of every local entry, element-major.
     local : ndarray of shape (m, dim+1, dim+1)
-        ``vol * grads @ grads.T`` per element (unit conductivity), in S/m * m.
+        ``vol * grads @ grads.T`` per element (unit conductivity), in S/m * m; computed
+        at first use.
+    local_upper : ndarray of shape (m, (dim+1)(dim+2)/2)
+        Its upper triangle (``np.triu_indices(dim+1)`` order), computed at first use.
     grads, vol : ndarray
         As returned by :func:`p1_gradients`.
     """
@@ -165,21 +171,40 @@ class StiffnessPattern:
     indptr: np.ndarray
     indices: np.ndarray
     slot: np.ndarray
-    local: np.ndarray
     grads: np.ndarray
     vol: np.ndarray
+
+    @cached_property
+    def local(self) -> np.ndarray:
+        """Local stiffness matrices for unit conductivity, ``(m, dim+1, dim+1)``."""
+        local = np.matmul(self.grads, np.swapaxes(self.grads, 1, 2))
+        local *= self.vol[:, None, None]
+        return local
+
+    @cached_property
+    def local_upper(self) -> np.ndarray:
+        """Upper triangles of :attr:`local`, ``(m, (dim+1)(dim+2)/2)``, C-contiguous."""
+        k = self.grads.shape[1]
+        if "local" in self.__dict__:
+            iu, ju = np.triu_indices(k)
+            return np.ascontiguousarray(self.local[:, iu, ju])
+        # Straight from the gradients: a symmetric system needs only these entries.
+        g = np.ascontiguousarray(np.moveaxis(self.grads, 0, -1))  # (k, dim, m)
+        out = np.empty((k * (k + 1) // 2, self.vol.size))
+        for p, (i, j) in enumerate(zip(*np.triu_indices(k), strict=True)):
+            np.einsum("dm,dm->m", g[i], g[j], out=out[p])
+        out *= self.vol
+        return np.ascontiguousarray(out.T)
 
     @classmethod
     def build(cls, nodes: np.ndarray, elems: np.ndarray, csr: bool = True) -> StiffnessPattern:
         """Precompute gradients, local matrices and (with ``csr``) the CSR structure."""
         elems = np.asarray(elems, dtype=np.int64)
         grads, vol = p1_gradients(nodes, elems)
-        local = np.matmul(grads, np.swapaxes(grads, 1, 2))
-        local *= vol[:, None, None]
         n = int(np.asarray(nodes).shape[0])
         if not csr:
             empty = np.zeros(0, dtype=np.int64)
-            return cls(n, elems, empty, empty, empty, local, grads, vol)
+            return cls(n, elems, empty, empty, empty, grads, vol)
         k = elems.shape[1]
         rows = np.repeat(elems, k, axis=1).ravel()
         cols = np.tile(elems, (1, k)).ravel()
@@ -190,7 +215,7 @@ class StiffnessPattern:
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.add.at(indptr, urows + 1, 1)
         np.cumsum(indptr, out=indptr)
-        return cls(n, elems, indptr, indices, slot.ravel(), local, grads, vol)
+        return cls(n, elems, indptr, indices, slot.ravel(), grads, vol)
 
     @property
     def nnz(self) -> int:

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from solver._util import unique_inverse
+from solver._util import stable_argsort, unique_inverse
 from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
@@ -191,8 +191,13 @@ class CemSystem:
         Stacked measurement patterns acting on the electrode voltages, pattern-major.
     indptr, indices : ndarray
         CSR (= CSC, the matrix is symmetric) pattern of the reduced matrix.
-    elem_slot : ndarray of shape (n_elems * (dim+1)**2,)
-        Data position of every local stiffness entry (``nnz`` for entries on the ground).
+    local_upper : ndarray of shape (n_elems, (dim+1)(dim+2)/2)
+        Upper triangle (``np.triu_indices``) of each unit-conductivity local matrix.
+    elem_slot : ndarray of shape (local_upper.size,)
+        Upper-triangle entry of the matrix each local entry adds to (the number of upper
+        entries for those in the ground's row or column, dropped).
+    full_from_upper : ndarray of shape (nnz,)
+        Upper-triangle entry of every CSR data position (the matrix is symmetric).
     cem_data : ndarray of shape (nnz,)
         Contact-impedance part of the matrix data for the model's impedances.
     cem_unit : csr_matrix of shape (nnz, n_cem)
@@ -215,7 +220,14 @@ class CemSystem:
     n2e: sp.csr_matrix
     v2meas: sp.csr_matrix
     cem_unit: sp.csr_matrix
+    local_upper: np.ndarray
+    full_from_upper: np.ndarray
     symbolic: SymbolicCache = field(default_factory=SymbolicCache, repr=False)
+
+    @property
+    def n_upper(self) -> int:
+        """Stored entries of the upper triangle (diagonal included)."""
+        return (self.indices.size + self.n_reduced) // 2
 
     @property
     def n_reduced(self) -> int:
@@ -241,30 +253,37 @@ class CemSystem:
         # the matrix entries are these divided by the electrode's contact impedance.
         cr, cc, cv, ccol = _contact_triplets(model, cem, n)
 
+        # The matrix is symmetric: assemble its upper triangle (10 of the 16 local entries
+        # of a tetrahedron), then gather the data into the full CSR order.
         k = pattern.elems.shape[1]
-        er = full2red[np.repeat(pattern.elems, k, axis=1).ravel()]
-        ec = full2red[np.tile(pattern.elems, (1, k)).ravel()]
-        elem_on = (er >= 0) & (ec >= 0)
-        rr, rc = full2red[cr], full2red[cc]
-        cmask = (rr >= 0) & (rc >= 0)
-        keys = np.concatenate([er * nr + ec, rr * nr + rc])
-        on = np.concatenate([elem_on, cmask])
-        uniq, inv_on = unique_inverse(keys[on], nr * nr)
-        nnz = uniq.size
-        # entries touching the ground go to an extra bin that matrix() drops
-        inv = np.full(keys.size, nnz, dtype=np.int64)
+        iu, ju = np.triu_indices(k)
+        local_upper = pattern.local_upper
+        r = np.concatenate([full2red[pattern.elems[:, iu]].ravel(), full2red[cr]])
+        c = np.concatenate([full2red[pattern.elems[:, ju]].ravel(), full2red[cc]])
+        lo, hi = np.minimum(r, c), np.maximum(r, c)
+        on = lo >= 0  # entries in the ground's row or column are dropped
+        ukeys, inv_on = unique_inverse(lo[on] * nr + hi[on], nr * nr)
+        nu = ukeys.size
+        inv = np.full(r.size, nu, dtype=np.int64)  # nu: the extra bin matrix() drops
         inv[on] = inv_on
-        n_el = er.size
+        ulo = ukeys // nr
+        uhi = ukeys - ulo * nr
+        off = np.flatnonzero(ulo != uhi)
+        fr = np.concatenate([ulo, uhi[off]])
+        fc = np.concatenate([uhi, ulo[off]])
+        order = stable_argsort(fr * nr + fc, nr * nr)
+        full_from_upper = np.concatenate([np.arange(nu), off])[order]
+        indices = fc[order]
+        indptr = np.zeros(nr + 1, dtype=np.int64)
+        np.cumsum(np.bincount(fr, minlength=nr), out=indptr[1:])
+        n_el = local_upper.size
         elem_slot = inv[:n_el]
-        cem_unit = sp.csr_matrix(
-            (cv[cmask], (inv[n_el:][cmask], ccol[cmask])), shape=(nnz, max(n_cem, 1))
-        )
+        cslot = inv[n_el:]
+        cin = cslot < nu
+        cem_upper = sp.csr_matrix((cv[cin], (cslot[cin], ccol[cin])), shape=(nu, max(n_cem, 1)))
+        cem_unit = sp.csr_matrix(cem_upper[full_from_upper])
         z = np.array([e.z_contact for e in cem], dtype=np.complex128)
         cem_data = _contact_data(cem_unit, z)
-        rows = uniq // nr
-        indptr = np.zeros(nr + 1, dtype=np.int64)
-        np.cumsum(np.bincount(rows, minlength=nr), out=indptr[1:])
-        indices = uniq - rows * nr
         if np.any(np.diff(indptr) == 0):
             raise ModelError(
                 "the system matrix has an empty row: a node is used by no element; "
@@ -274,7 +293,7 @@ class CemSystem:
 
         n2e = _n2e(elecs, n, n_total)
         v2meas = _v2meas(model)
-        log.debug("CEM system: %d nodes, %d CEM electrodes, nnz %d", n, n_cem, nnz)
+        log.debug("CEM system: %d nodes, %d CEM electrodes, nnz %d", n, n_cem, indices.size)
         return cls(
             pattern=pattern,
             electrodes=elecs,
@@ -290,6 +309,8 @@ class CemSystem:
             n2e=n2e,
             v2meas=v2meas,
             cem_unit=cem_unit,
+            local_upper=local_upper,
+            full_from_upper=full_from_upper,
         )
 
     def contact_data(self, z_contact: complex | np.ndarray) -> np.ndarray:
@@ -350,15 +371,16 @@ class CemSystem:
         csc_matrix of shape (n_reduced, n_reduced)
             Symmetric (complex symmetric, not Hermitian, when complex).
         """
-        vals = (self.pattern.local * np.asarray(sigma)[:, None, None]).ravel()
-        nnz = self.indices.size
+        vals = (self.local_upper * np.asarray(sigma)[:, None]).ravel()
+        nu = self.n_upper
         if np.iscomplexobj(vals):
-            data = (
-                np.bincount(self.elem_slot, vals.real, nnz + 1)[:nnz]
-                + 1j * np.bincount(self.elem_slot, vals.imag, nnz + 1)[:nnz]
+            upper = (
+                np.bincount(self.elem_slot, vals.real, nu + 1)[:nu]
+                + 1j * np.bincount(self.elem_slot, vals.imag, nu + 1)[:nu]
             )
         else:
-            data = np.bincount(self.elem_slot, vals, nnz + 1)[:nnz]
+            upper = np.bincount(self.elem_slot, vals, nu + 1)[:nu]
+        data = upper[self.full_from_upper]
         data = data + (self.cem_data if cem_data is None else cem_data)
         nr = self.n_reduced
         # The matrix is symmetric, so its CSR arrays are also valid CSC arrays.
@@ -379,29 +401,27 @@ class CemSystem:
 def _contact_triplets(
     model: ForwardModel, cem: list[ResolvedElectrode], n: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Rows, columns, values (for z = 1) and CEM electrode of every contact entry.
+    """Rows, columns, values (for z = 1) and CEM electrode of the contact entries.
 
-    With face mass matrix ``|f| (1 + delta_ij) / (k (k + 1))`` between face nodes,
-    ``-|f| / k`` between a face node and the electrode unknown (both ways) and ``|f|`` on
-    the electrode diagonal.
+    One triangle of the symmetric block: the face mass matrix
+    ``|f| (1 + delta_ij) / (k (k + 1))`` for local pairs ``i <= j``, ``-|f| / k`` between a
+    face node and the electrode unknown (node row only) and ``|f|`` on the electrode
+    diagonal.
     """
-    dim = model.dim
     if not cem:
         z0 = np.zeros(0, dtype=np.int64)
         return z0, z0, np.zeros(0), z0
     faces = np.concatenate([e.faces for e in cem]).astype(np.int64)
     fe = np.repeat(np.arange(len(cem)), [len(e.faces) for e in cem])
     area = face_areas(model.nodes, faces)
-    k = dim
-    ci = n + fe
-    loc = (np.ones((k, k)) + np.eye(k)) / (k * (k + 1))
-    off = np.repeat(-area / k, k)
-    node_of = faces.ravel()
-    elec_of = np.repeat(ci, k)
-    rows = [np.repeat(faces, k, axis=1).ravel(), node_of, elec_of, n + np.arange(len(cem))]
-    cols = [np.tile(faces, (1, k)).ravel(), elec_of, node_of, n + np.arange(len(cem))]
-    vals = [(area[:, None, None] * loc).ravel(), off, off, np.bincount(fe, area, len(cem))]
-    which = [np.repeat(fe, k * k), np.repeat(fe, k), np.repeat(fe, k), np.arange(len(cem))]
+    k = faces.shape[1]
+    iu, ju = np.triu_indices(k)
+    mass = np.where(iu == ju, 2.0, 1.0) / (k * (k + 1))
+    ci = n + np.arange(len(cem))
+    rows = [faces[:, iu].ravel(), faces.ravel(), ci]
+    cols = [faces[:, ju].ravel(), np.repeat(n + fe, k), ci]
+    vals = [(area[:, None] * mass).ravel(), np.repeat(-area / k, k), np.bincount(fe, area)]
+    which = [np.repeat(fe, iu.size), np.repeat(fe, k), np.arange(len(cem))]
     return (
         np.concatenate(rows),
         np.concatenate(cols),
@@ -464,16 +484,16 @@ def _check_connected(indptr, indices, nr, keep, n_nodes) -> None:
 def _v2meas(model: ForwardModel) -> sp.csr_matrix:
     """Block matrix applying each pattern's ``meas_pattern`` to its electrode voltages."""
     n_elec = model.n_elec
-    blocks = []
-    for j, s in enumerate(model.stimulation):
-        m = s.meas_pattern.tocoo()
-        blocks.append((m.row, m.col + j * n_elec, m.data, m.shape[0]))
-    if not blocks:
+    pats = [s.meas_pattern for s in model.stimulation]
+    if not pats:
         return sp.csr_matrix((0, 0))
-    offs = np.cumsum([0] + [b[3] for b in blocks])
-    rows = np.concatenate([b[0] + o for b, o in zip(blocks, offs[:-1], strict=True)])
-    cols = np.concatenate([b[1] for b in blocks])
-    data = np.concatenate([b[2] for b in blocks])
-    return sp.csr_matrix(
-        (data, (rows, cols)), shape=(int(offs[-1]), n_elec * len(model.stimulation))
-    )
+    # Stack the CSR arrays directly (row blocks one after the other, column block j for
+    # pattern j): sp.block_diag or per-pattern tocoo cost more than the solve here.
+    nnz = np.array([m.indptr[-1] for m in pats])
+    starts = np.concatenate([[0], np.cumsum(nnz)])
+    indptr = np.concatenate([[0]] + [m.indptr[1:] + o for m, o in zip(pats, starts, strict=False)])
+    shift = np.repeat(np.arange(len(pats)) * n_elec, nnz)
+    indices = np.concatenate([m.indices[: m.indptr[-1]] for m in pats]).astype(np.int64) + shift
+    data = np.concatenate([m.data[: m.indptr[-1]] for m in pats])
+    n_rows = int(sum(m.shape[0] for m in pats))
+    return sp.csr_matrix((data, indices, indptr), shape=(n_rows, n_elec * len(pats)))
