@@ -221,6 +221,7 @@ def fill_handles(
     name: str = "mask",
     max_radius: int = 6,
     where=None,
+    strict: bool = True,
 ) -> tuple[np.ndarray, list[HandleRepair]]:
     """Plug every tunnel of ``mask`` with the smallest closing that closes it.
 
@@ -239,6 +240,9 @@ def fill_handles(
         Largest closing radius in voxels (a tunnel wider than about twice this is refused).
     where : callable, optional
         Voxel index (n, 3) -> RAS mm (n, 3), to say where an unrepaired handle is.
+    strict : bool
+        Raise when tunnels remain; otherwise return what the closings could plug (a
+        later stage, e.g. smoothing, may close the rest).
 
     Returns
     -------
@@ -283,6 +287,8 @@ def fill_handles(
             top = mask_topology(out)
         if top.handles <= 0:
             return out, repairs
+    if not strict:
+        return out, repairs
     at = ""
     if last_candidates.size:
         x = where(last_candidates[:1])[0] if where is not None else last_candidates[0]

@@ -345,7 +345,8 @@ def smoothed_mask(
     max_r = int(np.ceil(15.0 / work.min())) + 1
     if genus_zero and frac.max() > 0.5:
         inside = frac > 0.5
-        filled, plugs = fill_handles(inside, name=name, max_radius=max_r)
+        # not strict: the smoothing closes narrow tunnels too, its level is checked below
+        filled, plugs = fill_handles(inside, name=name, max_radius=max_r, strict=False)
         frac[filled & ~inside] = 1.0
         volume_ml += float((filled & ~inside).sum()) * wvox
         found += [("mask", h) for h in plugs]

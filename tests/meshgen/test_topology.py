@@ -102,6 +102,9 @@ def test_fill_handles_refuses_a_wide_tunnel_naming_region_and_place():
 
     with pytest.raises(SegmentationError, match=r"left_lung mask has 1 tunnel.*closing of 2"):
         fill_handles(drilled, name="left_lung", max_radius=2, where=where)
+    # not strict: what the closings could do, the tunnel still there
+    out, _ = fill_handles(drilled, max_radius=2, strict=False)
+    assert mask_topology(out).handles == 1 and not (drilled & ~out).any()
 
 
 def test_keep_topology_undoes_an_opening_that_pierces_a_sheet():
