@@ -7,7 +7,8 @@ patient's right, ``+y`` anterior, ``+z`` head), sampled on a regular grid:
   and a muscle layer (45 HU) that holds the ribs;
 - two lungs (-850 HU with a mild texture and small vessels): rounded apices, diaphragm
   domes at the bottom (the right one higher, over a liver), the left lung smaller with a
-  cardiac notch around the heart (40 HU), a mediastinum between them;
+  cardiac notch around the heart (40 HU, in a 5 mm layer of pericardial fat), a
+  mediastinum between them;
 - the spine (vertebral bodies, pedicles, laminae, discs; 1200 HU cortex, 250 HU
   trabecular bone), eleven pairs of ribs descending anteriorly, the sternum;
 - trachea and main bronchi (-1000 HU lumen, soft-tissue wall), descending aorta,
@@ -15,7 +16,7 @@ patient's right, ``+y`` anterior, ``+z`` head), sampled on a regular grid:
 - air outside (-1000 HU), optionally a patient table, Gaussian blur and seeded noise.
 
 Labels use :mod:`meshgen.labels` (1 soft tissue, 2 right lung, 3 left lung, 4 bone,
-5 airways). Airway lumen inside a lung's outline counts as lung, as in TotalSegmentator's
+5 airways, 6 heart, 7 great vessels: the descending aorta). Airway lumen inside a lung's outline counts as lung, as in TotalSegmentator's
 lobes; label 5 is the trachea and the extrapulmonary main bronchi.
 """
 
@@ -168,7 +169,7 @@ def make_phantom(
     >>> ph.ct.shape == ph.labels.shape
     True
     >>> sorted(np.unique(ph.labels.data).tolist())
-    [0, 1, 2, 3, 4, 5]
+    [0, 1, 2, 3, 4, 5, 6, 7]
     """
     t0 = time.perf_counter()
     # one generator for texture, vessels and noise, drawn in that order
@@ -257,7 +258,8 @@ def _paint_trunk(canvas: _Canvas, g: _Grid) -> _Trunk:
 
 
 def _paint_soft_organs(canvas: _Canvas, g: _Grid, trunk: _Trunk) -> None:
-    """Heart, descending aorta and the liver under the right dome (all soft tissue).
+    """Heart (label 6) in pericardial fat, descending aorta (label 7), and the liver under
+    the right dome (soft tissue).
 
     Parameters
     ----------
@@ -267,10 +269,14 @@ def _paint_soft_organs(canvas: _Canvas, g: _Grid, trunk: _Trunk) -> None:
     trunk : _Trunk
     """
     X, Y, Z, inner = g.X, g.Y, g.Z, trunk.inner
+    # the pericardial fat a heart sits in (on a CT it is what sets the heart apart from
+    # the rest of the mediastinum); the lungs' cardiac notch is 3 mm wider still
+    fat = ((X + 28) / 73) ** 2 + ((Y - 22) / 57) ** 2 + ((Z + 35) / 63) ** 2 <= 1.0
+    canvas.put(fat & inner, FAT, L.SOFT_TISSUE)
     heart = ((X + 28) / 68) ** 2 + ((Y - 22) / 52) ** 2 + ((Z + 35) / 58) ** 2 <= 1.0
-    canvas.put(heart & inner, BLOOD, L.SOFT_TISSUE)
+    canvas.put(heart & inner, BLOOD, L.HEART)
     aorta = ((X + 24) ** 2 + (Y + 50) ** 2 <= 12.0**2) & (Z < 70)
-    canvas.put(aorta & inner, BLOOD, L.SOFT_TISSUE)
+    canvas.put(aorta & inner, BLOOD, L.GREAT_VESSELS)
     canvas.put(inner & (Z < trunk.dome_r - 4) & (X > -30), LIVER, L.SOFT_TISSUE)
 
 

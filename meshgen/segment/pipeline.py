@@ -43,6 +43,7 @@ from meshgen.errors import SegmentationError
 from meshgen.segment.airway import find_trachea_seeds, grow_airways
 from meshgen.segment.body import body_mask, coarse_body, coarse_grid, validate_ct
 from meshgen.segment.bone import bone_mask
+from meshgen.segment.heart import segment_heart
 from meshgen.segment.lungs import assign_leftovers, lung_boundary_hu, smooth_lung, split_lungs
 from meshgen.segment.morph import (
     CONN6,
@@ -178,6 +179,7 @@ def segment_ct(
     bone_guard_mm: float = 6.0,
     bone_low_hu: float | None = 150.0,
     min_bone_ml: float = 0.1,
+    heart: bool = False,
 ) -> SegmentationResult:
     """Segment a chest CT into outside, soft tissue, right/left lung, bone and airways.
 
@@ -218,6 +220,9 @@ def segment_ct(
         ``None``: the plain quantile threshold.
     min_bone_ml : float
         Bone pieces smaller than this are removed.
+    heart : bool
+        Segment the heart too (label 6, :func:`meshgen.segment.heart.segment_heart`);
+        off by default: the paper's model is thorax and lungs.
 
     Returns
     -------
@@ -226,7 +231,9 @@ def segment_ct(
     Raises
     ------
     SegmentationError
-        Not 3D, NaNs, constant volume, no body found, no lungs found.
+        Not 3D, NaNs, constant volume, no body found, no lungs found; with ``heart``,
+        the heart segmenter's refusals (no mediastinum, heart not covered, implausible
+        volume).
 
     Examples
     --------
@@ -283,8 +290,18 @@ def segment_ct(
     )
     clock.lap("bone")
     labels = _label_volume(volume, fine, bone)
+    heart_info = None
+    if heart:
+        clock.lap("labels")
+        res_h = segment_heart(volume.with_data(hu), labels)
+        # the heart wins over soft tissue and over the bone threshold's false positives in
+        # contrast-filled chambers; lungs and airways are outside it by construction
+        lab = labels.data
+        lab[res_h.mask & ((lab == L.SOFT_TISSUE) | (lab == L.BONE))] = L.HEART
+        heart_info = res_h.info
+        clock.lap("heart")
     volumes = label_volumes_ml(labels)
-    clock.lap("labels")
+    clock.lap("volumes" if heart else "labels")
     thresholds = _threshold_record(
         t_global,
         t_slice,
@@ -301,6 +318,8 @@ def segment_ct(
         "lung_split": lungs_c.split_info,
         "airway_seed_slice": air.seed_slice,
     }
+    if heart_info is not None:
+        info["heart"] = heart_info
     log.info(
         "segment: lungs R %.0f mL, L %.0f mL, airways %.1f mL, body %.0f mL, total %.2f s",
         *(volumes[k] for k in ("right_lung", "left_lung", "airway")),
