@@ -56,6 +56,7 @@ from meshgen.io.atomic import atomic_write_text
 from meshgen.io.meshes import write_msh, write_stl, write_tetmesh_vtu
 from meshgen.quality import quality_report, quality_table, write_quality_json
 from meshgen.regions import parse_regions
+from meshgen.surface.genus import topology_record
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import load_labels, mesh_thorax
 
@@ -158,6 +159,7 @@ def _mesh(args: argparse.Namespace, source: str | None, out: Path, t_start: floa
         source=info,
         regions=args.regions,
         organ_volumes=meshes.organ_volumes,
+        topology=topology_record(s, meshes.forward),
     )
     table = quality_table(reports)
     atomic_write_text(out / "quality.txt", table + "\n")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from skimage.measure import euler_number, marching_cubes
@@ -15,7 +17,7 @@ from meshgen.segment.topology import (
     mask_topology,
 )
 from meshgen.surface.extract import extract_surfaces
-from meshgen.surface.genus import region_genus
+from meshgen.surface.genus import region_genus, topology_record
 from meshgen.surface.topology import component_genus
 from meshgen.tetra.mesh import mesh_labels
 from meshgen.thorax import load_labels
@@ -141,6 +143,9 @@ def test_drilled_lung_label_is_repaired_in_the_surfaces_and_mesh():
     assert abs(rep[0]["location_mm"][0] + 65.0) < 12 and abs(rep[0]["location_mm"][2] - 5.0) < 12
     genus = region_genus(meshes.forward)
     assert genus["left_lung"] == [0] and genus["right_lung"] == [0]
+    record = json.loads(json.dumps(topology_record(meshes.surfaces, meshes.forward)))
+    assert record["forward_regions"]["left_lung"] == [0]
+    assert record["surfaces"]["left_lung"]["repairs"][0]["volume_ml"] > 0
 
 
 @pytest.mark.slow
