@@ -43,10 +43,13 @@ and right are averaged.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage as ndi
+from skimage.morphology import convex_hull_image
+from skimage.segmentation import watershed
 
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
@@ -95,6 +98,48 @@ def _body_axes(body: np.ndarray) -> _Axes:
     return _Axes(xm, yc, yf, x_lo, x_hi)
 
 
+def _spine_axes(body: np.ndarray, bone: np.ndarray, sp: np.ndarray) -> _Axes:
+    """The body's axes with the midline ``xm`` and centre ``yc`` moved onto the spine.
+
+    Per slice, the spine is the bone within 40 mm of the body's midline and 20-130 mm in
+    front of the back's skin (spinous process tip to vertebral body); ``yc`` becomes the
+    front of the vertebral body (the median plus 20 mm). The body centroid is a poor
+    midline at the shoulders, where the arms and the forward neck pull it off the spine.
+    """
+    ax = _body_axes(body)
+    nz = body.shape[2]
+    k_all = np.arange(nz)
+    back = np.where(body.any(axis=1), np.argmax(body, axis=1), body.shape[1])  # (nx, nz)
+    idx = np.argwhere(bone)
+    k = idx[:, 2]
+    ok = np.isfinite(ax.xm[k])
+    idx, k = idx[ok], k[ok]
+    yb = back[idx[:, 0], k]
+    dy = (idx[:, 1] - yb) * sp[1]
+    win = (np.abs(idx[:, 0] - ax.xm[k]) * sp[0] <= 40.0) & (dy >= 20.0) & (dy <= 130.0)
+    xs = np.full(nz, np.nan)
+    ys = np.full(nz, np.nan)
+    for kk in np.unique(k[win]):
+        sel = win & (k == kk)
+        if sel.sum() >= 3:
+            xs[kk] = np.median(idx[sel, 0])
+            ys[kk] = np.percentile(idx[sel, 1], 75)
+    good = np.isfinite(xs)
+    if good.sum() < 3:
+        return ax
+    # a vertebra or two without bone (discs, thin slices): fill along z, then smooth
+    xs = ndi.median_filter(np.interp(k_all, k_all[good], xs[good]), size=5, mode="nearest")
+    ys = ndi.median_filter(np.interp(k_all, k_all[good], ys[good]), size=5, mode="nearest")
+    has = np.isfinite(ax.xm)
+    return _Axes(
+        np.where(has, xs, np.nan),
+        np.where(has, ys + 20.0 / sp[1], np.nan),
+        ax.yf,
+        ax.x_lo,
+        ax.x_hi,
+    )
+
+
 def skeleton_bone(labels: Volume, ct: Volume | None = None, *, hu: float = 200.0) -> np.ndarray:
     """The bone mask used for the groups: the bone label, widened by ``ct > hu``.
 
@@ -124,28 +169,57 @@ def skeleton_bone(labels: Volume, ct: Volume | None = None, *, hu: float = 200.0
         raise SegmentationError(f"CT grid {h.shape} differs from the labels' {d.shape}")
     soft = np.isin(d, (L.SOFT_TISSUE, L.BONE))
     lungs = np.isin(d, (L.RIGHT_LUNG, L.LEFT_LUNG))
-    # between the lungs along x in each row: the mediastinum (heart, aorta, their contrast)
-    nx = d.shape[0]
-    ii = np.arange(nx)[:, None, None]
-    lo = np.where(lungs, ii, nx).min(axis=0)
-    hi = np.where(lungs, ii, -1).max(axis=0)
-    inside = (ii > lo[None]) & (ii < hi[None])
     ax = _body_axes(d > 0)
     sp = labels.spacing
-    dx = np.abs(ii - ax.xm[None, None, :]) * sp[0]
+    ii = np.arange(d.shape[0])[:, None, None]
     jj = np.arange(d.shape[1])[None, :, None]
-    column = (dx <= 30.0) & (jj < ax.yc[None, None, :])
-    return bone | ((h > hu) & soft & (~inside | column))
+    with np.errstate(invalid="ignore"):
+        column = (np.abs(ii - ax.xm[None, None, :]) * sp[0] <= 30.0) & (jj < ax.yc[None, None, :])
+    # inside the lungs' convex hull lie the heart and great vessels (contrast, not bone)
+    ok = soft & (h > hu) & _lung_shell(labels) & (~_lung_hull(lungs, sp) | column)
+    return bone | ok
+
+
+def _coarse_factor(sp: np.ndarray) -> int:
+    """In-plane stride to a grid of about 2 mm (hulls and distances need no more)."""
+    return max(1, round(2.0 / float(min(sp[0], sp[1]))))
+
+
+def _up(m: np.ndarray, f: int, shape: tuple[int, ...]) -> np.ndarray:
+    return np.repeat(np.repeat(m, f, axis=0), f, axis=1)[: shape[0], : shape[1]]
+
+
+def _lung_hull(lungs: np.ndarray, sp: np.ndarray) -> np.ndarray:
+    """Per-slice convex hull of the lungs (the mediastinum between them included)."""
+    f = _coarse_factor(sp)
+    lc = lungs[::f, ::f]
+    hull = np.zeros_like(lc)
+    for k in np.flatnonzero(lc.any(axis=(0, 1))):
+        hull[:, :, k] = convex_hull_image(lc[:, :, k])
+    return _up(hull, f, lungs.shape)
+
+
+def _lung_shell(labels: Volume, shell_mm: float = 40.0) -> np.ndarray:
+    """Voxels within ``shell_mm`` of the lungs: the rib cage (the arms lie further out, and
+    the lower ribs in front of the liver within 4 cm). Without lungs, everything."""
+    d = np.asarray(labels.data)
+    sp = labels.spacing
+    f = _coarse_factor(sp)
+    lungs = np.isin(d[::f, ::f], (L.RIGHT_LUNG, L.LEFT_LUNG))
+    if not lungs.any():
+        return np.ones(d.shape, dtype=bool)
+    dist = ndi.distance_transform_edt(~lungs, sampling=(sp[0] * f, sp[1] * f, sp[2]))
+    return _up(dist <= shell_mm, f, d.shape)
 
 
 def bone_groups(
     labels: Volume,
     bone: np.ndarray | None = None,
     *,
-    column_mm: float = 25.0,
+    column_mm: float = 40.0,
     sternum_mm: float = 25.0,
     sternum_depth_mm: float = 40.0,
-    joint_mm: float = 12.0,
+    joint_mm: float = 15.0,
     min_rib_ml: float = 0.3,
 ) -> dict[str, np.ndarray]:
     """Split the bone into vertebrae, sternum, ribs and other bone (see the module docstring).
@@ -182,7 +256,8 @@ def _split(labels, bone, column_mm, sternum_mm, sternum_depth_mm, joint_mm, min_
     if bone.shape != d.shape:
         raise SegmentationError(f"bone mask {bone.shape} differs from the labels' {d.shape}")
     sp = labels.spacing
-    ax = _body_axes(d > 0)
+    body_ax = _body_axes(d > 0)
+    ax = _spine_axes(d > 0, bone, sp)
     ii = np.arange(d.shape[0])[:, None, None]
     jj = np.arange(d.shape[1])[None, :, None]
     with np.errstate(invalid="ignore"):
@@ -195,29 +270,101 @@ def _split(labels, bone, column_mm, sternum_mm, sternum_depth_mm, joint_mm, min_
             & ~back
             & ((ax.yf[None, None, :] - jj) * sp[1] <= sternum_depth_mm)
         )
-    rest = bone & ~column & ~sternum
-    lab, n = ndi.label(rest, structure=_CONN26)
-    ribs_idx = np.zeros(0, dtype=np.int64)
-    if n:
-        size_ml = np.bincount(lab.ravel(), minlength=n + 1) * float(np.prod(sp)) / 1000.0
-        with np.errstate(invalid="ignore"):
-            near = (lab > 0) & back & (dx <= column_mm + joint_mm)
-        touches = np.bincount(lab[near], minlength=n + 1) > 0
-        # a rib runs round the chest; a transverse process cut off the column stays near it
-        reach_x = ndi.maximum(dx, lab, np.arange(n + 1))
-        ok = touches & (size_ml >= min_rib_ml) & (np.asarray(reach_x) >= column_mm + 40.0)
-        ok[0] = False
-        ribs_idx = np.flatnonzero(ok)
-    is_rib = np.zeros(n + 1, dtype=bool)
-    is_rib[ribs_idx] = True
-    ribs = is_rib[lab]
+        rest = bone & ~column & ~sternum
+        cage = rest & _lung_shell(labels)
+        band = cage & back & (dx <= column_mm + joint_mm)
+    # seeds: each rib's cross-section just lateral to the column (the cut at its joint)
+    seeds, n_seeds = ndi.label(band, structure=_CONN26)
+    if n_seeds:
+        vox = np.bincount(seeds.ravel(), minlength=n_seeds + 1) * float(np.prod(sp))
+        small = vox < 50.0  # mm^3: partial-volume specks
+        small[0] = True
+        seeds[small[seeds]] = 0
+    reg = np.zeros(d.shape, dtype=np.int32)
+    info = _Regions.empty()
+    if seeds.any():
+        # every bone piece off the column goes to the seed nearest along the bone, so two
+        # ribs touching somewhere (or a rib touching the scapula) are still two regions
+        sl = ndi.find_objects(cage.astype(np.int8))[0]
+        reg[sl] = watershed(
+            np.zeros(cage[sl].shape, dtype=np.uint8),
+            markers=seeds[sl],
+            mask=cage[sl],
+            connectivity=3,
+        )
+        info = _region_info(labels, reg, body_ax, ax, dx, min_rib_ml, column_mm)
+    ribs = info.is_rib[reg]
     groups = {
         "vertebrae": column,
         "sternum": sternum,
         "ribs": ribs,
         "other": rest & ~ribs,
     }
-    return groups, lab, (ribs_idx, ax, dx, back, column_mm + joint_mm)
+    return groups, reg, info
+
+
+_BIN_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class _Regions:
+    """Per region (index = region id): rib or not, side, mean z per angle bin."""
+
+    is_rib: np.ndarray
+    right: np.ndarray
+    zbin: np.ndarray  # (n + 1, n_bins), NaN where the region has no voxel
+    cnt: np.ndarray
+    zlo: np.ndarray  # lowest and highest voxel z per bin
+    zhi: np.ndarray
+
+    @classmethod
+    def empty(cls) -> _Regions:
+        nb = int(180 / _BIN_DEG)
+        nan = np.full((1, nb), np.nan)
+        return cls(np.zeros(1, bool), np.zeros(1, bool), nan, np.zeros((1, nb)), nan, nan)
+
+
+def _region_info(labels, reg, body_ax, ax, dx, min_rib_ml, column_mm) -> _Regions:
+    sp = labels.spacing
+    n = int(reg.max())
+    idx = np.argwhere(reg > 0)
+    r = reg[reg > 0].astype(np.int64)
+    k = idx[:, 2]
+    z = _slice_z(labels)[k]
+    # angle round the chest on each side: -90 back, 0 lateral, +90 front
+    theta = np.degrees(
+        np.arctan2((idx[:, 1] - body_ax.yc[k]) * sp[1], np.abs(idx[:, 0] - ax.xm[k]) * sp[0])
+    )
+    nb = int(180 / _BIN_DEG)
+    b = np.clip(((theta + 90.0) // _BIN_DEG).astype(np.int64), 0, nb - 1)
+    key = r * nb + b
+    cnt = np.bincount(key, minlength=(n + 1) * nb).reshape(n + 1, nb).astype(float)
+    zs = np.bincount(key, weights=z, minlength=(n + 1) * nb).reshape(n + 1, nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zbin = np.where(cnt > 0, zs / cnt, np.nan)
+    every = np.arange((n + 1) * nb)
+    zlo = np.asarray(ndi.minimum(z, key, every)).reshape(n + 1, nb)
+    zhi = np.asarray(ndi.maximum(z, key, every)).reshape(n + 1, nb)
+    zlo[cnt == 0] = np.nan
+    zhi[cnt == 0] = np.nan
+    size_ml = cnt.sum(axis=1) * float(np.prod(sp)) / 1000.0
+    span = (cnt >= 2).sum(axis=1) * _BIN_DEG
+    reach = np.asarray(ndi.maximum(dx, reg, np.arange(n + 1)))
+    side = np.bincount(r, weights=np.sign(idx[:, 0] - ax.xm[k]), minlength=n + 1)
+    right = (side > 0) == _right_is_high_i(labels)
+    # a rib runs round the chest from the back towards the side as a thin hoop: at each
+    # angle it spans a few cm of z at most; a scapula or a blob of contrast is tall, a
+    # transverse process cut off the column stays near it
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: empty regions
+        tall = np.nanmedian(np.where(cnt >= 2, zhi - zlo, np.nan), axis=1)
+    is_rib = (
+        (size_ml >= min_rib_ml)
+        & (span >= 40.0)
+        & (reach >= column_mm + 20.0)
+        & (np.nan_to_num(tall, nan=np.inf) <= 35.0)
+    )
+    return _Regions(is_rib, right, zbin, cnt, zlo, zhi)
 
 
 @dataclass(frozen=True)
@@ -253,8 +400,8 @@ def number_ribs(
     bone: np.ndarray | None = None,
     *,
     max_gap_factor: float = 1.8,
-    merge_gap_mm: float = 8.0,
-    merge_extent: float = 0.9,
+    merge_extent: float = 2.0,
+    lr_factor: float = 0.5,
     **group_options: float,
 ) -> RibNumbering:
     """Number the ribs 1-12 on each side, from the top (see the module docstring).
@@ -266,12 +413,15 @@ def number_ribs(
     bone : ndarray of bool, optional
         Bone mask (default: the bone label).
     max_gap_factor : float
-        Consecutive posterior ends further apart than this times the median spacing mean
-        a rib is missing.
-    merge_gap_mm : float
-        A piece whose posterior-end voxels split into height clusters separated by more
-        than this holds two ribs; so does one whose posterior end spans more than
-        ``merge_extent`` times the median spacing of the posterior ends.
+        Consecutive ribs further apart than this times the median spacing mean a rib is
+        missing.
+    merge_extent : float
+        A rib region spanning more than this times the median rib spacing in z at one
+        angle of the front of the chest holds two ribs.
+    lr_factor : float
+        Right and left rib ``n`` whose posterior heights differ by more than this times
+        the median rib spacing (and 8 mm) mean a rib above is merged or missing on one
+        side.
     **group_options
         Passed to :func:`bone_groups`.
 
@@ -281,21 +431,22 @@ def number_ribs(
         No ribs, rib 1 not in the CT, merged or missing ribs (the message says which).
     """
     opts = {
-        "column_mm": 25.0,
+        "column_mm": 40.0,
         "sternum_mm": 25.0,
         "sternum_depth_mm": 40.0,
-        "joint_mm": 12.0,
+        "joint_mm": 15.0,
         "min_rib_ml": 0.3,
         **group_options,
     }
-    groups, lab, (ribs_idx, ax, dx, back, reach) = _split(labels, bone, *opts.values())
+    groups, reg, info = _split(labels, bone, *opts.values())
     z = _slice_z(labels)
     zr = (float(z.min()), float(z.max()))
     top_k = int(np.argmax(z))
     d = np.asarray(labels.data)
-    if not ribs_idx.size:
+    if not info.is_rib.any():
         raise SegmentationError(
-            "no ribs found: no bone piece reaches the vertebral column (is bone segmented?)"
+            "no ribs found: no bone piece reaches round the chest from the vertebral column "
+            "(is bone segmented?)"
         )
     lungs = np.isin(d, (L.RIGHT_LUNG, L.LEFT_LUNG))
     area = lungs.sum(axis=(0, 1))
@@ -305,58 +456,73 @@ def number_ribs(
             f"{z[top_k]:.1f} mm (the apices lie above it); ribs are numbered from rib 1 down, "
             "so give a CT that holds the lung apices"
         )
-    with np.errstate(invalid="ignore"):
-        near = np.isin(lab, ribs_idx) & back & (dx <= reach)
-    idx = np.argwhere(near)
-    comp = lab[near]
-    xs = idx[:, 0] - ax.xm[idx[:, 2]]
-    # a piece belongs to the side where its posterior end lies (the column cut separates
-    # the sides; the sign of x - midline decides)
-    sums = np.bincount(comp, weights=xs, minlength=lab.max() + 1)[ribs_idx]
-    high_i = _right_is_high_i(labels)
-    table = np.zeros(int(lab.max()) + 1, dtype=np.int16)
+    table = np.zeros(len(info.is_rib), dtype=np.int16)
     post: dict[str, list[float]] = {}
     for side, offset in (("right", 0), ("left", 100)):
-        mine = ribs_idx[(sums > 0) == ((side == "right") == high_i)]
-        ends = [(c, z[idx[comp == c, 2]]) for c in mine]
-        heights = sorted(((float(zc.mean()), c) for c, zc in ends), reverse=True)
-        if not heights:
+        ids = np.flatnonzero(info.is_rib & (info.right == (side == "right")))
+        if not ids.size:
             raise SegmentationError(f"no {side} ribs found")
-        hz = np.array([h for h, _ in heights])
-        med = float(np.median(-np.diff(hz))) if len(hz) > 2 else np.inf
-        for _c, zc in ends:
-            zs = np.unique(zc)
-            gaps = np.diff(zs)
-            # two posterior ends in one piece: a gap between them, or (bridged near the
-            # joint) one end taller than most of the spacing between ribs
-            if (gaps.size and gaps.max() > merge_gap_mm) or np.ptp(zs) > merge_extent * med:
-                raise SegmentationError(
-                    f"rib numbering is ambiguous: one {side} bone piece joins the spine from "
-                    f"z = {zs.min():.0f} to {zs.max():.0f} mm (two ribs merged, or a rib "
-                    "fused with the scapula); the ribs cannot be counted from the top"
-                )
-        if len(hz) > 2:
-            gaps = -np.diff(hz)
-            bad = np.flatnonzero(gaps > max_gap_factor * med)
+        zb = info.zbin[ids]
+        # rib a lies above rib b where both are: the median height difference over the
+        # angles they share (ribs are nested hoops; their ends overlap in z at the back)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # ribs sharing no angle
+            diff = np.nanmedian(zb[:, None, :] - zb[None, :, :], axis=2)
+        fallback = np.nanmean(zb, axis=1)
+        diff = np.where(np.isnan(diff), fallback[:, None] - fallback[None, :], diff)
+        order = np.argsort(-(diff > 0).sum(axis=1), kind="stable")
+        ids, zb = ids[order], zb[order]
+        steps = np.array([diff[order[i], order[i + 1]] for i in range(len(ids) - 1)])
+        med = float(np.median(steps)) if steps.size else np.inf
+        if steps.size and (steps <= 0).any():
+            raise SegmentationError(
+                f"rib numbering is ambiguous: two {side} ribs cross each other (merged or "
+                "broken ribs in the bone segmentation)"
+            )
+        if steps.size > 1:
+            bad = np.flatnonzero(steps > max_gap_factor * med)
             if bad.size:
-                k = int(bad[0])
+                i = int(bad[0])
                 raise SegmentationError(
-                    f"rib numbering is ambiguous: on the {side}, the posterior ends of ribs "
-                    f"{k + 1} and {k + 2} (counted from the top) lie {gaps[k]:.0f} mm apart, "
-                    f"{gaps[k] / med:.1f} x the median spacing of {med:.0f} mm; a rib is "
+                    f"rib numbering is ambiguous: on the {side}, ribs {i + 1} and {i + 2} "
+                    f"(counted from the top) lie {steps[i]:.0f} mm apart, "
+                    f"{steps[i] / med:.1f} x the median spacing of {med:.0f} mm; a rib is "
                     "missing from the bone segmentation"
                 )
-        top_rib = lab == heights[0][1]
-        if top_rib[:, :, top_k].any():
-            raise SegmentationError(
-                f"the CT does not reach rib 1: the highest {side} rib is cut by the CT's "
-                f"upper edge at z = {z[top_k]:.1f} mm"
-            )
-        for n, (_h, c) in enumerate(heights, start=1):
+        # two ribs in one region: at the front (where the heights are read) it spans more
+        # than most of a rib spacing in z at one angle
+        front = slice(int(90 / _BIN_DEG), int(150 / _BIN_DEG))
+        for n, c in enumerate(ids, start=1):
+            if n == 1 and np.nanmax(info.zhi[c]) >= z[top_k] - 0.5 * abs(labels.affine[2, 2]):
+                raise SegmentationError(
+                    f"the CT does not reach rib 1: the highest {side} rib is cut by the CT's "
+                    f"upper edge at z = {z[top_k]:.1f} mm"
+                )
+            with np.errstate(invalid="ignore"):
+                tall = np.nanmax(np.r_[info.zhi[c, front] - info.zlo[c, front], 0.0])
+            if np.isfinite(med) and tall > merge_extent * med:
+                raise SegmentationError(
+                    f"rib numbering is ambiguous: {side} rib {n} spans {tall:.0f} mm in z at "
+                    "the front of the chest (two ribs merged, or a rib fused with the "
+                    "clavicle); the ribs cannot be counted from the top"
+                )
             table[c] = offset + n
-        post[side] = [round(h, 2) for h, _ in heights]
-    log.info("ribs numbered from the top: %d right, %d left", len(post["right"]), len(post["left"]))
-    return RibNumbering(table[lab], post, groups, zr)
+        post[side] = [round(float(np.nanmax(zb[i])), 2) for i in range(len(ids))]
+    # rib n on both sides joins the same vertebra: their posterior heights agree
+    r, lft = (np.array(post[s]) for s in ("right", "left"))
+    m = min(len(r), len(lft))
+    off = np.abs(r[:m] - lft[:m])
+    spacing = float(np.median(-np.diff(r))) if len(r) > 1 else 0.0
+    bad = np.flatnonzero(off > max(lr_factor * spacing, 8.0))
+    if bad.size:
+        n = int(bad[0]) + 1
+        raise SegmentationError(
+            f"rib numbering is ambiguous: right and left rib {n} (counted from the top) lie "
+            f"{off[n - 1]:.0f} mm apart in height at the back (z = {r[n - 1]:.0f} and "
+            f"{lft[n - 1]:.0f} mm), so a rib at or above it is merged or missing on one side"
+        )
+    log.info("ribs numbered from the top: %d right, %d left", len(r), len(lft))
+    return RibNumbering(table[reg], post, groups, zr)
 
 
 def _slice_z(vol: Volume) -> np.ndarray:

@@ -51,7 +51,7 @@ def test_bone_groups_partition_the_bone(phantom):
     assert (total == bone.astype(int)).all()  # disjoint, and together the bone
     ras = {k: lab.index_to_ras(np.argwhere(m)) for k, m in g.items() if m.any()}
     # the column behind the body's centre at the midline, the sternum in front of it
-    assert np.abs(ras["vertebrae"][:, 0]).max() <= 26.0
+    assert np.abs(ras["vertebrae"][:, 0]).max() <= 41.0  # the column cut: 40 mm either side
     assert ras["vertebrae"][:, 1].max() < -50.0
     assert np.abs(ras["sternum"][:, 0]).max() <= 16.0
     assert ras["sternum"][:, 1].min() > 40.0
@@ -117,14 +117,25 @@ def test_merged_and_missing_ribs_are_refused(phantom, ribs):
     lab = phantom.labels
     d = np.asarray(lab.data)
     z = _z(lab)
-    # a bone bridge along z joining right ribs 3 and 4 at their posterior ends
+    # a bone bridge along z joining right ribs 3 and 4 just off the column, where each
+    # rib's seed is taken: one seed for two ribs
     r3 = np.argwhere(ribs.labels == 3)
-    i, j, _ = r3[np.argmin(np.abs(r3[:, 0] - r3[:, 0].min()))]
-    k3, k4 = (int(np.argmin(np.abs(z - POSTERIOR_Z[n]))) for n in (2, 3))
+    xyz = lab.index_to_ras(r3)
+    near = (np.abs(np.abs(xyz[:, 0]) - 47.0) < 3.0) & (xyz[:, 1] < -50.0)
+    i, j, k = r3[np.flatnonzero(near)[0]]
+    k4 = int(np.argmin(np.abs(z - (z[k] - 21.0))))
     merged = d.copy()
-    merged[i, j, k4 : k3 + 1] = L.BONE
+    merged[i - 1 : i + 2, j - 1 : j + 2, k4 : k + 1] = L.BONE
     with pytest.raises(SegmentationError, match="ambiguous"):
         number_ribs(Volume(merged, lab.affine))
+    # bridged further out, the two ribs are still told apart (each keeps its own seed)
+    far = (np.abs(np.abs(xyz[:, 0]) - 100.0) < 3.0) & (xyz[:, 1] < 0.0)
+    i, j, k = r3[np.flatnonzero(far)[0]]
+    k4 = int(np.argmin(np.abs(z - (z[k] - 21.0))))
+    bridged = d.copy()
+    bridged[i - 1 : i + 2, j - 1 : j + 2, k4 : k + 1] = L.BONE
+    again = number_ribs(Volume(bridged, lab.affine))
+    assert np.abs(np.array(again.posterior_z["right"]) - ribs.posterior_z["right"]).max() < 1.0
     missing = d.copy()
     missing[ribs.labels == 5] = L.SOFT_TISSUE
     with pytest.raises(SegmentationError, match=r"ambiguous.*right.*ribs 4 and 5.*missing"):
