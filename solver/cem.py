@@ -226,7 +226,7 @@ class CemSystem:
 
     @property
     def n_upper(self) -> int:
-        """Stored entries of the upper triangle (diagonal included)."""
+        """Stored entries of the upper triangle (the diagonal first)."""
         return (self.indices.size + self.n_reduced) // 2
 
     @property
@@ -254,25 +254,32 @@ class CemSystem:
         cr, cc, cv, ccol = _contact_triplets(model, cem, n)
 
         # The matrix is symmetric: assemble its upper triangle (10 of the 16 local entries
-        # of a tetrahedron), then gather the data into the full CSR order.
+        # of a tetrahedron), then gather the data into the full CSR order.  Upper entries
+        # are numbered diagonal first (entry d is (d, d)), then the unique off-diagonal
+        # pairs, so only those (6 per tetrahedron) need sorting.
         k = pattern.elems.shape[1]
         iu, ju = np.triu_indices(k)
         local_upper = pattern.local_upper
         r = np.concatenate([full2red[pattern.elems[:, iu]].ravel(), full2red[cr]])
         c = np.concatenate([full2red[pattern.elems[:, ju]].ravel(), full2red[cc]])
         lo, hi = np.minimum(r, c), np.maximum(r, c)
-        on = lo >= 0  # entries in the ground's row or column are dropped
-        ukeys, inv_on = unique_inverse(lo[on] * nr + hi[on], nr * nr)
-        nu = ukeys.size
+        diag = lo == hi
+        pair = ~diag & (lo >= 0)  # entries in the ground's row or column are dropped
+        ekeys, e_inv = unique_inverse(lo[pair] * nr + hi[pair], nr * nr)
+        n_edge = ekeys.size
+        nu = nr + n_edge
         inv = np.full(r.size, nu, dtype=np.int64)  # nu: the extra bin matrix() drops
-        inv[on] = inv_on
-        ulo = ukeys // nr
-        uhi = ukeys - ulo * nr
-        off = np.flatnonzero(ulo != uhi)
-        fr = np.concatenate([ulo, uhi[off]])
-        fc = np.concatenate([uhi, ulo[off]])
+        d_on = diag & (lo >= 0)
+        inv[d_on] = lo[d_on]
+        inv[pair] = nr + e_inv
+        elo = ekeys // nr
+        ehi = ekeys - elo * nr
+        dnode = np.arange(nr)
+        fr = np.concatenate([dnode, elo, ehi])
+        fc = np.concatenate([dnode, ehi, elo])
+        eidx = np.arange(nr, nu)
         order = stable_argsort(fr * nr + fc, nr * nr)
-        full_from_upper = np.concatenate([np.arange(nu), off])[order]
+        full_from_upper = np.concatenate([dnode, eidx, eidx])[order]
         indices = fc[order]
         indptr = np.zeros(nr + 1, dtype=np.int64)
         np.cumsum(np.bincount(fr, minlength=nr), out=indptr[1:])
@@ -284,7 +291,7 @@ class CemSystem:
         cem_unit = sp.csr_matrix(cem_upper[full_from_upper])
         z = np.array([e.z_contact for e in cem], dtype=np.complex128)
         cem_data = _contact_data(cem_unit, z)
-        if np.any(np.diff(indptr) == 0):
+        if np.any(np.bincount(inv, minlength=nu + 1)[:nr] == 0):
             raise ModelError(
                 "the system matrix has an empty row: a node is used by no element; "
                 "remove unused nodes (EIDORS remove_unused_nodes)"

@@ -237,3 +237,10 @@ def test_z_contact_complex_override_matches_cube_resistor():
 def test_z_contact_override_rejected(z, match):
     with pytest.raises(ModelError, match=match):
         forward(cube_resistor(), 1.0, z_contact=z)
+
+
+def test_unused_node_rejected():
+    m = cube_resistor()
+    mm = ForwardModel(np.vstack([m.nodes, [[5.0, 5.0, 5.0]]]), m.elems, m.electrodes, m.stimulation)
+    with pytest.raises(ModelError, match="used by no element"):
+        forward(mm, 1.0)
