@@ -325,7 +325,6 @@ def _run(
     todo = [p for p in plan if p[1] not in done.get(p[0], set())]
     n_done = sum(len(ids) for m, c, ids in plan if c in done.get(m, set()))
     resumed = len(plan) - len(todo)
-    progress = RateProgress(opts.samples, unit="samples", done=n_done, stream=stream)
     cpu = 0.0
     n_workers = 0
     t0 = time.perf_counter()
@@ -334,6 +333,8 @@ def _run(
             with dask_client(workers, scheduler, processes=processes) as client:
                 n_workers = len(client.scheduler_info().get("workers", {}))
                 t0 = time.perf_counter()
+                # the rate counts from here: cluster start-up is not simulation
+                progress = RateProgress(opts.samples, unit="samples", done=n_done, stream=stream)
                 specs = [
                     ChunkSpec(m, folders[m], c, tuple(ids), opts.seed, opts.scenarios, opts.snr_db)
                     for m, c, ids in todo

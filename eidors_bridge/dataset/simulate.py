@@ -32,7 +32,8 @@ from eidors_bridge.mat.matfile import read_inverse_model
 from eidors_bridge.pipeline.cluster import worker_cached
 from eidors_bridge.pipeline.simulate import add_noise
 from solver.assembly import elem_volumes
-from solver.forward import forward
+from solver.forward import cem_system, forward
+from solver.linsolve import analyze
 from solver.model import InverseModel
 from solver.stim import check_stimulation
 
@@ -96,6 +97,11 @@ class ModelRunner:
         z = np.array([e.z_contact for e in self.fwd.electrodes], dtype=np.complex128)
         self._z_nominal = z.real if not np.any(z.imag) else z
         self.coarse_map, self.coarse_empty = _coarse_average(imdl)
+        # every factorisation of this process with the one METIS analysis, the reference
+        # frame's too: forward's cache would analyse the first with AMD, and the rounding
+        # of a sample would then depend on whether it came first on its worker
+        system = cem_system(self.fwd)
+        system.symbolic.symbolic = analyze(system.matrix(self.anatomy.reference))
         self.vh = self.measure(self.anatomy.reference)
 
     @property

@@ -1,0 +1,231 @@
+"""``thoraxmesh dataset`` on the LIDC model: samples/s per core, 1 vs 2 workers, an external
+Dask scheduler, and a killed-then-resumed run against an uninterrupted one.
+
+Run ``python benchmarks/bench_dataset.py`` (``--model DIR`` reuses a built model folder,
+default ``/tmp/thoraxmesh_bench_dataset/lidc_model``, built from the LIDC CT at rings
+0.40 / 0.60 if missing; ``--samples N`` per run, default 96; ``--out DIR`` for the stores).
+
+Sections:
+
+1. *model*: tets, nodes, electrodes, measurements.
+2. *one sample, in process* (one BLAS thread): CPU seconds of the system matrix, the
+   numeric factorisation (symbolic analysis reused), the solves and a whole sample, and
+   the samples per CPU-second that follow.
+3. *LocalCluster, 1 and 2 workers*: wall samples/s, samples per worker CPU-second, the
+   scaling 1 -> 2, and the two stores compared sample for sample.
+4. *external cluster*: ``dask scheduler`` + ``dask worker`` processes started here,
+   ``--scheduler ADDRESS``; the store compared with the LocalCluster one.
+5. *resume*: ``thoraxmesh dataset`` killed (SIGKILL, its process group) once the manifest
+   lists a chunk, then ``--resume``; compared sample for sample with the uninterrupted run.
+
+The machine is shared: wall rates depend on the load (printed); the CPU-second rates
+do much less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import zarr
+from _common import DATA_DIR, REPO, run_recorded
+from distributed import Client
+
+from eidors_bridge.dataset import DatasetOptions, make_dataset
+from eidors_bridge.dataset.scenarios import sample_rng
+from eidors_bridge.dataset.simulate import ModelRunner
+from eidors_bridge.dataset.store import DatasetStoreError, read_manifest
+from solver.forward import cem_system
+from solver.linsolve import factorize
+
+_ARRAYS = ("sample", "vh", "vi", "vh_noisy", "vi_noisy", "sigma_fine", "sigma_coarse",
+           "z_contact", "scenario", "params")  # fmt: skip
+
+
+def _load() -> str:
+    return os.getloadavg()[0].__format__(".1f")
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _same(a: Path, b: Path) -> str:
+    """'identical' or the first difference of two stores."""
+    ra, rb = zarr.open_group(str(a), mode="r"), zarr.open_group(str(b), mode="r")
+    for g in ra.group_keys():
+        for k in _ARRAYS:
+            if k not in ra[g]:
+                continue
+            x, y = ra[g][k][:], rb[g][k][:]
+            if x.shape != y.shape or not np.array_equal(x, y):
+                return f"DIFFERENT ({g}/{k})"
+    return "identical"
+
+
+def _model(path: Path) -> Path:
+    if (path / "inv_model.mat").exists():
+        return path
+    ct = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
+    print(f"building {path} from {ct} ...", flush=True)
+    cmd = [sys.executable, "-m", "eidors_bridge.cli", "-q", "build", str(ct), "--ring-z",
+           "0.40", "0.60", "--no-figures", "--out", str(path)]  # fmt: skip
+    subprocess.run(cmd, check=True, env=_env(), cwd=REPO)
+    return path
+
+
+def _per_sample(model: Path, n: int = 8) -> None:
+    r = ModelRunner(model)
+    sys_ = cem_system(r.fwd)
+    sigmas = [r.anatomy.reference * np.exp(0.1 * sample_rng(0, i).standard_normal(r.fwd.n_elems))
+              for i in range(n)]  # fmt: skip
+    t = time.process_time()
+    mats = [sys_.matrix(s) for s in sigmas]
+    t_mat = (time.process_time() - t) / n
+    factorize(mats[0], cache=sys_.symbolic)  # the analysis (made once per worker)
+    t = time.process_time()
+    for a in mats:
+        f = factorize(a, cache=sys_.symbolic)
+    t_fac = (time.process_time() - t) / n
+    rhs = sys_.rhs(r.fwd.stim_matrix)
+    t = time.process_time()
+    for _ in range(n):
+        f.solve(rhs)
+    t_sol = (time.process_time() - t) / n
+    t = time.process_time()
+    w = time.perf_counter()
+    for s in sigmas:
+        r.measure(s)
+    t_all = (time.process_time() - t) / n
+    wall = (time.perf_counter() - w) / n
+    print(f"system matrix   {1e3 * t_mat:7.1f} ms CPU")
+    print(f"factorisation   {1e3 * t_fac:7.1f} ms CPU (numeric; symbolic analysis reused)")
+    print(f"solves ({rhs.shape[1]:2d} rhs) {1e3 * t_sol:7.1f} ms CPU")
+    print(f"whole sample    {1e3 * t_all:7.1f} ms CPU, {1e3 * wall:.1f} ms wall (load {_load()})")
+    print(f"=> {1 / t_all:.1f} samples per CPU-second (one core)")
+
+
+def _cluster_run(model: Path, out: Path, opts: DatasetOptions, **kw) -> object:
+    shutil.rmtree(out, ignore_errors=True)
+    res = make_dataset([model], out, opts, stream=None, **kw)
+    per_cpu = res.samples_written / res.cpu_seconds
+    print(f"  {res.workers} workers: {res.samples_written} samples in {res.seconds:.1f} s = "
+          f"{res.samples_per_second:.2f} samples/s wall, {per_cpu:.1f} samples per worker "
+          f"CPU-second (load {_load()})")  # fmt: skip
+    return res
+
+
+def _external(model: Path, out: Path, opts: DatasetOptions, ref: Path) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_dataset_sched_"))
+    sched_file = tmp / "scheduler.json"
+    env = _env()
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            ["dask", "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
+             "--dashboard-address", ":0"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp,
+        ))  # fmt: skip
+        for _ in range(600):
+            if sched_file.exists():
+                break
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen(
+            ["dask", "worker", "--scheduler-file", str(sched_file), "--nworkers", "2",
+             "--nthreads", "1", "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp,
+        ))  # fmt: skip
+        with Client(address) as c:
+            c.wait_for_workers(2, timeout=300)
+        print(f"  scheduler {address} (dask scheduler + dask worker --nworkers 2)")
+        _cluster_run(model, out, opts, scheduler=address)
+        print(f"  store vs LocalCluster 1 worker: {_same(out, ref)}")
+    finally:
+        for p in reversed(procs):
+            p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _resume(model: Path, out: Path, opts: DatasetOptions, ref: Path) -> None:
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "eidors_bridge.cli", "-q", "dataset", str(model),
+           "--samples", str(opts.samples), "--seed", str(opts.seed), "--chunk", str(opts.chunk),
+           "--snr", str(opts.snr_db), "--workers", "2", "--out", str(out)]  # fmt: skip
+    p = subprocess.Popen(cmd, env=_env(), cwd=REPO, start_new_session=True)
+    killed_at = None
+    while p.poll() is None:
+        try:
+            done = read_manifest(out)["done"]
+        except DatasetStoreError:  # not written yet
+            done = {}
+        n = sum(len(v) for v in done.values())
+        if n >= 1:
+            os.killpg(p.pid, signal.SIGKILL)  # the run and its worker processes
+            killed_at = n
+            break
+        time.sleep(0.2)
+    p.wait()
+    if killed_at is None:
+        print("  the run finished before it could be killed; use more --samples")
+        return
+    print(f"  killed (SIGKILL) with {killed_at} chunk(s) in the manifest")
+    t = time.perf_counter()
+    r = subprocess.run([*cmd, "--resume"], env=_env(), cwd=REPO, capture_output=True,
+                       text=True, check=False)  # fmt: skip
+    print(f"  --resume: exit {r.returncode} in {time.perf_counter() - t:.1f} s; {r.stdout.strip()}")
+    m = read_manifest(out)
+    print(f"  manifest complete: {m['complete']}, chunks {sum(len(v) for v in m['done'].values())}")
+    print(f"  resumed store vs uninterrupted: {_same(out, ref)}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", type=Path, default=Path("/tmp/thoraxmesh_bench_dataset/lidc_model"))
+    ap.add_argument("--samples", type=int, default=96)
+    ap.add_argument("--out", type=Path, default=Path("/tmp/thoraxmesh_bench_dataset"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    model = _model(args.model)
+    r = ModelRunner(model)
+    print("## model")
+    print(f"{r.fwd.n_elems:,} tets, {r.fwd.n_nodes:,} nodes, {r.fwd.n_elec} electrodes, "
+          f"{r.vh.size} measurements, coarse {r.n_coarse:,} tets")  # fmt: skip
+    print(f"{os.cpu_count()} cores, load {_load()}")
+    print("\n## one sample, in process")
+    _per_sample(model)
+    opts = DatasetOptions(samples=args.samples, seed=1, chunk=8, snr_db=50.0)
+    print(f"\n## LocalCluster ({args.samples} samples, chunk 8, all scenarios, SNR 50 dB)")
+    one = _cluster_run(model, args.out / "w1", opts, workers=1)
+    two = _cluster_run(model, args.out / "w2", opts, workers=2)
+    print(f"  scaling 1 -> 2 workers: {two.samples_per_second / one.samples_per_second:.2f}x "
+          "wall")  # fmt: skip
+    print(f"  2-worker store vs 1-worker store: {_same(args.out / 'w2', args.out / 'w1')}")
+    print("\n## external cluster")
+    _external(model, args.out / "ext", opts, args.out / "w1")
+    print("\n## killed and resumed")
+    _resume(model, args.out / "resumed", opts, args.out / "w1")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_recorded(__file__, main))
