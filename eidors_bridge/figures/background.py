@@ -1,11 +1,13 @@
 """The build figures rendered in a child process while the build goes on.
 
-The figures of a build need only the forward model (meshes, electrodes, regions); the
-coarse-to-fine map, the hyperparameter choice and the files, which take about as long as
-the figures, do not feed them. :func:`start_build_figures` forks a child as soon as the
-forward model exists; it renders off screen into the build's work folder (pyvista, and
-matplotlib for the 2D panels) while the parent computes the rest, and
-:meth:`BackgroundFigures.result` collects the ``(title, file, caption)`` rows.
+The figures of a build need only the segmentation and the forward model (meshes,
+electrodes, regions); the meshing, the coarse-to-fine map, the hyperparameter choice and
+the files do not depend on them. :func:`start_build_figures` forks a child that renders
+off screen into the build's work folder (pyvista, and matplotlib for the 2D panels) while
+the parent computes the rest: :func:`eidors_bridge.pipeline.build.build` starts one for
+the segmentation figure when the labels exist (it renders while TetGen meshes) and one for
+the others when the forward model exists; :meth:`BackgroundFigures.result` collects the
+``(title, file, caption)`` rows.
 
 The child never outlives the build (:func:`meshgen.childproc.die_with_parent`, and
 :meth:`BackgroundFigures.close` kills it when the build fails). Figures stay optional: a
@@ -36,14 +38,14 @@ __all__ = ["BackgroundFigures", "start_build_figures"]
 log = logging.getLogger(__name__)
 
 
-def _child(conn, parent_pid: int, b: BuiltModels, work: Path) -> None:  # pragma: no cover
+def _child(conn, parent_pid: int, b: BuiltModels, work: Path, parts: dict) -> None:
     die_with_parent(parent_pid)
     # Ctrl-C goes to the whole process group: the parent decides and kills us
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     t0 = time.perf_counter()
     try:
-        figs = build_figures(b, work)
+        figs = build_figures(b, work, **parts)
         conn.send(("ok", figs, time.perf_counter() - t0))
     except BaseException as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0))
@@ -62,10 +64,11 @@ class BackgroundFigures:
         How long the child rendered (after :meth:`result`).
     """
 
-    def __init__(self, b: BuiltModels, work: Path) -> None:
+    def __init__(self, b: BuiltModels, work: Path, **parts: bool) -> None:
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_child, args=(child, os.getpid(), b, Path(work)))
+        args = (child, os.getpid(), b, Path(work), parts)
+        self._proc = ctx.Process(target=_child, args=args)
         self._proc.start()
         child.close()
         self.seconds: float | None = None
@@ -96,16 +99,20 @@ class BackgroundFigures:
         self._proc.join()
 
 
-def start_build_figures(b: BuiltModels, work: str | os.PathLike) -> BackgroundFigures | None:
+def start_build_figures(
+    b: BuiltModels, work: str | os.PathLike, **parts: bool
+) -> BackgroundFigures | None:
     """Start rendering the figures of ``b`` into ``work`` in a child process.
 
     Parameters
     ----------
     b : BuiltModels
-        Needs ``source``, ``meshed``, ``fwd_model`` and ``options`` (the inverse model may
-        still be missing).
+        What the figures asked for need (see :func:`~eidors_bridge.figures.build.build_figures`;
+        the inverse model may still be missing).
     work : path-like
         Folder the PNGs go to.
+    **parts : bool
+        ``segmentation=`` / ``models=`` of :func:`~eidors_bridge.figures.build.build_figures`.
 
     Returns
     -------
@@ -114,4 +121,4 @@ def start_build_figures(b: BuiltModels, work: str | os.PathLike) -> BackgroundFi
     """
     if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
         return None
-    return BackgroundFigures(b, Path(work))
+    return BackgroundFigures(b, Path(work), **parts)

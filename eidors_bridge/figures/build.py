@@ -61,13 +61,25 @@ def _attempt(figs: list, title: str, caption: str, make: Callable[[], Path]) -> 
     figs.append((title, Path(path).name, caption))
 
 
-def build_figures(b: BuiltModels, work: Path) -> list[tuple[str, str, str]]:
-    """Render the build's PNGs into ``work``; returns ``(title, file, caption)`` rows."""
+def build_figures(
+    b: BuiltModels, work: Path, *, segmentation: bool = True, models: bool = True
+) -> list[tuple[str, str, str]]:
+    """Render the build's PNGs into ``work``; returns ``(title, file, caption)`` rows.
+
+    Parameters
+    ----------
+    b : BuiltModels
+        The segmentation figure needs only ``source``; the others ``meshed``,
+        ``fwd_model`` and ``options``.
+    work : Path
+    segmentation, models : bool
+        Draw the segmentation figure, and the figures of the meshes and the forward model
+        (both by default; one part alone lets the segmentation figure render while the
+        meshes are being made).
+    """
     figs: list[tuple[str, str, str]] = []
-    fm = b.meshed.meshes.forward
-    fwd = b.fwd_model
     ct = b.source.ct
-    if ct is not None:
+    if segmentation and ct is not None:
         _attempt(
             figs,
             "Segmentation",
@@ -75,6 +87,10 @@ def build_figures(b: BuiltModels, work: Path) -> list[tuple[str, str, str]]:
             "right), left lung, bone, airways (paper Fig. 3).",
             lambda: F.plot_segmentation(ct, b.source.labels, work / "segmentation.png"),
         )
+    if not models:
+        return figs
+    fm = b.meshed.meshes.forward
+    fwd = b.fwd_model
     _attempt(
         figs,
         "Forward mesh",

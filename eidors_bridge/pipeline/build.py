@@ -16,6 +16,7 @@ import logging
 import platform
 import sys
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +85,7 @@ def build_models(
     options: BuildOptions = DEFAULT_OPTIONS,
     *,
     stages: Stages | None = None,
+    on_labels: Callable[[BuiltModels], None] | None = None,
     on_forward: Callable[[BuiltModels], None] | None = None,
 ) -> BuiltModels:
     """CT (or labels, or ``None`` for the phantom) to forward, reconstruction and inverse models.
@@ -95,6 +97,9 @@ def build_models(
     options : BuildOptions
     stages : Stages, optional
         Progress reporter; a silent one is made when omitted.
+    on_labels : callable, optional
+        Called with a :class:`BuiltModels` holding only ``source`` and ``options`` (the
+        rest ``None``) once the input is read and segmented.
     on_forward : callable, optional
         Called with a :class:`BuiltModels` whose ``rec_model`` and ``inv_model`` are still
         ``None`` as soon as the forward model exists (:func:`build` starts the figures
@@ -124,6 +129,8 @@ def build_models(
         # the rib-based ones are computed only when the layout names them
         landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
         source.info["landmarks_mm"] = landmarks
+    if on_labels is not None:
+        on_labels(BuiltModels(source, None, None, None, None, options, {}))
     with stages.stage("meshes and electrodes"):
         meshed = mesh_thorax(
             source.labels,
@@ -322,12 +329,12 @@ def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, s
 
 
 def _write_build(
-    b: BuiltModels, work: Path, stages: Stages, background: BackgroundFigures | None = None
+    b: BuiltModels, work: Path, stages: Stages, background: Sequence[BackgroundFigures] = ()
 ) -> tuple[list[tuple[str, str]], dict[str, QualityReport]]:
     """:func:`write_build`, also returning the quality reports of both meshes.
 
-    ``background``: the figures already rendering in a child (collected here instead of
-    rendering them now).
+    ``background``: the figures already rendering in children (all of them between them;
+    collected here instead of rendering them now).
     """
     meshes = b.meshed.meshes
     with stages.stage("write files"):
@@ -359,10 +366,13 @@ def _write_build(
     figures: list[tuple[str, str, str]] = []
     if b.options.figures:
         with stages.stage("figures and report"):
-            figures = build_figures(b, work) if background is None else background.result()
-        if background is not None and background.seconds is not None:
-            # the child's own rendering time; the stage above is only the wait for it
-            stages.timings["figures (in parallel)"] = background.seconds
+            if not background:
+                figures = build_figures(b, work)
+            for job in background:
+                figures += job.result()
+        if background:
+            # the children's own rendering time; the stage above is only the wait for them
+            stages.timings["figures (in parallel)"] = sum(j.seconds or 0.0 for j in background)
     summary = _summary(b, quality, volumes)
     record = {
         "command": sys.argv,
@@ -435,17 +445,25 @@ def build(
     with atomic_directory(
         out, command=command, overwrite=overwrite, replaces=BUILD_COMMANDS, protect=[ct]
     ) as work:
-        # the figures render in a child from the forward model on (see figures.background)
+        # the figures render in children while the models are made (figures.background):
+        # the segmentation figure during the meshing, the others from the forward model on
         jobs: list[BackgroundFigures] = []
 
-        def start_figures(partial: BuiltModels) -> None:
-            job = start_build_figures(partial, work) if options.figures else None
+        def start_figures(so_far: BuiltModels, **parts: bool) -> None:
+            job = start_build_figures(so_far, work, **parts) if options.figures else None
             if job is not None:
                 jobs.append(job)
 
         try:
-            b = build_models(ct, options, stages=stages, on_forward=start_figures)
-            summary, quality = _write_build(b, work, stages, jobs[0] if jobs else None)
+            b = build_models(
+                ct,
+                options,
+                stages=stages,
+                on_labels=partial(start_figures, segmentation=True, models=False),
+                on_forward=partial(start_figures, segmentation=False, models=True),
+            )
+            # both children or neither: without a fork everything renders in-process
+            summary, quality = _write_build(b, work, stages, jobs if len(jobs) == 2 else ())
         finally:
             for job in jobs:  # a failed build stops its figures too
                 job.close()
