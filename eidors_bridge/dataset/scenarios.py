@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eidors_bridge.errors import FormatError
+from meshgen.conductivity import GABRIEL_1996
 from solver.model import ForwardModel
 
 __all__ = [
@@ -67,9 +68,16 @@ __all__ = [
     "sample_rng",
 ]
 
-#: Reference conductivities in S/m at EIT frequencies (~100 kHz; Gabriel et al. 1996):
-#: soft tissue (muscle / fat mix), end-expiration lung, heart blood, bone.
-REFERENCE = {"tissue": 0.45, "lung": 0.12, "heart": 0.65, "bone": 0.02}
+#: Reference conductivities in S/m: the project's tissue table
+#: (:data:`meshgen.conductivity.GABRIEL_1996`, Gabriel et al. 1996 at 100 kHz): soft
+#: tissue, deflated (expiration) lung, heart and great-vessel blood, cortical bone.
+REFERENCE = {
+    "tissue": GABRIEL_1996["soft_tissue"],
+    "lung": GABRIEL_1996["right_lung"],
+    "heart": GABRIEL_1996["heart"],
+    "vessels": GABRIEL_1996["great_vessels"],
+    "bone": GABRIEL_1996["bone"],
+}
 #: Conductivity of the pneumothorax gas layer (S/m): non-conducting, but positive so the
 #: system matrix stays positive definite.
 GAS = 1e-4
@@ -141,6 +149,8 @@ class Anatomy:
         for k, v in regions.items():
             if "bone" in k:
                 ref[v] = REFERENCE["bone"]
+            elif "vessel" in k:
+                ref[v] = REFERENCE["vessels"]
         heart = regions.get("heart")
         if heart is not None and heart.size:
             ref[heart] = REFERENCE["heart"]
