@@ -34,6 +34,12 @@ from meshgen.phantom import make_phantom
 from meshgen.regions import DEFAULT_REGIONS, check_regions_present
 from meshgen.segment.pipeline import segment_ct
 from meshgen.segment.plausibility import check_plausibility, check_spacing_plausible
+from meshgen.segment.totalseg import (
+    is_totalseg_folder,
+    looks_like_totalseg,
+    read_totalseg,
+    totalseg_to_labels,
+)
 from meshgen.sizes import MeshSizes
 from meshgen.tetra.mesh import ThoraxMeshes, mesh_labels
 from meshgen.types import TetMesh, Volume
@@ -98,6 +104,7 @@ def load_labels(
     phantom_spacing: float = 3.0,
     allow_implausible: bool = False,
     heart: bool = False,
+    ct_path: str | Path | None = None,
 ) -> LabelInput:
     """Read a label volume, or read and segment a CT; ``None`` gives the built-in phantom.
 
@@ -107,8 +114,11 @@ def load_labels(
         Label volume (integers 0..5) or CT (.nii/.nii.gz, .nrrd, .mha/.mhd, .npy with
         ``spacing``, a DICOM folder). ``None``: the synthetic phantom of
         :mod:`meshgen.phantom`, segmented like a CT.
-    kind : {"auto", "ct", "labels"}
-        What the file is; ``"auto"`` takes integer volumes with values in 0..5 as labels.
+    kind : {"auto", "ct", "labels", "totalseg"}
+        What the file is; ``"auto"`` takes integer volumes with values in 0..7 as labels,
+        integer volumes with TotalSegmentator v2 lung lobes (and folders of masks named
+        like its structures) as TotalSegmentator output
+        (:mod:`meshgen.segment.totalseg`), anything else as a CT.
     spacing : float or sequence of 3 floats, optional
         Voxel size in mm, for ``.npy``.
     phantom_spacing : float
@@ -119,6 +129,9 @@ def load_labels(
     heart : bool
         Segment the heart too when the input is a CT (``--regions ...,heart``), with the
         heart segmenter of :func:`~meshgen.segment.pipeline.segment_ct` when it has one.
+    ct_path : str or Path, optional
+        The CT alongside a label or TotalSegmentator input (same grid): for figures and,
+        with TotalSegmentator labels, for the body outline.
 
     Returns
     -------
@@ -146,12 +159,18 @@ def load_labels(
         info.update(input=f"phantom (spacing {phantom_spacing:g} mm)", kind="ct")
     else:
         info["input"] = str(path)
+        ct_given = _read_ct_alongside(ct_path, spacing)
+        if kind == "totalseg" or (kind == "auto" and is_totalseg_folder(path)):
+            return _totalseg_input(path, ct_given, info, allow_implausible)
         vol = read_volume(path, spacing=spacing)
         check_spacing_plausible(vol, str(path), allow_implausible=allow_implausible)
         data = np.asarray(vol.data)
         integer = np.issubdtype(data.dtype, np.integer) and data.size > 0
         lo, hi = (int(data.min()), int(data.max())) if integer else (-1, -1)
         is_labels = integer and lo >= 0 and hi <= max(L.NAMES)
+        if kind == "auto" and integer and hi > max(L.NAMES) and looks_like_totalseg(data):
+            log.info("%s: TotalSegmentator v2 labels (lung lobes 10-14 present)", path)
+            return _totalseg_input(vol, ct_given, info, allow_implausible)
         if kind == "auto" and integer and lo >= 0 and max(L.NAMES) < hi < 1024:
             n_values = int(np.count_nonzero(np.bincount(data.ravel())))
             if n_values <= 256:
@@ -171,7 +190,7 @@ def load_labels(
             info["plausibility"] = check_plausibility(
                 labels, str(path), allow_implausible=allow_implausible
             )
-            return LabelInput(labels, None, info)
+            return LabelInput(labels, _same_grid(ct_given, labels), info)
         if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
             raise SegmentationError(f"{path}: voxels of type {data.dtype} are not CT numbers")
         ct = vol.with_data(data.astype(np.float32, copy=False))
@@ -187,6 +206,42 @@ def load_labels(
         ),
     )
     return LabelInput(res.labels, ct, info)
+
+
+def _read_ct_alongside(ct_path: str | Path | None, spacing) -> Volume | None:
+    """The ``--ct`` volume in HU (float32), or None."""
+    if ct_path is None:
+        return None
+    vol = read_volume(ct_path, spacing=spacing)
+    return vol.with_data(np.asarray(vol.data, dtype=np.float32))
+
+
+def _same_grid(ct: Volume | None, labels: Volume) -> Volume | None:
+    """``ct`` if it is on the grid of ``labels``; refuses a CT on another grid."""
+    if ct is not None and (
+        ct.shape != labels.shape or not np.allclose(ct.affine, labels.affine, atol=1e-3)
+    ):
+        raise SegmentationError(
+            f"--ct: the CT grid {ct.shape} differs from the labels' {labels.shape} (affines "
+            "must match too); give the CT the labels were made from"
+        )
+    return ct
+
+
+def _totalseg_input(
+    src: str | Path | Volume, ct: Volume | None, info: dict[str, Any], allow_implausible: bool
+) -> LabelInput:
+    """TotalSegmentator output (file, folder or an already read volume) as a LabelInput."""
+    if isinstance(src, Volume):
+        labels = totalseg_to_labels(src, ct=ct)
+        ts_info = {"body": "CT body segmentation" if ct is not None else "hull of the labels"}
+    else:
+        labels, ts_info = read_totalseg(src, ct=ct)
+    info.update(kind="totalseg", totalseg=ts_info)
+    info["plausibility"] = check_plausibility(
+        labels, info["input"], allow_implausible=allow_implausible
+    )
+    return LabelInput(labels, ct, info)
 
 
 @dataclass(frozen=True, eq=False)

@@ -45,16 +45,27 @@ def add_input_arguments(
             "input",
             nargs="?" if optional else None,
             default=None,
-            help="chest CT or label volume (values 0-5): .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
-            "(with --spacing), or a DICOM folder"
+            help="chest CT or label volume (values 0-7): .nii/.nii.gz, .nrrd, .mha/.mhd, .npy "
+            "(with --spacing), a DICOM folder, or TotalSegmentator output (its multi-label "
+            "NIfTI or its folder of <structure>.nii.gz masks)"
             + ("; omitted: the built-in phantom" if optional else ""),
         )
     parser.add_argument(
         "--input-kind",
-        choices=("auto", "ct", "labels"),
+        choices=("auto", "ct", "labels", "totalseg"),
         default="auto",
-        help="what the input is (auto: integer values within 0-5 are labels, else a CT)",
+        help="what the input is (auto: integer values within 0-7 are labels, TotalSegmentator "
+        "v2 numbering with lung lobes or a folder of its masks is totalseg, else a CT)",
     )
+    if positional:  # one CT belongs to one input (build-many has many)
+        parser.add_argument(
+            "--ct",
+            default=None,
+            metavar="CT",
+            help="the CT alongside a label or TotalSegmentator input, on the same grid (for "
+            "the figures and, with TotalSegmentator labels, the body outline; without it "
+            "the body is the labels' hull widened by 25 mm, an approximation of the skin)",
+        )
     parser.add_argument(
         "--spacing",
         type=positive_float,

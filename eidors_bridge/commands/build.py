@@ -160,6 +160,7 @@ def options_from_args(args: argparse.Namespace) -> BuildOptions:
         hyperparameter=args.hyperparameter,
         prior=args.prior,
         input_kind=args.input_kind,
+        ct_path=getattr(args, "ct", None),
         spacing=tuple(args.spacing) if args.spacing else None,
         figures=not getattr(args, "no_figures", False),
         allow_implausible=getattr(args, "allow_implausible", False),

@@ -111,6 +111,7 @@ def _mesh(args: argparse.Namespace, source: str | None, out: Path, t_start: floa
         phantom_spacing=args.phantom_spacing,
         allow_implausible=args.allow_implausible,
         heart="heart" in args.regions,
+        ct_path=args.ct,
     )
     info = src.info
     t_read = time.perf_counter()

@@ -124,6 +124,7 @@ def build_models(
             phantom_spacing=options.phantom_spacing,
             allow_implausible=options.allow_implausible,
             heart="heart" in options.regions,
+            ct_path=options.ct_path,
         )
         # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
         # the rib-based ones are computed only when the layout names them

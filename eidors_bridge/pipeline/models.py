@@ -28,7 +28,7 @@ __all__ = ["INPUT_KINDS", "INVERSE_KINDS", "PRIORS", "BuildOptions", "BuiltModel
 #: ``RtR_prior`` choices of the inverse model.
 PRIORS = ("laplace", "noser", "tikhonov")
 #: What the input file is.
-INPUT_KINDS = ("auto", "ct", "labels")
+INPUT_KINDS = ("auto", "ct", "labels", "totalseg")
 #: Reconstruction meshes of the dual model: 3D-3D or 3D-2D (slab).
 INVERSE_KINDS = ("3d", "2d")
 
@@ -61,7 +61,9 @@ class BuildOptions:
     prior : str
         ``RtR_prior`` of the inverse model: ``"laplace"``, ``"noser"``, ``"tikhonov"``.
     input_kind : str
-        ``"auto"``, ``"ct"`` or ``"labels"``.
+        ``"auto"``, ``"ct"``, ``"labels"`` or ``"totalseg"``.
+    ct_path : str, optional
+        ``--ct``: the CT alongside a label or TotalSegmentator input.
     spacing : tuple of float, optional
         Voxel size (mm) for ``.npy`` input.
     figures : bool
@@ -108,6 +110,7 @@ class BuildOptions:
     hyperparameter: float | str = "lcurve"
     prior: str = "laplace"
     input_kind: str = "auto"
+    ct_path: str | None = None
     spacing: tuple[float, float, float] | None = None
     figures: bool = True
     phantom_spacing: float = 3.0

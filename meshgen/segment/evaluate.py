@@ -11,18 +11,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage as ndi
 
-from meshgen import labels as L
+from meshgen.segment.totalseg import TOTALSEG, totalseg_to_labels
 from meshgen.types import Volume
 
 __all__ = ["TOTALSEG", "dice", "from_totalsegmentator", "reference_body"]
-
-#: TotalSegmentator v2 label ids per thoraxmesh label.
-TOTALSEG: dict[int, tuple[int, ...]] = {
-    L.RIGHT_LUNG: (12, 13, 14),
-    L.LEFT_LUNG: (10, 11),
-    L.AIRWAY: (16,),
-    L.BONE: (*range(25, 51), *range(69, 79), *range(92, 117)),
-}
 
 
 def dice(a: np.ndarray, b: np.ndarray) -> float:
@@ -62,7 +54,7 @@ def reference_body(ct: Volume, *, hu: float = -500.0, opening_mm: float = 3.0) -
 
 
 def from_totalsegmentator(ts_labels: Volume, body: np.ndarray | None = None) -> Volume:
-    """TotalSegmentator labels in thoraxmesh numbering.
+    """TotalSegmentator labels in thoraxmesh numbering (:mod:`meshgen.segment.totalseg`).
 
     Parameters
     ----------
@@ -75,16 +67,7 @@ def from_totalsegmentator(ts_labels: Volume, body: np.ndarray | None = None) -> 
     Returns
     -------
     Volume
-        uint8 labels 0..5 (:mod:`meshgen.labels`) on the same grid.
+        uint8 labels (:mod:`meshgen.labels`) on the same grid.
     """
-    ts = np.asarray(ts_labels.data)
-    out = np.zeros(ts.shape, dtype=np.uint8)
-    out[ts > 0] = L.SOFT_TISSUE
-    if body is not None:
-        out[body] = L.SOFT_TISSUE
-    lut = np.zeros(max(int(ts.max()) + 1, 256), dtype=np.uint8)
-    for ours, ids in TOTALSEG.items():
-        lut[list(ids)] = ours
-    mapped = lut[ts]
-    out[mapped > 0] = mapped[mapped > 0]
-    return Volume(out, ts_labels.affine.copy(), {**ts_labels.meta, "kind": "labels"})
+    inside = np.asarray(ts_labels.data) > 0 if body is None else body
+    return totalseg_to_labels(ts_labels, body=inside)

@@ -73,7 +73,7 @@ def test_lidc_full_resolution(shared_data):
 def test_totalsegmentator_mapping(shared_data):
     ts = read_labels(shared_data("ct", "lidc_chest_ct_3mm_labels.nii.gz"))
     ours = from_totalsegmentator(ts).data
-    assert set(np.unique(ours)) == {0, 1, 2, 3, 4, 5}
+    assert set(np.unique(ours)) == set(L.NAMES)  # heart 6 and great vessels 7 too
     np.testing.assert_array_equal(ours == L.RIGHT_LUNG, np.isin(ts.data, RIGHT_LOBES))
     np.testing.assert_array_equal(ours == L.AIRWAY, ts.data == TRACHEA)
 
