@@ -159,11 +159,13 @@ def test_one_input_fails_the_other_builds_and_resume_skips_it(tmp_path, capsys):
     argv += ["--preset", "coarse", "--no-figures", "--hyperparameter", "0.03", "--workers", "2"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "1 of 2 inputs failed: broken" in err
     rows = {r["name"]: r for r in csv.DictReader((out / "summary.csv").open())}
+    assert "1 of 2 inputs failed: broken" in err, rows
     assert rows["phantom"]["status"] == "ok"
     assert int(rows["phantom"]["fwd_tets"]) > int(rows["phantom"]["inv_tets"]) > 0
-    assert rows["phantom"]["n_elec"] == "16"
+    built = json.loads((out / "phantom" / "build.json").read_text())
+    assert int(rows["phantom"]["n_elec"]) == built["sizes"]["n_elec"] > 0
+    assert int(rows["phantom"]["fwd_tets"]) == built["sizes"]["fwd_tets"]
     assert float(rows["phantom"]["fwd_dihedral_in_band_pct"]) > 90
     assert rows["broken"]["status"] == "failed"
     assert "not a readable NIfTI" in rows["broken"]["error"]

@@ -1,0 +1,110 @@
+"""Where ``thoraxmesh build`` spends its time, per stage, with the figures in parallel or not.
+
+Run ``python benchmarks/bench_build_stages.py [--ct PATH] [--profile N]``. Builds the full
+LIDC CT (2 x 16 electrodes at 0.40 / 0.60, with figures) twice in this process: as
+``thoraxmesh build`` does (the figures render in child processes while the meshes and the
+inverse model are made, :mod:`eidors_bridge.figures.background`) and with the figures drawn
+afterwards in the process itself (:func:`eidors_bridge.pipeline.build.write_build`, how
+the build ran before). Prints each stage's seconds and share, the load average before and
+after (the machine is shared: compare shares, not seconds, between runs on a busy
+machine), and checks that both runs made the same forward mesh (node and tet counts and a
+hash of nodes and elements). ``--profile N`` adds the N functions with the most own time
+of the parallel run (cProfile; the figure children are not in it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import hashlib
+import io
+import os
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from _common import DATA_DIR, run_recorded
+
+from eidors_bridge.cli import build_parser
+from eidors_bridge.commands.build import options_from_args
+from eidors_bridge.pipeline.build import STAGES, build, build_models, write_build
+from eidors_bridge.pipeline.outdir import atomic_directory
+from eidors_bridge.pipeline.progress import Stages
+
+CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
+
+
+def mesh_hash(mesh) -> str:
+    """A short hash of a tet mesh's nodes and elements (bit for bit)."""
+    h = hashlib.sha256(mesh.nodes.tobytes())
+    h.update(mesh.elems.tobytes())
+    return h.hexdigest()[:16]
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def table(title: str, timings: dict[str, float], total: float) -> list[str]:
+    rows = [f"{title}: {total:.1f} s wall"]
+    for name, t in timings.items():
+        share = f"{100 * t / total:5.1f} %" if "parallel" not in name else "  (child)"
+        rows.append(f"  {name:<24} {t:7.1f} s  {share}")
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ct", type=Path, default=CT)
+    ap.add_argument("--profile", type=int, default=0, metavar="N")
+    args = ap.parse_args()
+    if not args.ct.exists():
+        print(f"no CT at {args.ct}")
+        return 1
+    # the options exactly as the command line makes them
+    cli = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--out", "unused"]
+    options = options_from_args(build_parser().parse_args(cli))
+    print(f"input {args.ct.name}, 2 rings of 16 at 0.40/0.60, figures on; cores {os.cpu_count()}")
+    hashes = {}
+    with tempfile.TemporaryDirectory(prefix="bench-build-stages-") as tmp:
+        print(f"parallel figures (thoraxmesh build): start, {load()}")
+        prof = cProfile.Profile() if args.profile else None
+        t0 = time.perf_counter()
+        if prof:
+            prof.enable()
+        b = build(args.ct, Path(tmp) / "parallel", options, progress=False)
+        if prof:
+            prof.disable()
+        wall = time.perf_counter() - t0
+        print("\n".join(table("parallel figures", b.timings, wall)))
+        print(f"  end, {load()}")
+        hashes["parallel"] = (b.meshed.meshes.forward, mesh_hash(b.meshed.meshes.forward))
+
+        print(f"figures afterwards, in-process (as before): start, {load()}")
+        stages = Stages(STAGES, stream=None)
+        t0 = time.perf_counter()
+        with atomic_directory(Path(tmp) / "sequential", command="build") as work:
+            b2 = build_models(args.ct, options, stages=stages)
+            write_build(b2, work, stages)
+        wall2 = time.perf_counter() - t0
+        print("\n".join(table("figures afterwards", stages.timings, wall2)))
+        print(f"  end, {load()}")
+        hashes["sequential"] = (b2.meshed.meshes.forward, mesh_hash(b2.meshed.meshes.forward))
+    for name, (m, h) in hashes.items():
+        n, e = m.nodes.shape[0], m.elems.shape[0]
+        print(f"forward mesh ({name}): {n:,} nodes, {e:,} tets, hash {h}")
+    same = len({h for _, h in hashes.values()}) == 1
+    print(f"same forward mesh: {'yes' if same else 'NO'}")
+    print(f"wall time, parallel / afterwards: {wall:.1f} s / {wall2:.1f} s = {wall / wall2:.2f}")
+    if prof:
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(args.profile)
+        print(f"cProfile, parallel run, top {args.profile} by own time:")
+        print("\n".join(line for line in buf.getvalue().splitlines() if line.strip())[:6000])
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(run_recorded(__file__, main))

@@ -1,0 +1,75 @@
+"""Build figures in a child process: results, a crashing or failing child, stopping it."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from eidors_bridge.figures import background
+
+
+def _rows(b, work, **parts):
+    return [("Title", "x.png", f"{b.name} {sorted(parts.items())}")]
+
+
+def _crash(b, work, **parts):
+    os._exit(3)
+
+
+def _hang(b, work, **parts):
+    time.sleep(120)
+
+
+@pytest.fixture
+def fake(monkeypatch):
+    """Replace the renderer the child calls (the fork copies the patched module)."""
+
+    def use(fn):
+        monkeypatch.setattr(background, "build_figures", fn)
+
+    return use
+
+
+def test_the_child_returns_the_rows_of_the_parts_asked_for(fake, tmp_path):
+    fake(_rows)
+    job = background.start_build_figures(SimpleNamespace(name="b"), tmp_path, models=False)
+    assert job is not None
+    assert job.result() == [("Title", "x.png", "b [('models', False)]")]
+    assert job.seconds is not None and job.seconds >= 0
+
+
+def test_a_failing_or_dying_child_costs_only_the_pictures(fake, tmp_path, caplog):
+    caplog.set_level(logging.WARNING)
+    job = background.start_build_figures(SimpleNamespace(source=None), tmp_path)
+    assert job.result() == []  # the real renderer fails on this stand-in model
+    assert "figures skipped: AttributeError" in caplog.text
+    fake(_crash)
+    assert background.start_build_figures(SimpleNamespace(), tmp_path).result() == []
+    assert "rendering process died (exit code 3)" in caplog.text
+
+
+def test_close_stops_a_running_child(fake, tmp_path):
+    fake(_hang)
+    job = background.start_build_figures(SimpleNamespace(), tmp_path)
+    job.close()
+    job.close()  # twice is fine
+    assert not job._proc.is_alive()
+    assert job._proc.exitcode == -9  # killed, and reaped by the join
+
+
+def _in_daemon(conn, work):
+    conn.send(background.start_build_figures(SimpleNamespace(), work) is None)
+
+
+def test_no_child_in_a_daemonic_process(tmp_path):
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_in_daemon, args=(child, tmp_path), daemon=True)
+    proc.start()
+    assert parent.recv() is True
+    proc.join()
