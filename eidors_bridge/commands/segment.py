@@ -64,6 +64,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-airways", action="store_true", help="leave trachea and bronchi in the lungs"
     )
     parser.add_argument(
+        "--heart",
+        action="store_true",
+        help="segment the heart too (label 6; off by default, the paper's model is thorax "
+        "and lungs)",
+    )
+    parser.add_argument(
         "--phantom-spacing",
         type=positive_float,
         default=3.0,
@@ -92,7 +98,7 @@ def _segment(args: argparse.Namespace, tmp: dict[str, Path]) -> int:
         log.info("no CT given: segmenting the built-in synthetic thorax phantom")
         ct = make_phantom(spacing_mm=args.phantom_spacing).ct
         source = f"phantom (spacing {args.phantom_spacing:g} mm)"
-    res = segment_ct(ct, airways=not args.no_airways)
+    res = segment_ct(ct, airways=not args.no_airways, heart=args.heart)
     # body volume (refused if implausible) and the left/right check (a warning)
     plausibility = check_plausibility(res.labels, source, allow_implausible=args.allow_implausible)
     # on the input's own grid (array order and affine), so that the labels match the CT

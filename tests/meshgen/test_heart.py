@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from eidors_bridge.cli import main
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.io import read_ct, read_labels
@@ -83,3 +86,14 @@ def test_lidc_3mm_heart_dice(shared_data):
     heart = res.labels.data == L.HEART
     assert dice(heart, ts == 51) >= LIDC_3MM_DICE_MIN
     assert 200 < res.volumes_ml["heart"] < 1500
+
+
+def test_segment_command_heart(tmp_path):
+    out, rep = tmp_path / "labels.nii.gz", tmp_path / "labels.json"
+    args = ["segment", "--phantom", "--out", str(out), "--report", str(rep), "--heart"]
+    assert main(args) == 0
+    lab = read_labels(out).data
+    assert (lab == L.HEART).sum() * 0.027 == pytest.approx(
+        json.loads(rep.read_text())["volumes_ml"]["heart"], rel=1e-3
+    )
+    assert json.loads(rep.read_text())["volumes_ml"]["heart"] > 500
