@@ -5,7 +5,10 @@ LIDC chest CT (512x512x133, when ``../shared/data`` is present), its 3 mm versio
 built-in phantom: read and segmentation wall time, peak memory of the segmentation
 (numpy allocations via tracemalloc, and the process's maximum resident set), and Dice
 against TotalSegmentator (lungs, each lung, bone) and against an independently derived
-body mask (:func:`meshgen.segment.evaluate.reference_body`).
+body mask (:func:`meshgen.segment.evaluate.reference_body`); the heart segmenter
+(:func:`meshgen.segment.heart.segment_heart`, ``segment_ct(heart=True)``): its time and
+Dice against TotalSegmentator's heart (51, and 51 + left atrial appendage 61) and
+against the phantom's analytic heart.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
 from meshgen.phantom import make_phantom
 from meshgen.segment.evaluate import TOTALSEG, dice, reference_body
+from meshgen.segment.heart import segment_heart
 from meshgen.segment.pipeline import segment_ct
 
 DATA = DATA_DIR / "ct"
@@ -84,6 +88,20 @@ def report_lidc(name: str, ct_file: Path, lab_file: Path, repeat: int) -> None:
         f"lung split           {res.info['lung_split']}, airway threshold "
         f"{res.thresholds['airway_hu']} HU, bone threshold {res.thresholds['bone_hu']} HU"
     )
+    report_heart(ct, res.labels, ts == 51, np.isin(ts, TOTALSEG[L.HEART]))
+
+
+def report_heart(ct, labels, ref51, ref_heart) -> None:
+    """Heart segmenter on top of a segmentation: time, volume, Dice."""
+    t0 = time.perf_counter()
+    h = segment_heart(ct, labels)
+    t = time.perf_counter() - t0
+    print(
+        f"heart                {t:7.2f} s (on top of segment_ct), {h.volume_ml:.0f} mL "
+        f"(TS 51: {ref51.sum() * ct.voxel_volume_ml:.0f} mL)"
+    )
+    print(f"Dice heart (TS 51)   {dice(h.mask, ref51):7.4f}")
+    print(f"Dice heart (51+61)   {dice(h.mask, ref_heart):7.4f}")
 
 
 def report_phantom(repeat: int) -> None:
@@ -94,7 +112,16 @@ def report_phantom(repeat: int) -> None:
     print(f"segment (x{repeat})       {min(times):7.2f} s best, peak numpy {peak / 2**20:.0f} MiB")
     print(
         "Dice                 "
-        + ", ".join(f"{n} {dice(s == k, g == k):.4f}" for k, n in L.NAMES.items() if k)
+        + ", ".join(
+            f"{n} {dice(s == k, g == k):.4f}" for k, n in L.NAMES.items() if 0 < k < L.HEART
+        )
+    )
+    t0 = time.perf_counter()
+    h = segment_heart(ph.ct, res.labels)
+    print(
+        f"heart                {time.perf_counter() - t0:7.2f} s, {h.volume_ml:.0f} mL "
+        f"(true {np.sum(g == L.HEART) * ph.ct.voxel_volume_ml:.0f} mL), "
+        f"Dice {dice(h.mask, g == L.HEART):.4f}"
     )
 
 
