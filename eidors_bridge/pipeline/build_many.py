@@ -44,6 +44,7 @@ from eidors_bridge.pipeline.build import build
 from eidors_bridge.pipeline.cluster import RateProgress, dask_client
 from eidors_bridge.pipeline.models import BuildOptions
 from meshgen.io.atomic import atomic_write_text, read_marker
+from meshgen.segment.totalseg import is_totalseg_folder
 from meshgen.version import distribution_version
 
 __all__ = [
@@ -140,11 +141,10 @@ def _is_dicom(path: Path) -> bool:
 
 
 def _is_single_folder(folder: Path, input_kind: str) -> bool:
-    """A folder that is one input: a DICOM series, or a segmentation folder (masks)."""
+    """A folder that is one input: a DICOM series, or a TotalSegmentator mask folder."""
+    if input_kind in ("auto", "totalseg") and is_totalseg_folder(folder):
+        return True
     files = [p for p in folder.iterdir() if p.is_file()]
-    if input_kind not in ("auto", "ct", "labels"):
-        # a segmentation tool's output (one mask file per structure) is one input
-        return any(p.name.lower().endswith((".nii", ".nii.gz")) for p in files)
     return any(_is_dicom(p) for p in files[:50])
 
 
@@ -155,11 +155,10 @@ def find_inputs(inputs: Sequence[str | os.PathLike], input_kind: str = "auto") -
     ----------
     inputs : sequence of path-like
         Files, DICOM folders, or folders holding such inputs (volume files with the endings
-        of :data:`VOLUME_SUFFIXES`, DICOM series or, with a segmentation ``input_kind``,
-        segmentation folders as subfolders).
+        of :data:`VOLUME_SUFFIXES`, DICOM series, TotalSegmentator mask folders).
     input_kind : str
-        ``--input-kind``: with a kind other than ``auto``/``ct``/``labels`` a folder of NIfTI
-        masks is one input.
+        ``--input-kind``: with ``auto`` or ``totalseg`` a folder of TotalSegmentator masks
+        (:func:`meshgen.segment.totalseg.is_totalseg_folder`) is one input, not one per mask.
 
     Returns
     -------
@@ -190,7 +189,7 @@ def find_inputs(inputs: Sequence[str | os.PathLike], input_kind: str = "auto") -
         if not entries:
             raise BuildManyError(
                 f"folder {str(spec)!r} holds no inputs (volume files "
-                f"{', '.join(VOLUME_SUFFIXES)}, DICOM series or segmentation folders)"
+                f"{', '.join(VOLUME_SUFFIXES)}, DICOM series or TotalSegmentator folders)"
             )
         found += entries
     names = [n for n, _ in found]

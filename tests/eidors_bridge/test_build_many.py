@@ -55,6 +55,14 @@ def test_a_dicom_folder_given_directly_is_one_input(tmp_path):
     assert find_inputs([tmp_path / "s1"]) == [("s1", tmp_path / "s1")]
 
 
+def test_totalsegmentator_mask_folders_are_one_input_each(tmp_path):
+    for case in ("p1", "p2"):
+        for mask in ("lung_upper_lobe_left", "heart"):
+            _touch(tmp_path / "ts" / case / f"{mask}.nii.gz")
+    assert [n for n, _ in find_inputs([tmp_path / "ts"])] == ["p1", "p2"]
+    assert find_inputs([tmp_path / "ts" / "p1"], "totalseg") == [("p1", tmp_path / "ts" / "p1")]
+
+
 @pytest.mark.parametrize(
     "make, match",
     [
