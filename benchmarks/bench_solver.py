@@ -1,7 +1,9 @@
 """Solver benchmarks on the EIDORS extruded thorax model, side by side with EIDORS.
 
 Run ``python benchmarks/bench_solver.py`` (add ``--no-eidors`` to skip Octave, ``--big``
-for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that).
+for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that,
+``--model DIR`` [``--model-only``] for cold/warm forward on a ``thoraxmesh build`` folder
+such as the LIDC model).
 
 Reported: sizes, the best of ``--repeat`` wall-clock times for warm calls (the model's
 conductivity-independent structure and symbolic factorisation already built) and for the
@@ -43,6 +45,7 @@ import scipy.sparse as sp  # noqa: E402
 from _common import DATA_DIR as DATA  # noqa: E402
 from _common import run_recorded  # noqa: E402
 
+from eidors_bridge.mat.matfile import read_inverse_model, read_mat  # noqa: E402
 from solver import (  # noqa: E402
     Electrode,
     ForwardModel,
@@ -74,8 +77,6 @@ def best(fn, repeat):
 
 
 def load_thorax():
-    from eidors_bridge.mat.matfile import read_mat
-
     v = read_mat(THORAX)
     fwd, coarse = v["fwd_model"], v["coarse_model"]
     regions = list(fwd.regions.values())
@@ -191,6 +192,7 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
     sig = np.ones(fwd.n_elems)
     sig[lungs] = 0.3
     print(f"BLAS threads: {os.environ.get('OPENBLAS_NUM_THREADS')}")
+    print("load average at start (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     print(
         f"extruded thorax: {fwd.n_nodes} nodes, {fwd.n_elems} tets, {fwd.n_elec} electrodes, "
         f"{len(fwd.stimulation)} patterns, {fwd.n_meas} measurements; coarse "
@@ -287,6 +289,7 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
             f"one-step GN image {rel_x:.1e}"
         )
     print(f"EIDORS mk_approx_c2f (not rerun): {EIDORS_C2F_SECONDS:.0f} s")
+    print("load average at the end (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     fw, fc = rows[0][1], rows[0][2]
     if chol is not None:
         print(
@@ -301,6 +304,32 @@ def bench_thorax(repeat: int, with_eidors: bool) -> None:
             f"forward vs EIDORS fwd_solve ({e:.3f} s) in this run: cold {e / fc:.1f}x "
             f"(goal >= 10x), warm {e / fw:.1f}x (goal >= 20x or within 1.3x of CHOLMOD)"
         )
+
+
+# --- a built model folder (e.g. the LIDC CT) --------------------------------------------
+
+
+def bench_model(folder: Path, repeat: int) -> None:
+    """Cold and warm forward on a folder written by ``thoraxmesh build`` (no EIDORS run)."""
+    fwd = read_inverse_model(folder / "inv_model.mat").fwd_model
+    sig = np.ones(fwd.n_elems)
+    print(
+        f"\nbuilt model {folder}: {fwd.n_nodes} nodes, {fwd.n_elems} tets, {fwd.n_elec} "
+        f"electrodes, {len(fwd.stimulation)} patterns"
+    )
+    cold, _ = best(lambda: forward(fresh(fwd), sig), repeat)
+    forward(fwd, sig)
+    warm, _ = best(lambda: forward(fwd, sig), repeat)
+    chol = cholmod_reference(fwd, sig, repeat)
+    line = f"  forward cold {cold:.3f} s, warm {warm:.3f} s"
+    if chol is not None:
+        line += (
+            f"; CHOLMOD alone: factor + solve {chol['fs']:.3f} s (warm = "
+            f"{warm / chol['fs']:.2f}x), AMD analysis + factor + solve {chol['cold']:.3f} s "
+            f"(cold = {cold / chol['cold']:.2f}x)"
+        )
+    print(line)
+    cold_breakdown(fwd, sig, repeat)
 
 
 # --- 1 M tetrahedra -------------------------------------------------------------------
@@ -417,7 +446,18 @@ def main(argv=None) -> int:
     ap.add_argument("--big-only", action="store_true")
     ap.add_argument("--big-volume", type=float, default=5.5e-6, help="TetGen max tet volume")
     ap.add_argument("--coarse-volume", type=float, default=3e-4)
+    ap.add_argument(
+        "--model", type=Path, help="also a build folder (inv_model.mat), e.g. the LIDC model"
+    )
+    ap.add_argument("--model-only", action="store_true", help="just the --model folder")
     args = ap.parse_args(argv)
+    if args.model is not None:
+        if not (args.model / "inv_model.mat").is_file():
+            print(f"{args.model} has no inv_model.mat (run thoraxmesh build --out DIR)")
+            return 1
+        if args.model_only:
+            bench_model(args.model, args.repeat)
+            return 0
     if not args.big_only:
         if not THORAX.exists():
             print(f"{THORAX} not found (set THORAXMESH_DATA)")
@@ -425,6 +465,8 @@ def main(argv=None) -> int:
         bench_thorax(args.repeat, not args.no_eidors)
     if args.big or args.big_only:
         bench_big(args.big_volume, args.coarse_volume)
+    if args.model is not None:
+        bench_model(args.model, args.repeat)
     return 0
 
 
