@@ -204,12 +204,15 @@ def _lung_shell(labels: Volume, shell_mm: float = 40.0) -> np.ndarray:
     the lower ribs in front of the liver within 4 cm). Without lungs, everything."""
     d = np.asarray(labels.data)
     sp = labels.spacing
-    f = _coarse_factor(sp)
-    lungs = np.isin(d[::f, ::f], (L.RIGHT_LUNG, L.LEFT_LUNG))
+    # a ~6 mm grid: the shell is 40 mm thick, and the distance transform is the slow part
+    f = max(1, round(6.0 / float(min(sp[0], sp[1]))))
+    fz = max(1, round(6.0 / float(sp[2])))
+    lungs = np.isin(d[::f, ::f, ::fz], (L.RIGHT_LUNG, L.LEFT_LUNG))
     if not lungs.any():
         return np.ones(d.shape, dtype=bool)
-    dist = ndi.distance_transform_edt(~lungs, sampling=(sp[0] * f, sp[1] * f, sp[2]))
-    return _up(dist <= shell_mm, f, d.shape)
+    dist = ndi.distance_transform_edt(~lungs, sampling=(sp[0] * f, sp[1] * f, sp[2] * fz))
+    near = np.repeat(_up(dist <= shell_mm, f, d.shape), fz, axis=2)[:, :, : d.shape[2]]
+    return near
 
 
 def bone_groups(
@@ -342,14 +345,18 @@ def _region_info(labels, reg, body_ax, ax, dx, min_rib_ml, column_mm) -> _Region
     zs = np.bincount(key, weights=z, minlength=(n + 1) * nb).reshape(n + 1, nb)
     with np.errstate(invalid="ignore", divide="ignore"):
         zbin = np.where(cnt > 0, zs / cnt, np.nan)
-    every = np.arange((n + 1) * nb)
-    zlo = np.asarray(ndi.minimum(z, key, every)).reshape(n + 1, nb)
-    zhi = np.asarray(ndi.maximum(z, key, every)).reshape(n + 1, nb)
+    # on the region voxels only (ndimage's per-label extrema sort the whole volume)
+    zlo = np.full((n + 1) * nb, np.inf)
+    zhi = np.full((n + 1) * nb, -np.inf)
+    np.minimum.at(zlo, key, z)
+    np.maximum.at(zhi, key, z)
+    zlo, zhi = zlo.reshape(n + 1, nb), zhi.reshape(n + 1, nb)
     zlo[cnt == 0] = np.nan
     zhi[cnt == 0] = np.nan
     size_ml = cnt.sum(axis=1) * float(np.prod(sp)) / 1000.0
     span = (cnt >= 2).sum(axis=1) * _BIN_DEG
-    reach = np.asarray(ndi.maximum(dx, reg, np.arange(n + 1)))
+    reach = np.zeros(n + 1)
+    np.maximum.at(reach, r, np.abs(idx[:, 0] - ax.xm[k]) * sp[0])
     side = np.bincount(r, weights=np.sign(idx[:, 0] - ax.xm[k]), minlength=n + 1)
     right = (side > 0) == _right_is_high_i(labels)
     # a rib runs round the chest from the back towards the side as a thin hoop: at each
