@@ -41,6 +41,8 @@ def test_unknown_region_is_refused_with_the_choices():
 
 def test_missing_organ_is_refused_by_name():
     lab = make_phantom(spacing_mm=8.0).labels
+    # the phantom's truth has a heart: take it out
+    lab = lab.with_data(np.where(lab.data == L.HEART, L.SOFT_TISSUE, lab.data).astype(np.uint8))
     with pytest.raises(RegionError, match=r"heart \(label 6\)"):
         check_regions_present(lab, parse_regions("heart"))
 
