@@ -4,33 +4,40 @@ The input is the thoraxmesh bone label (:data:`meshgen.labels.BONE`, from
 :mod:`meshgen.segment.bone` or a label file), optionally widened by the CT's own HU
 (:func:`skeleton_bone`), because the segmentation's bone misses most of the thin
 anterior ribs and the sternum on a 3 mm CT. Everything is decided slice by slice
-against the body's own axes, no atlas:
+against the body's own axes (the midline is the spine's, found per slice as the bone
+20-130 mm in front of the back's skin near the body's centre line), no atlas:
 
 ``vertebrae``
-    Bone in the posterior midline column: ``|x - midline| <= column_mm`` and behind the
-    body's centre (the slice's body centroid).
+    Bone in the posterior midline column: ``|x - spine| <= column_mm`` (40 mm: body,
+    arch, transverse processes) and behind the front of the vertebral body.
 ``sternum``
-    Bone in the anterior midline: ``|x - midline| <= sternum_mm`` and within
-    ``sternum_depth_mm`` of the front of the body at the midline.
+    Bone in the anterior midline: ``|x - spine| <= sternum_mm`` and within
+    ``sternum_depth_mm`` of the front of the body.
 ``ribs``
-    The remaining pieces (26-connected, at least ``min_rib_ml``) that reach to within
-    ``joint_mm`` of the column behind the body's centre: a rib's costovertebral end.
+    The rest of the bone within 4 cm of the lungs (the rib cage) is split into regions
+    grown along the bone (a watershed on the bone voxels) from seeds: the bone's
+    26-connected cross-sections just lateral to the column (``column_mm`` to
+    ``column_mm + joint_mm`` off the spine, behind it), where each rib leaves its joints.
+    Growing from seeds keeps two ribs apart where they touch (partial volume) further
+    out. A region is a rib when it is a thin hoop: it covers at least 40 degrees round
+    the chest, reaches 20 mm beyond the column, and spans at most 35 mm of z at each
+    angle (median over 10-degree bins).
 ``other``
-    Every other bone piece: scapulae, clavicles, humeri, fragments. They never reach the
-    column, which is how they are told from ribs (a scapula lies 5-7 cm off the midline).
+    Every other bone voxel: scapulae, clavicles, humeri, contrast specks, fragments.
 
-Ribs are **numbered from the top**, on each side separately: removing the column cuts
-every rib off at its costovertebral joint, and the pieces are ordered by the height of
-their posterior ends (mean z of the voxels within ``joint_mm`` of the column); rib 1 is
-the highest rib (the clavicles never reach the column, so "below the clavicle" holds by
-construction). The numbering is refused (:class:`~meshgen.errors.SegmentationError`)
+Ribs are **numbered from the top**, on each side separately: as nested hoops, rib ``a``
+lies above rib ``b`` when the median of their height difference over the angles both
+cover is positive; rib 1 is the highest. The numbering is refused
+(:class:`~meshgen.errors.SegmentationError`)
 
-- when the CT does not reach rib 1: the lungs' apex or the highest rib touches the
-  CT's upper edge (the true rib 1 may be cut off, and every number would shift);
-- when one piece holds two posterior ends at different heights (two ribs merged, or a
-  rib fused with a scapula through partial volume), or when two consecutive posterior
-  ends lie more than ``max_gap_factor`` times the median rib spacing apart (a rib is
-  missing from the bone mask).
+- when the CT does not reach rib 1: the lungs are cut by the CT's upper edge, or the
+  highest rib touches it (the true rib 1 may be cut off, and every number would shift);
+  a clavicle taken for a rib also ends here (it reaches the shoulders at the CT's top);
+- when ribs cross (broken or merged), when two consecutive ribs lie more than
+  ``max_gap_factor`` times the median spacing apart (one missing from the bone mask),
+  when a rib spans more than ``merge_extent`` spacings in z at the front (two merged),
+  or when right and left rib ``n`` lie at different heights at the back (a rib merged
+  or missing on one side).
 
 Heights at the **anterior, midclavicular line** (:func:`rib_heights`): on each side the
 midclavicular line is half way between the midline and the lateral edge of the body in
