@@ -18,7 +18,7 @@ from eidors_bridge.commands._electrode_options import (
     parse_height,
 )
 from meshgen import labels as L
-from meshgen.electrodes.layout import layout_references, resolve_z
+from meshgen.electrodes.layout import layout_from_json, layout_references, resolve_z
 from meshgen.errors import ElectrodeError, SegmentationError
 from meshgen.phantom import make_phantom
 from meshgen.segment.landmarks import anatomy_landmarks, segmentation_landmarks
@@ -180,6 +180,17 @@ def test_cli_ring_options_name_anatomy():
     lay = layout_from_args(args)
     assert [(r.reference, r.z_mm) for r in lay.rings] == [("ics4", 0.0), ("sternal-angle", -10.0)]
     assert layout_references(lay) == {"ics4", "sternal-angle"}
+
+
+def test_layout_file_names_anatomy():
+    lay = layout_from_json(
+        {
+            "version": 1,
+            "rings": [{"n_electrodes": 16, "z_mm": 10, "reference": "sternal-angle"}],
+            "electrodes": [{"angle_deg": 30, "z_mm": 0, "reference": "xiphoid"}],
+        }
+    )
+    assert layout_references(lay) == {"sternal-angle", "xiphoid"}
 
 
 class _Counting(dict):
