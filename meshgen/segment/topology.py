@@ -103,18 +103,30 @@ def _window_max(a: np.ndarray, window: tuple[int, int, int]) -> np.ndarray:
 
     For a window of 2 along an axis the output has ``n + 1`` entries there (the lattice
     points between and around the voxels), for 1 it has ``n`` (the voxels themselves).
+    The maximum is separable: one pairwise maximum per axis of width 2.
     """
     p = np.pad(a, 1)
-    out = None
-    n = a.shape
-    for off in np.ndindex(*window):
-        sl = tuple(
-            slice(1 - (w - 1) + o, 1 - (w - 1) + o + s + w - 1)
-            for o, w, s in zip(off, window, n, strict=True)
-        )
-        out = p[sl] if out is None else np.maximum(out, p[sl])
-    assert out is not None
-    return out
+    for axis, w in enumerate(window):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        if w == 2:
+            lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+            p = np.maximum(p[tuple(lo)], p[tuple(hi)])
+        else:
+            lo[axis] = slice(1, -1)
+            p = p[tuple(lo)]
+    return p
+
+
+def _box(mask: np.ndarray, margin: int) -> tuple[slice, ...] | None:
+    """Index box of the set voxels grown by ``margin`` (clipped), ``None`` when empty."""
+    idx = [np.flatnonzero(mask.any(axis=tuple(b for b in range(3) if b != a))) for a in range(3)]
+    if idx[0].size == 0:
+        return None
+    return tuple(
+        slice(max(int(i[0]) - margin, 0), min(int(i[-1]) + 1 + margin, n))
+        for i, n in zip(idx, mask.shape, strict=True)
+    )
 
 
 def euler_characteristic(mask: np.ndarray) -> int:
@@ -145,7 +157,11 @@ def mask_topology(mask: np.ndarray) -> MaskTopology:
     >>> mask_topology(m).handles
     1
     """
-    m = np.pad(np.asarray(mask, dtype=bool), 1)
+    m = np.asarray(mask, dtype=bool)
+    box = _box(m, 0)
+    if box is None:
+        return MaskTopology(components=0, handles=0, cavities=0, euler=0)
+    m = np.pad(m[box], 1)  # the work is on the mask's box: outside it is all background
     _, b0 = ndi.label(m, structure=_CONN26)
     _, n_bg = ndi.label(~m)  # 6-connected background; the padding joins the outside
     b2 = n_bg - 1
@@ -188,6 +204,19 @@ def keep_topology(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, li
     after = np.asarray(after, dtype=bool)
     if mask_topology(after).handles <= mask_topology(before).handles:
         return after, []
+    box = _box(before, 2)
+    assert box is not None  # after has a handle, so before is not empty
+    sub, found = _keep_topology(before[box], after[box])
+    out = after.copy()
+    out[box] = sub
+    lo = np.array([b.start for b in box], dtype=np.float64)
+    return out, [
+        HandleRepair(tuple(float(v) for v in np.add(h.index, lo)), h.voxels, 0) for h in found
+    ]
+
+
+def _keep_topology(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, list[HandleRepair]]:
+    """:func:`keep_topology` on a box around ``before``."""
     comp, n = ndi.label(before & ~after, structure=_CONN26)
     gain = _component_euler_gain(after, comp, n)
     back = np.flatnonzero(gain > 0)
@@ -261,6 +290,26 @@ def fill_handles(
     top = mask_topology(m)
     if top.handles <= 0:
         return m, []
+    # Closings of up to max_radius reach max_radius + 2 voxels beyond the mask at most.
+    box = _box(m, max_radius + 2)
+    assert box is not None  # a mask with a handle is not empty
+    lo = np.array([b.start for b in box], dtype=np.float64)
+
+    def where_box(ijk: np.ndarray) -> np.ndarray:
+        return where(ijk + lo) if where is not None else ijk + lo
+
+    unit = "mm (RAS)" if where is not None else "(voxel index)"
+    sub, found = _fill_handles(m[box], top, name, max_radius, where_box, unit, strict)
+    out = m.copy()
+    out[box] = sub
+    return out, [HandleRepair(tuple(float(v) for v in np.add(h.index, lo)), h.voxels, h.radius)
+                 for h in found]  # fmt: skip
+
+
+def _fill_handles(
+    m: np.ndarray, top: MaskTopology, name: str, max_radius: int, where, unit: str, strict: bool
+) -> tuple[np.ndarray, list[HandleRepair]]:
+    """:func:`fill_handles` on a box around the mask (``where`` maps the box's indices)."""
     repairs: list[HandleRepair] = []
     out = m.copy()
     last_candidates = np.zeros((0, 3))
@@ -291,8 +340,7 @@ def fill_handles(
         return out, repairs
     at = ""
     if last_candidates.size:
-        x = where(last_candidates[:1])[0] if where is not None else last_candidates[0]
-        unit = "mm (RAS)" if where is not None else "(voxel index)"
+        x = where(last_candidates[:1])[0]
         at = f" near ({x[0]:.1f}, {x[1]:.1f}, {x[2]:.1f}) {unit}"
     raise SegmentationError(
         f"the {name} mask has {top.handles} tunnel(s){at} that a closing of {max_radius} "
