@@ -2,8 +2,9 @@
 
 ``field`` (smooth implicit surfaces from masks), ``remesh`` and ``ops`` (isotropic
 remeshing onto the implicit surface and its local operations), ``sizing`` (sizing fields,
-volume matching), ``topology`` (edges, adjacency, manifold checks), ``check``
-(self-intersections, clearances); ``extract`` composes them into :func:`extract_surfaces`.
+volume matching), ``topology`` (edges, adjacency, manifold checks, genus), ``check``
+(self-intersections, clearances), ``genus`` (lungs and heart kept genus 0, the genus of
+every region); ``extract`` composes them into :func:`extract_surfaces`.
 ``quick`` gives a marching-cubes body surface straight from CT numbers
 (:func:`quick_body_surface`), a stand-in for tests and benchmarks.
 """
