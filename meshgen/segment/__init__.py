@@ -2,7 +2,8 @@
 
 Stages, one module each: ``body`` (input checks, body without the table), ``threshold``
 (per-slice Ridler–Calvard), ``airway`` (trachea and main bronchi), ``lungs`` (right/left
-split), ``bone``, ``morph`` (mask helpers); ``pipeline`` composes them into
+split), ``bone``, ``morph`` (mask helpers), ``topology`` (Euler number, tunnels and their
+repair); ``pipeline`` composes them into
 :func:`segment_ct`. ``landmarks`` finds the carina, the lung base and apex and the
 intercostal heights used to place electrode rings; ``evaluate`` scores a segmentation
 (Dice, TotalSegmentator labels).
