@@ -31,8 +31,8 @@ where listed, else ``right`` / ``left``):
 * ``contact``: z_contact of n_electrodes random electrodes * factor; n_electrodes [1, 4],
   factor [0.5, 5] (conductivity at the reference).
 * ``random``: reference * exp(amplitude * f(x)), f a unit-variance Gaussian random field
-  (squared-exponential kernel of correlation length, random Fourier features) on the
-  element centroids; length [0.02, 0.08] m, amplitude [0.05, 0.3].
+  (squared-exponential kernel of correlation length, 128 random Fourier features) at the
+  nodes, averaged per element; length [0.02, 0.08] m, amplitude [0.05, 0.3].
 
 Every draw is
 made from the sample's own generator (:func:`sample_rng`), so sample ``i`` of seed ``s`` is
@@ -84,7 +84,7 @@ GAS = 1e-4
 #: Depth of the soft edge of a layer, as a fraction of lung depth.
 EDGE = 0.05
 #: Random Fourier features of the Gaussian random field.
-_FEATURES = 256
+_FEATURES = 128
 SIDES = ("both", "right", "left")
 
 
@@ -101,6 +101,8 @@ class Anatomy:
     Attributes
     ----------
     centroids : ndarray of shape (n_elems, 3)
+    nodes : ndarray of shape (n_nodes, 3)
+    elems : ndarray of shape (n_elems, 4)
     lungs : dict of str to ndarray
         ``"right"`` / ``"left"``: element indices of each lung.
     depth : ndarray of shape (n_elems,)
@@ -116,6 +118,8 @@ class Anatomy:
     """
 
     centroids: np.ndarray
+    nodes: np.ndarray
+    elems: np.ndarray
     lungs: dict[str, np.ndarray]
     depth: np.ndarray
     heart: np.ndarray | None
@@ -168,7 +172,7 @@ class Anatomy:
             if cem_electrodes is None
             else np.asarray(cem_electrodes, dtype=np.int64)
         )
-        return cls(cen, lungs, depth, heart, ref, cem, z)
+        return cls(cen, fwd.nodes, fwd.elems, lungs, depth, heart, ref, cem, z)
 
     def lung_elements(self, side: str) -> np.ndarray:
         """Elements of one lung, or of both (``side="both"``; a missing lung is empty)."""
@@ -293,11 +297,13 @@ def _contact(a: Anatomy, p: dict, rng: np.random.Generator) -> Draw:
 
 
 def _random(a: Anatomy, p: dict, rng: np.random.Generator) -> Draw:
-    # random Fourier features of exp(-|x - x'|^2 / (2 length^2)): unit variance, smooth
-    omega = rng.standard_normal((a.centroids.shape[1], _FEATURES)) / p["length"]
+    # random Fourier features of exp(-|x - x'|^2 / (2 length^2)): unit variance, smooth;
+    # evaluated at the nodes and averaged per element (5x fewer points than centroids)
+    omega = rng.standard_normal((a.nodes.shape[1], _FEATURES)) / p["length"]
     phase = rng.uniform(0.0, 2.0 * np.pi, _FEATURES)
     amp = rng.standard_normal(_FEATURES)
-    f = np.cos(a.centroids @ omega + phase) @ amp * np.sqrt(2.0 / _FEATURES)
+    f_nodes = np.cos(a.nodes @ omega + phase) @ amp * np.sqrt(2.0 / _FEATURES)
+    f = f_nodes[a.elems].mean(axis=1)
     return Draw(a.reference * np.exp(p["amplitude"] * f), None, p)
 
 

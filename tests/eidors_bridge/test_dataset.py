@@ -158,6 +158,9 @@ def test_random_field_is_smooth_and_seeded(model_dirs):
     d1, d2 = (draw("random", a, sample_rng(5, 2)) for _ in range(2))
     np.testing.assert_array_equal(d1.sigma, d2.sigma)
     other = draw("random", a, sample_rng(5, 3))
+    # a unit-variance field times the amplitude (averaged over 4 nodes per element)
+    sd = np.std(np.log(d1.sigma / a.reference))
+    assert 0.2 * d1.params["amplitude"] < sd < 1.5 * d1.params["amplitude"]
     assert not np.array_equal(d1.sigma, other.sigma)
 
 
