@@ -36,8 +36,12 @@ mediastinum between them), no soft-tissue mass between the lungs deep enough to 
 heart, a heart region touching the first or last slice (the CT does not cover the whole
 heart), and a heart volume outside ``volume_ml`` (200-1500 mL for an adult).
 
-On the LIDC CT of the shared data (contrast-enhanced) the Dice coefficient against
-TotalSegmentator's heart label (51) is printed by ``benchmarks/bench_segment.py``.
+Measured (``benchmarks/bench_segment.py``): Dice against TotalSegmentator's heart label
+(51) of the LIDC CT of the shared data (a contrast-enhanced scan) 0.846 on its 3 mm version
+and 0.798 at full resolution (503 mL against TotalSegmentator's 370 mL: the root of the
+ascending aorta and the pulmonary trunk stay in, there being no fat plane at the valves);
+0.98 on the phantom's analytic heart. The issue's target of 0.85 is not reached at full
+resolution yet: the vessel stems need a tubular model, not only the opening.
 """
 
 from __future__ import annotations
