@@ -39,6 +39,7 @@ from meshgen.surface.genus import GENUS_ZERO_REGIONS, check_genus, cut_handles
 from meshgen.surface.remesh import remesh
 from meshgen.surface.sizing import feature_sizing, local_sizing, match_volume, signed_volume
 from meshgen.surface.topology import (
+    component_genus,
     face_components,
     manifold_problems,
     remove_unused_points,
@@ -131,8 +132,8 @@ def surface_from_implicit(
     refine_levels : int
         How many times to refine locally where the surface self-intersects.
     retries : int
-        If it still self-intersects, how many times to start over with the edge length
-        times 0.75 (a warning says so).
+        If it still self-intersects (or, with ``genus_zero``, has a handle), how many
+        times to start over with the edge length times 0.75 (a warning says so).
     min_edge : float, optional
         Shortest edge (mm) the thickness adaptation may use; default a quarter of ``edge``.
     grid_ratio : float
@@ -155,13 +156,16 @@ def surface_from_implicit(
             implicit, edge, name, keep, refine_levels,
             0.25 * edge if min_edge is None else float(min_edge), grid_ratio, genus_zero,
         )  # fmt: skip
-        if n_pairs == 0 or attempt == retries:
+        # a remeshing at a coarse edge can also fold a thin sheet into a handle
+        handle = genus_zero and bool(np.any(component_genus(faces) > 0))
+        if (n_pairs == 0 and not handle) or attempt == retries:
             break
         edge *= 0.75
         log.warning(
-            "%s surface still self-intersects at %.1f mm edges (target %.1f): "
+            "%s surface still %s at %.1f mm edges (target %.1f): "
             "retrying the whole surface at %.1f mm",
             name,
+            "has a handle" if handle else "self-intersects",
             edge / 0.75,
             target,
             edge,
