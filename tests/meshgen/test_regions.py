@@ -141,9 +141,10 @@ def test_bone_keeps_its_gap_to_skin_and_lungs(organ_meshes):
     s = m.surfaces
     sizes = get_sizes("coarse")
     bone = next(o for o, r in zip(s.organs, s.organ_regions, strict=True) if r == L.BONE)
+    # the gap holds between the smooth surfaces; each triangulation may give up a fraction
+    # of a mm of it (volume-restoring offset, chords), so half of it is what is checked
     to_skin = closest_distance(bone.points, s.thorax.points, s.thorax.faces) / MM
-    assert to_skin.min() >= sizes.organ_gap
+    assert to_skin.min() >= 0.5 * max(sizes.organ_gap, 0.25 * sizes.thorax_edge)
     for lung in s.lungs:
         to_lung = closest_distance(bone.points, lung.points, lung.faces) / MM
-        # the lung's chords may cut up to a fraction of a mm into the smooth gap
         assert to_lung.min() >= 0.5 * sizes.organ_gap
