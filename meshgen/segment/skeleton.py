@@ -74,6 +74,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _CONN26 = np.ones((3, 3, 3), dtype=bool)
+_DISC3 = ndi.generate_binary_structure(2, 1)
 
 
 @dataclass(frozen=True)
@@ -222,6 +223,51 @@ def _lung_shell(labels: Volume, shell_mm: float = 40.0) -> np.ndarray:
     return near
 
 
+_SCAPULA_MM = 8.0
+
+
+def _outer_layer(cand: np.ndarray, labels: Volume, ax: _Axes) -> np.ndarray:
+    """The bone of ``cand`` lying outside the innermost bone layer round the lungs.
+
+    The scapula lies behind the ribs, over the muscles of the back: further from the lungs
+    than the ribs, which sit on the pleura (LIDC: 95 % of the ribs' posterior voxels lie
+    within 10 mm of the lungs, 95 % of the scapulae's beyond 14 mm). Per slice and 10-degree
+    angle round the spine, the innermost bone is the nearest to the lungs within 15 mm up or
+    down (a rib is always there); bone more than ``_SCAPULA_MM`` further out is the outer
+    layer.
+    """
+    out = np.zeros(cand.shape, dtype=bool)
+    idx = np.argwhere(cand)
+    if not idx.size:
+        return out
+    sp = labels.spacing
+    k = idx[:, 2]
+    dist = _lung_distance(labels)[cand]
+    theta = np.degrees(np.arctan2((idx[:, 1] - ax.yc[k]) * sp[1], (idx[:, 0] - ax.xm[k]) * sp[0]))
+    b = np.clip(np.nan_to_num((theta + 180.0) // _BIN_DEG).astype(np.int64), 0, 35)
+    inner = np.full((cand.shape[2], 36), np.inf)
+    np.minimum.at(inner, (k, b), dist)
+    half = max(1, round(15.0 / float(sp[2])))
+    inner = ndi.minimum_filter1d(inner, 2 * half + 1, axis=0, mode="nearest")
+    far = dist > inner[k, b] + _SCAPULA_MM
+    out[tuple(idx[far].T)] = True
+    return out
+
+
+def _lung_distance(labels: Volume) -> np.ndarray:
+    """Distance to the lungs (mm) on a ~3 mm grid, repeated onto the labels' grid; without
+    lungs, zero everywhere."""
+    d = np.asarray(labels.data)
+    sp = labels.spacing
+    f = max(1, round(3.0 / float(min(sp[0], sp[1]))))
+    fz = max(1, round(3.0 / float(sp[2])))
+    lungs = np.isin(d[::f, ::f, ::fz], (L.RIGHT_LUNG, L.LEFT_LUNG))
+    if not lungs.any():
+        return np.zeros(d.shape, dtype=np.float32)
+    dist = ndi.distance_transform_edt(~lungs, sampling=(sp[0] * f, sp[1] * f, sp[2] * fz))
+    return np.repeat(_up(dist.astype(np.float32), f, d.shape), fz, axis=2)[:, :, : d.shape[2]]
+
+
 def bone_groups(
     labels: Volume,
     bone: np.ndarray | None = None,
@@ -281,7 +327,13 @@ def _split(labels, bone, column_mm, sternum_mm, sternum_depth_mm, joint_mm, min_
             & ((ax.yf[None, None, :] - jj) * sp[1] <= sternum_depth_mm)
         )
         rest = bone & ~column & ~sternum
-        cage = rest & _lung_shell(labels)
+        # the ribs surround the lungs; bone within the lungs' hull off the midline is
+        # contrast in the heart and the great veins (which would join rib 1 to the clavicle)
+        lungs = np.isin(d, (L.RIGHT_LUNG, L.LEFT_LUNG))
+        hull = ndi.binary_erosion(_lung_hull(lungs, sp), structure=_DISC3[:, :, None])
+        cage = rest & _lung_shell(labels) & ~hull
+        # off the cage, the scapula can no longer join a rib
+        cage &= ~_outer_layer(cage & back & (dx > column_mm + joint_mm), labels, ax)
         band = cage & back & (dx <= column_mm + joint_mm)
     # seeds: each rib's cross-section just lateral to the column (the cut at its joint)
     seeds, n_seeds = ndi.label(band, structure=_CONN26)
@@ -314,6 +366,9 @@ def _split(labels, bone, column_mm, sternum_mm, sternum_depth_mm, joint_mm, min_
 
 
 _BIN_DEG = 10.0
+# a rib reaches this far behind the front of the vertebral body (LIDC: ribs 41-102 mm,
+# the clavicle 5 mm)
+_BEHIND_SPINE_MM = 20.0
 
 
 @dataclass(frozen=True)
@@ -364,6 +419,10 @@ def _region_info(labels, reg, body_ax, ax, dx, min_rib_ml, column_mm) -> _Region
     span = (cnt >= 2).sum(axis=1) * _BIN_DEG
     reach = np.zeros(n + 1)
     np.maximum.at(reach, r, np.abs(idx[:, 0] - ax.xm[k]) * sp[0])
+    # a rib starts at its joints beside the vertebral body and goes back to the transverse
+    # process; a clavicle (or a piece of it) seeded at the top stays in front of the spine
+    behind = np.full(n + 1, np.inf)
+    np.minimum.at(behind, r, (idx[:, 1] - ax.yc[k]) * sp[1])
     side = np.bincount(r, weights=np.sign(idx[:, 0] - ax.xm[k]), minlength=n + 1)
     right = (side > 0) == _right_is_high_i(labels)
     # a rib runs round the chest from the back towards the side as a thin hoop: at each
@@ -377,6 +436,7 @@ def _region_info(labels, reg, body_ax, ax, dx, min_rib_ml, column_mm) -> _Region
         & (span >= 40.0)
         & (reach >= column_mm + 20.0)
         & (np.nan_to_num(tall, nan=np.inf) <= 35.0)
+        & (behind <= -_BEHIND_SPINE_MM)
     )
     return _Regions(is_rib, right, zbin, cnt, zlo, zhi)
 
