@@ -29,7 +29,11 @@ liver and stomach under it. The method uses exactly that, on a grid of about
    pulmonary veins are narrower than ``2 * opening_mm``); the largest component, its
    holes filled slice by slice.
 6. **Refinement** on the CT's grid in a one-coarse-voxel band: heart where the CT is
-   above ``fat_hu`` and not lung or airway.
+   above ``fat_hu`` and not lung or airway. Then a **rim threshold** over the whole mask,
+   ``rim_share`` (0.25) of the way from ``fat_hu`` to the heart's median HU, on a ~2 mm
+   in-plane mean: it takes off the partial-volume rim of pericardium and epicardial fat
+   (about 60 HU on a contrast-enhanced scan; no change where the heart is as dark as
+   soft tissue, as in the phantom).
 
 Refused with :class:`~meshgen.errors.SegmentationError`: no lungs on both sides (no
 mediastinum between them), no soft-tissue mass between the lungs deep enough to be a
@@ -37,11 +41,16 @@ heart, a heart region touching the first or last slice (the CT does not cover th
 heart), and a heart volume outside ``volume_ml`` (200-1500 mL for an adult).
 
 Measured (``benchmarks/bench_segment.py``): Dice against TotalSegmentator's heart label
-(51) of the LIDC CT of the shared data (a contrast-enhanced scan) 0.846 on its 3 mm version
-and 0.798 at full resolution (503 mL against TotalSegmentator's 370 mL: the root of the
-ascending aorta and the pulmonary trunk stay in, there being no fat plane at the valves);
-0.98 on the phantom's analytic heart. The issue's target of 0.85 is not reached at full
-resolution yet: the vessel stems need a tubular model, not only the opening.
+(51) of the LIDC CT of the shared data (a contrast-enhanced scan) 0.852 on its 3 mm version
+(384 mL against TotalSegmentator's 375 mL) and 0.817 at full resolution (461 mL against
+370 mL; 0.846 and 0.798 without the rim threshold); 0.98 on the phantom's analytic heart.
+The issue's target of 0.85 is not reached at full resolution yet: of the remaining false
+positives about 44 mL are the root of the ascending aorta (TS 52), some 15 mL the superior
+vena cava and pulmonary veins, and most of the rest the pulmonary trunk (which TS's
+``total`` task does not label), there being no fat plane at the valves. They lie within
+the heart's own height (not above it), fused with the atria in every slice, so cutting
+them needs a tubular model (tracking the ascending aorta's and the trunk's round cross
+sections down from the arch to the valve planes), not only the opening.
 """
 
 from __future__ import annotations
@@ -126,6 +135,7 @@ def segment_heart(
     seed_share: float = 0.6,
     gradient_mm: float = 2.1,
     min_depth_mm: float = 20.0,
+    rim_share: float = 0.25,
     volume_ml: tuple[float, float] = (200.0, 1500.0),
 ) -> HeartResult:
     """Segment the heart of a chest CT, given its thorax labels (method: module docstring).
@@ -150,6 +160,9 @@ def segment_heart(
     min_depth_mm : float
         The heart seed must lie at least this deep inside the soft tissue between the
         lungs (mm).
+    rim_share : float
+        The final boundary threshold lies this share of the way from ``fat_hu`` to the
+        heart's median HU (0: ``fat_hu`` alone).
     volume_ml : (float, float)
         Plausible heart volumes (mL).
 
@@ -235,6 +248,15 @@ def segment_heart(
         if f > 1
         else region & ok(tuple(slice(0, n) for n in hu.shape))
     )
+    # Partial-volume rim: a threshold a quarter of the way from fat to the heart's median
+    # HU (about 60 HU with contrast, fat_hu without), on an in-plane mean over about 2 mm
+    # against noise, takes off the pericardium and epicardial fat the fat_hu boundary keeps.
+    rim_hu = fat_hu + rim_share * (float(np.median(hu[mask])) - fat_hu) if mask.any() else fat_hu
+    box = ndi.find_objects(mask.view(np.uint8))
+    if box and rim_hu > fat_hu:
+        b = box[0]
+        n = [max(1, round(2.1 / sp[0])), max(1, round(2.1 / sp[1])), 1]
+        mask[b] &= ndi.uniform_filter(hu[b], size=n) > rim_hu
     ml = float(np.count_nonzero(mask)) * ct.voxel_volume_ml
     if not volume_ml[0] <= ml <= volume_ml[1]:
         raise SegmentationError(

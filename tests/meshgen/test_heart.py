@@ -16,9 +16,9 @@ from meshgen.segment.evaluate import dice
 from meshgen.segment.heart import segment_heart
 from meshgen.segment.pipeline import segment_ct
 
-# measured: phantom 3 mm 0.983; LIDC 3 mm 0.846 against TotalSegmentator's heart (51)
+# measured: phantom 3 mm 0.983; LIDC 3 mm 0.852 against TotalSegmentator's heart (51)
 PHANTOM_DICE_MIN = 0.95
-LIDC_3MM_DICE_MIN = 0.82
+LIDC_3MM_DICE_MIN = 0.83
 
 
 @pytest.fixture(scope="module")
