@@ -21,7 +21,11 @@ against the body's own axes (the midline is the spine's, found per slice as the 
     Growing from seeds keeps two ribs apart where they touch (partial volume) further
     out. A region is a rib when it is a thin hoop: it covers at least 40 degrees round
     the chest, reaches 20 mm beyond the column, and spans at most 35 mm of z at each
-    angle (median over 10-degree bins).
+    angle (median over 10-degree bins), and reaches 20 mm behind the front of the
+    vertebral body (its joints; a clavicle stays in front). Kept off the cage before the
+    growing: bone inside the lungs' convex hull (contrast in the heart and great veins) and,
+    behind and lateral to the column, bone more than 8 mm further from the lungs than the
+    innermost bone at that angle within 15 mm up or down (the scapula, outside the ribs).
 ``other``
     Every other bone voxel: scapulae, clavicles, humeri, contrast specks, fragments.
 

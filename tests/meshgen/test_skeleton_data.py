@@ -28,10 +28,21 @@ def test_bone_groups_dice_against_totalsegmentator(lidc3):
     bone = skeleton_bone(src.labels, src.ct)
     assert bone.sum() > (np.asarray(src.labels.data) == 4).sum()  # the CT adds thin ribs
     g = bone_groups(src.labels, bone)
-    # measured: ribs 0.61, vertebrae 0.57, sternum 0.36 (the sternum is thin, low in HU)
-    assert dice(g["ribs"], (ts >= 92) & (ts <= 115)) > 0.5
+    # measured: ribs 0.67, vertebrae 0.59, sternum 0.35 (the sternum is thin, low in HU)
+    assert dice(g["ribs"], (ts >= 92) & (ts <= 115)) > 0.62
     assert dice(g["vertebrae"], (ts >= 25) & (ts <= 50)) > 0.5
     assert dice(g["sternum"], ts == 116) > 0.3
+
+
+def test_ribs_hold_no_scapula_clavicle_or_contrast(lidc3):
+    """The scapulae (outside the innermost bone layer), the clavicles (never behind the
+    spine) and contrast in the heart and veins (inside the lungs' hull) stay off the ribs."""
+    src, ts = lidc3
+    ribs = bone_groups(src.labels, skeleton_bone(src.labels, src.ct))["ribs"]
+    t = ts[ribs]
+    # measured: 0.2 % scapula, no clavicle, 0.4 % heart and vessels (20 % before)
+    assert np.isin(t, (71, 72, 73, 74)).mean() < 0.02
+    assert ((t >= 51) & (t <= 68)).mean() < 0.02
 
 
 def test_rib_numbering_is_right_or_refused(lidc3):
