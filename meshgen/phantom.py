@@ -16,8 +16,9 @@ patient's right, ``+y`` anterior, ``+z`` head), sampled on a regular grid:
 - air outside (-1000 HU), optionally a patient table, Gaussian blur and seeded noise.
 
 Labels use :mod:`meshgen.labels` (1 soft tissue, 2 right lung, 3 left lung, 4 bone,
-5 airways, 6 heart, 7 great vessels: the descending aorta). Airway lumen inside a lung's outline counts as lung, as in TotalSegmentator's
-lobes; label 5 is the trachea and the extrapulmonary main bronchi.
+5 airways, 6 heart, 7 great vessels: the descending aorta). Airway lumen inside a lung's
+outline counts as lung, as in TotalSegmentator's lobes; label 5 is the trachea and the
+extrapulmonary main bronchi.
 """
 
 from __future__ import annotations
