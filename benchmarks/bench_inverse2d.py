@@ -183,6 +183,11 @@ def measured(models: Path) -> dict:
         k: cell_weights(m.fwd_model, m.reconstruction_model, m.fwd_model.coarse2fine)
         for k, m in imdls.items()
     }
+    for kind, w in weights.items():
+        lung = float((w.volume * (w.lung_right + w.lung_left)).sum() / w.volume.sum())
+        out.setdefault("lung_volume_share", {})[kind] = lung
+        print(f"3D-{kind.upper()}: the lungs are {100 * lung:.1f} % of the imaged volume "
+              "(chance level of 'lung %')")  # fmt: skip
     pig_hp: dict[str, float] = {}
     shown: dict[str, dict[str, np.ndarray]] = {}
     header = (f"{'recording':18s} {'model':5s} {'frames':>6s} {'hp':>8s} {'run s':>6s} "
