@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from eidors_bridge.figures.build import build_figures
+from eidors_bridge.figures.build import build_figures, figure_fields
 from meshgen.childproc import die_with_parent
 
 if TYPE_CHECKING:
@@ -65,6 +65,13 @@ class BackgroundFigures:
     """
 
     def __init__(self, b: BuiltModels, work: Path, **parts: bool) -> None:
+        if parts.get("models", True):
+            # solved here, not in the child: see figure_fields
+            try:
+                parts = {**parts, "fields": figure_fields(b)}
+            except Exception as exc:  # pictures are never fatal to a build
+                log.warning("solving for the sensitivity and current figures failed: %s", exc)
+                parts = {**parts, "fields": None}
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe(duplex=False)
         args = (child, os.getpid(), b, Path(work), parts)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,7 +23,7 @@ from solver.forward import forward, sensitivity
 if TYPE_CHECKING:
     from eidors_bridge.pipeline.models import BuiltModels
 
-__all__ = ["build_figures", "paper_pairs"]
+__all__ = ["FigureFields", "build_figures", "figure_fields", "paper_pairs"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,54 @@ def lung_conductivity(model, lungs: float = LUNG_SIGMA, background: float = 1.0)
     return sigma
 
 
+@dataclass(frozen=True, eq=False)
+class FigureFields:
+    """The solved fields the build figures draw (see :func:`figure_fields`).
+
+    Attributes
+    ----------
+    drive, pickup : (int, int)
+        Electrode pairs of the sensitivity figure, 0-based.
+    sensitivity : ndarray
+        Sensitivity density per element at 1 S/m.
+    current : ndarray of shape (n_elems, 3)
+        Current density of the first stimulation, lungs at :data:`LUNG_SIGMA`.
+    source, sink : int
+        Electrodes of that stimulation, 0-based.
+    """
+
+    drive: tuple[int, int]
+    pickup: tuple[int, int]
+    sensitivity: np.ndarray
+    current: np.ndarray
+    source: int
+    sink: int
+
+
+def figure_fields(b: BuiltModels) -> FigureFields:
+    """Solve what the sensitivity and current figures draw, on ``b.fwd_model``.
+
+    A build calls this in its own process before the figure child is forked: the sparse
+    Cholesky factorisation (CHOLMOD, threaded BLAS) crashed in a forked child when the
+    parent had BLAS or other threads running, while plotting alone is safe there.
+    """
+    fwd = b.fwd_model
+    layout = b.options.resolved_layout()
+    n_ring = layout.rings[0].n_elec if layout.rings else fwd.n_elec
+    drive, pickup = paper_pairs(n_ring)
+    sens = sensitivity(fwd, 1.0, drive, pickup, density=True)
+    res = forward(fwd, lung_conductivity(fwd))
+    stim0 = fwd.stimulation[0].stim_pattern
+    return FigureFields(
+        drive=drive,
+        pickup=pickup,
+        sensitivity=sens,
+        current=res.current_density()[:, :, 0],
+        source=int(np.argmax(stim0)),
+        sink=int(np.argmin(stim0)),
+    )
+
+
 def _attempt(figs: list, title: str, caption: str, make: Callable[[], Path]) -> None:
     try:
         path = make()
@@ -62,7 +111,12 @@ def _attempt(figs: list, title: str, caption: str, make: Callable[[], Path]) -> 
 
 
 def build_figures(
-    b: BuiltModels, work: Path, *, segmentation: bool = True, models: bool = True
+    b: BuiltModels,
+    work: Path,
+    *,
+    segmentation: bool = True,
+    models: bool = True,
+    fields: FigureFields | None = None,
 ) -> list[tuple[str, str, str]]:
     """Render the build's PNGs into ``work``; returns ``(title, file, caption)`` rows.
 
@@ -76,6 +130,8 @@ def build_figures(
         Draw the segmentation figure, and the figures of the meshes and the forward model
         (both by default; one part alone lets the segmentation figure render while the
         meshes are being made).
+    fields : FigureFields, optional
+        The solved fields of :func:`figure_fields`; solved here when not given.
     """
     figs: list[tuple[str, str, str]] = []
     ct = b.source.ct
@@ -108,13 +164,8 @@ def build_figures(
         f"{fwd.n_elec} electrodes on the skin; electrode 1 on the anterior midline (paper Fig. 6).",
         lambda: F.plot_electrodes(fm, work / "electrodes.png"),
     )
-    n_ring = (
-        b.options.resolved_layout().rings[0].n_elec
-        if b.options.resolved_layout().rings
-        else fwd.n_elec
-    )
-    drive, pickup = paper_pairs(n_ring)
-    sens = sensitivity(fwd, 1.0, drive, pickup, density=True)
+    f = fields if fields is not None else figure_fields(b)
+    drive, pickup, sens = f.drive, f.pickup, f.sensitivity
     _attempt(
         figs,
         "Sensitivity",
@@ -124,11 +175,7 @@ def build_figures(
             fwd, sens, work / "sensitivity.png", drive=drive, pickup=pickup, unit="V m^-3/(S/m)"
         ),
     )
-    sigma = lung_conductivity(fwd)
-    res = forward(fwd, sigma)
-    j = res.current_density()[:, :, 0]
-    stim0 = fwd.stimulation[0].stim_pattern
-    src, snk = int(np.argmax(stim0)), int(np.argmin(stim0))
+    j, src, snk = f.current, f.source, f.sink
     _attempt(
         figs,
         "Current density",
