@@ -312,6 +312,15 @@ def mesh_thorax(
     check_regions_present(labels, organs)
     found: dict[str, list[ElectrodeInfo]] = {}
 
+    def refuse_crop_faces(sites) -> None:
+        # before imprinting and TetGen: a ring on a crop face is refused in seconds
+        check_crop_faces(
+            labels,
+            [e.number for e in sites],
+            np.array([e.centre for e in sites]),
+            allow_implausible=allow_implausible,
+        )
+
     def imprint(surfaces):
         surfaces, found["fwd"], found["inv"] = imprint_thorax_surfaces(
             surfaces,
@@ -319,13 +328,7 @@ def mesh_thorax(
             landmarks=landmarks,
             mesh_size=electrode_mesh_size,
             inverse_mesh_size=inverse_electrode_mesh_size,
-        )
-        # before TetGen: a ring on a crop face is refused in seconds, not after meshing
-        check_crop_faces(
-            labels,
-            [e.number for e in found["fwd"]],
-            np.array([e.centre for e in found["fwd"]]),
-            allow_implausible=allow_implausible,
+            on_placed=refuse_crop_faces,
         )
         return surfaces
 

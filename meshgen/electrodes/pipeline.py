@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -39,6 +39,7 @@ def add_electrodes(
     max_distance: float = 0.01,
     mesh_ratio: float = MESH_RATIO,
     grading: float | None = GRADING,
+    on_placed: Callable[[list[ElectrodeSite]], None] | None = None,
 ) -> tuple[TriSurface, list[ElectrodeInfo]]:
     """Place and imprint electrodes.
 
@@ -61,6 +62,9 @@ def add_electrodes(
     grading : float or None
         Size growth of the skin triangles away from an outline (see
         :func:`imprint_electrodes`); ``None`` keeps the imprinted triangles.
+    on_placed : callable, optional
+        Called with the placed sites before the (slower) imprinting, e.g. to refuse
+        a ring on a crop face in seconds.
 
     Returns
     -------
@@ -81,6 +85,8 @@ def add_electrodes(
         if not len(layout):
             raise ElectrodeError("no electrodes given")
         sites = project_sites(surface, [_as_site(s) for s in layout], max_distance)
+    if on_placed is not None:
+        on_placed(list(sites))
     t1 = time.perf_counter()
     out, infos = imprint_electrodes(
         surface, sites, mesh_size=mesh_size, mesh_ratio=mesh_ratio, grading=grading
@@ -120,6 +126,7 @@ def imprint_thorax_surfaces(
     landmarks: Mapping[str, float] | None = None,
     mesh_size: float | None = None,
     inverse_mesh_size: float | None = None,
+    on_placed: Callable[[list[ElectrodeSite]], None] | None = None,
 ) -> tuple[Any, list[ElectrodeInfo], list[ElectrodeInfo]]:
     """The same electrode layout on the forward and the inverse skin of a thorax.
 
@@ -140,6 +147,8 @@ def imprint_thorax_surfaces(
         Electrode triangle size on the inverse skin, metres. Default: 1.5 times the
         largest electrode's equivalent radius (a circle becomes a hexagon of 6
         triangles), so the coarse inverse mesh stays coarse; areas are exact either way.
+    on_placed : callable, optional
+        Called with the sites placed on the forward skin, before any imprinting.
 
     Returns
     -------
@@ -150,7 +159,12 @@ def imprint_thorax_surfaces(
     sizes = getattr(surfaces, "sizes", None)
     ratio = sizes.electrode_ratio if sizes is not None else MESH_RATIO
     thorax, fwd = add_electrodes(
-        surfaces.thorax, layout, landmarks=landmarks, mesh_size=mesh_size, mesh_ratio=ratio
+        surfaces.thorax,
+        layout,
+        landmarks=landmarks,
+        mesh_size=mesh_size,
+        mesh_ratio=ratio,
+        on_placed=on_placed,
     )
     if inverse_mesh_size is None:
         inverse_mesh_size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)

@@ -25,6 +25,7 @@ __all__ = [
     "check_crop_faces",
     "check_overlaps",
     "crop_face_electrodes",
+    "crop_free_heights",
     "local_frame",
     "place_electrodes",
     "project_sites",
@@ -445,6 +446,57 @@ def crop_face_electrodes(
     ]
 
 
+def crop_free_heights(volume: Volume) -> tuple[float, float, float, float] | None:
+    """The longest run of slices where the body touches no side face of the image.
+
+    Parameters
+    ----------
+    volume : Volume
+        The label volume the skin came from (0 outside).
+
+    Returns
+    -------
+    tuple of float or None
+        ``(z_low, z_high)`` in RAS mm and the same heights as fractions of the body's
+        length along the slices (0 its lowest slice, 1 its highest; the skin's own
+        extent differs by the smoothing, so these are approximate); ``None`` when the
+        body touches a side face on every slice (or is empty).
+
+    Examples
+    --------
+    >>> d = np.zeros((10, 10, 10), np.uint8)
+    >>> d[2:8, 2:8, 1:9] = 1
+    >>> d[0:8, 2:8, 1:4] = 1  # cut by the i = 0 face on slices 1-3
+    >>> crop_free_heights(Volume(d, np.eye(4)))
+    (4.0, 8.0, 0.43, 1.0)
+    """
+    data = np.asarray(volume.data) != 0
+    body = data.any(axis=(0, 1))
+    if not body.any():
+        return None
+    touches = data[0].any(axis=0) | data[-1].any(axis=0) | data[:, 0].any(axis=0)
+    touches |= data[:, -1].any(axis=0)
+    free = body & ~touches
+    if not free.any():
+        return None
+    # longest run of free slices: run starts and ends from the padded difference
+    step = np.diff(np.concatenate([[0], free.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(step == 1), np.flatnonzero(step == -1) - 1
+    r = int(np.argmax(ends - starts))
+    k = np.flatnonzero(body)
+    ks = np.array([starts[r], ends[r], k[0], k[-1]], dtype=float)
+    z = volume.affine[2, 2] * ks + volume.affine[2, 3]
+    lo, hi = sorted(z[:2])
+    base, top = sorted(z[2:])
+    span = max(top - base, 1e-9)
+    return (
+        float(lo),
+        float(hi),
+        round(float((lo - base) / span), 2),
+        round(float((hi - base) / span), 2),
+    )
+
+
 def check_crop_faces(
     volume: Volume,
     numbers: Sequence[int],
@@ -469,10 +521,17 @@ def check_crop_faces(
     where = "; ".join(
         f"{side}: {', '.join(str(n) for n in ns)}" for side, ns in sorted(by_side.items())
     )
+    clear = crop_free_heights(volume)
+    hint = (
+        f" (here: --ring-z between {clear[0]:.0f}mm and {clear[1]:.0f}mm, about "
+        f"{clear[2]:.2f} to {clear[3]:.2f} of the thorax length)"
+        if clear is not None
+        else ""
+    )
     msg = (
         f"{len(hits)} of {len(numbers)} electrodes lie on the flat faces where the image "
         f"cuts through the body ({where}): the field of view is too narrow there; use a CT "
-        "with a wider field of view, or ring heights where the body is inside the image"
+        f"with a wider field of view, or ring heights where the body is inside the image{hint}"
     )
     if not allow_implausible:
         raise ElectrodeError(msg + " (or --allow-implausible to mesh it anyway)")

@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from meshgen import labels as L
-from meshgen.electrodes.placement import check_crop_faces, crop_face_electrodes
+from meshgen.electrodes.placement import (
+    check_crop_faces,
+    crop_face_electrodes,
+    crop_free_heights,
+)
 from meshgen.errors import ElectrodeError, SegmentationError
 from meshgen.phantom import make_phantom
 from meshgen.segment.pipeline import segment_ct
@@ -140,3 +144,26 @@ def test_electrodes_on_crop_faces_are_named_by_side():
     assert "patient's right: 4, 5, 6" in str(info.value)
     # the whole body inside the image: nothing on a crop face
     assert crop_face_electrodes(ellipsoid_labels(6.0), range(1, 17), _ring(16, 150, 110)) == []
+
+
+def test_crop_face_refusal_names_the_heights_that_are_clear():
+    # a body inside the image above slice 12 and cut by both side faces below it
+    d = np.zeros((30, 30, 40), np.uint8)
+    d[5:25, 5:25, 2:38] = 1
+    d[:, 5:25, 2:12] = 1
+    aff = np.diag([2.0, 2.0, 3.0, 1.0])
+    aff[2, 3] = -100.0
+    v = Volume(d, aff)
+    lo, hi, f_lo, f_hi = crop_free_heights(v)
+    assert (lo, hi) == (-100.0 + 3 * 12, -100.0 + 3 * 37)
+    assert (f_lo, f_hi) == (round(10 / 35, 2), 1.0)
+    # a ring at slice 5 touches the i faces; the message says where to put it instead
+    c = np.array([[0.0, 30.0, -85.0], [58.0, 30.0, -85.0], [30.0, 30.0, -85.0]]) * 1e-3
+    with pytest.raises(ElectrodeError, match=r"--ring-z between -64mm and 11mm") as info:
+        check_crop_faces(v, [1, 2, 3], c)
+    assert "about 0.29 to 1.00 of the thorax length" in str(info.value)
+    # cut on every slice: no height to suggest, the refusal stands without a hint
+    d[:, :, :] = 0
+    d[:, 5:25, 2:38] = 1
+    assert crop_free_heights(Volume(d, aff)) is None
+    assert crop_free_heights(Volume(np.zeros_like(d), aff)) is None
