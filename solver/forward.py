@@ -24,21 +24,28 @@ import scipy.sparse as sp
 from solver import pardiso
 from solver.cem import CemSystem
 from solver.errors import ConductivityError, ModelError
-from solver.linsolve import HAVE_CHOLMOD, Factor, analyze, factorize
+from solver.linsolve import HAVE_CHOLMOD, Factor, analyze, factorize, fill_ordering
 from solver.model import ForwardModel
 from solver.stim import check_stimulation
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "FILL_ORDER_KEY",
     "ForwardResult",
     "cem_system",
     "cem_transfer_impedance",
     "element_conductivity",
+    "fill_order",
     "forward",
     "sensitivity",
     "solve_fields",
+    "with_fill_order",
 ]
+
+#: ``ForwardModel.extra`` key of a stored fill-reducing node ordering (see :func:`fill_order`);
+#: written into the EIDORS ``fwd_model`` struct as a field of that name, which EIDORS ignores.
+FILL_ORDER_KEY = "thoraxmesh_fill_order"
 
 _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -205,14 +212,92 @@ def cem_transfer_impedance(factor: Factor, n_cem: int) -> np.ndarray:
     return y.T @ y
 
 
+def fill_order(model: ForwardModel) -> np.ndarray:
+    """A fill-reducing ordering of the model's nodes, to store with the model.
+
+    METIS nested dissection (through CHOLMOD) of the node block of the system matrix; the
+    first forward solve of a model that carries it (:func:`with_fill_order`) hands it to
+    MKL PARDISO with the electrode unknowns ordered last, so the analysis skips the
+    reordering.  Computing it costs what that reordering costs (~0.1-0.5 s on 12 k nodes),
+    hence worth it once per model folder, at ``build`` time.  Results do not depend on it.
+
+    Parameters
+    ----------
+    model : ForwardModel
+
+    Returns
+    -------
+    ndarray of shape (n_nodes,), int64
+        Node indices in elimination order (the ground node last).
+
+    Raises
+    ------
+    SolverError
+        Without scikit-sparse.
+    ModelError
+        If the model's system cannot be built (see :class:`CemSystem`).
+    """
+    sys = cem_system(model)
+    n_free = model.n_nodes - 1  # the reduced unknowns: nodes without the ground, then CEM
+    nodes = sp.csc_matrix((np.ones(sys.indices.size), sys.indices, sys.indptr))[:n_free, :n_free]
+    order = sys.keep[fill_ordering(nodes)]
+    return np.append(order, model.gnd_node)
+
+
+def with_fill_order(model: ForwardModel) -> ForwardModel:
+    """``model`` with its :func:`fill_order` in ``extra[FILL_ORDER_KEY]``."""
+    return model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
+
+
+def _stored_order(model: ForwardModel, sys: CemSystem) -> np.ndarray | None:
+    """The reduced unknowns in elimination order from the model's stored node ordering
+    (CEM unknowns last), or ``None`` when there is none or it does not fit the mesh."""
+    raw = model.extra.get(FILL_ORDER_KEY)
+    if raw is None:
+        return None
+    order = np.asarray(raw).ravel()
+    n = model.n_nodes
+    if (
+        order.size != n
+        or not np.all(order == np.round(order))
+        or order.min() < 0
+        or order.max() >= n
+        or np.any(np.bincount(order.astype(np.int64), minlength=n) != 1)
+    ):
+        # e.g. a mesh edited in MATLAB that kept the field: only the speed-up is lost
+        log.warning("%s is not a permutation of the %d nodes: ignored", FILL_ORDER_KEY, n)
+        return None
+    order = order.astype(np.int64)
+    full2red = np.arange(n, dtype=np.int64)
+    full2red[model.gnd_node + 1 :] -= 1
+    nodes = full2red[order[order != model.gnd_node]]
+    return np.concatenate([nodes, np.arange(n - 1, sys.n_reduced)])
+
+
 def _pardiso_electrode_voltages(
-    sys: CemSystem, a: sp.csc_matrix, currents: np.ndarray
+    sys: CemSystem, a: sp.csc_matrix, currents: np.ndarray, perm: np.ndarray | None = None
 ) -> np.ndarray:
-    """CEM unknowns' voltages ``S^-1 I`` from one PARDISO factorisation (real ``a``)."""
+    """CEM unknowns' voltages ``(A^-1)_EE I`` from one PARDISO factorisation (real ``a``).
+
+    Without ``perm``: PARDISO's own ordering and the Schur complement ``S`` of the
+    electrode unknowns (``(A^-1)_EE = S^-1``).  With ``perm`` (electrode unknowns last):
+    that ordering, no reordering, and ``(A^-1)_EE = Y^T Y`` from the forward half of the
+    solves for the electrode columns of the identity (PARDISO cannot combine a user ordering
+    with its Schur complement).
+    """
     pos, indptr, indices = sys.upper_pattern
-    schur = pardiso.PardisoSystem(indptr, indices, schur=sys.n_cem).factorize(a.data[pos])
-    # S is SPD and small (one row per electrode)
-    return sla.cho_solve(sla.cho_factor(schur, lower=True), np.asarray(currents))
+    k = sys.n_cem
+    if perm is None:
+        schur = pardiso.PardisoSystem(indptr, indices, schur=k).factorize(a.data[pos])
+        # S is SPD and small (one row per electrode)
+        return sla.cho_solve(sla.cho_factor(schur, lower=True), np.asarray(currents))
+    ps = pardiso.PardisoSystem(indptr, indices, perm=perm)
+    ps.factorize(a.data[pos])
+    n = sys.n_reduced
+    e = np.zeros((n, k))
+    e[n - k + np.arange(k), np.arange(k)] = 1.0
+    y = ps.solve_lower(e)
+    return (y.T @ y) @ np.asarray(currents)
 
 
 class _NodeVoltages:
@@ -366,7 +451,7 @@ def forward(
             # First solve of this pattern: MKL PARDISO's analysis + factorisation returns
             # the Schur complement of the electrode unknowns, measured cheaper than
             # CHOLMOD's AMD analysis, its larger factor and the half solves.
-            v_cem = _pardiso_electrode_voltages(sys, a, currents)
+            v_cem = _pardiso_electrode_voltages(sys, a, currents, _stored_order(model, sys))
             f, method = None, "pardiso"
             sys.recent["one_shot"] = True
         else:

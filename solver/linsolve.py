@@ -26,7 +26,15 @@ try:  # optional fast path
 except ImportError:  # pragma: no cover - depends on the installation
     _cholmod = None
 
-__all__ = ["HAVE_CHOLMOD", "Factor", "SymbolicCache", "SymbolicFactor", "analyze", "factorize"]
+__all__ = [
+    "HAVE_CHOLMOD",
+    "Factor",
+    "SymbolicCache",
+    "SymbolicFactor",
+    "analyze",
+    "factorize",
+    "fill_ordering",
+]
 
 HAVE_CHOLMOD = _cholmod is not None
 
@@ -267,6 +275,50 @@ def factorize(
             f"system matrix is singular ({exc}); check ground node and model"
         ) from exc
     return Factor("superlu", a.shape, lu)
+
+
+def fill_ordering(a: sp.spmatrix, *, ordering: str = "metis") -> np.ndarray:
+    """CHOLMOD's fill-reducing ordering of a symmetric sparse pattern.
+
+    Parameters
+    ----------
+    a : sparse matrix of shape (n, n)
+        Only its (symmetric) pattern matters.
+    ordering : {"metis", "amd"}
+        As in :func:`analyze` (AMD when CHOLMOD was built without METIS).
+
+    Returns
+    -------
+    ndarray of shape (n,), int64
+        The unknowns in elimination order (``P`` of ``L L^T = P A P^T``).
+
+    Raises
+    ------
+    SolverError
+        Without scikit-sparse, for an unknown ordering or a non-square matrix.
+
+    Examples
+    --------
+    >>> if HAVE_CHOLMOD:
+    ...     p = fill_ordering(sp.eye(3, format="csc"))
+    ...     print(sorted(p.tolist()))
+    ... else:
+    ...     print([0, 1, 2])
+    [0, 1, 2]
+    """
+    if not HAVE_CHOLMOD:
+        raise SolverError("fill_ordering needs scikit-sparse (pip install scikit-sparse)")
+    if ordering not in ("metis", "amd"):
+        raise SolverError(f"unknown ordering {ordering!r}; use 'metis' or 'amd'")
+    a = sp.csc_matrix(a)
+    if a.shape[0] != a.shape[1]:
+        raise SolverError(f"fill_ordering needs a square matrix, got shape {a.shape}")
+    pattern = sp.csc_matrix((np.ones(a.indices.size), a.indices, a.indptr), shape=a.shape)
+    try:
+        sym = _cholmod.analyze(pattern, mode="simplicial", ordering_method=ordering)
+    except _cholmod.CholmodError:  # CHOLMOD built without METIS
+        sym = _cholmod.analyze(pattern, mode="simplicial", ordering_method="amd")
+    return np.asarray(sym.P(), dtype=np.int64)
 
 
 def _pick_method(a: sp.csc_matrix, method: str) -> str:

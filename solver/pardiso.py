@@ -45,6 +45,7 @@ _MTYPE_REAL_SPD = 2
 _PHASE_ANALYSIS = 11
 _PHASE_NUMERIC = 22
 _PHASE_SOLVE = 33
+_PHASE_SOLVE_LOWER = 331  # forward substitution only
 _PHASE_RELEASE = -1
 
 _ERRORS = {
@@ -169,12 +170,20 @@ class PardisoSystem:
         With ``schur = k > 0``, :meth:`factorize` also returns the dense Schur complement
         ``S = A_EE - A_EN A_NN^-1 A_NE`` of the last ``k`` unknowns ``E`` (PARDISO
         ``iparm[35] = 1``); :meth:`solve` is then unavailable.
+    perm : ndarray of shape (n,), optional
+        A fill-reducing ordering to use instead of MKL's METIS (``iparm[4] = 1``): the
+        unknowns in elimination order (``perm[i]`` is the unknown eliminated ``i``-th, as
+        CHOLMOD's ``P``).  The analysis then skips the reordering, which is most of its
+        time (measured 0.17 -> 0.05 s CPU on the 12 k-node extruded thorax).  PARDISO takes
+        either a user ordering or a Schur complement, so ``perm`` needs ``schur=0``; with
+        the electrode unknowns ordered last, :meth:`solve_lower` gives the same transfer
+        impedance.
 
     Raises
     ------
     SolverError
-        MKL is not installed, the pattern is not a sorted upper triangle, or the analysis
-        fails.
+        MKL is not installed, the pattern is not a sorted upper triangle, ``perm`` is not a
+        permutation of the unknowns or comes with ``schur``, or the analysis fails.
 
     Examples
     --------
@@ -189,7 +198,14 @@ class PardisoSystem:
     1.636363636364
     """
 
-    def __init__(self, indptr: np.ndarray, indices: np.ndarray, *, schur: int = 0) -> None:
+    def __init__(
+        self,
+        indptr: np.ndarray,
+        indices: np.ndarray,
+        *,
+        schur: int = 0,
+        perm: np.ndarray | None = None,
+    ) -> None:
         lib = _library()
         if lib is None or not available():
             raise SolverError(
@@ -213,6 +229,20 @@ class PardisoSystem:
             raise SolverError("PARDISO pattern: column indices must be sorted and unique")
         if not 0 <= schur <= n - 1:
             raise SolverError(f"schur={schur} must be between 0 and n - 1 = {n - 1}")
+        if perm is not None:
+            perm = np.asarray(perm).ravel()
+            if schur:
+                raise SolverError(
+                    "PARDISO takes a user ordering (perm) or a Schur complement, not both"
+                )
+            if (
+                perm.size != n
+                or perm.dtype.kind not in "iu"
+                or perm.min() < 0
+                or perm.max() >= n
+                or np.any(np.bincount(perm, minlength=n) != 1)
+            ):
+                raise SolverError(f"perm must be a permutation of the {n} unknowns 0..{n - 1}")
         self.n = n
         self.nnz = int(ja.size)
         self.schur = int(schur)
@@ -231,6 +261,9 @@ class PardisoSystem:
         p[35] = 1 if schur else 0
         self._perm = np.zeros(n, dtype=np.int32)
         self._perm[n - schur :] = 1 if schur else 0
+        if perm is not None:
+            p[4] = 1  # the user's ordering: no reordering in the analysis
+            self._perm[:] = perm
         self._lock = threading.Lock()
         self._factored = False
         weakref.finalize(self, _release, lib, self._pt, p, self._ia, self._ja, self._perm)
@@ -315,4 +348,37 @@ class PardisoSystem:
             if not self._factored:
                 raise SolverError("call factorize() before solve()")
             self._call(_PHASE_SOLVE, self._data, bf, x, nrhs)
+        return x
+
+    def solve_lower(self, b: np.ndarray) -> np.ndarray:
+        """The forward half of a solve: ``Y = L^-1 P b`` of the factorisation ``P A P^T = L L^T``.
+
+        ``Y^T Y = b^T A^-1 b`` whatever the ordering, at half the work of :meth:`solve`
+        (PARDISO phase 331).  With ``b`` the last ``k`` columns of the identity that is the
+        block ``(A^-1)_EE`` of the inverse, the transfer impedance of the electrode unknowns.
+
+        Parameters
+        ----------
+        b : ndarray of shape (n, k)
+
+        Returns
+        -------
+        ndarray of shape (n, k)
+
+        Raises
+        ------
+        SolverError
+            Before :meth:`factorize`, with ``schur > 0``, or for a wrong shape.
+        """
+        if self.schur:
+            raise SolverError("a PardisoSystem made with schur > 0 has no solve phases")
+        b = np.asarray(b, dtype=np.float64)
+        if b.ndim != 2 or b.shape[0] != self.n:
+            raise SolverError(f"right-hand sides of shape {b.shape} for {self.n} unknowns")
+        bf = np.asfortranarray(b)
+        x = np.zeros_like(bf, order="F")
+        with self._lock:
+            if not self._factored:
+                raise SolverError("call factorize() before solve_lower()")
+            self._call(_PHASE_SOLVE_LOWER, self._data, bf, x, b.shape[1])
         return x
