@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -296,6 +296,7 @@ def imprint_electrodes(
     area_tol: float = 1e-4,
     grading: float | None = GRADING,
     mesh_ratio: float = MESH_RATIO,
+    on_imprinted: Callable[[list[ElectrodeInfo]], None] | None = None,
 ) -> tuple[TriSurface, list[ElectrodeInfo]]:
     """Electrodes as whole, marked triangles of the surface.
 
@@ -323,6 +324,10 @@ def imprint_electrodes(
     mesh_ratio : float
         Default electrode triangle size over the equivalent radius: 0.5 makes a circle's
         outline a 13-gon, 1/3 a 19-gon.
+    on_imprinted : callable, optional
+        Called with the infos (final: the coarsening does not change them) once every
+        electrode is imprinted, before the coarsening, e.g. to start imprinting another
+        surface with them in parallel.
 
     Returns
     -------
@@ -358,6 +363,8 @@ def imprint_electrodes(
             info.area * 1e6,
             info.shape.area * 1e6,
         )
+    if on_imprinted is not None:
+        on_imprinted(list(infos))
     used = np.unique(faces)
     remap = np.full(pts.shape[0], -1, dtype=np.int64)
     remap[used] = np.arange(used.size)

@@ -15,9 +15,11 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import replace
 from typing import Any
 
+from meshgen.childproc import ForkedCall
 from meshgen.electrodes.coarsen import GRADING
 from meshgen.electrodes.imprint import MESH_RATIO, ElectrodeInfo, imprint_electrodes
 from meshgen.electrodes.layout import Layout
@@ -40,6 +42,7 @@ def add_electrodes(
     mesh_ratio: float = MESH_RATIO,
     grading: float | None = GRADING,
     on_placed: Callable[[list[ElectrodeSite]], None] | None = None,
+    on_imprinted: Callable[[list[ElectrodeInfo]], None] | None = None,
 ) -> tuple[TriSurface, list[ElectrodeInfo]]:
     """Place and imprint electrodes.
 
@@ -65,6 +68,9 @@ def add_electrodes(
     on_placed : callable, optional
         Called with the placed sites before the (slower) imprinting, e.g. to refuse
         a ring on a crop face in seconds.
+    on_imprinted : callable, optional
+        Called with the final infos before the skin around them is coarsened (see
+        :func:`imprint_electrodes`).
 
     Returns
     -------
@@ -89,7 +95,12 @@ def add_electrodes(
         on_placed(list(sites))
     t1 = time.perf_counter()
     out, infos = imprint_electrodes(
-        surface, sites, mesh_size=mesh_size, mesh_ratio=mesh_ratio, grading=grading
+        surface,
+        sites,
+        mesh_size=mesh_size,
+        mesh_ratio=mesh_ratio,
+        grading=grading,
+        on_imprinted=on_imprinted,
     )
     log.info(
         "electrodes on %s: placed %d in %.2f s, imprinted in %.2f s",
@@ -155,18 +166,34 @@ def imprint_thorax_surfaces(
     surfaces : ThoraxSurfaces
         With electrode markers on ``thorax`` and ``inverse_thorax``.
     forward, inverse : list of ElectrodeInfo
+
+    Notes
+    -----
+    The inverse skin needs only the forward electrodes' infos, which are final before the
+    forward skin is coarsened around them: it is imprinted then, in a forked child
+    (:class:`~meshgen.childproc.ForkedCall`) while this process coarsens the forward skin.
+    The result is the one of imprinting the two skins one after the other.
     """
     sizes = getattr(surfaces, "sizes", None)
     ratio = sizes.electrode_ratio if sizes is not None else MESH_RATIO
-    thorax, fwd = add_electrodes(
-        surfaces.thorax,
-        layout,
-        landmarks=landmarks,
-        mesh_size=mesh_size,
-        mesh_ratio=ratio,
-        on_placed=on_placed,
-    )
-    if inverse_mesh_size is None:
-        inverse_mesh_size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)
-    inv_thorax, inv = add_electrodes(surfaces.inverse_thorax, fwd, mesh_size=inverse_mesh_size)
+    with ExitStack() as stack:
+        inverse: list[ForkedCall] = []
+
+        def start_inverse(fwd: list[ElectrodeInfo]) -> None:
+            size = inverse_mesh_size
+            if size is None:
+                size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)
+            job = ForkedCall(add_electrodes, surfaces.inverse_thorax, fwd, mesh_size=size)
+            inverse.append(stack.enter_context(job))
+
+        thorax, fwd = add_electrodes(
+            surfaces.thorax,
+            layout,
+            landmarks=landmarks,
+            mesh_size=mesh_size,
+            mesh_ratio=ratio,
+            on_placed=on_placed,
+            on_imprinted=start_inverse,
+        )
+        inv_thorax, inv = inverse[0].result()
     return replace(surfaces, thorax=thorax, inverse_thorax=inv_thorax), fwd, inv

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from meshgen import labels as L
+from meshgen.childproc import ForkedCall
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.regions import DEFAULT_REGIONS, REGION_GROUPS, clear_crop_ends, drop_small_pieces
@@ -330,7 +331,9 @@ class ThoraxMeshes:
     forward, inverse : TetMesh
         Forward mesh (lungs as regions 2 and 3) and inverse mesh (region 1 only), metres.
     timings : dict
-        Seconds per stage (``surfaces``, ``forward``, ``inverse``).
+        Seconds per stage (``surfaces``, ``prepare_surfaces``, ``forward``, ``inverse``;
+        the inverse mesh is made in parallel with the forward one, ``inverse`` is the wait
+        for it after the forward mesh).
     organ_volumes : dict
         Per organ other than the lungs (``--regions``): ``labels_ml`` (the segmentation),
         ``crop_ends_ml`` (within a skin edge of where the image cuts the body),
@@ -453,12 +456,17 @@ def mesh_labels(
         t1 = time.perf_counter()
     # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new.
     check = prepare_surfaces is not None
-    fwd = build_forward_mesh(
-        surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve,
-        check=check,
-    )  # fmt: skip
-    t2 = time.perf_counter()
-    inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve, check=check)
+    # The inverse mesh is independent of the forward one: a forked child makes it meanwhile
+    # (the same mesh as made here; "inverse" is then the time waited for it afterwards).
+    with ForkedCall(
+        build_inverse_mesh, surfaces.inverse_thorax, sizes=sizes, improve=improve, check=check
+    ) as inverse:
+        fwd = build_forward_mesh(
+            surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes,
+            improve=improve, check=check,
+        )  # fmt: skip
+        t2 = time.perf_counter()
+        inv = inverse.result()
     t3 = time.perf_counter()
     timings.update(forward=t2 - t1, inverse=t3 - t2)
     return ThoraxMeshes(
