@@ -245,7 +245,10 @@ def fill_order(model: ForwardModel) -> np.ndarray:
 
 
 def with_fill_order(model: ForwardModel) -> ForwardModel:
-    """``model`` with its :func:`fill_order` in ``extra[FILL_ORDER_KEY]``."""
+    """``model`` with its :func:`fill_order` in ``extra[FILL_ORDER_KEY]`` (``model`` itself
+    without scikit-sparse, which computes it: the ordering only saves time)."""
+    if not HAVE_CHOLMOD:
+        return model
     return model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
 
 

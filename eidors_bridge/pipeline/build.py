@@ -51,6 +51,7 @@ from meshgen.thorax import (
 )
 from meshgen.types import Volume
 from solver.c2f import coarse2fine, parameter_map
+from solver.forward import with_fill_order
 from solver.hyperparameter import select_hyperparameter
 from solver.model import InverseModel
 
@@ -161,6 +162,8 @@ def build_models(
             name="thoraxmesh forward model",
             meas_select=sel,
         )
+        # stored in the model files: a first forward solve of the folder skips reordering
+        fwd = with_fill_order(fwd)
         if on_forward is not None:
             on_forward(BuiltModels(source, meshed, fwd, None, None, options, {}))
         rec = forward_model(

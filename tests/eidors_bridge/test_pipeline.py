@@ -20,6 +20,7 @@ from eidors_bridge.pipeline.progress import Stages
 from eidors_bridge.pipeline.recovery import lung_recovery
 from meshgen.sizes import get_sizes
 from solver.assembly import elem_volumes
+from solver.forward import FILL_ORDER_KEY
 
 
 # ------------------------------------------------------------------ small parts
@@ -165,6 +166,10 @@ def test_demo_models_are_a_consistent_dual_model(demo_dir):
     cf = np.array([fwd.nodes[e.nodes].mean(axis=0) for e in fwd.electrodes])
     cc = np.array([imdl.rec_model.nodes[e.nodes].mean(axis=0) for e in imdl.rec_model.electrodes])
     assert np.max(np.linalg.norm(cf - cc, axis=1)) < 0.012
+    # the build stores a fill-reducing node ordering for the first forward solve
+    for model in (fwd, imdl.fwd_model):
+        order = np.ravel(model.extra[FILL_ORDER_KEY])
+        assert np.array_equal(np.sort(order), np.arange(fwd.n_nodes))
 
 
 @pytest.mark.slow
