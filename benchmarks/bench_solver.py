@@ -61,7 +61,13 @@ from solver import (  # noqa: E402
 )
 from solver.assembly import StiffnessPattern, elem_volumes  # noqa: E402
 from solver.cem import CemSystem  # noqa: E402
-from solver.forward import cem_system, cem_transfer_impedance  # noqa: E402
+from solver.forward import (  # noqa: E402
+    FILL_ORDER_KEY,
+    cem_system,
+    cem_transfer_impedance,
+    stored_ordering,
+    with_fill_order,
+)
 from solver.linsolve import HAVE_CHOLMOD, analyze  # noqa: E402
 
 THORAX = DATA / "eidors" / "eidors_extruded_thorax_reference.mat"
@@ -89,6 +95,11 @@ def load_thorax():
 def fresh(model: ForwardModel, **changes) -> ForwardModel:
     """A new model object (so no cached structure is reused)."""
     return model.with_(**changes)
+
+
+def foreign(model: ForwardModel) -> ForwardModel:
+    """``model`` without a stored fill-reducing ordering (as a mesh from elsewhere)."""
+    return model.with_(extra={k: v for k, v in model.extra.items() if k != FILL_ORDER_KEY})
 
 
 # --- EIDORS ---------------------------------------------------------------------------
@@ -205,7 +216,20 @@ def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
             f"  MKL PARDISO installed, so the first forward uses it instead: analysis {t_pa:.4f}"
             f" + factorisation with the {k} x {k} Schur complement {t_pf:.4f} = "
             f"{t_pa + t_pf:.4f} against CHOLMOD's AMD analysis + factor + half solves "
-            f"{t_amd + t_num + t_el:.4f} (warm calls stay on CHOLMOD with METIS)"
+            f"{t_amd + t_num + t_el:.4f} (warm calls stay on CHOLMOD with METIS); factor "
+            f"entries {ps.factor_nnz:,}"
+        )
+        mo = m if FILL_ORDER_KEY in m.extra else with_fill_order(m)
+        perm = stored_ordering(mo)
+        e = np.zeros((a.shape[0], k))
+        e[a.shape[0] - k + np.arange(k), np.arange(k)] = 1.0
+        t_oa, po = best(lambda: pardiso.PardisoSystem(ia, ja, perm=perm), repeat)
+        t_of, _ = best(lambda: po.factorize(a.data[pos]), repeat)
+        t_ol, _ = best(lambda: po.solve_lower(e), repeat)
+        print(
+            f"  with the stored ordering (a built model): PARDISO analysis without reordering "
+            f"{t_oa:.4f} + factorisation {t_of:.4f} + {k} forward half solves {t_ol:.4f} = "
+            f"{t_oa + t_of + t_ol:.4f}; factor entries {po.factor_nnz:,}"
         )
 
 
@@ -226,19 +250,26 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
     # warm = later calls on one object
     cold, _ = best(lambda: forward(fresh(fwd), sig), repeat)
     cold_nodes, _ = best(lambda: forward(fresh(fwd), sig, node_voltages=True), repeat)
+    t_order, fwd_o = best(lambda: with_fill_order(fwd), 1)
+    cold_o, r_o = best(lambda: forward(fresh(fwd_o), sig), repeat)
     forward(fwd, sig)
     warm, r = best(lambda: forward(fwd, sig), repeat)
     err = np.max(np.abs(r.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
+    err_o = np.max(np.abs(r_o.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
     print(
         f"cold forward {cold:.3f} s (measurements; node voltages solved when read), "
-        f"{cold_nodes:.3f} s with them (node_voltages=True)"
+        f"{cold_nodes:.3f} s with them (node_voltages=True); with a stored fill-reducing "
+        f"ordering (as a built model carries; computing it took {t_order:.3f} s) {cold_o:.3f} s"
     )
     rows.append(("forward, 32 patterns", warm, cold, "t_fwd", f"vi rel err {err:.1e}"))
+    rows.append(
+        ("forward, stored ordering (built model)", warm, cold_o, "t_fwd", f"vi rel err {err_o:.1e}")
+    )
     chol = cholmod_reference(fwd, sig, repeat)
     cold_breakdown(fwd, sig, repeat)
     if forward_only:
         eid = run_eidors(max(1, min(repeat, 2)), forward_only=True) if with_eidors else None
-        forward_summary(warm, cold, cold_nodes, err, chol, eid)
+        forward_summary(warm, cold, cold_nodes, err, chol, eid, cold_o)
         return
 
     # coarse2fine
@@ -334,7 +365,8 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
         e = eid["t_fwd"]
         print(
             f"forward vs EIDORS fwd_solve ({e:.3f} s) in this run: cold {e / fc:.1f}x "
-            f"(goal >= 10x; {e / fcn:.1f}x with node_voltages=True), warm "
+            f"(goal >= 10x; {e / fcn:.1f}x with node_voltages=True; {e / cold_o:.1f}x with the "
+            f"stored ordering of a built model), warm "
             f"{e / fw:.1f}x (goal >= 20x or within 1.3x of CHOLMOD)"
         )
 
@@ -342,9 +374,12 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
 # --- a built model folder (e.g. the LIDC CT) --------------------------------------------
 
 
-def forward_summary(warm, cold, cold_nodes, err, chol, eid) -> None:
+def forward_summary(warm, cold, cold_nodes, err, chol, eid, cold_o) -> None:
     """The forward rows of :func:`bench_thorax` when only the forward solve is run."""
-    print(f"forward, 32 patterns: warm {warm:.3f} s, cold {cold:.3f} s, vi rel err {err:.1e}")
+    print(
+        f"forward, 32 patterns: warm {warm:.3f} s, cold {cold:.3f} s (stored ordering "
+        f"{cold_o:.3f} s), vi rel err {err:.1e}"
+    )
     print("load average at the end (1, 5, 15 min): {:.1f} {:.1f} {:.1f}".format(*os.getloadavg()))
     if chol is not None:
         print(
@@ -357,7 +392,8 @@ def forward_summary(warm, cold, cold_nodes, err, chol, eid) -> None:
         e = eid["t_fwd"]
         print(
             f"forward vs EIDORS fwd_solve ({e:.3f} s) in this run: cold {e / cold:.1f}x "
-            f"(goal >= 10x; {e / cold_nodes:.1f}x with node_voltages=True), warm "
+            f"(goal >= 10x; {e / cold_nodes:.1f}x with node_voltages=True; {e / cold_o:.1f}x "
+            f"with the stored ordering of a built model), warm "
             f"{e / warm:.1f}x (goal >= 20x or within 1.3x of CHOLMOD)"
         )
 
@@ -370,11 +406,16 @@ def bench_model(folder: Path, repeat: int) -> None:
         f"\nbuilt model {folder}: {fwd.n_nodes} nodes, {fwd.n_elems} tets, {fwd.n_elec} "
         f"electrodes, {len(fwd.stimulation)} patterns"
     )
-    cold, _ = best(lambda: forward(fresh(fwd), sig), repeat)
+    stored = FILL_ORDER_KEY in fwd.extra
+    cold, _ = best(lambda: forward(foreign(fwd), sig), repeat)
+    cold_o, _ = best(lambda: forward(fresh(fwd), sig), repeat) if stored else (None, None)
     forward(fwd, sig)
     warm, _ = best(lambda: forward(fwd, sig), repeat)
     chol = cholmod_reference(fwd, sig, repeat)
-    line = f"  forward cold {cold:.3f} s, warm {warm:.3f} s"
+    line = f"  forward cold {cold:.3f} s without a stored ordering, " + (
+        f"{cold_o:.3f} s with the folder's" if stored else "(the folder has none: older build)"
+    )
+    line += f", warm {warm:.3f} s"
     if chol is not None:
         line += (
             f"; CHOLMOD alone: factor + solve {chol['fs']:.3f} s (warm = "

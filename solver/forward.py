@@ -40,6 +40,7 @@ __all__ = [
     "forward",
     "sensitivity",
     "solve_fields",
+    "stored_ordering",
     "with_fill_order",
 ]
 
@@ -252,9 +253,22 @@ def with_fill_order(model: ForwardModel) -> ForwardModel:
     return model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
 
 
-def _stored_order(model: ForwardModel, sys: CemSystem) -> np.ndarray | None:
-    """The reduced unknowns in elimination order from the model's stored node ordering
-    (CEM unknowns last), or ``None`` when there is none or it does not fit the mesh."""
+def stored_ordering(model: ForwardModel) -> np.ndarray | None:
+    """The system's unknowns in elimination order from the model's stored node ordering.
+
+    Parameters
+    ----------
+    model : ForwardModel
+        With ``extra[FILL_ORDER_KEY]`` (:func:`with_fill_order`) or without.
+
+    Returns
+    -------
+    ndarray of shape (n_reduced,) or None
+        Reduced unknowns (ground removed; CEM electrode unknowns last), as PARDISO's
+        ``perm``; ``None`` when the model stores no ordering or one that is not a
+        permutation of its nodes (logged as a warning).
+    """
+    sys = cem_system(model)
     raw = model.extra.get(FILL_ORDER_KEY)
     if raw is None:
         return None
@@ -454,7 +468,7 @@ def forward(
             # First solve of this pattern: MKL PARDISO's analysis + factorisation returns
             # the Schur complement of the electrode unknowns, measured cheaper than
             # CHOLMOD's AMD analysis, its larger factor and the half solves.
-            v_cem = _pardiso_electrode_voltages(sys, a, currents, _stored_order(model, sys))
+            v_cem = _pardiso_electrode_voltages(sys, a, currents, stored_ordering(model))
             f, method = None, "pardiso"
             sys.recent["one_shot"] = True
         else:
