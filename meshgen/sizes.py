@@ -92,6 +92,11 @@ class MeshSizes:
         Gaussian smoothing (mm) of the bone mask (at least 0.6 voxel, like ``sigma``).
         Ribs are a few mm thick and lose volume to a wide smoothing: the phantom's bone
         mask at 3 mm voxels keeps 73 % of its volume at 3 mm, all of it at 1.5 mm.
+    bone_level_shift : float
+        Largest move of a bone piece's smoothed level, in units of its smoothing, that
+        gives the piece back its label volume (:func:`meshgen.surface.levels.keep_piece_volumes`;
+        the opening and the Gaussian took 29 % of the LIDC bone; 0 turns it off). LIDC:
+        median 1.0 mm, at most 2.0 mm with the 1.5 mm smoothing.
     """
 
     thorax_edge: float = 15.0
@@ -117,6 +122,7 @@ class MeshSizes:
     organ_gap_ratio: float = 0.32
     min_piece_ml: float = 0.5
     bone_sigma: float = 1.0
+    bone_level_shift: float = 1.5
 
     def __post_init__(self) -> None:
         for name in (
@@ -140,6 +146,8 @@ class MeshSizes:
             )
         if not 0.0 <= self.organ_gap_ratio <= 1.0:
             raise TetgenError(f"organ_gap_ratio={self.organ_gap_ratio!r} must be in [0, 1]")
+        if not self.bone_level_shift >= 0:
+            raise TetgenError(f"bone_level_shift={self.bone_level_shift!r} must be >= 0")
         if not self.min_piece_ml >= 0:
             raise TetgenError(f"min_piece_ml={self.min_piece_ml!r} must be >= 0")
         if not self.lung_close_radius >= 0:

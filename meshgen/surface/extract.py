@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
 from meshgen import labels as L
@@ -37,6 +38,7 @@ from meshgen.surface.carve import carve_balls
 from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
 from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
 from meshgen.surface.genus import GENUS_ZERO_REGIONS, check_genus, cut_handles
+from meshgen.surface.levels import keep_piece_volumes
 from meshgen.surface.remesh import remesh
 from meshgen.surface.sizing import feature_sizing, local_sizing, match_volume, signed_volume
 from meshgen.surface.topology import (
@@ -45,6 +47,7 @@ from meshgen.surface.topology import (
     face_components,
     manifold_problems,
     remove_unused_points,
+    vertex_normals,
 )
 from meshgen.types import TriSurface, Volume
 
@@ -121,6 +124,7 @@ def surface_from_implicit(
     genus_zero: bool = False,
     min_piece_ml: float = 0.0,
     max_folded_ml: float | None = None,
+    piece_volumes: bool = False,
 ) -> TriSurface:
     """Triangulate ``implicit`` (mm) with target edge ``edge`` (mm); the result is in metres.
 
@@ -157,6 +161,11 @@ def surface_from_implicit(
         drop the pieces that do (with a warning naming where) if each encloses at most
         this (mL), and refuse otherwise. ``None``: return the surface as it is (the
         surface check names the intersection).
+    piece_volumes : bool
+        With ``preserve_volume``: every piece gets its own offset, up to half of
+        ``min_edge``, to the volume of the level set around it, and a piece the offset
+        would fold takes half of it or none (the others keep theirs); otherwise one common
+        offset of at most a quarter of ``min_edge``, dropped if it folds the surface.
 
     Raises
     ------
@@ -208,13 +217,71 @@ def surface_from_implicit(
         n_pairs = 0
     if signed_volume(points, faces) < 0:  # pragma: no cover - remeshing keeps orientation
         faces = faces[:, ::-1]
-    if preserve_volume:
+    if preserve_volume and piece_volumes:
+        min_e = 0.25 * edge if min_edge is None else float(min_edge)
+        points = _match_piece_volumes(points, faces, implicit, 0.5 * min_e, name)
+    elif preserve_volume:
         min_e = 0.25 * edge if min_edge is None else float(min_edge)
         shifted = match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)
         # The offset must not push the surface through itself in a narrow place.
         if n_pairs or intersecting_pairs(shifted, faces).shape[0] == 0:
             points = shifted
     return TriSurface(points=points * MM, faces=faces, name=name)
+
+
+def _match_piece_volumes(points, faces, implicit, max_shift, name):
+    """``points`` moved along the normals, one offset per piece (at most ``max_shift`` mm),
+    so that each piece encloses the volume of the level set around it.
+
+    A piece's share of the level set is the primary grid's inside voxels whose nearest
+    vertex is on it. Chords cut inside a convex surface by about h^2 / 8R, so a thin rib
+    loses a larger share than a vertebra and one common offset fits neither. A piece the
+    offset folds through itself (or into another) takes half of it, then none.
+    """
+    comp = face_components(faces)
+    n = int(comp.max()) + 1
+    vcomp = np.zeros(points.shape[0], dtype=np.int64)
+    vcomp[faces] = comp[:, None]
+    m = implicit.primary
+    idx = np.argwhere(m.values > 0.5).astype(np.float64)
+    x = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+    x = x[implicit.value(x) > 0]
+    voxel = abs(float(np.linalg.det(m.affine[:3, :3])))
+    _, near = cKDTree(points).query(x)
+    target = np.bincount(vcomp[near], minlength=n) * voxel
+    p = points[faces]
+    area = np.bincount(
+        comp, weights=0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1),
+        minlength=n,
+    )  # fmt: skip
+    normals = vertex_normals(points, faces)
+    vol = component_volumes(points, faces, comp)
+    shift = np.clip((target - vol) / np.maximum(area, 1e-12), -max_shift, max_shift)
+    # normals are not exact offsets: one secant step per piece on its own volume
+    vol2 = component_volumes(points + shift[vcomp][:, None] * normals, faces, comp)
+    ok = vol2 != vol
+    shift[ok] *= (target[ok] - vol[ok]) / (vol2[ok] - vol[ok])
+    shift = np.clip(shift, -max_shift, max_shift)
+    scale = np.ones(n)
+    for _ in range(3):
+        out = points + (scale * shift)[vcomp][:, None] * normals
+        pairs = intersecting_pairs(out, faces)
+        if pairs.size == 0:
+            break
+        bad = np.unique(comp[pairs.ravel()])
+        scale[bad] = np.where(scale[bad] > 0.5, 0.5, 0.0)
+    else:
+        out = points + (scale * shift)[vcomp][:, None] * normals
+        if intersecting_pairs(out, faces).size:  # pragma: no cover - every piece back home
+            out = points
+    log.info(
+        "%s surface: %d pieces offset to their volumes (median %.2f mm, %d at the %.2f mm "
+        "cap, %d halved and %d not offset where it would fold): %.1f -> %.1f mL of %.1f",
+        name, n, float(np.median(shift)), int((np.abs(shift) >= max_shift).sum()), max_shift,
+        int((scale == 0.5).sum()), int((scale == 0).sum()), vol.sum() / 1000.0,
+        component_volumes(out, faces, comp).sum() / 1000.0, target.sum() / 1000.0,
+    )  # fmt: skip
+    return out
 
 
 def _drop_small_remeshed(points, faces, name, min_piece_ml):
@@ -503,6 +570,13 @@ def extract_surfaces(
             name=L.NAMES.get(o, f"label_{o}"),
             **o_kw,
         )
+        if o == L.BONE and sizes.bone_level_shift > 0:
+            # the opening and the Gaussian took 29 % of the LIDC bone (thin ribs): each
+            # piece's level is moved back to its label volume (meshgen.surface.levels)
+            masks[o], _ = keep_piece_volumes(
+                masks[o], labels, (o,), max_shift=sizes.bone_level_shift * masks[o].sigma,
+                name=L.NAMES[o],
+            )  # fmt: skip
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
 
     implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
@@ -564,6 +638,7 @@ def extract_surfaces(
                 refine_levels=1 if pieces else 2,
                 min_piece_ml=0.0 if lung else sizes.min_piece_ml,
                 max_folded_ml=0.02 * masks[o].volume_ml if pieces else None,
+                piece_volumes=o == L.BONE,
             )
         )
     log.info(

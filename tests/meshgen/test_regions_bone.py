@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage as ndi
 
 from meshgen.errors import SurfaceError
 from meshgen.surface.check import intersecting_pairs
 from meshgen.surface.extract import _big_fold_spots, _drop_folded_pieces, surface_from_implicit
 from meshgen.surface.field import ImplicitSurface, smoothed_mask
+from meshgen.surface.levels import keep_piece_volumes
 from meshgen.surface.remesh import guarded_move
 from meshgen.surface.topology import component_volumes, face_components
 from meshgen.types import Volume
@@ -115,3 +117,90 @@ def test_guarded_move_undoes_the_move_that_folds_the_surface():
     kept = np.all(out == new, axis=1)
     assert kept.mean() > 0.8
     assert intersecting_pairs(out, faces).size == 0
+
+
+def _rib_labels(h: float = 0.75):
+    """A thin curved rib (a 7 x 4.4 mm elliptical hoop of 60 mm radius, half round) and a
+    14 mm ball 40 mm away, as label 4 on a grid of ``h`` mm."""
+    shape = (int(160 / h), int(100 / h), int(40 / h))
+    x, y, z = (np.indices(shape) + 0.5) * h
+    x, y, z = x - 80.0, y - 20.0, z - 20.0
+    r = np.hypot(x, y)
+    rib = (((r - 60.0) / 3.5) ** 2 + (z / 2.2) ** 2 <= 1.0) & (y > 0)
+    ball = np.linalg.norm(np.stack([x, y - 10.0, z]), axis=0) <= 7.0
+    data = np.where(rib | ball, 4, 0).astype(np.uint8)
+    return Volume(data, np.diag([h, h, h, 1.0])), rib, ball
+
+
+def _piece_volumes(mask, labels, pieces):
+    """Volume (mL) of the mask's 0.5 level within 6 mm of each boolean label piece."""
+    idx = np.argwhere(mask.values > 0.5).astype(np.float64)
+    pts = idx @ mask.affine[:3, :3].T + mask.affine[:3, 3]
+    ijk = np.rint((pts - labels.affine[:3, 3]) / np.diag(labels.affine)[:3]).astype(int)
+    ijk = np.clip(ijk, 0, np.asarray(labels.shape) - 1)
+    wvox = abs(np.linalg.det(mask.affine[:3, :3])) / 1000.0
+    out = []
+    for p in pieces:
+        near = ndi.binary_dilation(p, iterations=int(6.0 / labels.spacing[0]))
+        out.append(float(near[tuple(ijk.T)].sum()) * wvox)
+    return out
+
+
+def test_each_bone_piece_keeps_its_label_volume():
+    labels, rib, ball = _rib_labels()
+    vox = labels.voxel_volume_ml
+    want = [rib.sum() * vox, ball.sum() * vox]
+    # the build's bone smoothing at 7 mm edges: a 1.75 mm opening and a 1.5 mm Gaussian
+    mask = smoothed_mask(
+        labels, [4], sigma=1.5, work_spacing=1.5, keep_largest=False, open_radius=1.75
+    )
+    before = _piece_volumes(mask, labels, [rib, ball])
+    assert before[0] < 0.8 * want[0]  # the thin rib loses most of its volume
+    kept, stats = keep_piece_volumes(mask, labels, (4,), max_shift=2.25, name="bone")
+    after = _piece_volumes(kept, labels, [rib, ball])
+    assert stats["pieces"] == 2 and stats["capped"] == 0
+    assert after[0] == pytest.approx(want[0], rel=0.03)
+    assert after[1] == pytest.approx(want[1], rel=0.03)
+    assert stats["after_ml"] == pytest.approx(sum(want), rel=0.03)
+    # the grid, smoothing and cleaned volume are the mask's own
+    assert kept.values.shape == mask.values.shape and kept.sigma == mask.sigma
+    assert np.array_equal(kept.affine, mask.affine)
+
+
+def test_piece_level_shift_is_capped():
+    labels, _, _ = _rib_labels()
+    mask = smoothed_mask(
+        labels, [4], sigma=1.5, work_spacing=1.5, keep_largest=False, open_radius=1.75
+    )
+    small, stats = keep_piece_volumes(mask, labels, (4,), max_shift=0.2, name="bone")
+    full, _ = keep_piece_volumes(mask, labels, (4,), max_shift=2.25, name="bone")
+    assert stats["capped"] >= 1 and stats["max_shift_mm"] == pytest.approx(0.2)
+    v0, v1, v2 = (ImplicitSurface([(m, 1.0, 0.0)]).volume() for m in (mask, small, full))
+    assert v0 < v1 < v2
+    with pytest.raises(ValueError, match="max_shift must be positive"):
+        keep_piece_volumes(mask, labels, (4,), max_shift=0.0)
+
+
+def test_a_thin_rib_keeps_its_volume_through_the_surface():
+    labels, rib, ball = _rib_labels()
+    want = np.array([rib.sum(), ball.sum()]) * labels.voxel_volume_ml
+    mask = smoothed_mask(
+        labels, [4], sigma=1.5, work_spacing=1.5, keep_largest=False, open_radius=1.75
+    )
+    kept, _ = keep_piece_volumes(mask, labels, (4,), max_shift=2.25, name="bone")
+    implicit = ImplicitSurface([(kept, 1.0, 0.0)], name="bone")
+    got = []
+    for own in (False, True):
+        s = surface_from_implicit(
+            implicit, 7.0, "bone", keep="all", min_edge=3.5, retries=0, refine_levels=1,
+            piece_volumes=own,
+        )  # fmt: skip
+        assert intersecting_pairs(s.points, s.faces).size == 0
+        comp = face_components(s.faces)
+        vol = component_volumes(s.points * 1e3, s.faces, comp) / 1000.0
+        # pieces in the order rib (larger), ball
+        got.append(np.sort(vol)[::-1])
+    # one offset per piece: each within 3 % of its labels; one common offset (the chords
+    # of the coarse ball cut deeper than the rib's finer ones) misses the ball by 25 %
+    assert got[1] == pytest.approx(want, rel=0.03)
+    assert np.abs(got[0] / want - 1).max() > 0.1
