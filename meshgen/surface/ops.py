@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import sparse
 
 from meshgen.surface.topology import edge_table, remove_unused_points
 
@@ -56,7 +55,8 @@ def unit(v: np.ndarray) -> np.ndarray:
 def _edge_rank(lengths: np.ndarray, descending: bool) -> np.ndarray:
     """Rank of each edge by length with the edge index as tie-break (deterministic)."""
     ids = np.arange(lengths.size)
-    order = np.lexsort((ids, -lengths if descending else lengths))
+    # a stable sort breaks ties by index: lexsort((ids, lengths)) at half the cost
+    order = np.argsort(-lengths if descending else lengths, kind="stable")
     rank = np.empty(lengths.size, dtype=np.int64)
     rank[order] = ids
     return rank
@@ -185,7 +185,7 @@ def collapse_short_edges(
     mid = 0.5 * (points[a] + points[b])
     if fixed is not None:
         mid[fixed[a]] = points[a[fixed[a]]]
-    ok = _link_condition(e, a, b, n)
+    ok = _link_condition(e, faces, a, b, n)
     ok &= ~_collapse_harms_faces(
         points, faces, size, a, b, mid, fixed, stretch=stretch, min_cos=min_cos,
         min_angle=min_angle,
@@ -277,15 +277,18 @@ def _independent_collapses(
     return np.flatnonzero(sel)
 
 
-def _link_condition(e: np.ndarray, a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+def _link_condition(
+    e: np.ndarray, faces: np.ndarray, a: np.ndarray, b: np.ndarray, n: int
+) -> np.ndarray:
     """Whether collapsing ``a``-``b`` keeps a manifold without a fold: exactly two common
     neighbours (the opposite vertices), both of valence > 3.
 
     Parameters
     ----------
     e : ndarray of shape (n_edges, 2)
+    faces : ndarray of shape (m, 3)
     a, b : ndarray of int64, shape (k,)
-        The endpoints of the chosen edges.
+        The endpoints of the chosen edges (no vertex in two of them).
     n : int
         Number of points.
 
@@ -293,16 +296,26 @@ def _link_condition(e: np.ndarray, a: np.ndarray, b: np.ndarray, n: int) -> np.n
     -------
     ndarray of bool, shape (k,)
     """
-    adj = sparse.coo_matrix(
-        (np.ones(2 * e.shape[0]), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-        shape=(n, n),
-    ).tocsr()
-    common = adj[a].multiply(adj[b])
-    n_common = np.asarray(common.sum(axis=1)).ravel()
-    valence = np.asarray(adj.sum(axis=1)).ravel()
-    cc = common.tocoo()
-    low_valence = np.zeros(a.size, dtype=bool)
-    np.logical_or.at(low_valence, cc.row, valence[cc.col] <= 3)
+    k = a.size
+
+    def neighbour_keys(ends: np.ndarray) -> np.ndarray:
+        # ``t * n + c`` for every neighbour ``c`` of ``ends[t]``: the other corners of
+        # the faces at it (only those faces are read, not an adjacency of the surface)
+        which = np.full(n, -1, dtype=np.int64)
+        which[ends] = np.arange(k)
+        fw = which[faces]
+        f, j = np.nonzero(fw >= 0)
+        t = fw[f, j]
+        c = np.concatenate([faces[f, (j + 1) % 3], faces[f, (j + 2) % 3]])
+        return np.unique(np.concatenate([t, t]) * n + c)
+
+    keys = np.sort(np.concatenate([neighbour_keys(a), neighbour_keys(b)]))
+    common = keys[1:][keys[1:] == keys[:-1]]  # each list is duplicate-free
+    row, col = common // n, common % n
+    n_common = np.bincount(row, minlength=k)
+    valence = np.bincount(e.ravel(), minlength=n)
+    low_valence = np.zeros(k, dtype=bool)
+    low_valence[row[valence[col] <= 3]] = True
     return (n_common == 2) & ~low_valence
 
 
@@ -345,8 +358,12 @@ def _collapse_harms_faces(
     fw = which[faces]
     touched = (fw >= 0).any(axis=1)
     fid = fw.max(axis=1)
-    in_a = np.isin(faces, a) & (fw >= 0)
-    in_b = np.isin(faces, b) & (fw >= 0)
+    is_a = np.zeros(n, dtype=bool)
+    is_a[a] = True
+    is_b = np.zeros(n, dtype=bool)
+    is_b[b] = True
+    in_a = is_a[faces] & (fw >= 0)
+    in_b = is_b[faces] & (fw >= 0)
     # the two faces on the edge vanish; every other face at a or b moves
     both = (in_a.sum(axis=1) + in_b.sum(axis=1)) == 2
     mf = np.flatnonzero(touched & ~both)
@@ -472,43 +489,53 @@ def flip_pass(
     b = faces[f0, (el[:, 0] + 1) % 3]
     c = faces[f0, (el[:, 0] + 2) % 3]
     d = faces[f1, (el[:, 1] + 2) % 3]
-    n0 = unit(face_area_vectors(points, faces[f0]))
-    n1 = unit(face_area_vectors(points, faces[f1]))
+    # Each face's normal once (not once per edge); every number below is computed row by
+    # row, so taking rows of it, or computing only the rows of the edges still allowed,
+    # gives the same bits as computing them for every edge.
+    fn = unit(face_area_vectors(points, faces))
+    n0, n1 = fn[f0], fn[f1]
     flat = np.einsum("ij,ij->i", n0, n1) > np.cos(np.radians(max_crease_deg))
     gain, ok = _flip_gain(points, e, (a, b, c, d), mode)
-    new0 = np.stack([a, d, c], axis=1)
-    new1 = np.stack([d, b, c], axis=1)
-    m0 = unit(face_area_vectors(points, new0))
-    m1 = unit(face_area_vectors(points, new1))
-    avg = unit(n0 + n1)
     cos_lim = np.cos(np.radians(max_crease_deg))
     turn_lim = np.cos(np.radians(max_crease_deg if max_turn_deg is None else max_turn_deg))
     ok &= flat & (c != d) & (gain > 1e-9)
     if frozen_faces is not None:
         ok &= ~frozen_faces[f0] & ~frozen_faces[f1]
-    if min_angle > 0:
-        new_min = np.minimum(_tri_min_angle(points[new0]), _tri_min_angle(points[new1]))
-        old_min = np.minimum(_tri_min_angle(points[faces[f0]]), _tri_min_angle(points[faces[f1]]))
-        ok &= (new_min >= min_angle) | (new_min > old_min)
     if only_faces is not None:
         length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
         fe = table.face_edges[only_faces]
         allowed = np.zeros(e.shape[0], dtype=bool)
         allowed[fe[np.arange(fe.shape[0]), np.argmax(length[fe], axis=1)]] = True
         ok &= allowed
-    ok &= (np.einsum("ij,ij->i", m0, m1) > cos_lim) & (np.einsum("ij,ij->i", m0, avg) > turn_lim)
-    ok &= np.einsum("ij,ij->i", m1, avg) > turn_lim
-    # The new edge (c, d) must not exist already.
+    # The new faces' shape and turn, for the edges that are still candidates only.
+    cand = np.flatnonzero(ok)
+    new0 = np.stack([a[cand], d[cand], c[cand]], axis=1)
+    new1 = np.stack([d[cand], b[cand], c[cand]], axis=1)
+    keep = np.ones(cand.size, dtype=bool)
+    if min_angle > 0:
+        new_min = np.minimum(_tri_min_angle(points[new0]), _tri_min_angle(points[new1]))
+        old_min = np.minimum(
+            _tri_min_angle(points[faces[f0[cand]]]), _tri_min_angle(points[faces[f1[cand]]])
+        )
+        keep &= (new_min >= min_angle) | (new_min > old_min)
+    m0 = unit(face_area_vectors(points, new0))
+    m1 = unit(face_area_vectors(points, new1))
+    avg = unit(n0[cand] + n1[cand])
+    keep &= (np.einsum("ij,ij->i", m0, m1) > cos_lim) & (np.einsum("ij,ij->i", m0, avg) > turn_lim)
+    keep &= np.einsum("ij,ij->i", m1, avg) > turn_lim
+    ok[cand] = keep
+    # The new edge (c, d) must not exist already (the edges' keys are sorted).
     nkey = points.shape[0]
     new_key = np.minimum(c, d) * nkey + np.maximum(c, d)
     old_key = e[:, 0] * nkey + e[:, 1]
-    ok &= ~np.isin(new_key, old_key)
+    at = np.searchsorted(old_key, new_key[cand]).clip(max=old_key.size - 1)
+    ok[cand] &= old_key[at] != new_key[cand]
     idx = _independent_flips(table, ok, gain, new_key)
     if idx.size == 0:
         return faces, 0
     faces = faces.copy()
-    faces[f0[idx]] = new0[idx]
-    faces[f1[idx]] = new1[idx]
+    faces[f0[idx]] = np.stack([a[idx], d[idx], c[idx]], axis=1)
+    faces[f1[idx]] = np.stack([d[idx], b[idx], c[idx]], axis=1)
     return faces, int(idx.size)
 
 
@@ -573,7 +600,7 @@ def _independent_flips(
         Edges to flip, ascending.
     """
     score = np.where(ok, gain, -np.inf)
-    order = np.lexsort((np.arange(score.size), -score))
+    order = np.argsort(-score, kind="stable")  # ties by index, as lexsort with the index
     srank = np.empty(score.size, dtype=np.int64)
     srank[order] = np.arange(score.size)
     best_local = np.argmin(srank[table.face_edges], axis=1)

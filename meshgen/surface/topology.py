@@ -6,7 +6,7 @@ on whole arrays; local edge ``j`` of face ``f`` is ``(faces[f, j], faces[f, (j +
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -38,11 +38,21 @@ class EdgeTable:
         Edge index of local edge ``j`` of every face.
     counts : ndarray of shape (n_edges,)
         Number of faces using each edge (2 on a closed manifold).
+    half_order : ndarray of shape (3 n_faces,), optional
+        The half-edges (``3 f + j``) grouped by edge, in face order within an edge:
+        ``argsort(face_edges.ravel(), kind="stable")``, which :func:`edge_table` gets for
+        free; computed on demand when not given.
     """
 
     edges: np.ndarray
     face_edges: np.ndarray
     counts: np.ndarray
+    half_order: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def _half_order(self) -> np.ndarray:
+        if self.half_order is not None:
+            return self.half_order
+        return np.argsort(self.face_edges.ravel(), kind="stable")
 
     def edge_faces(self) -> np.ndarray:
         """The two faces of every edge, shape ``(n_edges, 2)``; needs ``counts == 2``.
@@ -51,15 +61,11 @@ class EdgeTable:
         """
         if not np.all(self.counts == 2):
             raise ValueError("edge_faces needs every edge shared by exactly two faces")
-        fe = self.face_edges.ravel()
-        order = np.argsort(fe, kind="stable")
-        return (order // 3).reshape(-1, 2)
+        return (self._half_order() // 3).reshape(-1, 2)
 
     def edge_local(self) -> np.ndarray:
         """Local edge slot (0..2) of each entry of :meth:`edge_faces`, shape ``(n_edges, 2)``."""
-        fe = self.face_edges.ravel()
-        order = np.argsort(fe, kind="stable")
-        return (order % 3).reshape(-1, 2)
+        return (self._half_order() % 3).reshape(-1, 2)
 
 
 def edge_table(faces: np.ndarray) -> EdgeTable:
@@ -76,11 +82,39 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     faces = np.asarray(faces, dtype=np.int64)
     half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     n = int(faces.max()) + 1 if faces.size else 1
-    _, first, inverse, counts = np.unique(
-        face_keys(half, n), return_index=True, return_inverse=True, return_counts=True
-    )
-    edges = np.sort(half[first], axis=1)  # keys sort like the sorted rows
-    return EdgeTable(edges=edges, face_edges=inverse.reshape(-1, 3), counts=counts)
+    m = half.shape[0]
+    if m == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return EdgeTable(np.zeros((0, 2), dtype=np.int64), empty.reshape(0, 3), empty, empty)
+    order, ordered = _stable_key_order(half, n)
+    # what np.unique(keys, return_index, return_inverse, return_counts) computes, keeping
+    # its (stable) sort order for edge_faces / edge_local
+    start = np.empty(m, dtype=bool)
+    start[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=start[1:])
+    inverse = np.empty(m, dtype=np.int64)
+    inverse[order] = np.cumsum(start) - 1
+    bounds = np.flatnonzero(start)
+    counts = np.diff(np.append(bounds, m))
+    edges = np.sort(half[order[bounds]], axis=1)  # keys sort like the sorted rows
+    return EdgeTable(edges, inverse.reshape(-1, 3), counts, half_order=order)
+
+
+def _stable_key_order(half: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stable sort order of the half-edges by undirected edge key, and the sorted keys.
+
+    The keys are :func:`solver.topology.face_keys` of the rows (``min * n + max``). While
+    ``key * m + index`` fits in int64 one plain sort of those numbers gives the stable
+    order (several times faster than a stable argsort); beyond, a stable argsort.
+    """
+    m = half.shape[0]
+    if n * n * m < 2**62:
+        keys = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
+        packed = np.sort(keys * m + np.arange(m, dtype=np.int64))
+        return packed % m, packed // m
+    keys = face_keys(half, n)
+    order = np.argsort(keys, kind="stable")
+    return order, keys[order]
 
 
 def face_components(faces: np.ndarray) -> np.ndarray:
