@@ -173,7 +173,8 @@ def _add_layers(pl, layers: list[Layer]) -> None:
         if ly.kind == "labels":
             pl.add_point_labels(ly.points, ly.texts, font_size=max(int(ly.size), 8),
                                 show_points=False, shape_opacity=0.5, always_visible=True,
-                                text_color="black", shape_color="white")  # fmt: skip
+                                text_color="black", shape_color="white",
+                                render=False)  # fmt: skip
             continue
         if ly.kind == "mesh":
             cells = np.hstack([np.full((len(ly.faces), 1), 3), ly.faces]).ravel()
@@ -197,7 +198,8 @@ def _add_layers(pl, layers: list[Layer]) -> None:
             kw.update(scalars="rgb", rgb=True)
         else:  # floats: pyvista reads an all-int tuple such as (1, 0, 0) as 0..255
             kw.update(color=tuple(float(c) for c in ly.color))
-        pl.add_mesh(obj, **kw)
+        # render=False: every render is a full software pass; only the screenshot needs one
+        pl.add_mesh(obj, render=False, **kw)
 
 
 def _set_camera(pl, layers: list[Layer], view: View, size: tuple[int, int]) -> None:
@@ -208,7 +210,8 @@ def _set_camera(pl, layers: list[Layer], view: View, size: tuple[int, int]) -> N
     dist = 4.0 * float(np.max(hi - lo)) + 1.0
     pl.camera_position = [tuple(centre + dist * d), tuple(centre), view.up]
     pl.enable_parallel_projection()
-    pl.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
+    # the renderer's own reset: Plotter.reset_camera renders the scene once more
+    pl.renderer.reset_camera(render=False, bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
     # Fit the projected box exactly (reset_camera fits a bounding sphere, too loose).
     up = np.asarray(view.up, float)
     up = up - (up @ d) * d
@@ -235,6 +238,9 @@ def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int
             pl.set_background("white")
             _add_layers(pl, layers)
             _set_camera(pl, layers, view, size)
+            # the one render of this view (a no-op before the first screenshot, which
+            # renders itself; later screenshots would return the previous picture)
+            pl.render()
             out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])
     except FigureError:
         raise

@@ -493,3 +493,26 @@ def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         plot_lcurve(1 + lam, 1 / lam, lam, 2, tmp_path / "l.png")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_view_of_one_plotter_is_fitted():
+    """Each view of a multi-view render fills its picture (the box fit of ``_set_camera``),
+    not only the first: later views are rendered after their camera is set."""
+    from eidors_bridge.figures._scene import Layer
+
+    if rendering_backend("auto") != "pyvista":
+        pytest.skip("no off-screen OpenGL here")
+    # a flat box, 200 x 20 x 100 mm: each view sees a different rectangle
+    corners = np.array(np.meshgrid([0.0, 200.0], [0.0, 20.0], [0.0, 100.0], indexing="ij"))
+    pts = corners.reshape(3, -1).T
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    layers = [Layer("mesh", pts, faces, color=(0.2, 0.2, 0.8), lit=False)]
+    views = ("anterior", "superior", "left")
+    imgs = render_many([(layers, v) for v in views], (200, 160), "pyvista")
+    for view, img in zip(views, imgs, strict=True):
+        drawn = np.any(img < 200, axis=2)
+        rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+        fill = max(np.ptp(rows) / img.shape[0], np.ptp(cols) / img.shape[1])
+        assert fill > 0.9, (view, fill)
+    assert not np.array_equal(imgs[0], imgs[1]) and not np.array_equal(imgs[1], imgs[2])
