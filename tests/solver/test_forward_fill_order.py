@@ -153,3 +153,16 @@ def test_pardiso_user_ordering_errors():
     s = pardiso_mod.PardisoSystem(u.indptr, u.indices, schur=2)
     with pytest.raises(SolverError, match="no solve phases"):
         s.solve_lower(np.ones((n, 1)))
+
+
+@needs_cholmod
+@needs_pardiso
+@pytest.mark.data
+def test_extruded_thorax_with_stored_order_equals_eidors(thorax):
+    fwd = thorax["fwd"]
+    sig = np.ones(fwd.n_elems)
+    sig[thorax["lungs"]] = float(thorax["ref"]["lung_conductivity"][0])
+    got = forward(with_fill_order(fwd), sig)
+    # the EIDORS fwd_solve reference of the same conductivity, to round-off
+    assert _rel(got.meas, thorax["ref"]["vi"]) <= 1e-12
+    assert _rel(got.meas, forward(fwd, sig).meas) <= 1e-12
