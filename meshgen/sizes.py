@@ -13,11 +13,19 @@ from dataclasses import dataclass, replace
 from meshgen import labels as L
 from meshgen.errors import TetgenError
 
-__all__ = ["PRESETS", "YIELDS_TO", "MeshSizes", "get_sizes"]
+__all__ = ["PRESETS", "RESTORES_VOLUME", "YIELDS_TO", "MeshSizes", "get_sizes"]
 
 #: Organs that step back from another organ by the whole gap of the pair, the other one
 #: keeping its shape (:meth:`MeshSizes.pair_gap`): the smaller of two touching organs.
+#: Measured on LIDC: the heart giving way instead was left a ring around the aorta (a
+#: handle its cut cannot plug) and, on the phantom, a concave crease around the vessel's
+#: root that its chords cut through; half the gap each crossed at 79 pairs (3 mm, coarse).
 YIELDS_TO: dict[int, tuple[int, ...]] = {L.GREAT_VESSELS: (L.HEART,)}
+
+#: Organs whose surface grows outwards, into soft tissue only (every gap kept), until it
+#: encloses the volume of its labels again (:func:`meshgen.surface.extract.extract_surfaces`),
+#: by at most their gap (:meth:`MeshSizes.gap_of`).
+RESTORES_VOLUME: tuple[int, ...] = (L.HEART, L.GREAT_VESSELS)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from skimage.measure import marching_cubes
 from meshgen import labels as L
 from meshgen.errors import SurfaceError
 from meshgen.segment.topology import mask_topology
-from meshgen.sizes import MeshSizes, get_sizes
+from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
 from meshgen.surface.carve import carve_balls
 from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
 from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
@@ -492,6 +492,62 @@ def _organ_crop(data: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _lining_order(organs: Sequence[int], sizes: MeshSizes) -> list[int]:
+    """Non-lung organs in the order their implicit surfaces are made: an organ that grows
+    back its volume (:data:`~meshgen.sizes.RESTORES_VOLUME`) before every organ lined
+    against it, so that their gap is counted from where it grew to."""
+    growing = [o for o in organs if o in RESTORES_VOLUME]
+    order: list[int] = []
+    while growing:
+        ready = [
+            o
+            for o in growing
+            if not any(sizes.pair_gap(o, p) > 0 for p in growing if p != o and p not in order)
+        ]
+        if not ready:  # lined against each other both ways: neither may grow
+            break
+        order.append(ready[0])
+        growing.remove(ready[0])
+    return order + [o for o in organs if o not in order]
+
+
+def _grow_to_volume(
+    implicit: ImplicitSurface, target: float, max_grow: float
+) -> tuple[ImplicitSurface, float]:
+    """``implicit`` with its primary mask grown outwards (mm, at most ``max_grow``) until
+    it encloses ``target`` mm^3, and that distance.
+
+    The other terms (the gaps to skin, lungs and other organs) stay as they are, so the
+    surface grows into soft tissue only: it gets back what the smoothing and the gaps
+    took (LIDC, default sizes: the vessels lost 26 % of their labels, the heart 2-4 %)
+    without coming nearer to anything.
+    """
+    mask, sign, offset = implicit.terms[0]
+
+    def grown(d: float) -> ImplicitSurface:
+        return ImplicitSurface([(mask, sign, offset - d), *implicit.terms[1:]], implicit.name)
+
+    if implicit.volume() >= target:
+        return implicit, 0.0
+    top = grown(max_grow)
+    if top.volume() < target:
+        log.info(
+            "%s: grown by the most allowed, %.2f mm, it encloses %.1f of %.1f mL",
+            implicit.name, max_grow, top.volume() / 1000.0, target / 1000.0,
+        )  # fmt: skip
+        return top, max_grow
+    # the volume is a voxel count, a step function of d: bisection to 0.01 mm
+    lo, hi = 0.0, max_grow
+    while hi - lo > 0.01:
+        mid = 0.5 * (lo + hi)
+        if grown(mid).volume() < target:
+            lo = mid
+        else:
+            hi = mid
+    log.info("%s: grown by %.2f mm to the volume of its labels", implicit.name, hi)
+    return grown(hi), hi
+
+
 def extract_surfaces(
     labels: Volume,
     sizes: str | MeshSizes = "default",
@@ -581,27 +637,32 @@ def extract_surfaces(
 
     implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
     c, g = sizes.clearance, sizes.organ_gap
-    for o in organs:
-        terms = [(masks[o], 1.0, 0.0)]
-        if o in lungs:
-            # lungs keep their shape whatever other organs are meshed
-            terms += [(body, 1.0, c)] + [(masks[p], -1.0, 0.5 * c) for p in lungs if p != o]
-        else:
-            # heart, vessels, bone step back from the lungs by the whole gap (tied to their
-            # edge: sizes.gap_of), from each other by sizes.pair_gap (half of the larger
-            # gap each; the vessels the whole of it from the heart, which keeps its shape),
-            # and from the skin by at least a quarter of its edge (the skin's chords cut
-            # inside the smooth surface by up to that much at the rim where the image crops
-            # the body)
-            g_o = sizes.gap_of(o)
-            skin_gap = max(g, 0.25 * sizes.thorax_edge)
-            terms += [(body, 1.0, skin_gap)] + [(masks[p], -1.0, g_o) for p in lungs]
-            terms += [
-                (masks[p], -1.0, sizes.pair_gap(o, p))
-                for p in organs
-                if p != o and p not in lungs and sizes.pair_gap(o, p) > 0
-            ]
+    for o in lungs:
+        # lungs keep their shape whatever other organs are meshed
+        terms = [(masks[o], 1.0, 0.0), (body, 1.0, c)]
+        terms += [(masks[p], -1.0, 0.5 * c) for p in lungs if p != o]
         implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
+    grown: dict[int, float] = {}
+    for o in _lining_order([o for o in organs if o not in lungs], sizes):
+        # heart, vessels, bone step back from the lungs by the whole gap (tied to their
+        # edge: sizes.gap_of), from each other by sizes.pair_gap (half of the larger gap
+        # each; the heart the whole of it from the vessels, which keep their shape) beyond
+        # how far the other one grew, and from the skin by at least a quarter of its edge
+        # (the skin's chords cut inside the smooth surface by up to that much at the rim
+        # where the image crops the body)
+        skin_gap = max(g, 0.25 * sizes.thorax_edge)
+        terms = [(masks[o], 1.0, 0.0), (body, 1.0, skin_gap)]
+        terms += [(masks[p], -1.0, sizes.gap_of(o)) for p in lungs]
+        terms += [
+            (masks[p], -1.0, sizes.pair_gap(o, p) + grown.get(p, 0.0))
+            for p in organs
+            if p != o and p not in lungs and sizes.pair_gap(o, p) > 0
+        ]
+        name = L.NAMES.get(o, f"label_{o}")
+        implicit[name] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
+        if o in RESTORES_VOLUME and o not in grown:
+            target = float(present[o]) * labels.voxel_volume_ml * 1000.0
+            implicit[name], grown[o] = _grow_to_volume(implicit[name], target, sizes.gap_of(o))
     cuts: dict[str, list[dict]] = {}
     for o in organs:
         if o in GENUS_ZERO_REGIONS:

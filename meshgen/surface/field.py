@@ -115,6 +115,15 @@ class ImplicitSurface:
     def primary(self) -> SmoothedMask:
         return self.terms[0][0]
 
+    @property
+    def primary_level(self) -> float:
+        """Smoothed fraction of the primary mask inside which ``f > 0`` can hold: 0.5, or
+        less when the first term grows the mask outwards (a negative offset)."""
+        _, sign, offset = self.terms[0]
+        if sign > 0 and offset < 0:
+            return float(ndtr(offset / self.primary.sigma))
+        return 0.5
+
     def value(self, points: np.ndarray) -> np.ndarray:
         """``f`` (mm) at ``points`` of shape (n, 3) in RAS mm."""
         points = np.asarray(points, dtype=np.float64)
@@ -164,7 +173,7 @@ class ImplicitSurface:
             level = 0.5 if offset == 0 else float(ndtr(offset / m.sigma))
             return float(np.count_nonzero(m.values > level)) * voxel
         # Every term is at most the primary one, so only voxels inside it can count.
-        idx = np.argwhere(m.values > 0.5).astype(np.float64)
+        idx = np.argwhere(m.values > self.primary_level).astype(np.float64)
         pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
         return float(np.count_nonzero(self.value(pts) > 0)) * voxel
 
@@ -174,7 +183,7 @@ class ImplicitSurface:
         Returns ``(values, origin)`` with ``values`` of shape (nx, ny, nz) at points
         ``origin + spacing * (i, j, k)`` (mm).
         """
-        lo, hi = self.primary.bounds()
+        lo, hi = self.primary.bounds(self.primary_level)
         lo = lo - margin
         hi = hi + margin
         n = np.ceil((hi - lo) / spacing).astype(int) + 1

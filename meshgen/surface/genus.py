@@ -73,7 +73,7 @@ def cut_handles(implicit: ImplicitSurface) -> tuple[ImplicitSurface, list[dict]]
     repairs: list[dict] = []
     voxel_ml = abs(float(np.linalg.det(m.affine[:3, :3]))) / 1000.0
     for _ in range(3):
-        idx = np.argwhere(values > 0.5)
+        idx = np.argwhere(values > implicit.primary_level)
         pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
         inside = np.zeros(values.shape, dtype=bool)
         inside[tuple(idx.T)] = implicit.value(pts) > 0

@@ -11,7 +11,8 @@ from meshgen.regions import parse_regions
 from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
 from meshgen.surface.check import closest_distance, intersecting_pairs
-from meshgen.surface.extract import extract_surfaces
+from meshgen.surface.extract import _grow_to_volume, _lining_order, extract_surfaces
+from meshgen.surface.field import ImplicitSurface, smoothed_mask
 from meshgen.tetra.mesh import mesh_labels, volume_comparison
 from meshgen.types import Volume
 from tests.meshgen.organ_labels import phantom_labels_with_heart
@@ -50,8 +51,48 @@ def test_vessels_take_the_whole_gap_from_the_heart():
     assert s.pair_gap(L.BONE, L.GREAT_VESSELS) == s.pair_gap(L.GREAT_VESSELS, L.BONE)
 
 
+def _ball_and_slab() -> tuple[Volume, float]:
+    """A ball of heart (label 6) pressed against a slab of lung (2): its volume (mm^3)."""
+    d = np.ones((60, 60, 60), np.uint8)
+    i, j, k = np.indices(d.shape)
+    d[(i - 30) ** 2 + (j - 30) ** 2 + (k - 30) ** 2 <= 15**2] = L.HEART
+    d[:, :, 42:] = L.RIGHT_LUNG
+    return Volume(d, np.eye(4)), float(np.count_nonzero(d == L.HEART))
+
+
+def test_grow_to_volume_gives_back_the_gap_and_keeps_it():
+    lab, target = _ball_and_slab()
+    kw = dict(sigma=1.5, work_spacing=1.0)
+    heart = smoothed_mask(lab, [L.HEART], **kw)
+    lung = smoothed_mask(lab, [L.RIGHT_LUNG], **kw)
+    gapped = ImplicitSurface([(heart, 1.0, 0.0), (lung, -1.0, 3.0)], name="heart")
+    assert gapped.volume() < 0.97 * target  # the cap the gap cut off
+    grown, d = _grow_to_volume(gapped, target, 3.0)
+    assert 0.0 < d < 3.0
+    assert grown.volume() == pytest.approx(target, rel=0.01)
+    # it grew into soft tissue only: nowhere inside it is nearer the lung than the gap
+    pts = np.argwhere(np.ones(lab.shape, bool)).astype(float)
+    inside = grown.value(pts) > 0
+    assert inside.sum() > np.count_nonzero(gapped.value(pts) > 0)
+    assert (-lung.distance(pts[inside])).min() >= 3.0 - 1e-9
+    # the sampled grid covers the grown surface (its box is that of the grown level)
+    values, _ = grown.sample_grid(1.0, margin=1.0)
+    assert (values > 0).sum() == pytest.approx(inside.sum(), rel=0.02)
+    # at most max_grow; an organ already large enough is left alone
+    assert _grow_to_volume(gapped, 2.0 * target, 1.0)[1] == 1.0
+    assert _grow_to_volume(gapped, 0.5 * target, 3.0) == (gapped, 0.0)
+
+
+def test_growing_organs_are_lined_first():
+    s = get_sizes("default")
+    organs = (L.BONE, L.HEART, L.GREAT_VESSELS)
+    # the vessels are lined against where the heart grew to, bone against both
+    assert _lining_order(organs, s) == [L.HEART, L.GREAT_VESSELS, L.BONE]
+    assert _lining_order((L.BONE,), s) == [L.BONE]
+
+
 @pytest.mark.slow
-def test_touching_heart_and_vessel_keep_the_pair_gap_and_the_heart_its_shape():
+def test_touching_heart_and_vessel_keep_the_pair_gap_and_their_volumes():
     lab = _phantom_with_vessel()
     sizes = get_sizes("coarse")
     both = extract_surfaces(lab, sizes, organs=parse_regions("heart,vessels"))
@@ -66,11 +107,13 @@ def test_touching_heart_and_vessel_keep_the_pair_gap_and_the_heart_its_shape():
         gap = closest_distance(a.points, b.points, b.faces) / MM
         assert gap.min() >= 0.5 * sizes.organ_gap
     # the heart is not lined against the vessel: the same implicit surface as without it
-    assert len(both.implicit["heart"].terms) == len(
-        extract_surfaces(lab, sizes, organs=parse_regions("heart")).implicit["heart"].terms
-    )
+    heart_alone = extract_surfaces(lab, sizes, organs=parse_regions("heart"))
+    assert len(both.implicit["heart"].terms) == len(heart_alone.implicit["heart"].terms)
+    # both grow back into soft tissue to the volume of their labels
     counts = np.bincount(np.asarray(lab.data).ravel(), minlength=8) * lab.voxel_volume_ml
     assert both.segmented_volumes["great_vessels"] == pytest.approx(counts[L.GREAT_VESSELS])
+    for surf, region in ((heart, L.HEART), (vessel, L.GREAT_VESSELS)):
+        assert surf.enclosed_volume / MM**3 / 1000.0 == pytest.approx(counts[region], rel=0.03)
 
 
 @pytest.mark.data
@@ -83,5 +126,7 @@ def test_lidc_heart_and_vessels_mesh_as_two_regions(shared_data):
     regions = set(np.unique(m.forward.elem_regions).tolist())
     assert {L.HEART, L.GREAT_VESSELS} <= regions
     vol = volume_comparison(m)
-    assert abs(vol["heart"]["relative"]) < 0.1
-    assert vol["great_vessels"]["segmented_ml"] > 0
+    # both within 3 % of their labels at coarse sizes (heart -3.8 %, vessels -30 % before
+    # they grew back into soft tissue)
+    assert abs(vol["heart"]["relative"]) < 0.03
+    assert abs(vol["great_vessels"]["relative"]) < 0.03
