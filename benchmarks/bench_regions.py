@@ -40,6 +40,7 @@ from meshgen.conductivity import GABRIEL_1996
 from meshgen.electrodes import default_layout
 from meshgen.io import read_ct, read_volume, write_labels
 from meshgen.quality import quality_report
+from meshgen.regions import clear_crop_ends, drop_small_pieces
 from meshgen.segment.pipeline import segment_ct
 from meshgen.tetra.mesh import volume_comparison
 from solver.inverse import reconstruct
@@ -70,7 +71,24 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-def _print_build(regions: str, b, secs: float) -> None:
+def meshable_ml(labels, surfaces, sizes, organ: int) -> float:
+    """Volume (mL) of the organ's labels that a mesh can hold: its voxels left after the
+    crop ends and the small pieces (as :func:`meshgen.tetra.mesh.mesh_labels` clears them)
+    whose centres keep the organ's gaps, ``max(organ_gap, thorax_edge / 4)`` inside the
+    smoothed skin and ``gap_of`` outside each smoothed lung."""
+    organs = tuple(surfaces.organ_regions)
+    cleared, _ = clear_crop_ends(labels, organs, sizes.thorax_edge)
+    cleared, _ = drop_small_pieces(cleared, organs, sizes.min_piece_ml)
+    idx = np.argwhere(np.asarray(cleared.data) == organ).astype(np.float64)
+    x = idx @ cleared.affine[:3, :3].T + cleared.affine[:3, 3]
+    body = surfaces.implicit["thorax"].primary
+    ok = body.distance(x) >= max(sizes.organ_gap, 0.25 * sizes.thorax_edge)
+    for lung in (L.RIGHT_LUNG, L.LEFT_LUNG):
+        ok &= surfaces.implicit[L.NAMES[lung]].primary.distance(x) <= -sizes.gap_of(organ)
+    return float(ok.sum()) * cleared.voxel_volume_ml
+
+
+def _print_build(regions: str, b, secs: float, labels) -> None:
     """One row per model: sizes, quality, volumes; the organs' volume steps below it."""
     m = b.meshed.meshes
     q = quality_report(m.forward)
@@ -88,11 +106,15 @@ def _print_build(regions: str, b, secs: float) -> None:
         flush=True,
     )
     for name, v in m.organ_volumes.items():
+        region = next(k for k, n in L.NAMES.items() if n == name)
+        held = meshable_ml(labels, m.surfaces, m.surfaces.sizes, region)
+        mesh_ml = vc[name]["mesh_ml"]
         print(
             f"{'':18} {name}: labels {v['labels_ml']:.0f} mL, crop ends "
             f"{v['crop_ends_ml']:.0f}, small pieces {v['dropped_ml']:.1f}, smoothed "
             f"{v['smoothed_ml']:.0f}, after the gaps {v['cleared_ml']:.0f} mL "
-            f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels)",
+            f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels); labels "
+            f"the gaps leave {held:.0f} mL: mesh {100 * (mesh_ml / held - 1):+.1f} %",
             flush=True,
         )
 
@@ -134,7 +156,7 @@ def main(argv=None) -> int:
             b = build_models(path, opts)
             secs = time.perf_counter() - t
             built[regions] = (b, secs)
-            _print_build(regions, b, secs)
+            _print_build(regions, b, secs, labels)
     base, _ = built["lungs"]
     inv = base.inv_model
     sims = {
