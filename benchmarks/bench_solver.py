@@ -407,15 +407,18 @@ def bench_model(folder: Path, repeat: int) -> None:
         f"electrodes, {len(fwd.stimulation)} patterns"
     )
     stored = FILL_ORDER_KEY in fwd.extra
+    if not stored:  # a folder built before the ordering was stored: add it as build does
+        t_order, fwd = best(lambda: with_fill_order(fwd), 1)
+        print(f"  (the folder stores no fill ordering: computed here in {t_order:.3f} s)")
     cold, _ = best(lambda: forward(foreign(fwd), sig), repeat)
-    cold_o, _ = best(lambda: forward(fresh(fwd), sig), repeat) if stored else (None, None)
+    cold_o, _ = best(lambda: forward(fresh(fwd), sig), repeat)
     forward(fwd, sig)
     warm, _ = best(lambda: forward(fwd, sig), repeat)
     chol = cholmod_reference(fwd, sig, repeat)
-    line = f"  forward cold {cold:.3f} s without a stored ordering, " + (
-        f"{cold_o:.3f} s with the folder's" if stored else "(the folder has none: older build)"
+    line = (
+        f"  forward cold {cold:.3f} s without a stored ordering (a foreign mesh), "
+        f"{cold_o:.3f} s with it (a built model), warm {warm:.3f} s"
     )
-    line += f", warm {warm:.3f} s"
     if chol is not None:
         line += (
             f"; CHOLMOD alone: factor + solve {chol['fs']:.3f} s (warm = "

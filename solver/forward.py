@@ -311,7 +311,7 @@ def _pardiso_electrode_voltages(
     ps = pardiso.PardisoSystem(indptr, indices, perm=perm)
     ps.factorize(a.data[pos])
     n = sys.n_reduced
-    e = np.zeros((n, k))
+    e = np.zeros((n, k), order="F")  # PARDISO's layout: no copy
     e[n - k + np.arange(k), np.arange(k)] = 1.0
     y = ps.solve_lower(e)
     return (y.T @ y) @ np.asarray(currents)
