@@ -96,14 +96,34 @@ def colours(values: np.ndarray, cmap: str, clim: tuple[float, float], log_scale:
     return rgb
 
 
+#: A red sphere rendered off screen with VTK alone: pyvista's import would triple the cost
+#: of the probe (1.3 s instead of 4.2 s of CPU here) and proves nothing more.
 _PROBE = """
 import os, sys
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-import pyvista as pv
-pl = pv.Plotter(off_screen=True, window_size=(64, 48))
-pl.add_mesh(pv.Sphere(), color="red")
-img = pl.screenshot(return_img=True)
-pl.close()
+import vtkmodules.vtkRenderingOpenGL2  # the OpenGL render window factories
+from vtkmodules.util.numpy_support import vtk_to_numpy
+from vtkmodules.vtkFiltersSources import vtkSphereSource
+from vtkmodules.vtkRenderingCore import (vtkActor, vtkPolyDataMapper, vtkRenderer,
+                                         vtkRenderWindow, vtkWindowToImageFilter)
+sphere = vtkSphereSource()  # kept: VTK does not own a source made inline
+mapper = vtkPolyDataMapper()
+mapper.SetInputConnection(sphere.GetOutputPort())
+actor = vtkActor()
+actor.SetMapper(mapper)
+actor.GetProperty().SetColor(1, 0, 0)
+ren = vtkRenderer()
+ren.AddActor(actor)
+ren.SetBackground(1, 1, 1)
+win = vtkRenderWindow()
+win.SetOffScreenRendering(1)
+win.SetSize(64, 48)
+win.AddRenderer(ren)
+win.Render()
+grab = vtkWindowToImageFilter()
+grab.SetInput(win)
+grab.Update()
+img = vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
 sys.exit(0 if img.std() > 1 else 3)
 """
 
