@@ -338,7 +338,8 @@ class ThoraxMeshes:
         Per organ other than the lungs (``--regions``): ``labels_ml`` (the segmentation),
         ``crop_ends_ml`` (within a skin edge of where the image cuts the body),
         ``dropped_ml`` (pieces below ``min_piece_ml``), ``smoothed_ml`` (the smoothed mask)
-        and ``cleared_ml`` (after the gap to skin, lungs and other organs), mL.
+        and ``cleared_ml`` (after the gap to skin, lungs and other organs, and the heart's
+        and vessels' growth back into soft tissue), mL; ``grown_mm``: that growth.
     """
 
     surfaces: object
@@ -401,6 +402,8 @@ def _organ_volumes(
             "dropped_ml": stats["dropped_ml"],
             "smoothed_ml": round(smoothed / 1000.0, 3),
             "cleared_ml": round(implicit.volume() / 1000.0, 3),
+            # how far it grew back into soft tissue (extract_surfaces: RESTORES_VOLUME)
+            "grown_mm": round(max(0.0, -float(implicit.terms[0][2])), 3),
         }  # fmt: skip
     return out
 
