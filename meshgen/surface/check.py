@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from meshgen.surface.topology import stable_argsort
 from solver.topology import face_keys
 
 __all__ = [
@@ -58,13 +59,18 @@ def candidate_pairs(
     ijk = ilo[face_of] + np.stack([dx, dy, dz], axis=1)
     dims = ihi.max(axis=0) + 1
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    order = np.lexsort((face_of, key))
+    # face_of ascends, so the stable order by key is lexsort((face_of, key))
+    order = stable_argsort(key, int(np.prod(dims)))
     key, face_of = key[order], face_of[order]
     if among is not None:
-        # Only the cells an ``among`` face covers can give a wanted pair.
-        keep = np.isin(key, key[among[face_of]])
+        # Only the cells an ``among`` face covers can give a wanted pair (both sorted).
+        wanted = key[among[face_of]]
+        at = np.searchsorted(wanted, key).clip(max=max(wanted.size - 1, 0))
+        keep = wanted[at] == key if wanted.size else np.zeros(key.size, dtype=bool)
         key, face_of = key[keep], face_of[keep]
-    _, start, size = np.unique(key, return_index=True, return_counts=True)
+    # cells as runs of the sorted keys (np.unique's index and counts)
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if key.size else key[:0]
+    size = np.diff(np.r_[start, key.size])
     # All pairs within each cell: entry at rank r in a cell of size s pairs with the s-1-r after it.
     rank = np.arange(key.size) - np.repeat(start, size)
     n_after = np.repeat(size, size) - 1 - rank
@@ -78,8 +84,16 @@ def candidate_pairs(
         pair = pair[among[pair[:, 0]] | among[pair[:, 1]]]
     if pair.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    _, first = np.unique(face_keys(pair, faces.shape[0]), return_index=True)
-    return pair[first]  # distinct pairs in (i, j) order
+    # distinct pairs in (i, j) order, each at its first occurrence (np.unique's index)
+    nf = faces.shape[0]
+    if nf * nf < 2**62:
+        pk = pair[:, 0] * nf + pair[:, 1]  # face_keys of rows with i < j
+        order = stable_argsort(pk, nf * nf)
+    else:
+        pk = face_keys(pair, nf)
+        order = np.argsort(pk, kind="stable")
+    sk = pk[order]
+    return pair[order[np.r_[True, sk[1:] != sk[:-1]]]]
 
 
 def _orient(a, b, c, d):

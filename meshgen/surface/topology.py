@@ -22,6 +22,7 @@ __all__ = [
     "face_components",
     "manifold_problems",
     "remove_unused_points",
+    "stable_argsort",
     "vertex_normals",
 ]
 
@@ -103,18 +104,35 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
 def _stable_key_order(half: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Stable sort order of the half-edges by undirected edge key, and the sorted keys.
 
-    The keys are :func:`solver.topology.face_keys` of the rows (``min * n + max``). While
-    ``key * m + index`` fits in int64 one plain sort of those numbers gives the stable
-    order (several times faster than a stable argsort); beyond, a stable argsort.
+    The keys are :func:`solver.topology.face_keys` of the rows (``min * n + max``), built
+    here directly while they fit in int64 so that :func:`stable_argsort` can pack them.
     """
-    m = half.shape[0]
-    if n * n * m < 2**62:
+    if n * n < 2**62:
         keys = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
-        packed = np.sort(keys * m + np.arange(m, dtype=np.int64))
-        return packed % m, packed // m
-    keys = face_keys(half, n)
-    order = np.argsort(keys, kind="stable")
+        order = stable_argsort(keys, n * n)
+    else:
+        keys = face_keys(half, n)
+        order = np.argsort(keys, kind="stable")
     return order, keys[order]
+
+
+def stable_argsort(keys: np.ndarray, bound: int) -> np.ndarray:
+    """``np.argsort(keys, kind="stable")`` of non-negative int64 keys below ``bound``.
+
+    While ``bound * len(keys)`` fits in int64, one plain sort of ``key * len + index``
+    gives the same order several times faster than a stable argsort (numpy sorts int64
+    with SIMD quicksort but argsorts stably with timsort).
+
+    Examples
+    --------
+    >>> stable_argsort(np.array([3, 1, 3, 0, 1]), 4).tolist()
+    [3, 1, 4, 0, 2]
+    """
+    keys = np.asarray(keys, dtype=np.int64)
+    m = keys.size
+    if m == 0 or int(bound) * m >= 2**62:
+        return np.argsort(keys, kind="stable")
+    return np.sort(keys * m + np.arange(m, dtype=np.int64)) % m
 
 
 def face_components(faces: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ import pytest
 from scipy import sparse
 
 from meshgen.surface import ops
+from meshgen.surface.check import candidate_pairs
 from meshgen.surface.ops import (
     _flip_gain,
     _independent_collapses,
@@ -23,7 +24,7 @@ from meshgen.surface.ops import (
     unit,
 )
 from meshgen.surface.remesh import remesh
-from meshgen.surface.topology import edge_table
+from meshgen.surface.topology import edge_table, stable_argsort
 from solver.topology import face_keys
 from tests.meshgen.electrode_surfaces import ellipsoid_surface
 
@@ -189,3 +190,57 @@ def test_remeshing_with_the_faster_ops_is_still_deterministic_and_valid():
     size = np.full(out[0][0].shape[0], 0.02)
     p2, f2, _, k = collapse_short_edges(out[0][0], out[0][1], size, min_angle=15.0)
     assert k > 0 and np.all(edge_table(f2).counts == 2) and p2.shape[0] < out[0][0].shape[0]
+
+
+def _ref_candidate_pairs(points, faces, cell=None, among=None):
+    p = points[faces]
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    if cell is None:
+        cell = float(np.median(np.linalg.norm(p[:, 1] - p[:, 0], axis=1))) * 1.5
+    origin = lo.min(axis=0)
+    ilo = np.floor((lo - origin) / cell).astype(np.int64)
+    ihi = np.floor((hi - origin) / cell).astype(np.int64)
+    span = ihi - ilo + 1
+    count = span.prod(axis=1)
+    face_of = np.repeat(np.arange(faces.shape[0]), count)
+    local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    sy, sz = span[face_of, 1], span[face_of, 2]
+    ijk = ilo[face_of] + np.stack([local // (sy * sz), (local // sz) % sy, local % sz], axis=1)
+    dims = ihi.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.lexsort((face_of, key))
+    key, face_of = key[order], face_of[order]
+    if among is not None:
+        keep = np.isin(key, key[among[face_of]])
+        key, face_of = key[keep], face_of[keep]
+    _, start, size = np.unique(key, return_index=True, return_counts=True)
+    rank = np.arange(key.size) - np.repeat(start, size)
+    n_after = np.repeat(size, size) - 1 - rank
+    first = np.repeat(np.arange(key.size), n_after)
+    step = np.arange(n_after.sum()) - np.repeat(np.cumsum(n_after) - n_after, n_after) + 1
+    a, b = face_of[first], face_of[first + step]
+    pair = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    pair = pair[pair[:, 0] != pair[:, 1]]
+    if among is not None:
+        pair = pair[among[pair[:, 0]] | among[pair[:, 1]]]
+    if pair.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    _, first = np.unique(face_keys(pair, faces.shape[0]), return_index=True)
+    return pair[first]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_candidate_pairs_equal_the_replaced_ones(seed):
+    pts, faces = _noisy_sphere(seed)
+    rng = np.random.default_rng(seed)
+    masks = [None, rng.random(faces.shape[0]) < 0.05, np.zeros(faces.shape[0], dtype=bool)]
+    for among in masks:
+        for cell in (None, 0.03):
+            got = candidate_pairs(pts, faces, cell, among)
+            want = _ref_candidate_pairs(pts, faces, cell, among)
+            assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert candidate_pairs(pts, faces).shape[0] > faces.shape[0]
+    # the packed sort and the stable argsort it replaces give one order
+    keys = rng.integers(0, 50, 1000)
+    assert np.array_equal(stable_argsort(keys, 50), np.argsort(keys, kind="stable"))
+    assert np.array_equal(stable_argsort(keys, 2**61), np.argsort(keys, kind="stable"))
