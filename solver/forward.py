@@ -406,7 +406,10 @@ def forward(
     (gradients, sparsity pattern, electrode blocks) and the CHOLMOD symbolic analysis, so
     only the numeric factorisation and the solves are paid again; that holds for new
     contact impedances too (``z_contact``), which keep the sparsity pattern.  Simulating
-    many samples on one mesh is a loop of ``forward`` calls on one model object.
+    many samples on one mesh is a loop of ``forward`` calls on one model object.  The
+    first call with MKL PARDISO installed factorises there; a model that stores a
+    fill-reducing ordering (:func:`with_fill_order`; ``thoraxmesh build`` writes one into
+    its model files) skips PARDISO's reordering, most of a one-shot solve's analysis.
 
     Parameters
     ----------
