@@ -104,7 +104,7 @@ class MeshSizes:
         Largest move of a bone piece's smoothed level, in units of its smoothing, that
         gives the piece back its label volume (:func:`meshgen.surface.levels.keep_piece_volumes`;
         the opening and the Gaussian took 29 % of the LIDC bone; 0 turns it off). LIDC:
-        median 1.0 mm, at most 2.0 mm with the 1.5 mm smoothing.
+        median 1.1 mm, at most 2.0 mm with the 1.5 mm smoothing (3 mm CT: 1.2, 2.1 mm).
     """
 
     thorax_edge: float = 15.0

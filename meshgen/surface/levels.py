@@ -110,12 +110,17 @@ def keep_piece_volumes(
     # piece of its nearest seed voxel (a piece's territory).
     flat = values.ravel()
     reach = np.flatnonzero(flat > 0.5 * floor)
-    seeds = np.flatnonzero(seed.ravel() > 0)
-    if seeds.size == 0:
+    if not seed.any():
         return mask, stats
+    # The nearest seed of a voxel outside the seeds is on a piece's boundary (a step
+    # towards it from an inner one is nearer), so only those are searched, only for them.
+    edge = (seed > 0) & ~ndi.binary_erosion(seed > 0)
+    seeds = np.flatnonzero(edge.ravel())
+    territory = seed.ravel()[reach]
+    out_r = np.flatnonzero(territory == 0)
     tree = cKDTree(np.column_stack(np.unravel_index(seeds, values.shape)) * work)
-    _, near = tree.query(np.column_stack(np.unravel_index(reach, values.shape)) * work)
-    territory = seed.ravel()[seeds[near]]
+    _, near = tree.query(np.column_stack(np.unravel_index(reach[out_r], values.shape)) * work)
+    territory[out_r] = seed.ravel()[seeds[near]]
     v_r = flat[reach].astype(np.float64)
     # Target of each piece in working voxels: its label volume.
     target = np.bincount(comp.ravel(), minlength=n + 1)[1:] * (
@@ -142,15 +147,23 @@ def keep_piece_volumes(
     shift = np.where(have, -mask.sigma * ndtri(np.clip(level, _EPS, 1.0 - _EPS)), 0.0)
     shift = np.clip(shift, -max_shift, max_shift)
 
+    # The field is zero beyond the reach, so it is smoothed on the reach's box grown by
+    # the kernel's radius alone (the same numbers as on the whole grid).
+    radius = np.ceil(3.0 * mask.sigma / work).astype(int) + 1
+    r_ijk = np.unravel_index(reach, values.shape)
+    box = tuple(
+        slice(max(int(i.min()) - r, 0), min(int(i.max()) + r + 1, m))
+        for i, r, m in zip(r_ijk, radius, values.shape, strict=True)
+    )
+    in_box = tuple(i - b.start for i, b in zip(r_ijk, box, strict=True))
+
     def shifted(shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The shift field (smoothed across where territories meet, so no step in it
-        makes a wall there) and the voxels of each piece inside the shifted level."""
-        field = np.zeros(values.size, dtype=np.float32)
-        field[reach] = np.concatenate([[0.0], shift])[territory]
-        field = ndi.gaussian_filter(
-            field.reshape(values.shape), mask.sigma / work, mode="constant", truncate=3.0
-        )
-        got = np.bincount(territory[d_r + field.ravel()[reach] / mask.sigma > 0], minlength=n + 1)
+        """The shift field on ``box`` (smoothed across where territories meet, so no step
+        in it makes a wall there) and the voxels of each piece inside the shifted level."""
+        field = np.zeros(tuple(b.stop - b.start for b in box), dtype=np.float32)
+        field[in_box] = np.concatenate([[0.0], shift])[territory]
+        field = ndi.gaussian_filter(field, mask.sigma / work, mode="constant", truncate=3.0)
+        got = np.bincount(territory[d_r + field[in_box] / mask.sigma > 0], minlength=n + 1)
         return field, got[1:]
 
     field, got = shifted(shift)
@@ -162,10 +175,11 @@ def keep_piece_volumes(
     shift = np.clip(shift, -max_shift, max_shift)
     capped = have & (np.abs(shift) >= max_shift * (1.0 - 1e-9))
     field, _ = shifted(shift)
-    moved = np.flatnonzero(field.ravel() != 0)
-    v = np.clip(flat[moved].astype(np.float64), _EPS, 1.0 - _EPS)
+    moved = np.nonzero(field)
     out = values.copy()
-    out.ravel()[moved] = ndtr(ndtri(v) + field.ravel()[moved] / mask.sigma)
+    part = out[box]
+    v = np.clip(part[moved].astype(np.float64), _EPS, 1.0 - _EPS)
+    part[moved] = ndtr(ndtri(v) + field[moved] / mask.sigma)
     after = float(np.count_nonzero(out > 0.5)) * wvox
     stats.update(
         capped=int(capped.sum()),
