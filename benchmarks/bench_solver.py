@@ -84,6 +84,17 @@ def best(fn, repeat):
     return min(times), out
 
 
+def best_cpu(fn, repeat):
+    """Best process CPU time over ``repeat`` calls: what a busy shared machine inflates
+    least (every timed step here runs on one thread)."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return min(times)
+
+
 def load_thorax():
     v = read_mat(THORAX)
     fwd, coarse = v["fwd_model"], v["coarse_model"]
@@ -112,7 +123,9 @@ img = mk_image(fmdl, 1);
 img.elem_data([fmdl.mat_idx{{2}}; fmdl.mat_idx{{3}}]) = 0.3;
 vh = fwd_solve(mk_image(fmdl, 1));
 t = zeros(1, {rep});
-for k = 1:{rep}; tic; vi = fwd_solve(img); t(k) = toc; end; t_fwd = min(t);
+tc = zeros(1, {rep});
+for k = 1:{rep}; c0 = cputime; tic; vi = fwd_solve(img); t(k) = toc; tc(k) = cputime - c0; end;
+t_fwd = min(t); t_fwd_cpu = min(tc);
 dual = fmdl; dual.coarse2fine = c2f_approx;
 imgd = mk_image(dual, ones(size(c2f_approx, 2), 1));
 for k = 1:{rep}; tic; J = calc_jacobian(imgd); t(k) = toc; end; t_jac = min(t);
@@ -122,12 +135,12 @@ imdl.reconst_type = 'difference'; imdl.hyperparameter.value = 0.03;
 imdl.RtR_prior = 'prior_noser'; imdl.jacobian_bkgnd.value = 1;
 for k = 1:{rep}; tic; rec = inv_solve(imdl, vh, vi); t(k) = toc; end; t_gn = min(t);
 rec = rec.elem_data; vi = vi.meas; vh = vh.meas;
-save('-v7', '{out}', 't_fwd', 't_jac', 't_gn', 'J', 'rec', 'vi', 'vh');
+save('-v7', '{out}', 't_fwd', 't_fwd_cpu', 't_jac', 't_gn', 'J', 'rec', 'vi', 'vh');
 """
 
 
 # the same forward solves alone (--forward-only)
-_EIDORS_FWD = _EIDORS.split("dual = fmdl;")[0] + "save('-v7', '{out}', 't_fwd');\n"
+_EIDORS_FWD = _EIDORS.split("dual = fmdl;")[0] + "save('-v7', '{out}', 't_fwd', 't_fwd_cpu');\n"
 
 
 def eidors_dir() -> Path | None:
@@ -261,6 +274,12 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
         f"{cold_nodes:.3f} s with them (node_voltages=True); with a stored fill-reducing "
         f"ordering (as a built model carries; computing it took {t_order:.3f} s) {cold_o:.3f} s"
     )
+    cpu_cold = best_cpu(lambda: forward(fresh(fwd), sig), repeat)
+    cpu_cold_o = best_cpu(lambda: forward(fresh(fwd_o), sig), repeat)
+    print(
+        f"cold forward CPU time (s): {cpu_cold:.3f} without, {cpu_cold_o:.3f} with the stored "
+        "ordering"
+    )
     rows.append(("forward, 32 patterns", warm, cold, "t_fwd", f"vi rel err {err:.1e}"))
     rows.append(
         ("forward, stored ordering (built model)", warm, cold_o, "t_fwd", f"vi rel err {err_o:.1e}")
@@ -270,6 +289,12 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
     if forward_only:
         eid = run_eidors(max(1, min(repeat, 2)), forward_only=True) if with_eidors else None
         forward_summary(warm, cold, cold_nodes, err, chol, eid, cold_o)
+        if eid is not None and "t_fwd_cpu" in eid:
+            e = eid["t_fwd_cpu"]
+            print(
+                f"by CPU time (load-robust): EIDORS fwd_solve {e:.3f} s, cold {e / cpu_cold:.1f}x,"
+                f" with the stored ordering {e / cpu_cold_o:.1f}x"
+            )
         return
 
     # coarse2fine
@@ -369,6 +394,12 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
             f"stored ordering of a built model), warm "
             f"{e / fw:.1f}x (goal >= 20x or within 1.3x of CHOLMOD)"
         )
+        if "t_fwd_cpu" in eid:
+            e = eid["t_fwd_cpu"]
+            print(
+                f"by CPU time (load-robust): EIDORS fwd_solve {e:.3f} s, cold {e / cpu_cold:.1f}x,"
+                f" with the stored ordering {e / cpu_cold_o:.1f}x"
+            )
 
 
 # --- a built model folder (e.g. the LIDC CT) --------------------------------------------
@@ -415,9 +446,12 @@ def bench_model(folder: Path, repeat: int) -> None:
     forward(fwd, sig)
     warm, _ = best(lambda: forward(fwd, sig), repeat)
     chol = cholmod_reference(fwd, sig, repeat)
+    cpu = best_cpu(lambda: forward(foreign(fwd), sig), repeat)
+    cpu_o = best_cpu(lambda: forward(fresh(fwd), sig), repeat)
     line = (
         f"  forward cold {cold:.3f} s without a stored ordering (a foreign mesh), "
-        f"{cold_o:.3f} s with it (a built model), warm {warm:.3f} s"
+        f"{cold_o:.3f} s with it (a built model) (CPU {cpu:.3f} / {cpu_o:.3f} s), "
+        f"warm {warm:.3f} s"
     )
     if chol is not None:
         line += (
