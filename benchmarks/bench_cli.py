@@ -1,18 +1,22 @@
 """What a command-line user waits for and gets: demo, build, simulate, reconstruct.
 
-Run ``python benchmarks/bench_cli.py [--ct PATH] [--skip-demo] [--work DIR]``. Runs the
-``thoraxmesh`` commands exactly as README shows them, each in its own process, on the
-built-in phantom (``demo``) and on the full LIDC chest CT (``build`` with and without
-figures, 2 x 16 electrodes; ``simulate`` noise-free and at 60 dB; ``reconstruct`` one-step
-Gauss-Newton and 5 iterations of non-linear difference Gauss-Newton). Prints wall-clock
-times, mesh sizes and quality from ``build.json`` / ``quality.json``, and the lung-volume
-recovery from ``recovery.json``; also the start-up time of ``thoraxmesh --help``.
+Run ``python benchmarks/bench_cli.py [--ct PATH] [--skip-demo] [--work DIR]
+[--startup-only]``. Runs the ``thoraxmesh`` commands exactly as README shows them, each in
+its own process, on the built-in phantom (``demo``) and on the full LIDC chest CT
+(``build`` with and without figures, 2 x 16 electrodes; ``simulate`` noise-free and at
+60 dB; ``reconstruct`` one-step Gauss-Newton and 5 iterations of non-linear difference
+Gauss-Newton). Prints wall-clock times, mesh sizes and quality from ``build.json`` /
+``quality.json``, and the lung-volume recovery from ``recovery.json``; also the start-up
+time (wall and CPU) of ``thoraxmesh --help`` and ``thoraxmesh build --help``
+(``--startup-only``: those alone).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -38,6 +42,22 @@ def thoraxmesh(*args: str) -> float:
     if proc.returncode != 0:
         raise SystemExit(f"thoraxmesh {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
     return seconds
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def startup(*args: str) -> tuple[float, float]:
+    """Best of 3 wall-clock and CPU seconds (user + system) of a ``--help``-like command."""
+    runs = []
+    for _ in range(3):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall = thoraxmesh(*args)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        runs.append((wall, cpu))
+    return min(w for w, _ in runs), min(c for _, c in runs)
 
 
 def recovery_rows(folder: Path) -> list[str]:
@@ -81,12 +101,19 @@ def main() -> int:
     ap.add_argument("--ct", type=Path, default=CT, help="chest CT for build (LIDC)")
     ap.add_argument("--skip-demo", action="store_true")
     ap.add_argument("--work", type=Path, default=None, help="keep the folders here")
+    ap.add_argument("--startup-only", action="store_true", help="only the --help timings")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="thoraxmesh_bench_cli_"))
     work.mkdir(parents=True, exist_ok=True)
 
-    t = min(thoraxmesh("--help") for _ in range(3))
-    print(f"thoraxmesh --help: {t:.2f} s (best of 3; Python start-up and imports)")
+    for words in (("--help",), ("build", "--help")):
+        wall, cpu = startup(*words)
+        print(
+            f"thoraxmesh {' '.join(words)}: {wall:.2f} s wall, {cpu:.2f} s CPU (best of 3; "
+            f"Python start-up and imports; {load()})"
+        )
+    if args.startup_only:
+        return 0
     if not args.skip_demo:
         t = thoraxmesh("demo", "--out", str(work / "demo"), "--overwrite")
         print(f"\nthoraxmesh demo (phantom, coarse preset): {t:.1f} s")

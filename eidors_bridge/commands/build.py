@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import re
 
+from eidors_bridge import pipeline
 from eidors_bridge.commands._console import detail, progress_enabled, say
 from eidors_bridge.commands._electrode_options import (
     add_electrode_arguments,
@@ -46,7 +47,6 @@ from eidors_bridge.commands._outputs import (
     add_phantom_argument,
     input_or_phantom,
 )
-from eidors_bridge.pipeline.build import build, build_report
 from eidors_bridge.pipeline.hyperparameter import parse_hyperparameter
 from eidors_bridge.pipeline.models import BuildOptions
 from meshgen.conductivity import read_conductivities
@@ -179,12 +179,13 @@ def run(args: argparse.Namespace) -> int:
     """Build the models into ``--out`` and print the quality table and the summary."""
     source = input_or_phantom(args.input, args.phantom)
     options = options_from_args(args)
-    built = build(
+    # pipeline.build (the meshing, solver and figure stack) is imported here, at first use
+    built = pipeline.build(
         source, args.out, options, overwrite=args.overwrite, progress=progress_enabled(args)
     )
-    detail(args, build_report(built, args.out, with_quality_table=True))
+    detail(args, pipeline.build_report(built, args.out, with_quality_table=True))
     if not getattr(args, "verbose", False):
-        say(args, build_report(built, args.out))
+        say(args, pipeline.build_report(built, args.out))
     say(args, next_steps(args.out, figures=options.figures))
     return 0
 

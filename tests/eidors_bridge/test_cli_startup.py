@@ -101,3 +101,36 @@ def test_lazy_package_attributes_are_the_defining_modules_objects():
         _ = meshgen.nothing_here
     with pytest.raises(ValueError, match="equal to their module"):
         lazy_attributes("meshgen", {"thorax": "meshgen.thorax"})
+
+
+def test_build_command_module_leaves_the_pipeline_stages_unimported():
+    """``thoraxmesh build --help`` imports the build command, not the build itself."""
+    probe = (
+        "import sys, eidors_bridge.commands.build\n"
+        "print(sorted(m for m in ('eidors_bridge.pipeline.build', 'eidors_bridge.figures',\n"
+        "    'eidors_bridge.pipeline.reconstruct', 'eidors_bridge.pipeline.simulate')\n"
+        "    if m in sys.modules))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True
+    )
+    assert done.stdout.split("\n")[-2] == "[]"
+
+
+def test_pipeline_build_is_the_function_whatever_was_imported_first():
+    # a fresh interpreter each: the submodule first, or the package name first
+    for first in ("import eidors_bridge.pipeline.build", "import eidors_bridge.pipeline"):
+        probe = (
+            f"{first}\n"
+            "import sys\n"
+            "from eidors_bridge.pipeline import build, build_models\n"
+            "import eidors_bridge.pipeline.build_many\n"
+            "from eidors_bridge import pipeline\n"
+            "mod = sys.modules['eidors_bridge.pipeline.build']\n"
+            "print(callable(build) and build is mod.build is pipeline.build and\n"
+            "      build_models is mod.build_models and 'build' in dir(pipeline))\n"
+        )
+        done = subprocess.run(
+            [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True
+        )
+        assert done.stdout.split("\n")[-2] == "True", first
