@@ -82,8 +82,8 @@ class ForkedCall:
     returned, bit for bit, and raises what it would have raised. Where forking is not
     possible (:func:`can_fork`) the call is made in this process by :meth:`result`. Use it
     as a context manager: leaving the block kills and reaps a child whose result was not
-    collected (the caller failed first); the kernel kills it too if the caller dies
-    outright (:func:`die_with_parent`).
+    collected (the caller failed first), as does dropping the object; the kernel kills it
+    too if the caller dies outright (:func:`die_with_parent`).
 
     Parameters
     ----------
@@ -103,6 +103,7 @@ class ForkedCall:
         self._call = (fn, args, kwargs)
         self._proc = None
         self._conn = None
+        self._owner = os.getpid()  # a later fork's copy of this object must not close it
         if not can_fork():
             return
         # unflushed output would be written twice, once by the child when it exits
@@ -144,6 +145,8 @@ class ForkedCall:
 
     def close(self) -> None:
         """Kill (if still running) and reap the child; idempotent."""
+        if os.getpid() != getattr(self, "_owner", None):
+            return
         if self._conn is not None:
             self._conn.close()
             self._conn = None
@@ -151,6 +154,10 @@ class ForkedCall:
             if self._proc.is_alive():
                 self._proc.kill()
             self._proc.join()
+
+    def __del__(self) -> None:
+        # a call dropped uncollected (the caller failed before asking) ends its child
+        self.close()
 
     def __enter__(self) -> ForkedCall:
         return self

@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
 from meshgen import labels as L
+from meshgen.childproc import ForkedCall
 from meshgen.errors import SurfaceError
 from meshgen.segment.topology import mask_topology
 from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
@@ -670,10 +671,13 @@ def extract_surfaces(
             implicit[name], cuts[name] = cut_handles(implicit[name])
 
     t1 = time.perf_counter()
-    thorax = surface_from_implicit(implicit["thorax"], sizes.thorax_edge, "thorax", grid_ratio=2.0)
-    inverse = surface_from_implicit(
-        implicit["thorax"], sizes.inverse_edge, "thorax", grid_ratio=2.0
-    )
+    # The forward and inverse skins are made in forked children while this process makes
+    # the organs (the same surfaces as made here; should an organ fail too, its error is
+    # the one raised).
+    skins = [
+        ForkedCall(surface_from_implicit, implicit["thorax"], edge, "thorax", grid_ratio=2.0)
+        for edge in (sizes.thorax_edge, sizes.inverse_edge)
+    ]
     organ_surfs = []
     for o in organs:
         name = L.NAMES.get(o, f"label_{o}")
@@ -702,6 +706,7 @@ def extract_surfaces(
                 piece_volumes=o == L.BONE,
             )
         )
+    thorax, inverse = (job.result() for job in skins)
     log.info(
         "surfaces remeshed in %.2f s: thorax %d, inverse thorax %d, %s faces",
         time.perf_counter() - t1,

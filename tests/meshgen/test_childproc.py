@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import time
@@ -94,3 +95,14 @@ def test_meshes_and_electrodes_made_in_parallel_equal_the_sequential_ones(monkey
     assert len(par.inv_electrodes) == len(seq.inv_electrodes) == 8
     for a, b in zip(par.inv_electrodes, seq.inv_electrodes, strict=True):
         assert np.array_equal(a.centre, b.centre) and a.area == b.area
+
+
+@needs_fork
+def test_dropping_an_uncollected_call_kills_its_child(tmp_path):
+    flag = tmp_path / "flag"
+    job = ForkedCall(_sleep_and_return, 3.0, flag)
+    proc = job._proc
+    del job
+    gc.collect()
+    assert not proc.is_alive() and proc.exitcode == -signal.SIGKILL
+    assert not flag.exists()
