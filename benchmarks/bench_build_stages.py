@@ -50,7 +50,8 @@ def load() -> str:
 def table(title: str, timings: dict[str, float], total: float) -> list[str]:
     rows = [f"{title}: {total:.1f} s wall"]
     for name, t in timings.items():
-        share = f"{100 * t / total:5.1f} %" if "parallel" not in name else "  (child)"
+        child = "parallel" in name or "CPU" in name
+        share = "  (child)" if child else f"{100 * t / total:5.1f} %"
         rows.append(f"  {name:<24} {t:7.1f} s  {share}")
     return rows
 

@@ -43,12 +43,13 @@ def _child(conn, parent_pid: int, b: BuiltModels, work: Path, parts: dict) -> No
     # Ctrl-C goes to the whole process group: the parent decides and kills us
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         figs = build_figures(b, work, **parts)
-        conn.send(("ok", figs, time.perf_counter() - t0))
+        conn.send(("ok", figs, time.perf_counter() - t0, time.process_time() - c0))
     except BaseException as exc:
-        conn.send(("error", f"{type(exc).__name__}: {exc}", time.perf_counter() - t0))
+        message = f"{type(exc).__name__}: {exc}"
+        conn.send(("error", message, time.perf_counter() - t0, time.process_time() - c0))
     finally:
         conn.close()
         # no atexit handlers, no flushing of the parent's inherited buffers twice
@@ -62,6 +63,9 @@ class BackgroundFigures:
     ----------
     seconds : float or None
         How long the child rendered (after :meth:`result`).
+    cpu_seconds : float or None
+        The CPU time it took, all its threads (OpenGL software rendering runs several):
+        on a shared machine the wall time above mostly measures the others.
     """
 
     def __init__(self, b: BuiltModels, work: Path, **parts: bool) -> None:
@@ -79,11 +83,12 @@ class BackgroundFigures:
         self._proc.start()
         child.close()
         self.seconds: float | None = None
+        self.cpu_seconds: float | None = None
 
     def result(self) -> list[tuple[str, str, str]]:
         """Wait for the child; its ``(title, file, caption)`` rows ([] if it failed)."""
         try:
-            status, payload, seconds = self._conn.recv()
+            status, payload, seconds, cpu_seconds = self._conn.recv()
         except EOFError:
             self._proc.join()
             log.warning(
@@ -92,7 +97,7 @@ class BackgroundFigures:
             return []
         finally:
             self.close()
-        self.seconds = seconds
+        self.seconds, self.cpu_seconds = seconds, cpu_seconds
         if status != "ok":
             log.warning("figures skipped: %s", payload)
             return []

@@ -377,6 +377,7 @@ def _write_build(
         if background:
             # the children's own rendering time; the stage above is only the wait for them
             stages.timings["figures (in parallel)"] = sum(j.seconds or 0.0 for j in background)
+            stages.timings["figures CPU"] = sum(j.cpu_seconds or 0.0 for j in background)
     summary = _summary(b, quality, volumes)
     record = {
         "command": sys.argv,

@@ -41,6 +41,7 @@ def test_the_child_returns_the_rows_of_the_parts_asked_for(fake, tmp_path):
     assert job is not None
     assert job.result() == [("Title", "x.png", "b [('models', False)]")]
     assert job.seconds is not None and job.seconds >= 0
+    assert job.cpu_seconds is not None and job.cpu_seconds >= 0
 
 
 def test_a_failing_or_dying_child_costs_only_the_pictures(fake, tmp_path, caplog):
