@@ -1,0 +1,111 @@
+"""The "meshes and electrodes" stage of ``thoraxmesh build``, with and without forked children.
+
+Run ``python benchmarks/bench_mesh_stage.py [--ct PATH]``. Reads and segments the full
+LIDC CT once (as ``thoraxmesh build CT --ring-z 0.40 0.60`` does), then runs
+:func:`meshgen.thorax.mesh_thorax` twice in this process: as the build does (the forward
+and inverse skins remeshed, the inverse skin's electrodes imprinted and the inverse mesh
+made in forked children, :class:`meshgen.childproc.ForkedCall`) and with every step in
+the process itself. Prints
+wall and CPU seconds (this process and its children) per run with its sub-steps and the
+load average, and checks that both runs made the same forward and inverse meshes (hash of
+nodes and elements; the lungs-only LIDC forward mesh is cc4b57de05ca0d13).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+from _common import DATA_DIR, run_recorded
+
+from eidors_bridge.cli import build_parser
+from eidors_bridge.commands.build import options_from_args
+from meshgen import childproc
+from meshgen.electrodes.layout import layout_references
+from meshgen.segment.landmarks import segmentation_landmarks
+from meshgen.thorax import load_labels, mesh_thorax
+
+CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
+
+
+def mesh_hash(mesh) -> str:
+    """A short hash of a tet mesh's nodes and elements (bit for bit)."""
+    h = hashlib.sha256(mesh.nodes.tobytes())
+    h.update(mesh.elems.tobytes())
+    return h.hexdigest()[:16]
+
+
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def cpu() -> float:
+    """CPU seconds of this process and of its reaped children."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ct", type=Path, default=CT)
+    args = ap.parse_args()
+    if not args.ct.exists():
+        print(f"no CT at {args.ct}")
+        return 1
+    cli = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--out", "unused"]
+    options = options_from_args(build_parser().parse_args(cli))
+    layout = options.resolved_layout()
+    t0 = time.perf_counter()
+    source = load_labels(
+        args.ct,
+        kind=options.input_kind,
+        spacing=options.spacing,
+        phantom_spacing=options.phantom_spacing,
+        allow_implausible=options.allow_implausible,
+        heart="heart" in options.regions,
+        ct_path=options.ct_path,
+    )
+    landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
+    print(f"input {args.ct.name}: read and segmented in {time.perf_counter() - t0:.1f} s")
+    print(f"2 rings of 16 at 0.40/0.60, regions {list(options.organs)}; cores {os.cpu_count()}")
+    hashes = {}
+    for name, forks in [("forked children (as the build)", True), ("in-process", False)]:
+        if not forks:
+            childproc.can_fork = lambda: False  # what happens where fork is impossible
+        print(f"{name}: start, {load()}")
+        c0, t0 = cpu(), time.perf_counter()
+        m = mesh_thorax(
+            source.labels,
+            options.sizes,
+            layout=layout,
+            improve=options.improve,
+            electrode_mesh_size=options.electrode_mesh_size,
+            inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
+            landmarks=landmarks,
+            allow_implausible=options.allow_implausible,
+            organs=options.organs,
+        )
+        wall, used = time.perf_counter() - t0, cpu() - c0
+        steps = ", ".join(f"{k} {v:.1f} s" for k, v in m.meshes.timings.items())
+        print(f"  wall {wall:.1f} s, CPU {used:.1f} s (with children); {steps}")
+        print(f"  end, {load()}")
+        fwd, inv = m.meshes.forward, m.meshes.inverse
+        hashes[name] = (mesh_hash(fwd), mesh_hash(inv))
+        print(
+            f"  forward {fwd.nodes.shape[0]:,} nodes, {fwd.elems.shape[0]:,} tets, hash "
+            f"{hashes[name][0]}; inverse {inv.nodes.shape[0]:,} nodes, "
+            f"{inv.elems.shape[0]:,} tets, hash {hashes[name][1]}"
+        )
+    same = len(set(hashes.values())) == 1
+    print(f"same meshes: {'yes' if same else 'NO'}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(run_recorded(__file__, main))
