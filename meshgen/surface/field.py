@@ -75,11 +75,10 @@ class SmoothedMask:
         # (the same numbers as clipping everything, at a fraction of the cost).
         lo, hi = v <= _EPS, v >= 1.0 - _EPS
         mid = ~(lo | hi)
-        d = np.empty_like(v)
-        d[lo] = _NDTRI_LO
-        d[hi] = _NDTRI_HI
+        d = np.where(hi, _NDTRI_HI, _NDTRI_LO)  # lo and hi are disjoint; mid comes next
         d[mid] = ndtri(v[mid])
-        return self.sigma * d
+        d *= self.sigma
+        return d
 
     def bounds(self, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
         """RAS-mm box ``(lo, hi)`` of the voxels above ``threshold``."""

@@ -244,3 +244,28 @@ def test_candidate_pairs_equal_the_replaced_ones(seed):
     keys = rng.integers(0, 50, 1000)
     assert np.array_equal(stable_argsort(keys, 50), np.argsort(keys, kind="stable"))
     assert np.array_equal(stable_argsort(keys, 2**61), np.argsort(keys, kind="stable"))
+
+
+def test_smoothed_mask_distance_equals_the_masked_writes_it_replaced():
+    from scipy import ndimage as ndi
+    from scipy.special import ndtri
+
+    from meshgen.surface.field import SmoothedMask
+
+    rng = np.random.default_rng(7)
+    values = np.clip(ndi.gaussian_filter(rng.random((30, 30, 30)), 2.0) * 8 - 3.5, 0, 1)
+    values = values.astype(np.float32)
+    assert (values == 0).any() and (values == 1).any() and ((values > 0) & (values < 1)).any()
+    affine = np.diag([1.5, 1.5, 2.0, 1.0])
+    mask = SmoothedMask(values, affine, sigma=1.7, volume_ml=1.0)
+    pts = rng.random((20000, 3)) * np.array([45.0, 45.0, 60.0]) - 2.0
+    got = mask.distance(pts)
+    inv = np.linalg.inv(affine)
+    ijk = pts @ inv[:3, :3].T + inv[:3, 3]
+    v = ndi.map_coordinates(values, ijk.T, order=1, mode="constant", cval=0.0)
+    v = v.astype(np.float64)
+    lo, hi = v <= 1e-6, v >= 1.0 - 1e-6
+    want = np.empty_like(v)
+    want[lo], want[hi] = ndtri(1e-6), ndtri(1.0 - 1e-6)
+    want[~(lo | hi)] = ndtri(v[~(lo | hi)])
+    assert np.array_equal(got, 1.7 * want)
