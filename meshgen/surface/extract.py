@@ -163,10 +163,13 @@ def surface_from_implicit(
         this (mL), and refuse otherwise. ``None``: return the surface as it is (the
         surface check names the intersection).
     piece_volumes : bool
-        With ``preserve_volume``: every piece gets its own offset, up to half of
+        With ``preserve_volume``: every piece gets its own offset, up to a quarter of
         ``min_edge``, to the volume of the level set around it, and a piece the offset
         would fold takes half of it or none (the others keep theirs); otherwise one common
-        offset of at most a quarter of ``min_edge``, dropped if it folds the surface.
+        offset of at most a quarter of ``min_edge``, dropped if it folds the surface. (Half
+        of ``min_edge`` brought the 3 mm LIDC bone to 99 % of its level set but left 0.16 %
+        of the tets above aspect 10 in the narrow gaps to skin and lungs; a quarter: 97 %,
+        0.06 %.)
 
     Raises
     ------
@@ -220,7 +223,7 @@ def surface_from_implicit(
         faces = faces[:, ::-1]
     if preserve_volume and piece_volumes:
         min_e = 0.25 * edge if min_edge is None else float(min_edge)
-        points = _match_piece_volumes(points, faces, implicit, 0.5 * min_e, name)
+        points = _match_piece_volumes(points, faces, implicit, 0.25 * min_e, name)
     elif preserve_volume:
         min_e = 0.25 * edge if min_edge is None else float(min_edge)
         shifted = match_volume(points, faces, implicit.volume(), max_shift=0.25 * min_e)

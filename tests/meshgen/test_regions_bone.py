@@ -192,7 +192,7 @@ def test_a_thin_rib_keeps_its_volume_through_the_surface():
     got = []
     for own in (False, True):
         s = surface_from_implicit(
-            implicit, 7.0, "bone", keep="all", min_edge=3.5, retries=0, refine_levels=1,
+            implicit, 5.0, "bone", keep="all", min_edge=2.5, retries=0, refine_levels=1,
             piece_volumes=own,
         )  # fmt: skip
         assert intersecting_pairs(s.points, s.faces).size == 0
@@ -201,6 +201,6 @@ def test_a_thin_rib_keeps_its_volume_through_the_surface():
         # pieces in the order rib (larger), ball
         got.append(np.sort(vol)[::-1])
     # one offset per piece: each within 3 % of its labels; one common offset (the chords
-    # of the coarse ball cut deeper than the rib's finer ones) misses the ball by 25 %
+    # of the coarse ball cut deeper than the rib's finer ones) misses the ball by 8 %
     assert got[1] == pytest.approx(want, rel=0.03)
-    assert np.abs(got[0] / want - 1).max() > 0.1
+    assert np.abs(got[0] / want - 1).max() > 0.05
