@@ -51,9 +51,13 @@ def die_with_parent(parent_pid: int) -> None:
 
 
 def can_fork() -> bool:
-    """Whether :class:`ForkedCall` can run in a child (POSIX fork, not a daemonic process:
-    Python's multiprocessing refuses children there, e.g. in a daemonic Dask worker)."""
-    return "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+    """Whether :class:`ForkedCall` runs in a child: POSIX fork, not a daemonic process
+    (Python's multiprocessing refuses children there, e.g. in a daemonic Dask worker), and
+    more than one core to run on (with one, a child only adds its start-up)."""
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return False
+    cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(2)
+    return len(cores) > 1
 
 
 def _forked_child(conn, parent_pid: int, fn, args, kwargs) -> None:  # pragma: no cover
