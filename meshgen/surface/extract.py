@@ -706,7 +706,10 @@ def extract_surfaces(
                 refine_levels=1 if pieces else 2,
                 min_piece_ml=0.0 if lung else sizes.min_piece_ml,
                 max_folded_ml=0.02 * masks[o].volume_ml if pieces else None,
-                piece_volumes=o == L.BONE,
+                # not piece_volumes: on the full LIDC CT the per-piece offsets (the largest
+                # piece's folds, so only the ribs apart from it moved) took the mesh from
+                # 519 to 543 of 612 mL but left 0.14 % of the tets above aspect 10 in the
+                # gaps to skin and lungs (0.04 % without)
             )
         )
     thorax, inverse = (job.result() for job in skins)
