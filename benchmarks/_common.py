@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import hashlib
 import io
 import os
 import platform
@@ -33,6 +34,18 @@ DATA_DIR = Path(os.environ.get("THORAXMESH_DATA", REPO.parent / "shared" / "data
 #: Where each benchmark leaves the text it printed, with the machine it ran on; README's
 #: numbers are copied from these files (``docs/results.md`` is the index).
 RESULTS_DIR = REPO / "docs" / "results"
+
+
+def load() -> str:
+    """The load averages (1, 5, 15 min) as benchmarks print them next to a timing."""
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def mesh_hash(mesh) -> str:
+    """A short hash of a tet mesh's nodes and elements (bit for bit)."""
+    h = hashlib.sha256(mesh.nodes.tobytes())
+    h.update(mesh.elems.tobytes())
+    return h.hexdigest()[:16]
 
 
 def machine() -> dict[str, str]:

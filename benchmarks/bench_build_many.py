@@ -22,14 +22,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import DATA_DIR, REPO, run_recorded
+from _common import DATA_DIR, REPO, load, run_recorded
 
 CTS = (DATA_DIR / "ct" / "lidc_chest_ct.nii.gz", DATA_DIR / "ct" / "lidc_chest_ct_3mm.nii.gz")
 OPTIONS = ("--phantom", "--ring-z", "0.40", "0.60")
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def build_many(out: Path, *args: str) -> tuple[float, int, str]:

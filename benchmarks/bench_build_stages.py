@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import hashlib
 import io
 import os
 import pstats
@@ -25,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import DATA_DIR, run_recorded
+from _common import DATA_DIR, load, mesh_hash, run_recorded
 
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
@@ -34,17 +33,6 @@ from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
-
-
-def mesh_hash(mesh) -> str:
-    """A short hash of a tet mesh's nodes and elements (bit for bit)."""
-    h = hashlib.sha256(mesh.nodes.tobytes())
-    h.update(mesh.elems.tobytes())
-    return h.hexdigest()[:16]
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def table(title: str, timings: dict[str, float], total: float) -> list[str]:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import shutil
 import subprocess
@@ -24,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import DATA_DIR, run_recorded
+from _common import DATA_DIR, load, run_recorded
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 #: 2 x 16 electrodes at 0.40 / 0.60 of the thorax length: above ~0.65 the LIDC scan's field
@@ -42,10 +41,6 @@ def thoraxmesh(*args: str) -> float:
     if proc.returncode != 0:
         raise SystemExit(f"thoraxmesh {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
     return seconds
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def startup(*args: str) -> tuple[float, float]:

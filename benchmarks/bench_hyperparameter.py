@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import run_recorded
+from _common import load, run_recorded
 
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
@@ -51,10 +51,6 @@ names = ["simulate lungs", "linearise (Jacobian)", "measurement-space system", "
 print(json.dumps({"hp": hp, "stages": dict(zip(names, [b - a for a, b in zip(t, t[1:])])),
                   "solver": __import__("solver").__file__}))
 """
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def child(pythonpath: str | None, model: Path, method: str) -> dict:

@@ -14,14 +14,13 @@ nodes and elements; the lungs-only LIDC forward mesh is cc4b57de05ca0d13).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import resource
 import sys
 import time
 from pathlib import Path
 
-from _common import DATA_DIR, run_recorded
+from _common import DATA_DIR, load, mesh_hash, run_recorded
 
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
@@ -31,17 +30,6 @@ from meshgen.segment.landmarks import segmentation_landmarks
 from meshgen.thorax import load_labels, mesh_thorax
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
-
-
-def mesh_hash(mesh) -> str:
-    """A short hash of a tet mesh's nodes and elements (bit for bit)."""
-    h = hashlib.sha256(mesh.nodes.tobytes())
-    h.update(mesh.elems.tobytes())
-    return h.hexdigest()[:16]
-
-
-def load() -> str:
-    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def cpu() -> float:
