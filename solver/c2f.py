@@ -30,11 +30,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from solver._util import sorted_unique
 from solver.assembly import p1_gradients
 from solver.clip import clipped_fractions
 from solver.errors import ModelError
 from solver.model import ForwardModel
+from solver.sorting import sorted_unique
 from solver.topology import face_adjacency
 
 log = logging.getLogger(__name__)

@@ -27,11 +27,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from solver._util import sorted_unique, stable_argsort, unique_inverse
 from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
 from solver.model import ForwardModel
+from solver.sorting import sorted_unique, stable_argsort, unique_inverse
 from solver.topology import face_keys
 
 log = logging.getLogger(__name__)

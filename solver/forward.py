@@ -26,6 +26,7 @@ from solver.cem import CemSystem
 from solver.errors import ConductivityError, ModelError
 from solver.linsolve import HAVE_CHOLMOD, Factor, analyze, factorize, fill_ordering
 from solver.model import ForwardModel
+from solver.sorting import is_permutation
 from solver.stim import check_stimulation
 
 log = logging.getLogger(__name__)
@@ -268,19 +269,12 @@ def stored_ordering(model: ForwardModel) -> np.ndarray | None:
         ``perm``; ``None`` when the model stores no ordering or one that is not a
         permutation of its nodes (logged as a warning).
     """
-    sys = cem_system(model)
     raw = model.extra.get(FILL_ORDER_KEY)
     if raw is None:
         return None
     order = np.asarray(raw).ravel()
     n = model.n_nodes
-    if (
-        order.size != n
-        or not np.all(order == np.round(order))
-        or order.min() < 0
-        or order.max() >= n
-        or np.any(np.bincount(order.astype(np.int64), minlength=n) != 1)
-    ):
+    if not is_permutation(order, n):
         # e.g. a mesh edited in MATLAB that kept the field: only the speed-up is lost
         log.warning("%s is not a permutation of the %d nodes: ignored", FILL_ORDER_KEY, n)
         return None
@@ -288,7 +282,7 @@ def stored_ordering(model: ForwardModel) -> np.ndarray | None:
     full2red = np.arange(n, dtype=np.int64)
     full2red[model.gnd_node + 1 :] -= 1
     nodes = full2red[order[order != model.gnd_node]]
-    return np.concatenate([nodes, np.arange(n - 1, sys.n_reduced)])
+    return np.concatenate([nodes, np.arange(n - 1, cem_system(model).n_reduced)])
 
 
 def _pardiso_electrode_voltages(

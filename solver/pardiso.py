@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from solver.errors import SolverError
+from solver.sorting import is_permutation
 
 __all__ = ["PardisoSystem", "available", "library_path", "mkl_version"]
 
@@ -235,13 +236,7 @@ class PardisoSystem:
                 raise SolverError(
                     "PARDISO takes a user ordering (perm) or a Schur complement, not both"
                 )
-            if (
-                perm.size != n
-                or perm.dtype.kind not in "iu"
-                or perm.min() < 0
-                or perm.max() >= n
-                or np.any(np.bincount(perm, minlength=n) != 1)
-            ):
+            if perm.dtype.kind not in "iu" or not is_permutation(perm, n):
                 raise SolverError(f"perm must be a permutation of the {n} unknowns 0..{n - 1}")
         self.n = n
         self.nnz = int(ja.size)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver._util import sorted_unique
 from solver.errors import ModelError
+from solver.sorting import sorted_unique
 
 __all__ = ["TET_EDGES", "TET_FACES", "TRI_EDGES", "FaceAdjacency", "face_adjacency", "face_keys"]
 
@@ -57,7 +57,7 @@ def face_keys(rows: np.ndarray, n_nodes: int, *, unique: bool = False) -> np.nda
         Number of nodes (the base of the key).
     unique : bool
         Return the sorted distinct keys instead (sort-based, see
-        :func:`solver._util.sorted_unique`).
+        :func:`solver.sorting.sorted_unique`).
 
     Returns
     -------

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshgen.surface.topology import stable_argsort
+from solver.sorting import stable_argsort
 from solver.topology import face_keys
 
 __all__ = [

@@ -12,6 +12,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from solver.sorting import stable_argsort
 from solver.topology import face_keys
 
 __all__ = [
@@ -22,7 +23,6 @@ __all__ = [
     "face_components",
     "manifold_problems",
     "remove_unused_points",
-    "stable_argsort",
     "vertex_normals",
 ]
 
@@ -114,25 +114,6 @@ def _stable_key_order(half: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]
         keys = face_keys(half, n)
         order = np.argsort(keys, kind="stable")
     return order, keys[order]
-
-
-def stable_argsort(keys: np.ndarray, bound: int) -> np.ndarray:
-    """``np.argsort(keys, kind="stable")`` of non-negative int64 keys below ``bound``.
-
-    While ``bound * len(keys)`` fits in int64, one plain sort of ``key * len + index``
-    gives the same order several times faster than a stable argsort (numpy sorts int64
-    with SIMD quicksort but argsorts stably with timsort).
-
-    Examples
-    --------
-    >>> stable_argsort(np.array([3, 1, 3, 0, 1]), 4).tolist()
-    [3, 1, 4, 0, 2]
-    """
-    keys = np.asarray(keys, dtype=np.int64)
-    m = keys.size
-    if m == 0 or int(bound) * m >= 2**62:
-        return np.argsort(keys, kind="stable")
-    return np.sort(keys * m + np.arange(m, dtype=np.int64)) % m
 
 
 def face_components(faces: np.ndarray) -> np.ndarray:

@@ -24,7 +24,8 @@ from meshgen.surface.ops import (
     unit,
 )
 from meshgen.surface.remesh import remesh
-from meshgen.surface.topology import edge_table, stable_argsort
+from meshgen.surface.topology import edge_table
+from solver.sorting import stable_argsort
 from solver.topology import face_keys
 from tests.meshgen.electrode_surfaces import ellipsoid_surface
 

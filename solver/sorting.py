@@ -1,10 +1,10 @@
-"""Small array helpers shared by the solver modules."""
+"""Sorting helpers for non-negative integer keys (solver and mesh code share them)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["sorted_unique", "stable_argsort", "unique_inverse"]
+__all__ = ["is_permutation", "sorted_unique", "stable_argsort", "unique_inverse"]
 
 
 def sorted_unique(a: np.ndarray) -> np.ndarray:
@@ -81,3 +81,22 @@ def unique_inverse(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.nda
     inv = np.empty(keys.size, dtype=np.int64)
     inv[order] = np.cumsum(new) - 1
     return sk[new], inv
+
+
+def is_permutation(order: np.ndarray, n: int) -> bool:
+    """Whether ``order`` holds each of ``0 .. n-1`` exactly once (integer-valued floats,
+    as a ``.mat`` file may store them, count).
+
+    Examples
+    --------
+    >>> is_permutation(np.array([2.0, 0.0, 1.0]), 3), is_permutation(np.array([0, 0, 1]), 3)
+    (True, False)
+    """
+    order = np.asarray(order).ravel()
+    if order.size != n or (order.dtype.kind not in "iuf") or n == 0:
+        return order.size == n == 0
+    if order.dtype.kind == "f" and not np.all(order == np.round(order)):
+        return False
+    if order.min() < 0 or order.max() >= n:
+        return False
+    return bool(np.all(np.bincount(order.astype(np.int64), minlength=n) == 1))
