@@ -24,10 +24,8 @@ from _common import DATA_DIR, load, mesh_hash, run_recorded
 
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
+from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
 from meshgen import childproc
-from meshgen.electrodes.layout import layout_references
-from meshgen.segment.landmarks import segmentation_landmarks
-from meshgen.thorax import load_labels, mesh_thorax
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -48,18 +46,8 @@ def main() -> int:
         return 1
     cli = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--out", "unused"]
     options = options_from_args(build_parser().parse_args(cli))
-    layout = options.resolved_layout()
     t0 = time.perf_counter()
-    source = load_labels(
-        args.ct,
-        kind=options.input_kind,
-        spacing=options.spacing,
-        phantom_spacing=options.phantom_spacing,
-        allow_implausible=options.allow_implausible,
-        heart="heart" in options.regions,
-        ct_path=options.ct_path,
-    )
-    landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
+    source = read_and_segment(args.ct, options)
     print(f"input {args.ct.name}: read and segmented in {time.perf_counter() - t0:.1f} s")
     print(f"2 rings of 16 at 0.40/0.60, regions {list(options.organs)}; cores {os.cpu_count()}")
     hashes = {}
@@ -68,17 +56,7 @@ def main() -> int:
             childproc.can_fork = lambda: False  # what happens where fork is impossible
         print(f"{name}: start, {load()}")
         c0, t0 = cpu(), time.perf_counter()
-        m = mesh_thorax(
-            source.labels,
-            options.sizes,
-            layout=layout,
-            improve=options.improve,
-            electrode_mesh_size=options.electrode_mesh_size,
-            inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
-            landmarks=landmarks,
-            allow_implausible=options.allow_implausible,
-            organs=options.organs,
-        )
+        m = mesh_and_electrodes(source, options)
         wall, used = time.perf_counter() - t0, cpu() - c0
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in m.meshes.timings.items())
         print(f"  wall {wall:.1f} s, CPU {used:.1f} s (with children); {steps}")

@@ -44,6 +44,7 @@ from meshgen.surface.genus import topology_record
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import (
     LabelInput,
+    MeshedThorax,
     forward_model,
     load_labels,
     mesh_thorax,
@@ -61,6 +62,8 @@ __all__ = [
     "build",
     "build_models",
     "build_report",
+    "mesh_and_electrodes",
+    "read_and_segment",
     "write_build",
 ]
 
@@ -79,6 +82,63 @@ STAGES = (
     "write files",
     "figures and report",
 )
+
+
+def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput:
+    """The build's first stage: the input read and segmented, with the landmark heights
+    its ring specs may refer to in ``info["landmarks_mm"]``.
+
+    Parameters
+    ----------
+    ct : str, Path or None
+        As for :func:`build_models`.
+    options : BuildOptions
+
+    Returns
+    -------
+    LabelInput
+    """
+    source = load_labels(
+        ct,
+        kind=options.input_kind,
+        spacing=options.spacing,
+        phantom_spacing=options.phantom_spacing,
+        allow_implausible=options.allow_implausible,
+        heart="heart" in options.regions,
+        ct_path=options.ct_path,
+    )
+    # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
+    # the rib-based ones are computed only when the layout names them
+    layout = options.resolved_layout()
+    landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
+    source.info["landmarks_mm"] = landmarks
+    return source
+
+
+def mesh_and_electrodes(source: LabelInput, options: BuildOptions) -> MeshedThorax:
+    """The build's second stage: forward and inverse meshes with the electrodes imprinted.
+
+    Parameters
+    ----------
+    source : LabelInput
+        From :func:`read_and_segment`.
+    options : BuildOptions
+
+    Returns
+    -------
+    MeshedThorax
+    """
+    return mesh_thorax(
+        source.labels,
+        options.sizes,
+        layout=options.resolved_layout(),
+        improve=options.improve,
+        electrode_mesh_size=options.electrode_mesh_size,
+        inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
+        landmarks=source.info["landmarks_mm"],
+        allow_implausible=options.allow_implausible,
+        organs=options.organs,
+    )
 
 
 def build_models(
@@ -118,33 +178,11 @@ def build_models(
     stages = stages or Stages(STAGES, stream=None)
     layout = options.resolved_layout()
     with stages.stage("read and segment"):
-        source = load_labels(
-            ct,
-            kind=options.input_kind,
-            spacing=options.spacing,
-            phantom_spacing=options.phantom_spacing,
-            allow_implausible=options.allow_implausible,
-            heart="heart" in options.regions,
-            ct_path=options.ct_path,
-        )
-        # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
-        # the rib-based ones are computed only when the layout names them
-        landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
-        source.info["landmarks_mm"] = landmarks
+        source = read_and_segment(ct, options)
     if on_labels is not None:
         on_labels(BuiltModels(source, None, None, None, None, options, {}))
     with stages.stage("meshes and electrodes"):
-        meshed = mesh_thorax(
-            source.labels,
-            options.sizes,
-            layout=layout,
-            improve=options.improve,
-            electrode_mesh_size=options.electrode_mesh_size,
-            inverse_electrode_mesh_size=options.inverse_electrode_mesh_size,
-            landmarks=landmarks,
-            allow_implausible=options.allow_implausible,
-            organs=options.organs,
-        )
+        meshed = mesh_and_electrodes(source, options)
     with stages.stage("models and coarse2fine"):
         n_elec = len(meshed.fwd_electrodes)
         stim, sel = ring_stimulation(
