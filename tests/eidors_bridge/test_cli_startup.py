@@ -21,6 +21,14 @@ from meshgen.lazy import lazy_attributes
 _HEAVY = ("numpy", "scipy", "solver", "pyvista", "distributed", "zarr", "h5py", "pyeit")
 
 
+def _last_line(code: str) -> str:
+    """The last line a fresh interpreter prints after running ``code``."""
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    return done.stdout.splitlines()[-1]
+
+
 def _imported_after(code: str) -> dict[str, bool]:
     """Which of :data:`_HEAVY` (and command modules) a fresh interpreter imported."""
     probe = (
@@ -33,10 +41,7 @@ def _imported_after(code: str) -> dict[str, bool]:
         ")\n"
         "print(json.dumps(out))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True
-    )
-    return json.loads(done.stdout.splitlines()[-1])
+    return json.loads(_last_line(probe))
 
 
 def test_table_matches_the_command_modules():
@@ -111,10 +116,7 @@ def test_build_command_module_leaves_the_pipeline_stages_unimported():
         "    'eidors_bridge.pipeline.reconstruct', 'eidors_bridge.pipeline.simulate')\n"
         "    if m in sys.modules))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True
-    )
-    assert done.stdout.split("\n")[-2] == "[]"
+    assert _last_line(probe) == "[]"
 
 
 def test_pipeline_build_is_the_function_whatever_was_imported_first():
@@ -130,7 +132,4 @@ def test_pipeline_build_is_the_function_whatever_was_imported_first():
             "print(callable(build) and build is mod.build is pipeline.build and\n"
             "      build_models is mod.build_models and 'build' in dir(pipeline))\n"
         )
-        done = subprocess.run(
-            [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True
-        )
-        assert done.stdout.split("\n")[-2] == "True", first
+        assert _last_line(probe) == "True", first
