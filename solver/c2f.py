@@ -137,13 +137,16 @@ def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarra
         cell = float(np.max(top - origin)) or 1.0
     dims = np.floor((top - origin) / cell).astype(np.int64) + 1
 
-    def cells(lo, hi):
-        a = np.floor((lo - origin) / cell).astype(np.int64)
-        b = np.floor((hi - origin) / cell).astype(np.int64)
-        return a, b - a + 1
+    def index(x):
+        return np.floor((x - origin) / cell).astype(np.int64)
 
-    def expand(a, n):
+    def linear(ijk):
+        return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+
+    def expand(lo, hi):
         """Linear cell keys of every cell of each box, and the box of each key."""
+        a = index(lo)
+        n = index(hi) - a + 1
         cnt = n.prod(axis=1)
         box = np.repeat(np.arange(a.shape[0]), cnt)
         local = np.arange(box.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
@@ -151,23 +154,24 @@ def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarra
         k = local % nb[:, 2]
         j = (local // nb[:, 2]) % nb[:, 1]
         i = local // (nb[:, 2] * nb[:, 1])
-        ijk = a[box] + np.stack([i, j, k], axis=1)
-        return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], box
+        return linear(a[box] + np.stack([i, j, k], axis=1)), box
 
-    ckey, cbox = expand(*cells(lo_c, hi_c))
+    ckey, cbox = expand(lo_c, hi_c)
     by_key = np.argsort(ckey, kind="stable")
     ckey, cbox = ckey[by_key], cbox[by_key]
-    fkey, fbox = expand(*cells(qlo, qhi))
+    fkey, fbox = expand(qlo, qhi)
     first = np.searchsorted(ckey, fkey, side="left")
     cnt = np.searchsorted(ckey, fkey, side="right") - first
     q = np.repeat(fbox, cnt)
     start = np.cumsum(cnt) - cnt
     c = cbox[np.arange(q.size) - np.repeat(start, cnt) + np.repeat(first, cnt)]
-    # a pair sharing several cells appears once per cell
-    pair = np.unique(q * np.int64(lo_c.shape[0]) + c)
-    q, c = pair // lo_c.shape[0], pair % lo_c.shape[0]
     f = fine_ids[q]
-    ok = np.all((lo_f[f] <= hi_c[c]) & (lo_c[c] <= hi_f[f]), axis=1)
+    # Boxes sharing several cells meet in each of them: a pair is kept only in the cell
+    # holding the lower corner of the two boxes' intersection (exactly one cell, which
+    # both boxes cover), which spares a unique() of about 10 candidates per pair.
+    lo = np.maximum(lo_f[f], lo_c[c])
+    ok = np.all(lo <= np.minimum(hi_f[f], hi_c[c]), axis=1)
+    ok[ok] = linear(index(lo[ok])) == np.repeat(fkey, cnt)[ok]
     q, f, c = q[ok], f[ok], c[ok]
     rank = np.empty(lo_c.shape[0], dtype=np.int64)
     rank[np.argsort(lo_c[:, 0], kind="stable")] = np.arange(lo_c.shape[0])

@@ -130,7 +130,9 @@ class MeasurementSpace:
         else:
             g = _grounding(rtr)
             tau = float(np.mean(np.abs(d)))
-            rg = rtr + tau * sp.csr_matrix(g @ g.T) if g.shape[1] else rtr
+            # G has one 1 per column: G G^T is sparse (dense it was n^2, 0.5 GB at n = 8000)
+            gs = sp.csr_matrix(g)
+            rg = rtr + tau * sp.csr_matrix(gs @ gs.T) if g.shape[1] else rtr
             try:
                 f = factorize(rg)
             except SolverError as exc:
