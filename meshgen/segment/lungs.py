@@ -15,7 +15,7 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.segmentation import watershed
 
-from meshgen.segment.morph import CONN6, component_sizes, disk_xy, fill_holes_inplane
+from meshgen.segment.morph import CONN6, component_sizes, disk_xy, fill_holes_inplane, mask_box
 
 log = logging.getLogger(__name__)
 
@@ -153,13 +153,18 @@ def assign_leftovers(cand, right, left, airway, passes: int = 3):
     lab[left] = 2
     lab[airway] = 3
     free = cand & (lab == 0)
-    for _ in range(passes):  # a few geodesic steps: only the thin rims and small bits
-        if not free.any():
-            break
-        grown = ndi.grey_dilation(lab, footprint=CONN6)
-        take = free & (grown > 0)
-        lab[take] = grown[take]
-        free &= ~take
+    # only the free voxels change and only their 6-neighbours are read: the dilation on
+    # their box grown by one voxel gives them what it gives on the whole grid
+    box = mask_box(free, 1)
+    if box is not None:
+        sub, free = lab[box], free[box]  # sub is a view: lab changes with it
+        for _ in range(passes):  # a few geodesic steps: only the thin rims and small bits
+            if not free.any():
+                break
+            grown = ndi.grey_dilation(sub, footprint=CONN6)
+            take = free & (grown > 0)
+            sub[take] = grown[take]
+            free &= ~take
     return lab == 1, lab == 2, lab == 3
 
 

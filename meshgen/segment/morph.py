@@ -40,18 +40,38 @@ def block_reduce_xy(a: np.ndarray, f: int, how: str = "mean") -> np.ndarray:
     """Reduce ``f x f`` in-plane blocks (edge-padded) by ``mean``, ``max`` or ``any``."""
     if f == 1:
         return a.copy() if how != "mean" else a.astype(np.float32)
+    if how == "max":
+        return _block_max_xy(a, f)
+    if how == "any":
+        return _block_max_xy(a if a.dtype == bool else a != 0, f)
+    if how != "mean":
+        raise ValueError(f"how must be 'mean', 'max' or 'any', got {how!r}")
     nx, ny, nz = a.shape
     px, py = (-nx) % f, (-ny) % f
     if px or py:
         a = np.pad(a, ((0, px), (0, py), (0, 0)), mode="edge")
     b = a.reshape(a.shape[0] // f, f, a.shape[1] // f, f, nz)
-    if how == "mean":
-        return b.mean(axis=(1, 3), dtype=np.float32)
-    if how == "max":
-        return b.max(axis=(1, 3))
-    if how == "any":
-        return b.any(axis=(1, 3))
-    raise ValueError(f"how must be 'mean', 'max' or 'any', got {how!r}")
+    return b.mean(axis=(1, 3), dtype=np.float32)
+
+
+def _block_max_xy(a: np.ndarray, f: int) -> np.ndarray:
+    """Maximum (``any`` for masks) of ``f x f`` in-plane blocks, the last ones partial.
+
+    The same as the maximum of the edge-padded volume (a repeated edge voxel changes no
+    maximum) without its copy: full blocks are reduced through a strided view, the partial
+    last row, column and corner apart.
+    """
+    nx, ny, nz = a.shape
+    bx, by, fx, fy = -(-nx // f), -(-ny // f), nx // f, ny // f
+    out = np.empty((bx, by, nz), dtype=a.dtype)
+    out[:fx, :fy] = a[: fx * f, : fy * f].reshape(fx, f, fy, f, nz).max(axis=(1, 3))
+    if fx < bx:
+        out[fx, :fy] = a[fx * f :, : fy * f].reshape(nx - fx * f, fy, f, nz).max(axis=(0, 2))
+    if fy < by:
+        out[:fx, fy] = a[: fx * f, fy * f :].reshape(fx, f, ny - fy * f, nz).max(axis=(1, 2))
+    if fx < bx and fy < by:
+        out[fx, fy] = a[fx * f :, fy * f :].max(axis=(0, 1))
+    return out
 
 
 def upsample_xy(m: np.ndarray, f: int, shape: tuple[int, int, int]) -> np.ndarray:
@@ -142,15 +162,26 @@ def fill_holes_inplane(mask: np.ndarray, max_area: float | None = None) -> np.nd
         Only fill holes of at most this many pixels (vessels and nodules inside a lung,
         not the diaphragm dome that a lung base rings in the slices above the dome's top).
     """
-    inside = ~mask & ~border_components(~mask, structure=CROSS_XY)
+    out = mask.copy()
+    # A hole lies inside the mask's box, and the box grown by one voxel in-plane has a
+    # background ring (or the volume's border) around it that joins everything outside:
+    # the holes found in that box are those of the whole slices, at a fraction of the cost.
+    # (the slice axis's margin is harmless: in-plane operations never join slices)
+    box = mask_box(mask, 1)
+    if box is None:
+        return out
+    sub = mask[box]
+    inside = ~sub & ~border_components(~sub, structure=CROSS_XY)
     if max_area is None:
-        return mask | inside
+        out[box] |= inside
+        return out
     lab, n = ndi.label(inside, structure=CROSS_XY)  # one component = one hole in one slice
     if n == 0:
-        return mask.copy()
+        return out
     small = component_sizes(lab, n) <= max_area
     small[0] = False
-    return mask | small[lab]
+    out[box] |= small[lab]
+    return out
 
 
 def refine_band(mask_c: np.ndarray, ok, f: int, shape) -> np.ndarray:
@@ -172,16 +203,21 @@ def refine_band(mask_c: np.ndarray, ok, f: int, shape) -> np.ndarray:
         Fine grid shape.
     """
     out = np.zeros(shape, dtype=bool)
-    if not mask_c.any():
+    # the dilation and erosion on the mask's box grown by one voxel: what they give there
+    # is what they give on the whole grid (outside it both are empty), and the box of the
+    # dilated mask is that grown box clipped to the slices holding the mask
+    box = mask_box(mask_c, 1)
+    if box is None:
         return out
-    outer = ndi.binary_dilation(mask_c, structure=CROSS_XY)
-    inner = ndi.binary_erosion(mask_c, structure=CROSS_XY)
-    bc = ndi.find_objects(outer.view(np.uint8))[0]
+    bc = (box[0], box[1], mask_box(mask_c)[2])
+    sub_c = mask_c[bc]
+    outer = ndi.binary_dilation(sub_c, structure=CROSS_XY)
+    inner = ndi.binary_erosion(sub_c, structure=CROSS_XY)
     bf = tuple(
         slice(b.start * g, min(b.stop * g, n)) for b, g, n in zip(bc, (f, f, 1), shape, strict=True)
     )
     sub_shape = tuple(b.stop - b.start for b in bf)
-    band = upsample_xy((outer & ~inner)[bc], f, sub_shape)
+    band = upsample_xy(outer & ~inner, f, sub_shape)
     crit = ok(bf) if callable(ok) else ok[bf]
-    out[bf] = upsample_xy(inner[bc], f, sub_shape) | (band & crit)
+    out[bf] = upsample_xy(inner, f, sub_shape) | (band & crit)
     return out

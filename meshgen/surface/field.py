@@ -69,7 +69,21 @@ class SmoothedMask:
         inv = self._inv  # type: ignore[attr-defined]
         ijk = points @ inv[:3, :3].T + inv[:3, 3]
         v = ndi.map_coordinates(self.values, ijk.T, order=1, mode="constant", cval=0.0)
-        v = v.astype(np.float64)
+        return self.from_fractions(v)
+
+    def from_fractions(self, fractions: np.ndarray) -> np.ndarray:
+        """Pseudo signed distance (mm) of smoothed fractions, as :meth:`distance` maps them.
+
+        Parameters
+        ----------
+        fractions : ndarray of float32
+            Values of the field (interpolated, or ``values`` at voxel centres).
+
+        Returns
+        -------
+        ndarray of float64
+        """
+        v = np.asarray(fractions).astype(np.float64)
         # Most points of a grid or a volume count lie where the field is saturated (0 or 1
         # beyond 4 sigma): they get the clipped ends' values, Phi^-1 runs on the rest only
         # (the same numbers as clipping everything, at a fraction of the cost).
@@ -163,6 +177,43 @@ class ImplicitSurface:
             x += step * scale[:, None]
         return x
 
+    def inside_voxels(self) -> tuple[np.ndarray, np.ndarray]:
+        """The primary mask's voxels above :attr:`primary_level`, and where ``f > 0`` there.
+
+        Every term is at most the primary one, so only those voxels can be inside. Computed
+        once per surface and kept (read-only): the volume, the handle cut
+        (:func:`meshgen.surface.genus.cut_handles`) and the mesh report all ask for it, and
+        on the LIDC lungs each evaluation is a few million points.
+
+        Returns
+        -------
+        idx : ndarray of int, shape (n, 3)
+            Voxel indices of the primary grid.
+        inside : ndarray of bool, shape (n,)
+            ``f > 0`` at those voxel centres.
+        """
+        cached = self.__dict__.get("_inside_voxels")
+        if cached is not None:
+            return cached
+        m = self.primary
+        idx = np.argwhere(m.values > self.primary_level)
+        _, sign, offset = self.terms[0]
+        # The primary term at its own voxel centres is the stored value: linear
+        # interpolation at (within round-off of) an integer index returns it unchanged, so
+        # this skips one interpolation of every point and gives the same numbers.
+        inside = sign * m.from_fractions(m.values[tuple(idx.T)]) - offset > 0
+        if len(self.terms) > 1:
+            pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+            # min_k f_k > 0 holds where every term is positive: each further term is read
+            # only where the ones before it left the point inside
+            for mask, sign, offset in self.terms[1:]:
+                alive = np.flatnonzero(inside)
+                inside[alive] = sign * mask.distance(pts[alive]) - offset > 0
+        idx.setflags(write=False)
+        inside.setflags(write=False)
+        object.__setattr__(self, "_inside_voxels", (idx, inside))
+        return idx, inside
+
     def volume(self) -> float:
         """Enclosed volume (mm^3): voxels of the primary mask's grid where ``f > 0``."""
         m = self.primary
@@ -171,10 +222,7 @@ class ImplicitSurface:
             offset = self.terms[0][2]
             level = 0.5 if offset == 0 else float(ndtr(offset / m.sigma))
             return float(np.count_nonzero(m.values > level)) * voxel
-        # Every term is at most the primary one, so only voxels inside it can count.
-        idx = np.argwhere(m.values > self.primary_level).astype(np.float64)
-        pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
-        return float(np.count_nonzero(self.value(pts) > 0)) * voxel
+        return float(np.count_nonzero(self.inside_voxels()[1])) * voxel
 
     def sample_grid(self, spacing: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
         """``f`` on an axis-aligned RAS grid over the primary mask's box.

@@ -73,10 +73,10 @@ def cut_handles(implicit: ImplicitSurface) -> tuple[ImplicitSurface, list[dict]]
     repairs: list[dict] = []
     voxel_ml = abs(float(np.linalg.det(m.affine[:3, :3]))) / 1000.0
     for _ in range(3):
-        idx = np.argwhere(values > implicit.primary_level)
-        pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+        # the surface keeps these voxels: its volume (the mesh report) reads them again
+        idx, ok = implicit.inside_voxels()
         inside = np.zeros(values.shape, dtype=bool)
-        inside[tuple(idx.T)] = implicit.value(pts) > 0
+        inside[tuple(idx.T)] = ok
         if mask_topology(inside).handles <= 0:
             break
         outside, plugs = fill_handles(~inside, name=f"outside of the {implicit.name}")
