@@ -23,8 +23,11 @@ logical (``meas_select``) are turned back into ``bool`` by :mod:`eidors_bridge.m
 
 from __future__ import annotations
 
+import io
 import numbers
 import os
+import struct
+import zlib
 from typing import Any
 
 import numpy as np
@@ -173,10 +176,43 @@ def _check_field_name(name: Any, where: str) -> None:
         raise FormatError(f"{where}: field name {name!r} is longer than MATLAB's 63 characters")
 
 
-def save(path: str, variables: dict[str, Any]) -> None:
-    """Write plain-value variables to a compressed v7 file at ``path`` (not atomic)."""
+#: zlib level of the compressed variables: scipy's fixed default (6) took 1.0 s on a 55 k-tet
+#: ``inv_model``, level 1 a third of that for a file about 15 % larger.
+ZLIB_LEVEL = 1
+
+_MI_COMPRESSED = 15  # MAT-file data type of a zlib-compressed element
+
+
+def _compress_elements(raw: bytes, level: int) -> bytes:
+    """An uncompressed v5 file as written by scipy, with each top-level element compressed.
+
+    This is what ``savemat(do_compression=True)`` writes (one ``miCOMPRESSED`` element per
+    variable), at a chosen zlib level: scipy has no option for it.
+    """
+    order = "<" if raw[126:128] == b"IM" else ">"
+    tag = struct.Struct(order + "II")
+    parts, pos = [raw[:128]], 128
+    while pos < len(raw):
+        _, nbytes = tag.unpack_from(raw, pos)
+        end = pos + 8 + nbytes
+        if end > len(raw):
+            raise FormatError(f"internal: element at byte {pos} overruns the written file")
+        packed = zlib.compress(raw[pos:end], level)
+        parts += [tag.pack(_MI_COMPRESSED, len(packed)), packed]
+        pos = end + (-nbytes % 8)  # uncompressed elements are padded to 8 bytes
+    return b"".join(parts)
+
+
+def save(path: str, variables: dict[str, Any], level: int = ZLIB_LEVEL) -> None:
+    """Write plain-value variables to a compressed v7 file at ``path`` (not atomic).
+
+    ``level``: zlib level of each variable (0-9; 6 is what ``scipy.io.savemat`` uses).
+    """
     out = {}
     for k, v in variables.items():
         _check_field_name(k, "variable")
         out[k] = _to_scipy(v, k)
-    sio.savemat(path, out, format="5", do_compression=True, oned_as="column", long_field_names=True)
+    buf = io.BytesIO()
+    sio.savemat(buf, out, format="5", do_compression=False, oned_as="column", long_field_names=True)
+    with open(path, "wb") as fh:
+        fh.write(_compress_elements(buf.getvalue(), level))

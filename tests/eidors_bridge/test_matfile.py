@@ -16,6 +16,7 @@ from eidors_bridge import (
     read_mat,
     write_mat,
 )
+from eidors_bridge.mat import v7
 from eidors_bridge.mat.matfile import read_plain, write_plain
 from eidors_bridge.types import StructArray
 from solver.model import Electrode, ForwardModel, InverseModel
@@ -335,3 +336,31 @@ def test_fwd_model_options_round_trip(tmp_path, fmt):
     assert_same(m2, back)
     assert back.electrodes[0].z_contact == 0.02 + 0.005j and back.electrodes[0].name == "E1"
     assert back.electrodes[-1].is_point and back.meas_select.dtype == bool
+
+
+def test_v7_zlib_level_writes_what_savemat_compressed_writes(tmp_path):
+    # eidors_bridge.mat.v7 compresses each variable itself (scipy has no level option):
+    # the file must hold the same values as scipy's own compressed file, one
+    # miCOMPRESSED element per variable, and a higher level must pack smaller
+    rng = np.random.default_rng(3)
+    values = {
+        "a": np.round(rng.random((300, 4)), 3),
+        "s": sp.random(200, 50, density=0.05, random_state=1, format="csc"),
+        "st": {"name": "x", "v": np.arange(7.0), "c": np.array([[1.0, 2.0]])},
+        "t": "text",
+    }
+    for level in (0, 1, 9):
+        v7.save(str(tmp_path / f"l{level}.mat"), values, level=level)
+    sio.savemat(tmp_path / "ref.mat", values, do_compression=True, oned_as="column")
+    ref = sio.loadmat(tmp_path / "ref.mat")
+    for level in (0, 1, 9):
+        raw = (tmp_path / f"l{level}.mat").read_bytes()
+        assert int.from_bytes(raw[128:132], "little") == 15  # miCOMPRESSED
+        got = sio.loadmat(tmp_path / f"l{level}.mat")
+        assert sorted(k for k in got if not k.startswith("__")) == ["a", "s", "st", "t"]
+        np.testing.assert_array_equal(got["a"], ref["a"])
+        assert (got["s"] != ref["s"]).nnz == 0
+        assert got["t"][0] == "text"
+        np.testing.assert_array_equal(got["st"]["v"][0, 0], ref["st"]["v"][0, 0])
+    sizes = [(tmp_path / f"l{level}.mat").stat().st_size for level in (0, 1, 9)]
+    assert sizes[0] > sizes[1] > sizes[2]
