@@ -222,9 +222,9 @@ def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
         f"ForwardResult.node_voltages is first read) {t_sol:.4f}"
     )
     if pardiso.available():
-        pos, ia, ja = sys_.upper_pattern
+        ia, ja, upper = sys_.upper_indptr, sys_.upper_indices, sys_.upper_data(sig)
         t_pa, ps = best(lambda: pardiso.PardisoSystem(ia, ja, schur=k), repeat)
-        t_pf, _ = best(lambda: ps.factorize(a.data[pos]), repeat)
+        t_pf, _ = best(lambda: ps.factorize(upper), repeat)
         print(
             f"  MKL PARDISO installed, so the first forward uses it instead: analysis {t_pa:.4f}"
             f" + factorisation with the {k} x {k} Schur complement {t_pf:.4f} = "
@@ -237,7 +237,7 @@ def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
         e = np.zeros((a.shape[0], k))
         e[a.shape[0] - k + np.arange(k), np.arange(k)] = 1.0
         t_oa, po = best(lambda: pardiso.PardisoSystem(ia, ja, perm=perm), repeat)
-        t_of, _ = best(lambda: po.factorize(a.data[pos]), repeat)
+        t_of, _ = best(lambda: po.factorize(upper), repeat)
         t_ol, _ = best(lambda: po.solve_lower(e), repeat)
         print(
             f"  with the stored ordering (a built model): PARDISO analysis without reordering "

@@ -181,6 +181,8 @@ class StiffnessPattern:
         at first use.
     local_upper : ndarray of shape (m, (dim+1)(dim+2)/2)
         Its upper triangle (``np.triu_indices(dim+1)`` order), computed at first use.
+    local_upper_t : ndarray of shape ((dim+1)(dim+2)/2, m)
+        The same, entry-major.
     grads, vol : ndarray
         As returned by :func:`p1_gradients` (``grads`` made at first use).
     grads_t : ndarray of shape (dim+1, dim, m)
@@ -212,17 +214,24 @@ class StiffnessPattern:
     @cached_property
     def local_upper(self) -> np.ndarray:
         """Upper triangles of :attr:`local`, ``(m, (dim+1)(dim+2)/2)``, C-contiguous."""
-        k = self.grads_t.shape[0]
-        if "local" in self.__dict__:
-            iu, ju = np.triu_indices(k)
+        if "local" in self.__dict__ and "local_upper_t" not in self.__dict__:
+            iu, ju = np.triu_indices(self.grads_t.shape[0])
             return np.ascontiguousarray(self.local[:, iu, ju])
+        return np.ascontiguousarray(self.local_upper_t.T)
+
+    @cached_property
+    def local_upper_t(self) -> np.ndarray:
+        """:attr:`local_upper` entry-major, ``((dim+1)(dim+2)/2, m)``: row ``p`` is local entry
+        ``np.triu_indices(dim+1)[:][p]`` of every element (the layout the system assembly
+        uses, without a transposing copy)."""
         # Straight from the gradients: a symmetric system needs only these entries.
+        k = self.grads_t.shape[0]
         g = self.grads_t  # (k, dim, m)
         out = np.empty((k * (k + 1) // 2, self.vol.size))
         for p, (i, j) in enumerate(zip(*np.triu_indices(k), strict=True)):
             np.einsum("dm,dm->m", g[i], g[j], out=out[p])
         out *= self.vol
-        return np.ascontiguousarray(out.T)
+        return out
 
     @classmethod
     def build(cls, nodes: np.ndarray, elems: np.ndarray, csr: bool = True) -> StiffnessPattern:

@@ -20,6 +20,7 @@ and column are removed and its potential is zero.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -31,7 +32,7 @@ from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
 from solver.model import ForwardModel
-from solver.sorting import sorted_unique, stable_argsort, unique_inverse
+from solver.sorting import run_starts, sorted_unique, sorted_with_order, stable_argsort
 from solver.topology import face_keys
 
 log = logging.getLogger(__name__)
@@ -191,7 +192,10 @@ class CemSystem:
     """Everything about a model's linear system that does not depend on conductivity.
 
     Unknowns are the FEM nodes followed by one voltage per CEM electrode (``n_total``);
-    the ground node is removed in the *reduced* numbering used for the matrix.
+    the ground node is removed in the *reduced* numbering used for the matrix.  The
+    matrix is symmetric and assembled as its upper triangle (diagonal included) in CSR
+    order, which is what MKL PARDISO takes as it is; the full CSR pattern (for CHOLMOD and
+    SuperLU) is made from it when first needed.
 
     Attributes
     ----------
@@ -205,19 +209,20 @@ class CemSystem:
         Electrode voltage = ``n2e @ v`` (EIDORS ``N2E``); currents are ``n2e.T @ I``.
     v2meas : csr_matrix of shape (n_meas, n_elec * n_stim)
         Stacked measurement patterns acting on the electrode voltages, pattern-major.
-    indptr, indices : ndarray
-        CSR (= CSC, the matrix is symmetric) pattern of the reduced matrix.
-    local_upper : ndarray of shape (n_elems, (dim+1)(dim+2)/2)
-        Upper triangle (``np.triu_indices``) of each unit-conductivity local matrix.
-    elem_slot : ndarray of shape (local_upper.size,)
-        Upper-triangle entry of the matrix each local entry adds to (the number of upper
-        entries for those in the ground's row or column, dropped).
-    full_from_upper : ndarray of shape (nnz,)
-        Upper-triangle entry of every CSR data position (the matrix is symmetric).
-    cem_data : ndarray of shape (nnz,)
-        Contact-impedance part of the matrix data for the model's impedances.
-    cem_unit : csr_matrix of shape (nnz, n_cem)
+    upper_indptr, upper_indices : ndarray
+        CSR pattern of the upper triangle of the reduced matrix (sorted columns, the
+        diagonal first in each row); its ``n_upper`` entries are the *upper entries*.
+    elem_slot : ndarray of shape (pattern.local_upper_t.size,)
+        Upper entry each local entry adds to, in the order of ``pattern.local_upper_t``
+        (entry-major); ``n_upper`` for those in the ground's row or column (dropped).
+    cem_data : ndarray of shape (n_upper,)
+        Contact-impedance part of the upper entries for the model's impedances.
+    cem_unit : csr_matrix of shape (n_upper, n_cem)
         The same per CEM electrode for unit impedance (``cem_data = cem_unit @ (1/z)``).
+    indptr, indices : ndarray
+        CSR (= CSC) pattern of the full reduced matrix (made at first use).
+    full_from_upper : ndarray of shape (nnz,)
+        Upper entry of every full CSR data position (made at first use).
     symbolic : SymbolicCache
         The symbolic factorisation of the pattern, made by the first solve and reused.
     recent : dict
@@ -232,53 +237,87 @@ class CemSystem:
     n_total: int
     gnd: int
     keep: np.ndarray
-    indptr: np.ndarray
-    indices: np.ndarray
+    upper_indptr: np.ndarray
+    upper_indices: np.ndarray
     elem_slot: np.ndarray
     cem_data: np.ndarray
     n2e: sp.csr_matrix
     v2meas: sp.csr_matrix
     cem_unit: sp.csr_matrix
-    local_upper: np.ndarray
-    full_from_upper: np.ndarray
     symbolic: SymbolicCache = field(default_factory=SymbolicCache, repr=False)
     recent: dict = field(default_factory=dict, repr=False)
 
     @property
     def n_upper(self) -> int:
-        """Stored entries of the upper triangle (the diagonal first)."""
-        return (self.indices.size + self.n_reduced) // 2
+        """Stored entries of the upper triangle (diagonal included)."""
+        return int(self.upper_indices.size)
 
     @property
     def n_reduced(self) -> int:
         """Size of the system matrix once the ground node is removed."""
         return self.n_total - 1
 
-    @cached_property
-    def upper_pattern(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The upper triangle of the reduced matrix in CSR form, for MKL PARDISO.
+    @property
+    def local_upper(self) -> np.ndarray:
+        """``pattern.local_upper``: unit-conductivity local upper triangles, ``(m, 10)``."""
+        return self.pattern.local_upper
 
-        Returns
-        -------
-        positions : ndarray
-            Data positions (in :meth:`matrix`'s CSC = CSR arrays) of the upper-triangle
-            entries, row by row; ``matrix(sigma).data[positions]`` are their values.
-        indptr, indices : ndarray
-            Their CSR pattern (sorted columns, so the diagonal comes first in each row).
-        """
+    @cached_property
+    def _full(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(indptr, indices, full_from_upper)`` of the full matrix, from the upper CSR."""
         nr = self.n_reduced
-        rows = np.repeat(np.arange(nr), np.diff(self.indptr))
-        upper = self.indices >= rows
-        pos = np.flatnonzero(upper)
+        ip, ix = self.upper_indptr, self.upper_indices
+        rows = np.repeat(np.arange(nr, dtype=np.int64), np.diff(ip))
+        ids = np.arange(ix.size, dtype=np.int64)
+        off = ix != rows
+        # every off-diagonal upper entry (r, c) also stands for its mirror (c, r)
+        fr = np.concatenate([rows, ix[off]])
+        fc = np.concatenate([ix, rows[off]])
+        order = stable_argsort(fr * nr + fc, nr * nr)
         indptr = np.zeros(nr + 1, dtype=np.int64)
-        np.cumsum(np.bincount(rows[upper], minlength=nr), out=indptr[1:])
-        return pos, indptr, self.indices[pos]
+        np.cumsum(np.bincount(fr, minlength=nr), out=indptr[1:])
+        return indptr, fc[order], np.concatenate([ids, ids[off]])[order]
+
+    @property
+    def indptr(self) -> np.ndarray:
+        """Full CSR (= CSC) row pointers of the reduced matrix."""
+        return self._full[0]
+
+    @property
+    def indices(self) -> np.ndarray:
+        """Full CSR (= CSC) column indices of the reduced matrix (sorted in each row)."""
+        return self._full[1]
+
+    @property
+    def full_from_upper(self) -> np.ndarray:
+        """Upper entry of every full CSR data position."""
+        return self._full[2]
 
     @classmethod
-    def build(cls, model: ForwardModel) -> CemSystem:
-        """Resolve electrodes and precompute the sparse structure of ``model``."""
-        pattern = StiffnessPattern.build(model.nodes, model.elems, csr=False)
+    def build(
+        cls,
+        model: ForwardModel,
+        *,
+        on_pattern: Callable[[int, np.ndarray, np.ndarray], object] | None = None,
+    ) -> CemSystem:
+        """Resolve electrodes and precompute the sparse structure of ``model``.
+
+        Parameters
+        ----------
+        model : ForwardModel
+        on_pattern : callable, optional
+            Called as ``on_pattern(n_cem, upper_indptr, upper_indices)`` as soon as the
+            sparsity pattern is known and before the element matrices are computed, e.g.
+            to start a symbolic analysis in another thread meanwhile.
+
+        Raises
+        ------
+        ModelError
+            Degenerate elements, unused nodes, a model in unconnected pieces, or bad
+            electrodes (see :func:`resolve_electrodes`).
+        """
         elecs = tuple(resolve_electrodes(model))
+        elems = np.asarray(model.elems, dtype=np.int64)
         n = model.n_nodes
         cem = [e for e in elecs if e.kind == "cem"]
         n_cem = len(cem)
@@ -293,73 +332,80 @@ class CemSystem:
         # the matrix entries are these divided by the electrode's contact impedance.
         cr, cc, cv, ccol = _contact_triplets(model, cem, n)
 
-        # The matrix is symmetric: assemble its upper triangle (10 of the 16 local entries
-        # of a tetrahedron), then gather the data into the full CSR order.  Upper entries
-        # are numbered diagonal first (entry d is (d, d)), then the unique off-diagonal
-        # pairs, so only those (6 per tetrahedron) need sorting.
-        k = pattern.elems.shape[1]
+        # Upper entries of the matrix: the diagonal and every node pair (lo < hi) that an
+        # element or a contact couples.  Off-diagonal pairs get the key lo * nr + hi, so
+        # their sorted unique keys are the upper triangle in CSR order; a pair in the
+        # ground's row or column gets the key nr * nr, which sorts last and is dropped.
+        k = elems.shape[1]
         iu, ju = np.triu_indices(k)
-        local_upper = pattern.local_upper
-        m = pattern.elems.shape[0]
-        red = full2red[pattern.elems]  # (m, k) reduced unknowns, -1 for the ground
-        # Element entries as a table (m, k(k+1)/2) in the order of local_upper: a diagonal
-        # entry goes to its node's slot, an off-diagonal pair gets the key lo * nr + hi,
-        # -1 when in the ground's row or column (dropped).  Column by column: no (m, 10)
-        # gathers and no work on the diagonal entries.
         on_diag = iu == ju
         offd = np.flatnonzero(~on_diag)
-        slot_el = np.empty((m, iu.size), dtype=np.int64)
-        slot_el[:, on_diag] = red
-        key_el = np.empty((offd.size, m), dtype=np.int64)
+        red_t = full2red[elems.T]  # (k, m): reduced unknown of each corner, -1 the ground
+        m = red_t.shape[1]
+        drop = nr * nr
+        keys = np.empty((offd.size * m + cr.size), dtype=np.int64)
+        key_el = keys[: offd.size * m].reshape(offd.size, m)
         for q, p in enumerate(offd):
-            a, b = red[:, iu[p]], red[:, ju[p]]
+            a, b = red_t[iu[p]], red_t[ju[p]]
             lo = np.minimum(a, b)
             np.maximum(a, b, out=key_el[q])
             key_el[q] += lo * nr
-            key_el[q, lo < 0] = -1
-        key_el = key_el.T.ravel()  # element-major, as local_upper
+            key_el[q, lo < 0] = drop
         rc, cc_ = full2red[cr], full2red[cc]
         clo, chi = np.minimum(rc, cc_), np.maximum(rc, cc_)
         cdiag = clo == chi
-        ckey = np.where(cdiag | (clo < 0), -1, clo * nr + chi)
-        keys = np.concatenate([key_el, ckey])
-        pair = keys >= 0
-        ekeys, e_inv = unique_inverse(keys[pair], nr * nr)
+        keys[key_el.size :] = np.where(cdiag | (clo < 0), drop, clo * nr + chi)
+        sorted_keys, order = sorted_with_order(keys, drop + 1)
+        new = run_starts(sorted_keys)
+        ekeys = sorted_keys[new]
+        if ekeys.size and ekeys[-1] == drop:
+            ekeys = ekeys[:-1]
         n_edge = ekeys.size
         nu = nr + n_edge
-        inv = np.full(keys.size, nu, dtype=np.int64)  # nu: the extra bin matrix() drops
-        inv[pair] = nr + e_inv
-        slot_el[:, offd] = inv[: key_el.size].reshape(m, offd.size)
-        slot_el[slot_el < 0] = nu  # the ground's diagonal
-        cslot = np.where(cdiag, np.where(clo >= 0, clo, nu), inv[key_el.size :])
-        has_diag = np.zeros(nu + 1, dtype=bool)
-        has_diag[slot_el[:, on_diag].ravel()] = True
-        has_diag[cslot[cdiag]] = True
         elo = ekeys // nr
-        ehi = ekeys - elo * nr
-        dnode = np.arange(nr)
-        fr = np.concatenate([dnode, elo, ehi])
-        fc = np.concatenate([dnode, ehi, elo])
-        eidx = np.arange(nr, nu)
-        order = stable_argsort(fr * nr + fc, nr * nr)
-        full_from_upper = np.concatenate([dnode, eidx, eidx])[order]
-        indices = fc[order]
-        indptr = np.zeros(nr + 1, dtype=np.int64)
-        np.cumsum(np.bincount(fr, minlength=nr), out=indptr[1:])
-        elem_slot = slot_el.ravel()
-        cem_unit = _contact_unit(cslot, cv, ccol, order, nr, n_edge, max(n_cem, 1))
-        z = np.array([e.z_contact for e in cem], dtype=np.complex128)
-        cem_data = _contact_data(cem_unit, z)
-        if not np.all(has_diag[:nr]):
+        upper_indptr = np.zeros(nr + 1, dtype=np.int64)
+        np.cumsum(np.bincount(elo, minlength=nr) + 1, out=upper_indptr[1:])
+        # upper entry of each unique pair (the diagonals of rows <= lo come before it), and
+        # the dropped bin nu for the ground's pairs
+        edge_entry = np.append(np.arange(n_edge, dtype=np.int64) + elo + 1, nu)
+        upper_indices = np.empty(nu, dtype=np.int64)
+        upper_indices[upper_indptr[:-1]] = np.arange(nr)
+        upper_indices[edge_entry[:-1]] = ekeys - elo * nr
+        if on_pattern is not None:
+            # every row holds its diagonal, so PARDISO can analyse the pattern even before
+            # the checks below
+            on_pattern(n_cem, upper_indptr, upper_indices)
+
+        # the upper entry of every key: of its unique pair, nu for the ground's pairs
+        pair_id = np.cumsum(new)  # 1 + unique pair of each sorted key
+        pair_id -= 1
+        slots = np.empty(keys.size, dtype=np.int64)
+        slots[order] = edge_entry[pair_id]
+        diag_entry = upper_indptr.copy()
+        diag_entry[-1] = nu  # index -1: the ground's diagonal, dropped
+        elem_slot = np.empty((iu.size, m), dtype=np.int64)
+        elem_slot[on_diag] = diag_entry[red_t]
+        elem_slot[offd] = slots[: key_el.size].reshape(offd.size, m)
+        cslot = np.where(cdiag, diag_entry[clo], slots[key_el.size :])
+        used = np.zeros(nr + 1, dtype=bool)
+        used[red_t.ravel()] = True  # index -1 (the ground) lands on the spare last bin
+        used[clo[cdiag]] = True
+        if not np.all(used[:nr]):
             raise ModelError(
                 "the system matrix has an empty row: a node is used by no element; "
                 "remove unused nodes (EIDORS remove_unused_nodes)"
             )
-        _check_connected(indptr, indices, nr, keep, n)
+        _check_connected(upper_indptr, upper_indices, nr, keep, n)
 
+        pattern = StiffnessPattern.build(model.nodes, elems, csr=False)
+        pattern.local_upper_t  # noqa: B018 - computed here, with the rest of the set-up
+        ok = cslot < nu
+        cem_unit = sp.csr_matrix((cv[ok], (cslot[ok], ccol[ok])), shape=(nu, max(n_cem, 1)))
+        z = np.array([e.z_contact for e in cem], dtype=np.complex128)
+        cem_data = _contact_data(cem_unit, z)
         n2e = _n2e(elecs, n, n_total)
         v2meas = _v2meas(model)
-        log.debug("CEM system: %d nodes, %d CEM electrodes, nnz %d", n, n_cem, indices.size)
+        log.debug("CEM system: %d nodes, %d CEM electrodes, %d upper entries", n, n_cem, nu)
         return cls(
             pattern=pattern,
             electrodes=elecs,
@@ -368,15 +414,13 @@ class CemSystem:
             n_total=n_total,
             gnd=int(model.gnd_node),
             keep=keep,
-            indptr=indptr,
-            indices=indices,
-            elem_slot=elem_slot,
+            upper_indptr=upper_indptr,
+            upper_indices=upper_indices,
+            elem_slot=elem_slot.ravel(),
             cem_data=cem_data,
             n2e=n2e,
             v2meas=v2meas,
             cem_unit=cem_unit,
-            local_upper=local_upper,
-            full_from_upper=full_from_upper,
         )
 
     def contact_data(self, z_contact: complex | np.ndarray) -> np.ndarray:
@@ -390,7 +434,7 @@ class CemSystem:
 
         Returns
         -------
-        ndarray of shape (nnz,)
+        ndarray of shape (n_upper,)
             Replaces :attr:`cem_data`; the sparsity pattern (and so a symbolic
             factorisation) stays the same.
 
@@ -422,22 +466,22 @@ class CemSystem:
             )
         return _contact_data(self.cem_unit, z)
 
-    def matrix(self, sigma: np.ndarray, cem_data: np.ndarray | None = None) -> sp.csc_matrix:
-        """Reduced system matrix (ground removed) for element conductivities ``sigma``.
+    def upper_data(self, sigma: np.ndarray, cem_data: np.ndarray | None = None) -> np.ndarray:
+        """Values of the upper entries (:attr:`upper_indices` order) for ``sigma``.
 
         Parameters
         ----------
         sigma : ndarray of shape (n_elems,)
             Fine-element conductivity, S/m (complex allowed).
-        cem_data : ndarray of shape (nnz,), optional
+        cem_data : ndarray of shape (n_upper,), optional
             Contact part from :meth:`contact_data` (default: the model's impedances).
 
         Returns
         -------
-        csc_matrix of shape (n_reduced, n_reduced)
-            Symmetric (complex symmetric, not Hermitian, when complex).
+        ndarray of shape (n_upper,)
+            The upper triangle's CSR data, as MKL PARDISO takes it.
         """
-        vals = (self.local_upper * np.asarray(sigma)[:, None]).ravel()
+        vals = (self.pattern.local_upper_t * np.asarray(sigma)[None, :]).ravel()
         nu = self.n_upper
         if np.iscomplexobj(vals):
             upper = (
@@ -446,8 +490,32 @@ class CemSystem:
             )
         else:
             upper = np.bincount(self.elem_slot, vals, nu + 1)[:nu]
+        cem = self.cem_data if cem_data is None else cem_data
+        if np.iscomplexobj(cem) and not np.iscomplexobj(upper):
+            return upper + cem
+        upper += cem
+        return upper
+
+    def matrix(self, sigma: np.ndarray, cem_data: np.ndarray | None = None) -> sp.csc_matrix:
+        """Reduced system matrix (ground removed) for element conductivities ``sigma``.
+
+        Parameters
+        ----------
+        sigma : ndarray of shape (n_elems,)
+            Fine-element conductivity, S/m (complex allowed).
+        cem_data : ndarray of shape (n_upper,), optional
+            Contact part from :meth:`contact_data` (default: the model's impedances).
+
+        Returns
+        -------
+        csc_matrix of shape (n_reduced, n_reduced)
+            Symmetric (complex symmetric, not Hermitian, when complex).
+        """
+        return self.matrix_from_upper(self.upper_data(sigma, cem_data))
+
+    def matrix_from_upper(self, upper: np.ndarray) -> sp.csc_matrix:
+        """The reduced matrix (as :meth:`matrix`) from its upper entries (:meth:`upper_data`)."""
         data = upper[self.full_from_upper]
-        data = data + (self.cem_data if cem_data is None else cem_data)
         nr = self.n_reduced
         # The matrix is symmetric, so its CSR arrays are also valid CSC arrays.
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(nr, nr))
@@ -496,33 +564,6 @@ def _contact_triplets(
     )
 
 
-def _contact_unit(
-    cslot: np.ndarray,
-    cv: np.ndarray,
-    ccol: np.ndarray,
-    order: np.ndarray,
-    nr: int,
-    n_edge: int,
-    n_col: int,
-) -> sp.csr_matrix:
-    """Contact entries for unit impedance by CSR data position, ``(nnz, n_col)``.
-
-    ``cslot`` is the upper-triangle entry of each contact triplet (``nr + n_edge``: in the
-    ground's row or column, dropped) and ``order`` the permutation that put the upper
-    entries (diagonal, then each off-diagonal pair as upper and as lower copy) into CSR
-    order; an off-diagonal contact entry lands at both of its copies.
-    """
-    pos = np.empty(order.size, dtype=np.int64)
-    pos[order] = np.arange(order.size)
-    keep = cslot < nr + n_edge
-    cslot, cv, ccol = cslot[keep], cv[keep], ccol[keep]
-    off = cslot >= nr
-    rows = np.concatenate([pos[cslot], pos[cslot[off] + n_edge]])
-    cols = np.concatenate([ccol, ccol[off]])
-    vals = np.concatenate([cv, cv[off]])
-    return sp.csr_matrix((vals, (rows, cols)), shape=(order.size, n_col))
-
-
 def _contact_data(cem_unit: sp.csr_matrix, z: np.ndarray) -> np.ndarray:
     """``cem_unit @ (1 / z)``, real when every impedance is."""
     if z.size == 0:
@@ -559,11 +600,14 @@ def _n2e(elecs: tuple[ResolvedElectrode, ...], n: int, n_total: int) -> sp.csr_m
 
 
 def _check_connected(indptr, indices, nr, keep, n_nodes) -> None:
-    """Every unknown must reach the ground through the mesh or an electrode contact."""
+    """Every unknown must reach the ground through the mesh or an electrode contact.
+
+    ``indptr, indices`` is the upper triangle's pattern: as a directed graph (edges from
+    lower to higher unknowns) its weakly connected components are the matrix's connected
+    ones.
+    """
     graph = sp.csr_matrix((np.ones(indices.size), indices, indptr), shape=(nr, nr))
-    # the pattern is symmetric, so its strongly connected components are the connected
-    # ones; scipy's undirected search would first build the transpose (twice the time)
-    n_comp, labels = connected_components(graph, directed=True, connection="strong")
+    n_comp, labels = connected_components(graph, directed=True, connection="weak")
     if n_comp > 1:
         sizes = np.bincount(labels)
         part = np.flatnonzero(labels != np.argmax(sizes))

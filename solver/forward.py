@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import time
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -52,16 +53,21 @@ FILL_ORDER_KEY = "thoraxmesh_fill_order"
 _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def cem_system(model: ForwardModel) -> CemSystem:
+def cem_system(
+    model: ForwardModel,
+    *,
+    on_pattern: Callable[[int, np.ndarray, np.ndarray], object] | None = None,
+) -> CemSystem:
     """The conductivity-independent system of ``model`` (built once, then cached).
 
     The cache is keyed by the model object (models are immutable); it is dropped when the
-    model is garbage collected.
+    model is garbage collected.  ``on_pattern`` is passed to :meth:`CemSystem.build` when
+    the system is built by this call (and not called otherwise).
     """
     sys = _SYSTEMS.get(model)
     if sys is None:
         t0 = time.perf_counter()
-        sys = CemSystem.build(model)
+        sys = CemSystem.build(model, on_pattern=on_pattern)
         _SYSTEMS[model] = sys
         log.info(
             "built CEM system for %r: %d nodes, %d elems, %d CEM electrodes in %.3f s",
@@ -217,11 +223,12 @@ def cem_transfer_impedance(factor: Factor, n_cem: int) -> np.ndarray:
 def fill_order(model: ForwardModel) -> np.ndarray:
     """A fill-reducing ordering of the model's nodes, to store with the model.
 
-    METIS nested dissection (through CHOLMOD) of the node block of the system matrix; the
-    first forward solve of a model that carries it (:func:`with_fill_order`) hands it to
-    MKL PARDISO with the electrode unknowns ordered last, so the analysis skips the
-    reordering.  Computing it costs what that reordering costs (~0.1-0.5 s on 12 k nodes),
-    hence worth it once per model folder, at ``build`` time.  Results do not depend on it.
+    CHOLMOD's nested dissection (``"nesdis"``: METIS bisections, constrained AMD on the
+    parts) of the node block of the system matrix; the first forward solve of a model that
+    carries it (:func:`with_fill_order`) hands it to MKL PARDISO with the electrode
+    unknowns ordered last, so the analysis skips the reordering.  Computing it costs what
+    that reordering costs (~0.2-0.5 s on 12 k nodes), hence worth it once per model
+    folder, at ``build`` time.  Results do not depend on it.
 
     Parameters
     ----------
@@ -242,7 +249,9 @@ def fill_order(model: ForwardModel) -> np.ndarray:
     sys = cem_system(model)
     n_free = model.n_nodes - 1  # the reduced unknowns: nodes without the ground, then CEM
     nodes = sp.csc_matrix((np.ones(sys.indices.size), sys.indices, sys.indptr))[:n_free, :n_free]
-    order = sys.keep[fill_ordering(nodes)]
+    # nesdis rather than plain METIS: the same fill (1.45 M against 1.48 M entries on the
+    # extruded thorax) in supernodes PARDISO factors ~30 % faster (0.044 against 0.062 s)
+    order = sys.keep[fill_ordering(nodes, ordering="nesdis")]
     return np.append(order, model.gnd_node)
 
 
@@ -269,6 +278,12 @@ def stored_ordering(model: ForwardModel) -> np.ndarray | None:
         ``perm``; ``None`` when the model stores no ordering or one that is not a
         permutation of its nodes (logged as a warning).
     """
+    return _stored_perm(model, cem_system(model).n_reduced)
+
+
+def _stored_perm(model: ForwardModel, n_reduced: int) -> np.ndarray | None:
+    """:func:`stored_ordering` for a system of ``n_reduced`` unknowns (the nodes without
+    the ground, then the CEM electrodes), without building the system."""
     raw = model.extra.get(FILL_ORDER_KEY)
     if raw is None:
         return None
@@ -282,28 +297,76 @@ def stored_ordering(model: ForwardModel) -> np.ndarray | None:
     full2red = np.arange(n, dtype=np.int64)
     full2red[model.gnd_node + 1 :] -= 1
     nodes = full2red[order[order != model.gnd_node]]
-    return np.concatenate([nodes, np.arange(n - 1, cem_system(model).n_reduced)])
+    return np.concatenate([nodes, np.arange(n - 1, n_reduced)])
+
+
+def _pardiso_analysis(
+    indptr: np.ndarray, indices: np.ndarray, n_cem: int, perm: np.ndarray | None
+) -> pardiso.PardisoSystem:
+    """The PARDISO analysis of a one-shot solve (see :func:`_pardiso_electrode_voltages`)."""
+    if perm is None:
+        return pardiso.PardisoSystem(indptr, indices, schur=n_cem)
+    return pardiso.PardisoSystem(indptr, indices, perm=perm)
+
+
+def _early_analysis(
+    model: ForwardModel,
+    sigma: np.ndarray,
+    z_contact: complex | np.ndarray | None,
+    box: dict,
+) -> Callable[[int, np.ndarray, np.ndarray], None] | None:
+    """A :meth:`CemSystem.build` ``on_pattern`` hook for the first solve of a model.
+
+    When that solve will be a real PARDISO one-shot (every electrode CEM, real values),
+    the hook starts its analysis - it needs the pattern alone - in a thread, stored as
+    ``box["analysis"]`` (a future), while this thread computes the element matrices and
+    contact terms.  PARDISO runs without the GIL (ctypes) and single-threaded, so this
+    uses a second core for ~0.03-0.1 s and gives the same factorisation.
+    """
+    if np.iscomplexobj(sigma) or not pardiso.available():
+        return None
+    z = [e.z_contact for e in model.electrodes] if z_contact is None else z_contact
+    if np.any(np.imag(np.asarray(z, dtype=np.complex128))):
+        return None
+
+    def start(n_cem: int, indptr: np.ndarray, indices: np.ndarray) -> None:
+        if n_cem == 0 or n_cem != model.n_elec:
+            return
+        perm = _stored_perm(model, indptr.size - 1)
+        ex = ThreadPoolExecutor(max_workers=1)
+        box["analysis"] = ex.submit(_pardiso_analysis, indptr, indices, n_cem, perm)
+        ex.shutdown(wait=False)  # the thread ends with the analysis
+
+    return start
 
 
 def _pardiso_electrode_voltages(
-    sys: CemSystem, a: sp.csc_matrix, currents: np.ndarray, perm: np.ndarray | None = None
+    sys: CemSystem,
+    data: np.ndarray,
+    currents: np.ndarray,
+    perm: np.ndarray | None = None,
+    analysis: Future | None = None,
 ) -> np.ndarray:
-    """CEM unknowns' voltages ``(A^-1)_EE I`` from one PARDISO factorisation (real ``a``).
+    """CEM unknowns' voltages ``(A^-1)_EE I`` from one PARDISO factorisation.
 
-    Without ``perm``: PARDISO's own ordering and the Schur complement ``S`` of the
-    electrode unknowns (``(A^-1)_EE = S^-1``).  With ``perm`` (electrode unknowns last):
-    that ordering, no reordering, and ``(A^-1)_EE = Y^T Y`` from the forward half of the
-    solves for the electrode columns of the identity (PARDISO cannot combine a user ordering
-    with its Schur complement).
+    ``data`` are the (real) upper entries of the matrix.  Without ``perm``: PARDISO's own
+    ordering and the Schur complement ``S`` of the electrode unknowns
+    (``(A^-1)_EE = S^-1``).  With ``perm`` (electrode unknowns last): that ordering, no
+    reordering, and ``(A^-1)_EE = Y^T Y`` from the forward half of the solves for the
+    electrode columns of the identity (PARDISO cannot combine a user ordering with its
+    Schur complement).  ``analysis``: the :func:`_pardiso_analysis` of the same ``perm``,
+    already started (:func:`_early_analysis`).
     """
-    pos, indptr, indices = sys.upper_pattern
     k = sys.n_cem
-    if perm is None:
-        schur = pardiso.PardisoSystem(indptr, indices, schur=k).factorize(a.data[pos])
+    if analysis is not None:
+        ps = analysis.result()
+    else:
+        ps = _pardiso_analysis(sys.upper_indptr, sys.upper_indices, k, perm)
+    if ps.schur:
+        schur = ps.factorize(data)
         # S is SPD and small (one row per electrode)
         return sla.cho_solve(sla.cho_factor(schur, lower=True), np.asarray(currents))
-    ps = pardiso.PardisoSystem(indptr, indices, perm=perm)
-    ps.factorize(a.data[pos])
+    ps.factorize(data)
     n = sys.n_reduced
     e = np.zeros((n, k), order="F")  # PARDISO's layout: no copy
     e[n - k + np.arange(k), np.arange(k)] = 1.0
@@ -446,7 +509,9 @@ def forward(
     """
     sigma = element_conductivity(model, conductivity)
     check_stimulation(model)
-    sys = cem_system(model)
+    early: dict = {}
+    hook = None if node_voltages else _early_analysis(model, sigma, z_contact, early)
+    sys = cem_system(model, on_pattern=hook)
     n, k = model.n_nodes, sys.n_cem
     currents = model.stim_matrix
     if k == 0 or k != model.n_elec or node_voltages:
@@ -457,18 +522,21 @@ def forward(
         v_el = np.asarray(sys.n2e @ v)
     else:
         t0 = time.perf_counter()
-        a = sys.matrix(sigma, None if z_contact is None else sys.contact_data(z_contact))
-        real = not np.iscomplexobj(a.data)
+        upper = sys.upper_data(sigma, None if z_contact is None else sys.contact_data(z_contact))
+        real = not np.iscomplexobj(upper)
         first = sys.symbolic.symbolic is None and not sys.recent.get("solved")
         sys.recent["solved"] = True
         if first and real and pardiso.available():
             # First solve of this pattern: MKL PARDISO's analysis + factorisation returns
             # the Schur complement of the electrode unknowns, measured cheaper than
             # CHOLMOD's AMD analysis, its larger factor and the half solves.
-            v_cem = _pardiso_electrode_voltages(sys, a, currents, stored_ordering(model))
+            analysis = early.get("analysis")
+            perm = None if analysis is not None else stored_ordering(model)
+            v_cem = _pardiso_electrode_voltages(sys, upper, currents, perm, analysis)
             f, method = None, "pardiso"
             sys.recent["one_shot"] = True
         else:
+            a = sys.matrix_from_upper(upper)
             if sys.recent.pop("one_shot", False) and real and HAVE_CHOLMOD:
                 # refactorised after a one-shot: straight to the reusable METIS analysis
                 sys.symbolic.symbolic = analyze(a, ordering="metis")
@@ -481,7 +549,7 @@ def forward(
         nodes = _NodeVoltages(model, sigma, z_contact, f)
         log.info(
             "electrode voltages of %d unknowns (%s) in %.3f s",
-            a.shape[0],
+            sys.n_reduced,
             method,
             time.perf_counter() - t0,
         )

@@ -191,8 +191,8 @@ def analyze(a: sp.spmatrix, *, method: str = "auto", ordering: str = "metis") ->
     """
     a = sp.csc_matrix(a)
     method = _pick_method(a, method)
-    if ordering not in ("metis", "amd"):
-        raise SolverError(f"unknown ordering {ordering!r}; use 'metis' or 'amd'")
+    if ordering not in ("metis", "nesdis", "amd"):
+        raise SolverError(f"unknown ordering {ordering!r}; use 'metis', 'nesdis' or 'amd'")
     pattern = (a.shape, a.indptr.copy(), a.indices.copy())
     if method == "superlu":
         return SymbolicFactor("superlu", *pattern, ordering="mmd")
@@ -284,8 +284,9 @@ def fill_ordering(a: sp.spmatrix, *, ordering: str = "metis") -> np.ndarray:
     ----------
     a : sparse matrix of shape (n, n)
         Only its (symmetric) pattern matters.
-    ordering : {"metis", "amd"}
-        As in :func:`analyze` (AMD when CHOLMOD was built without METIS).
+    ordering : {"metis", "nesdis", "amd"}
+        As in :func:`analyze`, or ``"nesdis"``: CHOLMOD's own nested dissection (METIS
+        bisections, constrained AMD on the parts); AMD when CHOLMOD was built without METIS.
 
     Returns
     -------
@@ -308,8 +309,8 @@ def fill_ordering(a: sp.spmatrix, *, ordering: str = "metis") -> np.ndarray:
     """
     if not HAVE_CHOLMOD:
         raise SolverError("fill_ordering needs scikit-sparse (pip install scikit-sparse)")
-    if ordering not in ("metis", "amd"):
-        raise SolverError(f"unknown ordering {ordering!r}; use 'metis' or 'amd'")
+    if ordering not in ("metis", "nesdis", "amd"):
+        raise SolverError(f"unknown ordering {ordering!r}; use 'metis', 'nesdis' or 'amd'")
     a = sp.csc_matrix(a)
     if a.shape[0] != a.shape[1]:
         raise SolverError(f"fill_ordering needs a square matrix, got shape {a.shape}")

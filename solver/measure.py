@@ -64,23 +64,21 @@ def _pick_backend(backend: str) -> str:
     return backend
 
 
-def _upper_map(system: CemSystem, upper: np.ndarray) -> sp.csr_matrix:
-    """Sparse map from element conductivity to the stiffness part of the upper-triangle
-    values at CSR data positions ``upper`` (the contact part is added separately).
+def _upper_map(system: CemSystem) -> sp.csr_matrix:
+    """Sparse map from element conductivity to the stiffness part of the upper entries
+    (the contact part is added separately).
 
-    The same sums as :meth:`CemSystem.matrix` (``local_upper`` entries into their matrix
-    entry), written once as a matrix: one sparse product per sample instead of a scatter
-    and a gather, ~2.5x faster on the LIDC model (4.5 against 11 ms).
+    The same sums as :meth:`CemSystem.upper_data` (``local_upper`` entries into their
+    matrix entry), written once as a matrix: one sparse product per sample instead of a
+    scatter, ~2.5x faster on the LIDC model (4.5 against 11 ms).
     """
     nu = system.n_upper
-    ne, k = system.local_upper.shape
-    row_of_upper = np.full(nu + 1, -1, dtype=np.int64)  # nu: entries the ground dropped
-    row_of_upper[system.full_from_upper[upper]] = np.arange(upper.size)
-    rows = row_of_upper[system.elem_slot]
-    keep = rows >= 0
-    cols = np.repeat(np.arange(ne, dtype=np.int64), k)
+    local = system.pattern.local_upper_t  # (k, m), the order of elem_slot
+    rows = system.elem_slot
+    keep = rows < nu  # nu: entries the ground dropped
+    cols = np.tile(np.arange(local.shape[1], dtype=np.int64), local.shape[0])
     return sp.csr_matrix(
-        (system.local_upper.ravel()[keep], (rows[keep], cols[keep])), shape=(upper.size, ne)
+        (local.ravel()[keep], (rows[keep], cols[keep])), shape=(nu, local.shape[1])
     )
 
 
@@ -220,16 +218,16 @@ class _Engine:
         self._pardiso: pardiso.PardisoSystem | None = None
         self._symbolic: SymbolicFactor | None = None
         if backend == "pardiso":
-            self._upper, ia, ja = s.upper_pattern
-            self._assemble = _upper_map(s, self._upper)
-            self._cem_upper = s.cem_data[self._upper]
-            self._pardiso = pardiso.PardisoSystem(ia, ja, schur=s.n_cem if self.schur else 0)
+            self._assemble = _upper_map(s)
+            self._pardiso = pardiso.PardisoSystem(
+                s.upper_indptr, s.upper_indices, schur=s.n_cem if self.schur else 0
+            )
         elif backend == "cholmod":
             self._symbolic = analyze(s.matrix(np.ones(model.n_elems)), ordering="metis")
 
     def _upper_data(self, sigma: np.ndarray, cem: np.ndarray | None) -> np.ndarray:
         """PARDISO's upper-triangle values of the matrix for ``sigma`` (and contacts)."""
-        return self._assemble @ sigma + (self._cem_upper if cem is None else cem[self._upper])
+        return self._assemble @ sigma + (self.system.cem_data if cem is None else cem)
 
     def impedance(self, sigma: np.ndarray, cem: np.ndarray | None) -> np.ndarray:
         """``(A^-1)_EE`` of the reduced matrix (all electrodes CEM)."""

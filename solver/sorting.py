@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["is_permutation", "sorted_unique", "stable_argsort", "unique_inverse"]
+__all__ = [
+    "is_permutation",
+    "run_starts",
+    "sorted_unique",
+    "sorted_with_order",
+    "stable_argsort",
+    "unique_inverse",
+]
 
 
 def sorted_unique(a: np.ndarray) -> np.ndarray:
@@ -50,6 +57,47 @@ def stable_argsort(keys: np.ndarray, key_bound: int) -> np.ndarray:
     return packed
 
 
+def sorted_with_order(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted non-negative int keys below ``key_bound`` and their stable sorting permutation.
+
+    As :func:`stable_argsort`, but the sorted keys come out of the packed values too (no
+    random-access gather of the keys).
+
+    Examples
+    --------
+    >>> s, order = sorted_with_order(np.array([5, 1, 5, 0]), 6)
+    >>> s.tolist(), order.tolist()
+    ([0, 1, 5, 5], [3, 1, 0, 2])
+    """
+    keys = np.asarray(keys, dtype=np.int64).ravel()
+    n = keys.size
+    shift = max(int(n - 1).bit_length(), 1)
+    if int(max(key_bound, 1) - 1).bit_length() + shift > 63:
+        order = np.argsort(keys, kind="stable")
+        return keys[order], order
+    packed = (keys << shift) | np.arange(n, dtype=np.int64)
+    packed.sort()
+    sk = packed >> shift
+    order = packed
+    order &= (1 << shift) - 1
+    return sk, order
+
+
+def run_starts(sorted_keys: np.ndarray) -> np.ndarray:
+    """Whether each entry of a sorted array differs from the one before (the first: True).
+
+    Examples
+    --------
+    >>> run_starts(np.array([0, 1, 1, 4])).tolist()
+    [True, True, False, True]
+    """
+    new = np.empty(sorted_keys.size, dtype=bool)
+    if sorted_keys.size:
+        new[0] = True
+        np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new[1:])
+    return new
+
+
 def unique_inverse(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(keys, return_inverse=True)`` for non-negative int keys below ``key_bound``.
 
@@ -59,26 +107,9 @@ def unique_inverse(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.nda
     >>> u.tolist(), inv.tolist()
     ([0, 1, 5], [2, 1, 2, 0])
     """
-    keys = np.asarray(keys, dtype=np.int64).ravel()
-    if keys.size == 0:
-        return keys.copy(), np.zeros(0, dtype=np.int64)
-    n = keys.size
-    shift = max(int(n - 1).bit_length(), 1)
-    if int(max(key_bound, 1) - 1).bit_length() + shift > 63:
-        order = np.argsort(keys, kind="stable")
-        sk = keys[order]
-    else:
-        # as stable_argsort, but the sorted keys come out of the packed values too (no
-        # random-access gather of the keys)
-        packed = (keys << shift) | np.arange(n, dtype=np.int64)
-        packed.sort()
-        sk = packed >> shift
-        order = packed
-        order &= (1 << shift) - 1
-    new = np.empty(sk.size, dtype=bool)
-    new[0] = True
-    np.not_equal(sk[1:], sk[:-1], out=new[1:])
-    inv = np.empty(keys.size, dtype=np.int64)
+    sk, order = sorted_with_order(keys, key_bound)
+    new = run_starts(sk)
+    inv = np.empty(sk.size, dtype=np.int64)
     inv[order] = np.cumsum(new) - 1
     return sk[new], inv
 
