@@ -207,13 +207,13 @@ def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
         ("model copy + checks", t_model),
         (f"CEM system (of which gradients + local matrices {t_grad:.4f})", t_sys),
         ("matrix", t_mat),
-        ("AMD analysis", t_amd),
+        ("CHOLMOD AMD analysis", t_amd),
         ("numeric factor", t_num),
         (f"electrode voltages ((A^-1)_EE, {k} half solves)", t_el),
         ("measurements", t_meas),
     )
     print(
-        "cold forward by stage (s): "
+        "cold forward by stage without MKL (CHOLMOD) (s): "
         + ", ".join(f"{name} {t:.4f}" for name, t in stages)
         + f"; sum {sum(t for _, t in stages):.4f}"
     )
@@ -222,28 +222,52 @@ def cold_breakdown(fwd: ForwardModel, sig: np.ndarray, repeat: int) -> None:
         f"ForwardResult.node_voltages is first read) {t_sol:.4f}"
     )
     if pardiso.available():
-        ia, ja, upper = sys_.upper_indptr, sys_.upper_indices, sys_.upper_data(sig)
-        t_pa, ps = best(lambda: pardiso.PardisoSystem(ia, ja, schur=k), repeat)
-        t_pf, _ = best(lambda: ps.factorize(upper), repeat)
-        print(
-            f"  MKL PARDISO installed, so the first forward uses it instead: analysis {t_pa:.4f}"
-            f" + factorisation with the {k} x {k} Schur complement {t_pf:.4f} = "
-            f"{t_pa + t_pf:.4f} against CHOLMOD's AMD analysis + factor + half solves "
-            f"{t_amd + t_num + t_el:.4f} (warm calls stay on CHOLMOD with METIS); factor "
-            f"entries {ps.factor_nnz:,}"
-        )
-        mo = m if FILL_ORDER_KEY in m.extra else with_fill_order(m)
-        perm = stored_ordering(mo)
-        e = np.zeros((a.shape[0], k))
-        e[a.shape[0] - k + np.arange(k), np.arange(k)] = 1.0
-        t_oa, po = best(lambda: pardiso.PardisoSystem(ia, ja, perm=perm), repeat)
-        t_of, _ = best(lambda: po.factorize(upper), repeat)
-        t_ol, _ = best(lambda: po.solve_lower(e), repeat)
-        print(
-            f"  with the stored ordering (a built model): PARDISO analysis without reordering "
-            f"{t_oa:.4f} + factorisation {t_of:.4f} + {k} forward half solves {t_ol:.4f} = "
-            f"{t_oa + t_of + t_ol:.4f}; factor entries {po.factor_nnz:,}"
-        )
+        pardiso_stages(fwd, sig, repeat, sys_)
+
+
+def pardiso_stages(fwd: ForwardModel, sig: np.ndarray, repeat: int, sys_: CemSystem) -> None:
+    """The first forward's stages with MKL PARDISO, on a foreign mesh and a built model.
+
+    The analysis runs in a thread from the moment the pattern is known, beside the rest of
+    the set-up, so the critical path is pattern + max(analysis, rest) + factor (+ block).
+    """
+    wall_p, wall_r, mark = [], [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        CemSystem.build(fresh(fwd), on_pattern=lambda *_a: mark.append(time.perf_counter()))
+        t1 = time.perf_counter()
+        wall_p.append(mark[-1] - t0)
+        wall_r.append(t1 - mark[-1])
+    t_val, upper = best(lambda: sys_.upper_data(sig), repeat)
+    t_pat, t_rest = min(wall_p), min(wall_r) + t_val
+    ia, ja, k = sys_.upper_indptr, sys_.upper_indices, sys_.n_cem
+    t_pa, ps = best(lambda: pardiso.PardisoSystem(ia, ja, schur=k), repeat)
+    t_pf, _ = best(lambda: ps.factorize(upper), repeat)
+    mo = fwd if FILL_ORDER_KEY in fwd.extra else with_fill_order(fwd)
+    perm = stored_ordering(mo)
+    n = sys_.n_reduced
+    e = np.zeros((n, k), order="F")
+    e[n - k + np.arange(k), np.arange(k)] = 1.0
+    t_oa, po = best(lambda: pardiso.PardisoSystem(ia, ja, perm=perm), repeat)
+    t_of, _ = best(lambda: po.factorize(upper), repeat)
+    t_ol, _ = best(lambda: po.solve_lower(e), repeat)
+    crit = t_pat + max(t_pa, t_rest) + t_pf
+    crit_o = t_pat + max(t_oa, t_rest) + t_of + t_ol
+    print("  first forward with MKL PARDISO, stages (s, best of each):")
+    print("  | stage | foreign mesh | built model (stored ordering) |")
+    print("  |---|---|---|")
+    for name, x, y in (
+        ("CEM pattern (before the analysis can start)", t_pat, t_pat),
+        ("rest of the set-up + matrix values (beside the analysis)", t_rest, t_rest),
+        ("PARDISO analysis (in a thread)", t_pa, t_oa),
+        (f"factorisation (foreign: with the {k} x {k} Schur complement)", t_pf, t_of),
+        (f"electrode block ({k} forward half solves)", None, t_ol),
+        ("critical path: pattern + max(analysis, rest) + factor + block", crit, crit_o),
+        ("all stages one after the other", t_pat + t_rest + t_pa + t_pf,
+         t_pat + t_rest + t_oa + t_of + t_ol),
+    ):  # fmt: skip
+        print(f"  | {name} | {'-' if x is None else f'{x:.4f}'} | {y:.4f} |")
+    print(f"  factor entries: {ps.factor_nnz:,} (PARDISO's METIS), {po.factor_nnz:,} (stored)")
 
 
 def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> None:

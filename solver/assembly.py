@@ -65,6 +65,15 @@ def _gradients_soa(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np
     This is the layout every vectorised product over elements wants (contiguous rows of
     length ``m``); the element-major ``(m, k, dim)`` array is made from it only on demand.
     """
+    det, cof, vol = _checked_cofactors(nodes, elems)
+    return _grads_from_cofactors(det, cof), vol
+
+
+def _checked_cofactors(
+    nodes: np.ndarray, elems: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Determinants, cofactors (see :func:`_det_cofactors_soa`) and volumes of the
+    simplices; :class:`ModelError` for a degenerate one."""
     nodes = np.asarray(nodes, dtype=np.float64)
     elems = np.asarray(elems, dtype=np.int64)
     dim = nodes.shape[1]
@@ -79,16 +88,22 @@ def _gradients_soa(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np
             f"{k.size} degenerate element(s) with zero volume, first is element {k[0]} "
             f"(nodes {elems[k[0]].tolist()}); remove or repair them"
         )
+    return det, cof, vol
+
+
+def _grads_from_cofactors(det: np.ndarray, cof: np.ndarray) -> np.ndarray:
+    """Component-major gradients ``(dim+1, dim, m)`` from determinants and cofactors."""
     # Rows of the edge matrix are x_i - x_0, so grad(phi_i) for i >= 1 are the columns of
     # its inverse (cofactors / det), and grad(phi_0) = -sum of the others (the basis sums
     # to one).  The closed form is ~10x faster than a batched np.linalg.inv of 3x3s.
-    grads_t = np.empty((dim + 1, dim, elems.shape[0]))
+    dim = cof.shape[0]
+    grads_t = np.empty((dim + 1, dim, det.size))
     np.divide(cof, det, out=grads_t[1:])
     np.add(grads_t[1], grads_t[2], out=grads_t[0])
     for i in range(3, dim + 1):
         grads_t[0] += grads_t[i]
     np.negative(grads_t[0], out=grads_t[0])
-    return grads_t, vol
+    return grads_t
 
 
 def _det_cofactors_soa(
@@ -183,10 +198,14 @@ class StiffnessPattern:
         Its upper triangle (``np.triu_indices(dim+1)`` order), computed at first use.
     local_upper_t : ndarray of shape ((dim+1)(dim+2)/2, m)
         The same, entry-major.
+    det, cof : ndarray of shape (m,), (dim, dim, m)
+        Determinant and cofactor rows of each element's edge matrix (the gradients of the
+        basis functions of vertices ``1..dim`` are ``cof / det``).
     grads, vol : ndarray
         As returned by :func:`p1_gradients` (``grads`` made at first use).
     grads_t : ndarray of shape (dim+1, dim, m)
-        The gradients component-major, ``grads_t[i, d, k] = grads[k, i, d]``.
+        The gradients component-major, ``grads_t[i, d, k] = grads[k, i, d]`` (made at
+        first use).
     """
 
     n_nodes: int
@@ -194,8 +213,14 @@ class StiffnessPattern:
     indptr: np.ndarray
     indices: np.ndarray
     slot: np.ndarray
-    grads_t: np.ndarray
+    det: np.ndarray
+    cof: np.ndarray
     vol: np.ndarray
+
+    @cached_property
+    def grads_t(self) -> np.ndarray:
+        """Basis-function gradients component-major, ``(dim+1, dim, m)``, 1/m."""
+        return _grads_from_cofactors(self.det, self.cof)
 
     @cached_property
     def grads(self) -> np.ndarray:
@@ -224,24 +249,38 @@ class StiffnessPattern:
         """:attr:`local_upper` entry-major, ``((dim+1)(dim+2)/2, m)``: row ``p`` is local entry
         ``np.triu_indices(dim+1)[:][p]`` of every element (the layout the system assembly
         uses, without a transposing copy)."""
-        # Straight from the gradients: a symmetric system needs only these entries.
-        k = self.grads_t.shape[0]
-        g = self.grads_t  # (k, dim, m)
+        # Straight from the cofactors: vol * grad_i . grad_j = cof_i . cof_j / (dim! |det|)
+        # for the vertices i, j >= 1; vertex 0's entries follow from the zero row sums (the
+        # basis sums to one), so only dim (dim + 1) / 2 products are made, and no gradients.
+        cof, dim = self.cof, self.cof.shape[0]
+        k = dim + 1
+        w = 1.0 / ((2.0 if dim == 2 else 6.0) * np.abs(self.det))
+        gram = np.empty((dim, dim, self.vol.size))
+        for a in range(dim):
+            for b in range(a, dim):
+                np.einsum("dm,dm->m", cof[a], cof[b], out=gram[a, b])
+                gram[a, b] *= w
+                gram[b, a] = gram[a, b]
+        rows = gram.sum(axis=1)  # (dim, m): sum over j >= 1 of entry (a + 1, j)
         out = np.empty((k * (k + 1) // 2, self.vol.size))
         for p, (i, j) in enumerate(zip(*np.triu_indices(k), strict=True)):
-            np.einsum("dm,dm->m", g[i], g[j], out=out[p])
-        out *= self.vol
+            if i == 0 and j == 0:
+                np.sum(rows, axis=0, out=out[p])
+            elif i == 0:
+                np.negative(rows[j - 1], out=out[p])
+            else:
+                out[p] = gram[i - 1, j - 1]
         return out
 
     @classmethod
     def build(cls, nodes: np.ndarray, elems: np.ndarray, csr: bool = True) -> StiffnessPattern:
         """Precompute gradients, local matrices and (with ``csr``) the CSR structure."""
         elems = np.asarray(elems, dtype=np.int64)
-        grads_t, vol = _gradients_soa(nodes, elems)
+        det, cof, vol = _checked_cofactors(nodes, elems)
         n = int(np.asarray(nodes).shape[0])
         if not csr:
             empty = np.zeros(0, dtype=np.int64)
-            return cls(n, elems, empty, empty, empty, grads_t, vol)
+            return cls(n, elems, empty, empty, empty, det, cof, vol)
         k = elems.shape[1]
         rows = np.repeat(elems, k, axis=1).ravel()
         cols = np.tile(elems, (1, k)).ravel()
@@ -252,7 +291,7 @@ class StiffnessPattern:
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.add.at(indptr, urows + 1, 1)
         np.cumsum(indptr, out=indptr)
-        return cls(n, elems, indptr, indices, slot.ravel(), grads_t, vol)
+        return cls(n, elems, indptr, indices, slot.ravel(), det, cof, vol)
 
     @property
     def nnz(self) -> int:

@@ -340,10 +340,12 @@ class CemSystem:
         iu, ju = np.triu_indices(k)
         on_diag = iu == ju
         offd = np.flatnonzero(~on_diag)
-        red_t = full2red[elems.T]  # (k, m): reduced unknown of each corner, -1 the ground
-        m = red_t.shape[1]
         drop = nr * nr
-        keys = np.empty((offd.size * m + cr.size), dtype=np.int64)
+        # int32 keys when they fit: numpy's SIMD sort is ~3x faster on them than on int64
+        kdt = np.int32 if drop < np.iinfo(np.int32).max else np.int64
+        red_t = full2red.astype(kdt)[elems.T]  # (k, m): each corner's unknown, -1 the ground
+        m = red_t.shape[1]
+        keys = np.empty((offd.size * m + cr.size), dtype=kdt)
         key_el = keys[: offd.size * m].reshape(offd.size, m)
         for q, p in enumerate(offd):
             a, b = red_t[iu[p]], red_t[ju[p]]
@@ -355,9 +357,11 @@ class CemSystem:
         clo, chi = np.minimum(rc, cc_), np.maximum(rc, cc_)
         cdiag = clo == chi
         keys[key_el.size :] = np.where(cdiag | (clo < 0), drop, clo * nr + chi)
-        sorted_keys, order = sorted_with_order(keys, drop + 1)
+        # the sorted keys alone give the pattern; the sorting permutation (for the slots
+        # of each element entry) is made after the pattern is handed to on_pattern
+        sorted_keys = np.sort(keys)
         new = run_starts(sorted_keys)
-        ekeys = sorted_keys[new]
+        ekeys = sorted_keys[new].astype(np.int64)
         if ekeys.size and ekeys[-1] == drop:
             ekeys = ekeys[:-1]
         n_edge = ekeys.size
@@ -377,6 +381,7 @@ class CemSystem:
             on_pattern(n_cem, upper_indptr, upper_indices)
 
         # the upper entry of every key: of its unique pair, nu for the ground's pairs
+        _, order = sorted_with_order(keys, drop + 1)
         pair_id = np.cumsum(new)  # 1 + unique pair of each sorted key
         pair_id -= 1
         slots = np.empty(keys.size, dtype=np.int64)

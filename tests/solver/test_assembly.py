@@ -104,3 +104,10 @@ def test_pattern_layouts_agree(dim):
     local = np.einsum("mid,mjd->mij", g, g) * vol[:, None, None]
     np.testing.assert_allclose(pat.local_upper, local[:, iu, ju], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(pat.local, local, rtol=1e-12, atol=1e-14)
+    # the entry-major upper triangles (made from the cofactors, vertex 0's entries from
+    # the zero row sums) are the same numbers
+    np.testing.assert_array_equal(pat.local_upper_t.T, pat.local_upper)
+    np.testing.assert_allclose(pat.local_upper_t.T, local[:, iu, ju], rtol=1e-12, atol=1e-14)
+    fresh = StiffnessPattern.build(nodes, elems, csr=False)
+    np.testing.assert_allclose(fresh.local_upper_t.T, local[:, iu, ju], rtol=1e-12, atol=1e-14)
+    assert "grads_t" not in fresh.__dict__  # the system assembly needs no gradients
