@@ -21,6 +21,8 @@ voxels themselves come from the CT's own grid.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import ndimage as ndi
 
@@ -32,9 +34,30 @@ from meshgen.segment.morph import (
     upsample_xy,
 )
 
-__all__ = ["bone_mask"]
+__all__ = ["BonePieces", "bone_from_pieces", "bone_mask", "bone_pieces"]
 
 _CONN26 = ndi.generate_binary_structure(3, 3)
+
+
+@dataclass(frozen=True)
+class BonePieces:
+    """Bone candidates before the pieces are judged (:func:`bone_pieces`).
+
+    Attributes
+    ----------
+    cand : ndarray of bool, shape of the CT
+        Voxels above the hysteresis floor, in the body, near cortex.
+    any_c, filled_c : ndarray of bool, coarse grid
+        Coarse blocks holding candidates of seeded pieces; the same with in-slice holes
+        filled.
+    threshold : float
+        The quantile threshold in HU (NaN for an empty body).
+    """
+
+    cand: np.ndarray
+    any_c: np.ndarray
+    filled_c: np.ndarray
+    threshold: float
 
 
 def bone_mask(
@@ -86,10 +109,44 @@ def bone_mask(
     threshold : float
         The quantile threshold in HU.
     """
+    pieces = bone_pieces(
+        hu, body, body_c, f, sp_c, quantile=quantile, cortex_hu=cortex_hu, guard_mm=guard_mm,
+        low_hu=low_hu, max_hole_mm2=max_hole_mm2, thick_mm=thick_mm,
+    )  # fmt: skip
+    return bone_from_pieces(
+        pieces, f, sp_c, min_ml=min_ml, lungs_c=lungs_c, mediastinal_fraction=mediastinal_fraction
+    )
+
+
+def bone_pieces(
+    hu: np.ndarray,
+    body: np.ndarray,
+    body_c: np.ndarray,
+    f: int,
+    sp_c: np.ndarray,
+    *,
+    quantile: float = 0.96,
+    cortex_hu: float | None = 700.0,
+    guard_mm: float = 6.0,
+    low_hu: float | None = 150.0,
+    max_hole_mm2: float = 2500.0,
+    thick_mm: float = 3.0,
+) -> BonePieces:
+    """The first part of :func:`bone_mask`: what needs neither lungs nor airways.
+
+    Threshold, cortex guard, hysteresis and hole filling; it needs only the body, so the
+    segmentation computes it in a forked child while it finds the lungs. Parameters as in
+    :func:`bone_mask`.
+
+    Returns
+    -------
+    BonePieces
+    """
     shape = hu.shape
     sub = hu[::2, ::2][body[::2, ::2]]
     if sub.size == 0:
-        return np.zeros(shape, dtype=bool), float("nan")
+        empty_c = np.zeros(body_c.shape, dtype=bool)
+        return BonePieces(np.zeros(shape, dtype=bool), empty_c, empty_c, float("nan"))
     t_bone = float(np.quantile(sub, quantile))
     lo = t_bone if low_hu is None else min(low_hu, t_bone)
     cand = (hu > lo) & body
@@ -114,6 +171,32 @@ def bone_mask(
         has_seed[0] = False
         any_c = has_seed[lab]
     filled_c = fill_holes_inplane(any_c, max_hole_mm2 / (sp_c[0] * sp_c[1]))
+    return BonePieces(cand, any_c, filled_c, t_bone)
+
+
+def bone_from_pieces(
+    pieces: BonePieces,
+    f: int,
+    sp_c: np.ndarray,
+    *,
+    min_ml: float = 0.1,
+    lungs_c: tuple[np.ndarray, np.ndarray] | None = None,
+    mediastinal_fraction: float = 0.8,
+) -> tuple[np.ndarray, float]:
+    """The second part of :func:`bone_mask`: small and mediastinal pieces dropped.
+
+    Parameters as in :func:`bone_mask`; ``pieces`` from :func:`bone_pieces`.
+
+    Returns
+    -------
+    bone : ndarray of bool of shape (nx, ny, nz)
+    threshold : float
+    """
+    cand, any_c, t_bone = pieces.cand, pieces.any_c, pieces.threshold
+    shape = cand.shape
+    if np.isnan(t_bone):
+        return np.zeros(shape, dtype=bool), t_bone
+    filled_c = pieces.filled_c.copy()
     lab, n = ndi.label(filled_c, structure=_CONN26)
     if n:
         drop = component_sizes(lab, n) * (float(np.prod(sp_c)) / 1000.0) < min_ml

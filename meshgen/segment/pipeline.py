@@ -39,10 +39,11 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from meshgen import labels as L
+from meshgen.childproc import ForkedCall
 from meshgen.errors import SegmentationError
 from meshgen.segment.airway import find_trachea_seeds, grow_airways
 from meshgen.segment.body import body_mask, coarse_body, coarse_grid, validate_ct
-from meshgen.segment.bone import bone_mask
+from meshgen.segment.bone import bone_from_pieces, bone_pieces
 from meshgen.segment.heart import segment_heart
 from meshgen.segment.lungs import assign_leftovers, lung_boundary_hu, smooth_lung, split_lungs
 from meshgen.segment.morph import (
@@ -254,7 +255,23 @@ def segment_ct(
     body_c = coarse_body(
         grid.dense, grid.spacing, grid.voxel_ml, table_opening_mm, min_body_ml, t_global
     )
+    body = _refine_body(hu, t_slice, grid, body_c)
     clock.lap("body")
+    # Bone needs only the body: it is found in a forked child while this process finds
+    # the lungs and airways (meshgen.childproc: the same voxels as found here), and its
+    # mediastinal pieces are dropped once the lungs are known.
+    bone_job = ForkedCall(
+        bone_pieces,
+        hu,
+        body,
+        body_c,
+        grid.factor,
+        grid.spacing,
+        quantile=bone_quantile,
+        cortex_hu=bone_cortex_hu,
+        guard_mm=bone_guard_mm,
+        low_hu=bone_low_hu,
+    )
     cand, low_big = _lung_candidates(grid, body_c, min_lung_ml)
     clock.lap("candidates")
     air = _coarse_airways(grid, cand, low_big, body_c, enabled=airways)
@@ -274,22 +291,16 @@ def segment_ct(
     t_lung = lung_boundary_hu(
         grid.hu, lungs_c.right | lungs_c.left, body_c & grid.dense, t_global, lung_midpoint
     )
-    fine = _refine_on_ct_grid(hu, t_slice, t_lung, grid, body_c, lungs_c)
+    fine = _refine_on_ct_grid(hu, t_lung, grid, body, lungs_c)
     clock.lap("refine")
-    bone, t_bone = bone_mask(
-        hu,
-        fine.body,
-        body_c,
+    bone, t_bone = bone_from_pieces(
+        bone_job.result(),
         grid.factor,
         grid.spacing,
-        quantile=bone_quantile,
-        cortex_hu=bone_cortex_hu,
-        guard_mm=bone_guard_mm,
-        low_hu=bone_low_hu,
         min_ml=min_bone_ml,
         lungs_c=(lungs_c.right, lungs_c.left),
     )
-    clock.lap("bone")
+    clock.lap("bone")  # what is left of it once the lungs are done
     labels = _label_volume(volume, fine, bone)
     heart_info = None
     if heart:
@@ -524,15 +535,38 @@ def _coarse_lungs(
     return _CoarseLungs(right_c, left_c, airway_c, split_info)
 
 
+def _refine_body(
+    hu: np.ndarray, t_slice: np.ndarray, grid: _CoarseGrid, body_c: np.ndarray
+) -> np.ndarray:
+    """The body on the CT grid, refined in a one-coarse-voxel band.
+
+    Parameters
+    ----------
+    hu : ndarray
+        CT in HU on its own grid.
+    t_slice : ndarray of shape (nz,)
+        Isodata threshold per slice (the body's boundary).
+    grid : _CoarseGrid
+    body_c : ndarray of bool
+        Body on the coarse grid.
+
+    Returns
+    -------
+    ndarray of bool
+    """
+    if grid.factor == 1:
+        return body_c
+    return refine_band(body_c, lambda b: hu[b] > t_slice[None, None, b[2]], grid.factor, hu.shape)
+
+
 def _refine_on_ct_grid(
     hu: np.ndarray,
-    t_slice: np.ndarray,
     t_lung: float,
     grid: _CoarseGrid,
-    body_c: np.ndarray,
+    body: np.ndarray,
     lungs_c: _CoarseLungs,
 ) -> _FineMasks:
-    """Body, lungs and airways on the CT grid, refined in a one-coarse-voxel band.
+    """Lungs and airways on the CT grid, refined in a one-coarse-voxel band.
 
     The lung surface is a lung/tissue interface, so its partial-volume midpoint
     ``t_lung`` is halfway between parenchyma and soft tissue, not the air/tissue isodata
@@ -542,13 +576,11 @@ def _refine_on_ct_grid(
     ----------
     hu : ndarray
         CT in HU on its own grid.
-    t_slice : ndarray of shape (nz,)
-        Isodata threshold per slice (the body's boundary).
     t_lung : float
         HU of the lung boundary.
     grid : _CoarseGrid
-    body_c : ndarray of bool
-        Body on the coarse grid.
+    body : ndarray of bool
+        Body on the CT grid (:func:`_refine_body`).
     lungs_c : _CoarseLungs
         Lungs and airways on the coarse grid.
 
@@ -558,10 +590,6 @@ def _refine_on_ct_grid(
         Lungs and airways are disjoint; the body holds both.
     """
     f, shape = grid.factor, hu.shape
-    if f > 1:
-        body = refine_band(body_c, lambda b: hu[b] > t_slice[None, None, b[2]], f, shape)
-    else:
-        body = body_c
 
     def lung_ok(b):
         return (hu[b] < t_lung) & body[b]

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from scipy import ndimage as ndi
 
+from meshgen import childproc
+from meshgen.phantom import make_phantom
 from meshgen.segment.lungs import assign_leftovers
 from meshgen.segment.morph import (
     CONN6,
@@ -22,6 +24,7 @@ from meshgen.segment.morph import (
     refine_band,
     upsample_xy,
 )
+from meshgen.segment.pipeline import segment_ct
 
 
 def _blobs(shape, seed, frac=0.55, sigma=2.0) -> np.ndarray:
@@ -137,3 +140,13 @@ def test_boxed_leftovers_match_the_whole_grid(seed):
     for a, b in zip(got, ref, strict=True):
         assert np.array_equal(a, b)
     assert sum(int(r.sum()) for r in ref) > int((right | left | airway).sum())
+
+
+def test_bone_in_a_forked_child_gives_the_same_labels(monkeypatch):
+    ct = make_phantom(spacing_mm=4.0).ct
+    forked = segment_ct(ct)
+    monkeypatch.setattr(childproc, "can_fork", lambda: False)
+    here = segment_ct(ct)
+    assert np.array_equal(forked.labels.data, here.labels.data)
+    assert forked.thresholds == here.thresholds
+    assert forked.volumes_ml["bone"] > 0
