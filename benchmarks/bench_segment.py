@@ -37,14 +37,21 @@ from meshgen.segment.pipeline import segment_ct
 DATA = DATA_DIR / "ct"
 
 
+def cpu_seconds() -> float:
+    """CPU seconds of this process and its reaped children (segment_ct forks the bone)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed_segment(ct, repeat: int):
     times, cpu = [], []
     res = None
     for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         res = segment_ct(ct)
         times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
+        cpu.append(cpu_seconds() - c0)
     tracemalloc.start()
     segment_ct(ct)
     _, peak = tracemalloc.get_traced_memory()
@@ -55,9 +62,9 @@ def timed_segment(ct, repeat: int):
 def report_lidc(
     name: str, ct_file: Path, lab_file: Path, repeat: int, heart_only: bool = False
 ) -> None:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     ct = read_ct(ct_file)
-    t_read = time.perf_counter() - t0
+    t_read, c_read = time.perf_counter() - t0, cpu_seconds() - c0
     ts = read_labels(lab_file).data
     if heart_only:
         print(f"\n== {name}: {'x'.join(map(str, ct.shape))} voxels")
@@ -72,13 +79,17 @@ def report_lidc(
         f"\n== {name}: {'x'.join(map(str, ct.shape))} voxels, "
         f"{'x'.join(f'{v:.3g}' for v in ct.spacing)} mm ({ct.data.size / 1e6:.1f} M voxels)"
     )
-    print(f"read                 {t_read:7.2f} s")
+    print(f"read                 {t_read:7.2f} s wall, {c_read:.2f} s CPU")
     print(
         f"segment (x{repeat})       {min(times):7.2f} s best, {np.mean(times):.2f} s mean wall; "
-        f"{min(cpu):.2f} s CPU (wall > CPU when other jobs share the cores; "
-        f"load {os.getloadavg()[0]:.1f})"
+        f"{min(cpu):.2f} s CPU with the bone's forked child (wall > CPU when other jobs "
+        f"share the cores; load {os.getloadavg()[0]:.1f})"
     )
-    print("stages (last run)    " + ", ".join(f"{k} {v:.2f}" for k, v in res.timings.items()))
+    print(
+        "stages (last run)    "
+        + ", ".join(f"{k} {v:.2f}" for k, v in res.timings.items())
+        + " (wall; bone: what is left once the lungs are done)"
+    )
     print(f"peak numpy memory    {peak / 2**20:7.0f} MiB (segmentation only)")
     print(f"Dice lungs (10-14)   {dice(np.isin(s, [2, 3]), right | left):7.4f}")
     print(f"Dice right (12-14)   {dice(s == L.RIGHT_LUNG, right):7.4f}")

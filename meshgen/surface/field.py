@@ -26,12 +26,40 @@ from meshgen.segment.morph import mask_box
 from meshgen.segment.topology import HandleRepair, fill_handles, keep_topology, mask_topology
 from meshgen.types import Volume
 
-__all__ = ["ImplicitSurface", "SmoothedMask", "smoothed_mask"]
+__all__ = ["ImplicitSurface", "SmoothedMask", "affine_rows", "smoothed_mask"]
 
 #: Fractions are clipped to [EPS, 1 - EPS] before Phi^-1, which bounds |d| to 4.75 sigma.
 _EPS = 1e-6
 #: Phi^-1 at the clipped ends.
 _NDTRI_LO, _NDTRI_HI = (float(x) for x in ndtri(np.array([_EPS, 1.0 - _EPS])))
+
+
+def affine_rows(points: np.ndarray, matrix: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``(points @ matrix.T + shift).T``: points (n, 3) mapped, returned as (3, n).
+
+    Row by row in numpy, the same sums in the same order as the BLAS product (the LIDC
+    meshes are bit for bit those of ``@``), without its threads: for n x 3 points OpenBLAS
+    spends about 4 times as long starting and syncing them as computing, more under load.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    matrix : ndarray of shape (3, 3)
+    shift : ndarray of shape (3,)
+
+    Returns
+    -------
+    ndarray of float64, shape (3, n), C-contiguous (what ``map_coordinates`` reads)
+    """
+    p = np.asarray(points, dtype=np.float64)
+    out = np.empty((3, p.shape[0]))
+    for a in range(3):
+        row = out[a]
+        np.multiply(p[:, 0], matrix[a, 0], out=row)
+        row += p[:, 1] * matrix[a, 1]
+        row += p[:, 2] * matrix[a, 2]
+        row += shift[a]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,8 +95,8 @@ class SmoothedMask:
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Pseudo signed distance (mm, inside positive) at ``points`` (n, 3) in RAS mm."""
         inv = self._inv  # type: ignore[attr-defined]
-        ijk = points @ inv[:3, :3].T + inv[:3, 3]
-        v = ndi.map_coordinates(self.values, ijk.T, order=1, mode="constant", cval=0.0)
+        ijk = affine_rows(points, inv[:3, :3], inv[:3, 3])
+        v = ndi.map_coordinates(self.values, ijk, order=1, mode="constant", cval=0.0)
         return self.from_fractions(v)
 
     def from_fractions(self, fractions: np.ndarray) -> np.ndarray:
@@ -203,7 +231,7 @@ class ImplicitSurface:
         # this skips one interpolation of every point and gives the same numbers.
         inside = sign * m.from_fractions(m.values[tuple(idx.T)]) - offset > 0
         if len(self.terms) > 1:
-            pts = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+            pts = affine_rows(idx, m.affine[:3, :3], m.affine[:3, 3]).T
             # min_k f_k > 0 holds where every term is positive: each further term is read
             # only where the ones before it left the point inside
             for mask, sign, offset in self.terms[1:]:
@@ -387,7 +415,12 @@ def smoothed_mask(
     lo = np.zeros(3, dtype=int) if crop is None else np.asarray(crop[0], dtype=int)
     hi = np.asarray(data.shape[:3]) if crop is None else np.asarray(crop[1], dtype=int)
     sub = data[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
-    binary = sub >= 1 if members is None else np.isin(sub, np.asarray(members))
+    if members is None:
+        binary = sub >= 1
+    elif len(members) == 1:  # one comparison: np.isin sorts and searches every voxel
+        binary = sub == members[0]
+    else:
+        binary = np.isin(sub, np.asarray(members))
     spacing = labels.spacing
     factors = tuple(int(max(1, round(work_spacing / s))) for s in spacing)
     f = np.asarray(factors)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshgen.surface.field import ImplicitSurface, smoothed_mask
+from meshgen.surface.field import ImplicitSurface, affine_rows, smoothed_mask
 from meshgen.surface.genus import cut_handles
 from meshgen.types import Volume
 
@@ -81,3 +81,16 @@ def test_cut_handles_leaves_a_clean_surface_alone_and_reuses_its_voxels():
     out, repairs = cut_handles(implicit)
     assert out is implicit and repairs == []
     assert "_inside_voxels" in implicit.__dict__
+
+
+def test_affine_rows_is_the_matrix_product():
+    rng = np.random.default_rng(7)
+    pts = rng.normal(scale=200.0, size=(5000, 3))
+    a = _oblique()
+    got = affine_rows(pts, a[:3, :3], a[:3, 3])
+    assert got.shape == (3, 5000) and got.flags.c_contiguous
+    np.testing.assert_allclose(got, (pts @ a[:3, :3].T + a[:3, 3]).T, rtol=1e-15, atol=1e-12)
+    idx = rng.integers(0, 300, size=(100, 3))  # integer voxel indices are taken as floats
+    np.testing.assert_allclose(
+        affine_rows(idx, a[:3, :3], a[:3, 3]).T, idx @ a[:3, :3].T + a[:3, 3]
+    )
