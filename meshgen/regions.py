@@ -13,6 +13,9 @@ group         labels                  region names (EIDORS ``mat_names``, VTU)
 ``vessels``   7                       ``great_vessels``
 ``bone``      4                       ``bone``
 ============  ======================  ==========================================
+
+With both ``heart`` and ``vessels`` chosen, the two are meshed as one blood surface and
+split into their two regions by the labels (:data:`BLOOD`).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from meshgen.errors import MeshgenError
 from meshgen.types import Volume
 
 __all__ = [
+    "BLOOD",
+    "BLOOD_NAME",
     "DEFAULT_REGIONS",
     "REGION_GROUPS",
     "RegionError",
@@ -50,6 +55,15 @@ REGION_GROUPS: dict[str, tuple[int, ...]] = {
 
 #: What the paper meshes.
 DEFAULT_REGIONS: tuple[int, ...] = REGION_GROUPS["lungs"]
+
+#: Organs meshed as one closed blood surface when both are chosen (same conductivity,
+#: :mod:`meshgen.conductivity`), its tets split between them by the labels afterwards
+#: (:func:`meshgen.tetra.split.split_region`): they touch along the valve planes, where two
+#: surfaces would need a gap (on LIDC 17 % of the vessels). The first keeps the region id.
+BLOOD: tuple[int, ...] = (L.HEART, L.GREAT_VESSELS)
+
+#: Name of that surface (its STL, its implicit surface).
+BLOOD_NAME = "blood"
 
 
 class RegionError(MeshgenError):

@@ -33,6 +33,7 @@ from skimage.measure import marching_cubes
 from meshgen import labels as L
 from meshgen.childproc import ForkedCall
 from meshgen.errors import SurfaceError
+from meshgen.regions import BLOOD, BLOOD_NAME
 from meshgen.segment.topology import mask_topology
 from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
 from meshgen.surface.carve import carve_balls
@@ -608,6 +609,11 @@ def extract_surfaces(
     )
     masks: dict[int, SmoothedMask] = {}
     lungs = [o for o in organs if o in (L.RIGHT_LUNG, L.LEFT_LUNG)]
+    # Heart and vessels both chosen: one blood surface of their union (no gap between
+    # them), split into the two regions by their own masks once meshed
+    # (meshgen.tetra.split); it has the heart's region id, edge, gaps and growth. Their
+    # own masks are not opened: they only say which organ each tet of the blood is.
+    blood = all(o in organs for o in BLOOD)
     for o in organs:
         lung = o in lungs
         # Lungs are also closed: a crevice narrower than the edge length (near the
@@ -623,7 +629,11 @@ def extract_surfaces(
             [o],
             keep_largest=lung,
             open_radius=(
-                max(sizes.open_radius, 0.25 * sizes.lung_edge) if lung else 0.25 * sizes.edge_of(o)
+                max(sizes.open_radius, 0.25 * sizes.lung_edge)
+                if lung
+                else 0.0
+                if blood and o in BLOOD
+                else 0.25 * sizes.edge_of(o)
             ),
             close_radius=sizes.lung_close_radius if lung else 0.0,
             genus_zero=o in GENUS_ZERO_REGIONS,
@@ -637,9 +647,24 @@ def extract_surfaces(
                 masks[o], labels, (o,), max_shift=sizes.bone_level_shift * masks[o].sigma,
                 name=L.NAMES[o],
             )  # fmt: skip
+    surface_organs = [o for o in organs if not (blood and o in BLOOD[1:])]
+    lining = dict(masks)
+    if blood:
+        lining[BLOOD[0]] = smoothed_mask(
+            labels, list(BLOOD), keep_largest=False, open_radius=0.25 * sizes.edge_of(BLOOD[0]),
+            genus_zero=BLOOD[0] in GENUS_ZERO_REGIONS, name=BLOOD_NAME, **kw,
+        )  # fmt: skip
+
+    def name_of(o: int) -> str:
+        return BLOOD_NAME if blood and o == BLOOD[0] else L.NAMES.get(o, f"label_{o}")
+
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
 
     implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
+    if blood:
+        # the masks the blood region's tets are split by
+        for o in BLOOD:
+            implicit[L.NAMES[o]] = ImplicitSurface([(masks[o], 1.0, 0.0)], name=L.NAMES[o])
     c, g = sizes.clearance, sizes.organ_gap
     for o in lungs:
         # lungs keep their shape whatever other organs are meshed
@@ -647,7 +672,7 @@ def extract_surfaces(
         terms += [(masks[p], -1.0, 0.5 * c) for p in lungs if p != o]
         implicit[L.NAMES.get(o, f"label_{o}")] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
     grown: dict[int, float] = {}
-    for o in _lining_order([o for o in organs if o not in lungs], sizes):
+    for o in _lining_order([o for o in surface_organs if o not in lungs], sizes):
         # heart, vessels, bone step back from the lungs by the whole gap (tied to their
         # edge: sizes.gap_of), from each other by sizes.pair_gap (half of the larger gap
         # each; the vessels the whole of it from the heart, which keeps its shape) beyond
@@ -655,22 +680,23 @@ def extract_surfaces(
         # (the skin's chords cut inside the smooth surface by up to that much at the rim
         # where the image crops the body)
         skin_gap = max(g, 0.25 * sizes.thorax_edge)
-        terms = [(masks[o], 1.0, 0.0), (body, 1.0, skin_gap)]
+        terms = [(lining[o], 1.0, 0.0), (body, 1.0, skin_gap)]
         terms += [(masks[p], -1.0, sizes.gap_of(o)) for p in lungs]
         terms += [
-            (masks[p], -1.0, sizes.pair_gap(o, p) + grown.get(p, 0.0))
-            for p in organs
+            (lining[p], -1.0, sizes.pair_gap(o, p) + grown.get(p, 0.0))
+            for p in surface_organs
             if p != o and p not in lungs and sizes.pair_gap(o, p) > 0
         ]
-        name = L.NAMES.get(o, f"label_{o}")
-        implicit[name] = ImplicitSurface(terms, name=L.NAMES.get(o, ""))
+        name = name_of(o)
+        implicit[name] = ImplicitSurface(terms, name=name)
         if o in RESTORES_VOLUME and o not in grown:
-            target = float(present[o]) * labels.voxel_volume_ml * 1000.0
+            members = BLOOD if name == BLOOD_NAME else (o,)
+            target = float(present[list(members)].sum()) * labels.voxel_volume_ml * 1000.0
             implicit[name], grown[o] = _grow_to_volume(implicit[name], target, sizes.gap_of(o))
     cuts: dict[str, list[dict]] = {}
-    for o in organs:
+    for o in surface_organs:
         if o in GENUS_ZERO_REGIONS:
-            name = L.NAMES.get(o, f"label_{o}")
+            name = name_of(o)
             implicit[name], cuts[name] = cut_handles(implicit[name])
 
     t1 = time.perf_counter()
@@ -682,8 +708,8 @@ def extract_surfaces(
         for edge in (sizes.thorax_edge, sizes.inverse_edge)
     ]
     organ_surfs = []
-    for o in organs:
-        name = L.NAMES.get(o, f"label_{o}")
+    for o in surface_organs:
+        name = name_of(o)
         lung = o in lungs
         edge = sizes.edge_of(o)
         # Bone is thin everywhere: a surface that still folds after one local refinement
@@ -705,7 +731,7 @@ def extract_surfaces(
                 retries=0 if pieces else 2,
                 refine_levels=1 if pieces else 2,
                 min_piece_ml=0.0 if lung else sizes.min_piece_ml,
-                max_folded_ml=0.02 * masks[o].volume_ml if pieces else None,
+                max_folded_ml=0.02 * lining[o].volume_ml if pieces else None,
                 # not piece_volumes: on the full LIDC CT the per-piece offsets (the largest
                 # piece's folds, so only the ribs apart from it moved) took the mesh from
                 # 519 to 543 of 612 mL but left 0.14 % of the tets above aspect 10 in the
@@ -724,7 +750,12 @@ def extract_surfaces(
     check_surfaces(thorax, organ_surfs, clearance=c if len(lungs) == len(organs) else min(c, g))
     check_surfaces(inverse, [])
     topology = check_genus(
-        organ_surfs, organs, implicit=implicit, masks=masks, edge=0.4 * sizes.lung_edge
+        organ_surfs,
+        surface_organs,
+        implicit=implicit,
+        masks=lining,
+        edge=0.4 * sizes.lung_edge,
+        several=(BLOOD_NAME,),
     )
     for name, c in cuts.items():
         topology[name]["repairs"] += c
@@ -753,7 +784,7 @@ def extract_surfaces(
     return ThoraxSurfaces(
         thorax=thorax,
         organs=tuple(organ_surfs),
-        organ_regions=tuple(int(o) for o in organs),
+        organ_regions=tuple(int(o) for o in surface_organs),
         inverse_thorax=inverse,
         segmented_volumes=volumes,
         implicit=implicit,

@@ -11,7 +11,7 @@ of a tetrahedral mesh, the final word (what TetGen made of the surfaces).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 
 import numpy as np
 
@@ -108,6 +108,7 @@ def check_genus(
     implicit: Mapping[str, ImplicitSurface] | None = None,
     masks: Mapping[int, SmoothedMask] | None = None,
     edge: float = 5.0,
+    several: Collection[str] = (),
 ) -> dict[str, dict]:
     """Genus of each organ surface; refuse lungs and heart with a handle.
 
@@ -123,6 +124,9 @@ def check_genus(
         Smoothed mask per region, whose ``repairs`` (plugged tunnels) are recorded.
     edge : float
         Grid step (mm) for locating a handle.
+    several : collection of str
+        Names of genus-0 surfaces that may have several pieces, each of genus 0 (the blood
+        surface: vessel pieces the lungs' gap cut off the heart).
 
     Returns
     -------
@@ -140,13 +144,14 @@ def check_genus(
         genus = component_genus(s.faces)
         repairs = list(masks[r].repairs) if masks is not None and r in masks else []
         out[name] = {"genus": [int(g) for g in genus], "repairs": repairs}
-        if int(r) not in GENUS_ZERO_REGIONS or (genus.size == 1 and genus[0] == 0):
+        one_piece = genus.size == 1 or name in several
+        if int(r) not in GENUS_ZERO_REGIONS or (one_piece and not np.any(genus > 0)):
             continue
-        if genus.size != 1:
+        if not one_piece:
             raise SurfaceError(f"the {name} surface has {genus.size} pieces; a {name} is one")
         where = handle_location(implicit[name], edge) if implicit and name in implicit else ""
         raise SurfaceError(
-            f"the {name} surface has genus {int(genus[0])} (a tunnel through it) {where}; "
+            f"the {name} surface has genus {int(genus.max())} (a tunnel through it) {where}; "
             f"a {name.replace('_', ' ')} has none: check the segmentation there"
         )
     return out

@@ -29,11 +29,19 @@ from meshgen import labels as L
 from meshgen.childproc import ForkedCall
 from meshgen.errors import SurfaceError, TetgenError
 from meshgen.improve.pipeline import improve_mesh, orient_positive
-from meshgen.regions import DEFAULT_REGIONS, REGION_GROUPS, clear_crop_ends, drop_small_pieces
+from meshgen.regions import (
+    BLOOD,
+    BLOOD_NAME,
+    DEFAULT_REGIONS,
+    REGION_GROUPS,
+    clear_crop_ends,
+    drop_small_pieces,
+)
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.surface.extract import check_surfaces, extract_surfaces
 from meshgen.surface.field import ImplicitSurface
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
+from meshgen.tetra.split import split_region
 from meshgen.types import TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency, face_keys
 
@@ -45,6 +53,7 @@ __all__ = [
     "capture_c_stdout",
     "interior_point",
     "mesh_labels",
+    "split_blood",
     "tetrahedralize",
     "volume_comparison",
 ]
@@ -317,7 +326,31 @@ def build_meshes(surfaces, *, sizes: str | MeshSizes = "default", improve: bool 
         surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes, improve=improve
     )
     inv = build_inverse_mesh(surfaces.inverse_thorax, sizes=sizes, improve=improve)
-    return fwd, inv
+    return split_blood(fwd, surfaces), inv
+
+
+def _blood_share(surfaces, region: int) -> float:
+    """Fraction of the blood labels that are ``region`` (heart or vessels)."""
+    seg = surfaces.segmented_volumes
+    return seg[L.NAMES[region]] / sum(seg[L.NAMES[o]] for o in BLOOD)
+
+
+def split_blood(mesh: TetMesh, surfaces) -> TetMesh:
+    """The forward mesh with its blood region split into heart and great vessels.
+
+    When :func:`~meshgen.surface.extract.extract_surfaces` made one blood surface (both
+    organs chosen, :data:`meshgen.regions.BLOOD`), its tets (region ``heart``) are given to
+    the vessels by the labels (:func:`meshgen.tetra.split.split_region` on the two smoothed
+    masks), the vessels taking their share of the blood labels; otherwise ``mesh`` as is.
+    """
+    if BLOOD_NAME not in surfaces.implicit:
+        return mesh
+    first, second = BLOOD
+    out, _ = split_region(
+        mesh, first, surfaces.implicit[L.NAMES[first]].primary,
+        surfaces.implicit[L.NAMES[second]].primary, second, _blood_share(surfaces, second),
+    )  # fmt: skip
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -391,17 +424,22 @@ def _organ_volumes(
     """Volumes of the non-lung organs at each step from the labels to the cleared surface."""
     present = np.bincount(np.asarray(labels.data).ravel(), minlength=max(L.NAMES) + 1)
     out: dict[str, dict[str, float]] = {}
+    blood = surfaces.implicit.get(BLOOD_NAME)
     for name, stats in dropped.items():
         implicit = surfaces.implicit[name]
         smoothed = ImplicitSurface([(implicit.primary, 1.0, 0.0)]).volume()
         region = next(k for k, v in L.NAMES.items() if v == name)
+        share = 1.0
+        if blood is not None and region in BLOOD:
+            # heart and vessels as one blood surface: its gaps and growth, their share
+            implicit, share = blood, _blood_share(surfaces, region)
         out[name] = {
             "labels_ml": round(float(present[region] * labels.voxel_volume_ml)
                                + stats["dropped_ml"] + cropped.get(name, 0.0), 3),
             "crop_ends_ml": cropped.get(name, 0.0),
             "dropped_ml": stats["dropped_ml"],
             "smoothed_ml": round(smoothed / 1000.0, 3),
-            "cleared_ml": round(implicit.volume() / 1000.0, 3),
+            "cleared_ml": round(share * implicit.volume() / 1000.0, 3),
             # how far it grew back into soft tissue (extract_surfaces: RESTORES_VOLUME)
             "grown_mm": round(max(0.0, -float(implicit.terms[0][2])), 3),
         }  # fmt: skip
@@ -468,6 +506,7 @@ def mesh_labels(
             surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes,
             improve=improve, check=check,
         )  # fmt: skip
+        fwd = split_blood(fwd, surfaces)
         t2 = time.perf_counter()
         inv = inverse.result()
     t3 = time.perf_counter()

@@ -1,20 +1,29 @@
-"""Heart and great vessels as two touching regions (``--regions lungs,heart,vessels``)."""
+"""Heart and great vessels as two touching regions (``--regions lungs,heart,vessels``): one
+blood surface, its tets split between them by the labels (:mod:`meshgen.tetra.split`)."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
+from scipy import ndimage as ndi
 
+from eidors_bridge.figures.sampling import TetLocator
 from meshgen import labels as L
+from meshgen.errors import TetgenError
 from meshgen.io import read_ct
-from meshgen.regions import parse_regions
+from meshgen.regions import BLOOD, BLOOD_NAME, parse_regions
+from meshgen.segment.evaluate import dice
 from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
-from meshgen.surface.check import closest_distance, intersecting_pairs
 from meshgen.surface.extract import _grow_to_volume, _lining_order, extract_surfaces
-from meshgen.surface.field import ImplicitSurface, smoothed_mask
+from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
+from meshgen.surface.genus import region_genus
 from meshgen.tetra.mesh import mesh_labels, volume_comparison
-from meshgen.types import Volume
+from meshgen.tetra.split import split_region
+from meshgen.types import TetMesh, Volume
+from solver.topology import face_adjacency
 from tests.meshgen.organ_labels import phantom_labels_with_heart
 
 MM = 1e-3
@@ -91,29 +100,89 @@ def test_growing_organs_are_lined_first():
     assert _lining_order((L.BONE,), s) == [L.BONE]
 
 
+def _cube_mesh(n: int = 8, h: float = 2.5) -> TetMesh:
+    """A cube of ``n`` x ``n`` x ``n`` cells of ``h`` mm, six tets each, one region (6)."""
+    g = np.arange(n + 1)
+    nodes = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) * h * MM
+    c = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    tets = []
+    for p in itertools.permutations(range(3)):
+        a = c.copy()
+        corners = [a.copy()]
+        for axis in p:
+            a[:, axis] += 1
+            corners.append(a.copy())
+        tets.append(
+            np.stack([(q[:, 0] * (n + 1) + q[:, 1]) * (n + 1) + q[:, 2] for q in corners], 1)
+        )
+    elems = np.concatenate(tets)
+    e = nodes[elems[:, 1:]] - nodes[elems[:, :1]]
+    neg = np.linalg.det(e) < 0
+    elems[neg] = elems[neg][:, [0, 2, 1, 3]]
+    return TetMesh(nodes, elems, np.full(elems.shape[0], L.HEART), np.zeros((0, 3)), np.zeros(0))
+
+
+def _half_space_masks(x_cut: float) -> tuple[SmoothedMask, SmoothedMask]:
+    """Smoothed masks (1 mm grid) of ``x < x_cut`` and of ``x >= x_cut`` (mm)."""
+    x = np.arange(-5, 26, dtype=np.float64)
+    right = np.broadcast_to((x >= x_cut)[:, None, None], (x.size,) * 3).astype(np.float32)
+    right = ndi.gaussian_filter(right, 1.5)
+    aff = np.eye(4)
+    aff[:3, 3] = -5.0
+    return (
+        SmoothedMask(1.0 - right, aff, 1.5, 0.0),
+        SmoothedMask(right.astype(np.float32), aff, 1.5, 0.0),
+    )
+
+
+def test_split_region_gives_the_share_where_the_other_mask_is():
+    mesh = _cube_mesh()
+    left, right = _half_space_masks(14.0)
+    out, info = split_region(mesh, L.HEART, left, right, L.GREAT_VESSELS, 0.3)
+    vol = np.abs(out.volumes)
+    given = out.elem_regions == L.GREAT_VESSELS
+    # 30 % of the 20 mm cube by volume, within a cell's layer of tets
+    assert vol[given].sum() / vol.sum() == pytest.approx(0.3, abs=0.02)
+    assert info["given_ml"] == pytest.approx(vol[given].sum() / 1e-6, abs=1e-3)
+    # on the side of the right mask: all given tets beyond x = 13 mm, none kept beyond 16
+    x = out.nodes[out.elems].mean(axis=1)[:, 0] / MM
+    assert x[given].min() > 12.5 and x[~given].max() < 15.5
+    # nodes and tets untouched; both sides closed 2-manifolds
+    np.testing.assert_array_equal(out.elems, mesh.elems)
+    assert region_genus(out) == {"heart": [0], "great_vessels": [0]}
+    with pytest.raises(TetgenError, match=r"share=1.2"):
+        split_region(mesh, L.HEART, left, right, L.GREAT_VESSELS, 1.2)
+    with pytest.raises(TetgenError, match="no tets of region 4"):
+        split_region(mesh, L.BONE, left, right, L.GREAT_VESSELS, 0.3)
+
+
 @pytest.mark.slow
-def test_touching_heart_and_vessel_keep_the_pair_gap_and_their_volumes():
+def test_heart_and_vessel_mesh_as_one_blood_surface_split_by_the_labels():
     lab = _phantom_with_vessel()
-    sizes = get_sizes("coarse")
-    both = extract_surfaces(lab, sizes, organs=parse_regions("heart,vessels"))
-    heart, vessel = _surface(both, L.HEART), _surface(both, L.GREAT_VESSELS)
-    for a, b in ((heart, vessel), (vessel, heart)):
-        pts = np.vstack([a.points, b.points])
-        faces = np.vstack([a.faces, b.faces + a.points.shape[0]])
-        assert intersecting_pairs(pts, faces).shape[0] == 0
-    # the smooth surfaces are the pair gap apart; the heart's chords over the concave root
-    # and the vessel's volume-restoring offset give up part of it, each way round
-    for a, b in ((vessel, heart), (heart, vessel)):
-        gap = closest_distance(a.points, b.points, b.faces) / MM
-        assert gap.min() >= 0.5 * sizes.organ_gap
-    # the heart is not lined against the vessel: the same implicit surface as without it
-    heart_alone = extract_surfaces(lab, sizes, organs=parse_regions("heart"))
-    assert len(both.implicit["heart"].terms) == len(heart_alone.implicit["heart"].terms)
-    # both grow back into soft tissue to the volume of their labels
-    counts = np.bincount(np.asarray(lab.data).ravel(), minlength=8) * lab.voxel_volume_ml
-    assert both.segmented_volumes["great_vessels"] == pytest.approx(counts[L.GREAT_VESSELS])
-    for surf, region in ((heart, L.HEART), (vessel, L.GREAT_VESSELS)):
-        assert surf.enclosed_volume / MM**3 / 1000.0 == pytest.approx(counts[region], rel=0.03)
+    m = mesh_labels(lab, "coarse", organs=parse_regions("heart,vessels"))
+    s = m.surfaces
+    # one closed blood surface (heart region id) instead of two gapped ones
+    assert [o.name for o in s.organs] == ["right_lung", "left_lung", BLOOD_NAME]
+    assert s.organ_regions == (L.RIGHT_LUNG, L.LEFT_LUNG, L.HEART)
+    f = m.forward
+    assert set(np.unique(f.elem_regions).tolist()) == {1, 2, 3, L.HEART, L.GREAT_VESSELS}
+    # conformal: heart and vessel tets share faces (no gap of soft tissue between them)
+    adj = face_adjacency(f.elems, f.nodes.shape[0]).pairs
+    r = f.elem_regions[adj]
+    assert np.count_nonzero((r[:, 0] != r[:, 1]) & np.isin(r, BLOOD).all(axis=1)) > 20
+    # each within 3 % of its labels (those the crop ends leave: the phantom's own vessel
+    # runs through the image's end slices) and of its share of the grown blood surface
+    vol = volume_comparison(m)
+    for name in ("heart", "great_vessels"):
+        v = m.organ_volumes[name]
+        meshable = v["labels_ml"] - v["crop_ends_ml"]
+        assert vol[name]["mesh_ml"] / meshable == pytest.approx(1.0, abs=0.03), (name, v)
+        assert abs(vol[name]["relative_cleared"]) < 0.01, (name, vol[name])
+    genus = region_genus(f)
+    assert genus["heart"] == [0] and all(isinstance(g, int) for g in genus["great_vessels"])
+    # the heart alone keeps its own surface and gaps (no blood surface)
+    heart_alone = extract_surfaces(lab, "coarse", organs=parse_regions("heart"))
+    assert BLOOD_NAME not in heart_alone.implicit and "heart" in heart_alone.implicit
 
 
 @pytest.mark.data
@@ -126,8 +195,20 @@ def test_lidc_heart_and_vessels_mesh_as_two_regions(shared_data):
     regions = set(np.unique(m.forward.elem_regions).tolist())
     assert {L.HEART, L.GREAT_VESSELS} <= regions
     vol = volume_comparison(m)
-    # grown back into soft tissue at coarse sizes: the heart to within 3 % of its labels
-    # (-3.8 % before), the vessels to -6.8 % (-30 % before; their growth is capped at the
-    # 4.8 mm gap they give up, and most of their surface lies against heart and lungs)
+    # one blood surface grown back to its labels, split by them: both within 3 % (the
+    # vessels were -6.8 % as a surface of their own, a gap away from the heart)
     assert abs(vol["heart"]["relative"]) < 0.03
-    assert -0.1 < vol["great_vessels"]["relative"] < 0.03
+    assert abs(vol["great_vessels"]["relative"]) < 0.03
+    # and where the labels are: the meshed regions' Dice on the label grid (3 mm CT,
+    # coarse sizes: heart 0.905, vessels 0.804 measured)
+    f = m.forward
+    d = np.asarray(lab.data)
+    box = np.argwhere(np.isin(d, BLOOD))
+    idx = np.indices(box.max(0) - box.min(0) + 1).reshape(3, -1).T + box.min(0)
+    elem, _ = TetLocator.from_mesh(f.nodes, f.elems).locate(
+        (idx @ lab.affine[:3, :3].T + lab.affine[:3, 3]) * MM
+    )
+    meshed = np.where(elem >= 0, f.elem_regions[np.maximum(elem, 0)], 0)
+    truth = d[tuple(idx.T)]
+    assert dice(meshed == L.HEART, truth == L.HEART) > 0.88
+    assert dice(meshed == L.GREAT_VESSELS, truth == L.GREAT_VESSELS) > 0.77
