@@ -5,9 +5,10 @@ LIDC CT (2 x 16 electrodes at 0.40 / 0.60, with figures) twice in this process: 
 ``thoraxmesh build`` does (the figures render in child processes while the meshes and the
 inverse model are made, :mod:`eidors_bridge.figures.background`) and with the figures drawn
 afterwards in the process itself (:func:`eidors_bridge.pipeline.build.write_build`, how
-the build ran before). Prints each stage's seconds and share, the load average before and
-after (the machine is shared: compare shares, not seconds, between runs on a busy
-machine), and checks that both runs made the same forward mesh (node and tet counts and a
+the build ran before). Prints each stage's seconds and share, the CPU seconds it cost
+(this process and the children it reaped in the stage), the load average before and after
+(the machine is shared: compare shares and CPU seconds, not wall seconds, between runs on a
+busy machine), and checks that both runs made the same forward mesh (node and tet counts and a
 hash of nodes and elements). ``--profile N`` adds the N functions with the most own time
 of the parallel run (cProfile; the figure children are not in it).
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import json
 import os
 import pstats
 import sys
@@ -35,12 +37,16 @@ from eidors_bridge.pipeline.progress import Stages
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
 
-def table(title: str, timings: dict[str, float], total: float) -> list[str]:
-    rows = [f"{title}: {total:.1f} s wall"]
+def table(title: str, timings: dict[str, float], total: float, cpu: dict[str, float]) -> list[str]:
+    """Wall seconds and share per stage, and the CPU seconds the stage cost (this process
+    and the children it reaped in it: the figure children count in "figures and report")."""
+    rows = [f"{title}: {total:.1f} s wall, {sum(cpu.values()):.1f} s CPU"]
+    rows.append(f"  {'stage':<24} {'wall':>9}  {'share':>7}  {'CPU':>7}")
     for name, t in timings.items():
         child = "parallel" in name or "CPU" in name
         share = "  (child)" if child else f"{100 * t / total:5.1f} %"
-        rows.append(f"  {name:<24} {t:7.1f} s  {share}")
+        c = f"{cpu[name]:6.1f} s" if name in cpu else ""
+        rows.append(f"  {name:<24} {t:7.1f} s  {share}  {c}")
     return rows
 
 
@@ -67,7 +73,8 @@ def main() -> int:
         if prof:
             prof.disable()
         wall = time.perf_counter() - t0
-        print("\n".join(table("parallel figures", b.timings, wall)))
+        cpu = json.loads((Path(tmp) / "parallel" / "build.json").read_text())["cpu_s"]
+        print("\n".join(table("parallel figures", b.timings, wall, cpu)))
         print(f"  end, {load()}")
         hashes["parallel"] = (b.meshed.meshes.forward, mesh_hash(b.meshed.meshes.forward))
 
@@ -78,7 +85,7 @@ def main() -> int:
             b2 = build_models(args.ct, options, stages=stages)
             write_build(b2, work, stages)
         wall2 = time.perf_counter() - t0
-        print("\n".join(table("figures afterwards", stages.timings, wall2)))
+        print("\n".join(table("figures afterwards", stages.timings, wall2, stages.cpu)))
         print(f"  end, {load()}")
         hashes["sequential"] = (b2.meshed.meshes.forward, mesh_hash(b2.meshed.meshes.forward))
     for name, (m, h) in hashes.items():

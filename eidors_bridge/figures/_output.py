@@ -8,7 +8,10 @@ from pathlib import Path
 from eidors_bridge.errors import BridgeError
 from meshgen.io.atomic import atomic_path
 
-__all__ = ["FigureError", "new_figure", "save_figure"]
+__all__ = ["PNG_LEVEL", "FigureError", "new_figure", "save_figure"]
+
+#: zlib level of the PNGs :func:`save_figure` writes.
+PNG_LEVEL = 1
 
 
 class FigureError(BridgeError, RuntimeError):
@@ -35,5 +38,7 @@ def save_figure(fig, path: str | os.PathLike) -> Path:
     A failed save leaves no truncated PNG (:func:`meshgen.io.atomic.atomic_path`).
     """
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=fig.dpi)
+        # zlib level 1: a quarter of the encoding time of the default 6 for files about
+        # a third larger (the build writes eight figures)
+        fig.savefig(tmp, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": PNG_LEVEL})
     return Path(path)

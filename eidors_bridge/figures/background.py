@@ -5,8 +5,9 @@ electrodes, regions); the meshing, the coarse-to-fine map, the hyperparameter ch
 the files do not depend on them. :func:`start_build_figures` forks a child that renders
 off screen into the build's work folder (pyvista, and matplotlib for the 2D panels) while
 the parent computes the rest: :func:`eidors_bridge.pipeline.build.build` starts one for
-the segmentation figure when the labels exist (it renders while TetGen meshes) and one for
-the others when the forward model exists; :meth:`BackgroundFigures.result` collects the
+the segmentation figure when the labels exist (it renders while TetGen meshes) and, when
+the forward model exists, two for the others (:func:`start_model_figures`,
+:data:`FIGURE_GROUPS`); :meth:`BackgroundFigures.result` collects the
 ``(title, file, caption)`` rows.
 
 The child never outlives the build (:func:`meshgen.childproc.die_with_parent`, and
@@ -24,18 +25,23 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from eidors_bridge.figures.build import build_figures, figure_fields
+from eidors_bridge.figures.build import FigureFields, build_figures, figure_fields
 from meshgen.childproc import die_with_parent
 
 if TYPE_CHECKING:
     from eidors_bridge.pipeline.models import BuiltModels
 
-__all__ = ["BackgroundFigures", "start_build_figures"]
+__all__ = ["FIGURE_GROUPS", "BackgroundFigures", "start_build_figures", "start_model_figures"]
 
 log = logging.getLogger(__name__)
+
+#: The model figures split between two children of about equal CPU time (the LIDC build:
+#: forward mesh 3.5 s + electrodes 2.5 s + quality 1.7 s; sensitivity 2.0 s + current 4.0 s).
+FIGURE_GROUPS = (("forward_mesh", "electrodes", "quality"), ("sensitivity", "current"))
 
 
 def _child(conn, parent_pid: int, b: BuiltModels, work: Path, parts: dict) -> None:
@@ -69,13 +75,8 @@ class BackgroundFigures:
     """
 
     def __init__(self, b: BuiltModels, work: Path, **parts: bool) -> None:
-        if parts.get("models", True):
-            # solved here, not in the child: see figure_fields
-            try:
-                parts = {**parts, "fields": figure_fields(b)}
-            except Exception as exc:  # pictures are never fatal to a build
-                log.warning("solving for the sensitivity and current figures failed: %s", exc)
-                parts = {**parts, "fields": None}
+        if parts.get("models", True) and "fields" not in parts:
+            parts = {**parts, "fields": _fields(b)}
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe(duplex=False)
         args = (child, os.getpid(), b, Path(work), parts)
@@ -109,6 +110,46 @@ class BackgroundFigures:
         if self._proc.is_alive():
             self._proc.kill()
         self._proc.join()
+
+
+def _fields(b: BuiltModels) -> FigureFields | None:
+    """:func:`figure_fields`, solved in the parent (see there); ``None`` if that failed."""
+    try:
+        return figure_fields(b)
+    except Exception as exc:  # pictures are never fatal to a build
+        log.warning("solving for the sensitivity and current figures failed: %s", exc)
+        return None
+
+
+def start_model_figures(
+    b: BuiltModels, work: str | os.PathLike, groups: Sequence[Sequence[str]] = FIGURE_GROUPS
+) -> list[BackgroundFigures]:
+    """Start the model figures of ``b`` in one child per group of :data:`FIGURE_GROUPS`.
+
+    The fields are solved once, here. On two cores two children finish the figures about
+    when the parent finishes the models and files; one child took twice as long.
+
+    Parameters
+    ----------
+    b : BuiltModels
+        As for :func:`start_build_figures` with ``models=True``.
+    work : path-like
+        Folder the PNGs go to.
+    groups : sequence of sequence of str
+        Names of :data:`~eidors_bridge.figures.build.MODEL_FIGURES`, one group per child.
+
+    Returns
+    -------
+    list of BackgroundFigures
+        Empty where a child cannot be forked here (render in-process instead).
+    """
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return []
+    fields = _fields(b)
+    return [
+        BackgroundFigures(b, Path(work), segmentation=False, fields=fields, only=tuple(g))
+        for g in groups
+    ]
 
 
 def start_build_figures(

@@ -7,7 +7,7 @@ the caption, not fatal: the models are the product, the pictures explain them.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,7 +23,14 @@ from solver.forward import forward, sensitivity
 if TYPE_CHECKING:
     from eidors_bridge.pipeline.models import BuiltModels
 
-__all__ = ["FigureFields", "build_figures", "figure_fields", "paper_pairs"]
+__all__ = [
+    "FIGURE_TITLES",
+    "MODEL_FIGURES",
+    "FigureFields",
+    "build_figures",
+    "figure_fields",
+    "paper_pairs",
+]
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +117,20 @@ def _attempt(figs: list, title: str, caption: str, make: Callable[[], Path]) -> 
     figs.append((title, Path(path).name, caption))
 
 
+#: The model figures of a build, in report order (``only=`` of :func:`build_figures`).
+MODEL_FIGURES = ("forward_mesh", "electrodes", "sensitivity", "current", "quality")
+
+#: Report order of the figure titles (children may return them in any order).
+FIGURE_TITLES = (
+    "Segmentation",
+    "Forward mesh",
+    "Electrodes",
+    "Sensitivity",
+    "Current density",
+    "Mesh quality",
+)
+
+
 def build_figures(
     b: BuiltModels,
     work: Path,
@@ -117,6 +138,7 @@ def build_figures(
     segmentation: bool = True,
     models: bool = True,
     fields: FigureFields | None = None,
+    only: Collection[str] | None = None,
 ) -> list[tuple[str, str, str]]:
     """Render the build's PNGs into ``work``; returns ``(title, file, caption)`` rows.
 
@@ -131,8 +153,24 @@ def build_figures(
         (both by default; one part alone lets the segmentation figure render while the
         meshes are being made).
     fields : FigureFields, optional
-        The solved fields of :func:`figure_fields`; solved here when not given.
+        The solved fields of :func:`figure_fields`; solved here when not given (and the
+        sensitivity or current figure is drawn).
+    only : collection of str, optional
+        The model figures to draw, names in :data:`MODEL_FIGURES` (default all), so that
+        several processes can share them.
+
+    Raises
+    ------
+    BridgeError
+        An unknown name in ``only``.
     """
+    wanted = set(MODEL_FIGURES if only is None else only)
+    unknown = wanted - set(MODEL_FIGURES)
+    if unknown:
+        raise BridgeError(
+            f"unknown build figure(s) {', '.join(sorted(unknown))}; choose from "
+            + ", ".join(MODEL_FIGURES)
+        )
     figs: list[tuple[str, str, str]] = []
     ct = b.source.ct
     if segmentation and ct is not None:
@@ -147,49 +185,61 @@ def build_figures(
         return figs
     fm = b.meshed.meshes.forward
     fwd = b.fwd_model
-    _attempt(
-        figs,
-        "Forward mesh",
-        f"{fm.elems.shape[0]:,} tets; regions "
-        + ", ".join(
-            f"{L.NAMES.get(int(r), r).replace('_', ' ')} {int(r)}"
-            for r in np.unique(fm.elem_regions)
+    if "forward_mesh" in wanted:
+        _attempt(
+            figs,
+            "Forward mesh",
+            f"{fm.elems.shape[0]:,} tets; regions "
+            + ", ".join(
+                f"{L.NAMES.get(int(r), r).replace('_', ' ')} {int(r)}"
+                for r in np.unique(fm.elem_regions)
+            )
+            + " (lungs as in paper Fig. 7).",
+            lambda: F.plot_forward_mesh(fm, work / "forward_mesh.png"),
         )
-        + " (lungs as in paper Fig. 7).",
-        lambda: F.plot_forward_mesh(fm, work / "forward_mesh.png"),
-    )
-    _attempt(
-        figs,
-        "Electrodes",
-        f"{fwd.n_elec} electrodes on the skin; electrode 1 on the anterior midline (paper Fig. 6).",
-        lambda: F.plot_electrodes(fm, work / "electrodes.png"),
-    )
-    f = fields if fields is not None else figure_fields(b)
-    drive, pickup, sens = f.drive, f.pickup, f.sensitivity
-    _attempt(
-        figs,
-        "Sensitivity",
-        f"Drive ({drive[0] + 1}, {drive[1] + 1}), pick-up "
-        f"({pickup[0] + 1}, {pickup[1] + 1}), homogeneous 1 S/m (paper Fig. 8).",
-        lambda: F.plot_sensitivity(
-            fwd, sens, work / "sensitivity.png", drive=drive, pickup=pickup, unit="V m^-3/(S/m)"
-        ),
-    )
-    j, src, snk = f.current, f.source, f.sink
-    _attempt(
-        figs,
-        "Current density",
-        f"Streamlines from electrode {src + 1} to {snk + 1}, "
-        f"lungs at {LUNG_SIGMA} S/m in 1 S/m (paper Fig. 9c, d).",
-        lambda: F.plot_current_streamlines(
-            fwd, j, work / "current_density.png", source=src, sink=snk, ct=ct
-        ),
-    )
-    quality = {"forward": quality_report(fm), "inverse": quality_report(b.meshed.meshes.inverse)}
-    _attempt(
-        figs,
-        "Mesh quality",
-        "TetGen -V histograms of both meshes (paper Tables 1-2).",
-        lambda: F.plot_quality_histograms(quality, work / "quality.png"),
-    )
+    if "electrodes" in wanted:
+        _attempt(
+            figs,
+            "Electrodes",
+            f"{fwd.n_elec} electrodes on the skin; electrode 1 on the anterior midline "
+            "(paper Fig. 6).",
+            lambda: F.plot_electrodes(fm, work / "electrodes.png"),
+        )
+    if wanted & {"sensitivity", "current"}:
+        f = fields if fields is not None else figure_fields(b)
+    if "sensitivity" in wanted:
+        drive, pickup, sens = f.drive, f.pickup, f.sensitivity
+        _attempt(
+            figs,
+            "Sensitivity",
+            f"Drive ({drive[0] + 1}, {drive[1] + 1}), pick-up "
+            f"({pickup[0] + 1}, {pickup[1] + 1}), homogeneous 1 S/m (paper Fig. 8).",
+            lambda: F.plot_sensitivity(
+                fwd, sens, work / "sensitivity.png", drive=drive, pickup=pickup,
+                unit="V m^-3/(S/m)",
+            ),
+        )  # fmt: skip
+    if "current" in wanted:
+        j, src, snk = f.current, f.source, f.sink
+        _attempt(
+            figs,
+            "Current density",
+            f"Streamlines from electrode {src + 1} to {snk + 1}, "
+            f"lungs at {LUNG_SIGMA} S/m in 1 S/m (paper Fig. 9c, d).",
+            lambda: F.plot_current_streamlines(
+                fwd, j, work / "current_density.png", source=src, sink=snk, ct=ct
+            ),
+        )
+    if "quality" in wanted:
+        # a build computes the reports before forking the figures: the child need not again
+        quality = b.quality or {
+            "forward": quality_report(fm),
+            "inverse": quality_report(b.meshed.meshes.inverse),
+        }
+        _attempt(
+            figs,
+            "Mesh quality",
+            "TetGen -V histograms of both meshes (paper Tables 1-2).",
+            lambda: F.plot_quality_histograms(quality, work / "quality.png"),
+        )
     return figs

@@ -16,13 +16,19 @@ import logging
 import platform
 import sys
 from collections.abc import Callable, Sequence
-from functools import partial
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from eidors_bridge.figures.background import BackgroundFigures, start_build_figures
-from eidors_bridge.figures.build import build_figures
+from eidors_bridge.figures.background import (
+    FIGURE_GROUPS,
+    BackgroundFigures,
+    start_build_figures,
+    start_model_figures,
+)
+from eidors_bridge.figures.build import FIGURE_TITLES, build_figures
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.pipeline.inverse2d import slab_dual
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
@@ -329,6 +335,14 @@ def _summary(b: BuiltModels, quality: dict, vol: dict) -> list[tuple[str, str]]:
     return rows
 
 
+def mesh_quality(meshed: MeshedThorax) -> dict[str, QualityReport]:
+    """The quality reports of both meshes, as ``write_build`` and the figures use them."""
+    return {
+        "forward": quality_report(meshed.meshes.forward),
+        "inverse": quality_report(meshed.meshes.inverse),
+    }
+
+
 def _write_conductivities(path: Path, b: BuiltModels) -> None:
     """The tissue conductivities of the model's regions, for ``thoraxmesh simulate``."""
     values = conductivity_table(b.options.conductivities)
@@ -380,6 +394,7 @@ def _write_build(
     """
     meshes = b.meshed.meshes
     with stages.stage("write files"):
+        quality = b.quality or mesh_quality(b.meshed)
         write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
         write_mat(work / "inv_model.mat", inv_model=b.inv_model)
         write_tetmesh_vtu(work / "fwd_mesh.vtu", meshes.forward)
@@ -389,10 +404,6 @@ def _write_build(
         write_stl(work / "thorax.stl", meshes.surfaces.thorax)
 
         write_labels(work / "labels.nii.gz", _labels_on_input_grid(b.source))
-        quality = {
-            "forward": quality_report(meshes.forward),
-            "inverse": quality_report(meshes.inverse),
-        }
         volumes = volume_comparison(meshes)
         write_quality_json(
             work / "quality.json",
@@ -412,6 +423,9 @@ def _write_build(
                 figures = build_figures(b, work)
             for job in background:
                 figures += job.result()
+            # the report lists them in one order, whichever child drew which
+            order = {title: i for i, title in enumerate(FIGURE_TITLES)}
+            figures.sort(key=lambda row: order.get(row[0], len(order)))
         if background:
             # the children's own rendering time; the stage above is only the wait for them
             stages.timings["figures (in parallel)"] = sum(j.seconds or 0.0 for j in background)
@@ -423,6 +437,7 @@ def _write_build(
         "source": b.source.info,
         "versions": _versions(),
         "timings_s": {k: round(v, 3) for k, v in stages.timings.items()},
+        "cpu_s": {k: round(v, 3) for k, v in stages.cpu.items()},
         "sizes": {
             "fwd_tets": int(meshes.forward.elems.shape[0]),
             "fwd_nodes": int(meshes.forward.nodes.shape[0]),
@@ -492,24 +507,41 @@ def build(
         # the segmentation figure during the meshing, the others from the forward model on
         jobs: list[BackgroundFigures] = []
 
-        def start_figures(so_far: BuiltModels, **parts: bool) -> None:
-            job = start_build_figures(so_far, work, **parts) if options.figures else None
-            if job is not None:
-                jobs.append(job)
+        quality: dict[str, QualityReport] = {}
+        limits: list[threadpool_limits] = []
 
+        def start_segmentation_figure(so_far: BuiltModels) -> None:
+            job = start_build_figures(so_far, work, segmentation=True, models=False)
+            jobs.extend([job] if job is not None else [])
+
+        def start_model_figures_early(so_far: BuiltModels) -> None:
+            # computed once, before the fork: for the quality figure and quality.json
+            quality.update(mesh_quality(so_far.meshed))
+            started = start_model_figures(replace(so_far, quality=dict(quality)), work)
+            jobs.extend(started)
+            if started:
+                # the children render on both cores from now on: threaded BLAS in here
+                # would only contend with them (OpenBLAS threads spin on a busy core)
+                limits.append(threadpool_limits(limits=1))
+
+        figures = options.figures
         try:
             b = build_models(
                 ct,
                 options,
                 stages=stages,
-                on_labels=partial(start_figures, segmentation=True, models=False),
-                on_forward=partial(start_figures, segmentation=False, models=True),
+                on_labels=start_segmentation_figure if figures else None,
+                on_forward=start_model_figures_early if figures else None,
             )
-            # both children or neither: without a fork everything renders in-process
-            summary, quality = _write_build(b, work, stages, jobs if len(jobs) == 2 else ())
+            b = replace(b, quality=dict(quality))
+            # every child or none: without a fork everything renders in-process
+            every = len(jobs) == 1 + len(FIGURE_GROUPS)
+            summary, quality = _write_build(b, work, stages, jobs if every else ())
         finally:
             for job in jobs:  # a failed build stops its figures too
                 job.close()
+            for limit in limits:
+                limit.restore_original_limits()
     summary.append(("stage times", _stage_times(stages.timings)))
     summary.append(("total time", f"{stages.total:.1f} s"))
     built = BuiltModels(

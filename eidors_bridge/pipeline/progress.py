@@ -4,13 +4,14 @@
 >>> s = Stages(["read", "mesh"], stream=io.StringIO())
 >>> with s.stage("read"):
 ...     pass
->>> list(s.timings)
-['read']
+>>> list(s.timings), list(s.cpu)
+(['read'], ['read'])
 """
 
 from __future__ import annotations
 
 import logging
+import resource
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -39,6 +40,9 @@ class Stages:
         self.names = list(names)
         self.stream = stream
         self.timings: dict[str, float] = {}
+        #: CPU seconds per stage: this process and the children it reaped in the stage (a
+        #: shared machine stretches the wall times; this is what the stage itself cost)
+        self.cpu: dict[str, float] = {}
         self._t0 = time.perf_counter()
 
     def _bar(self, done: int) -> str:
@@ -61,7 +65,7 @@ class Stages:
         """Time one stage; on failure the bar says which stage failed."""
         done = len(self.timings)
         self._show(f"{self._bar(done)} {name} ...", final=False)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_seconds()
         try:
             yield
         except BaseException:
@@ -72,6 +76,7 @@ class Stages:
             raise
         dt = time.perf_counter() - t0
         self.timings[name] = dt
+        self.cpu[name] = _cpu_seconds() - c0
         log.info("stage %s done in %.2f s", name, dt)
         self._show(f"{self._bar(done + 1)} {name} {dt:.1f} s", final=True)
 
@@ -79,6 +84,15 @@ class Stages:
     def total(self) -> float:
         """Seconds since the job started."""
         return time.perf_counter() - self._t0
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and of its reaped children."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def format_table(rows: Sequence[tuple[str, str]], title: str = "") -> str:

@@ -10,7 +10,9 @@ from types import SimpleNamespace
 
 import pytest
 
+from eidors_bridge.errors import BridgeError
 from eidors_bridge.figures import background
+from eidors_bridge.figures.build import MODEL_FIGURES, build_figures
 
 
 def _rows(b, work, **parts):
@@ -74,3 +76,27 @@ def test_no_child_in_a_daemonic_process(tmp_path):
     proc.start()
     assert parent.recv() is True
     proc.join()
+
+
+def test_model_figures_split_between_children_with_the_fields_solved_once(
+    fake, tmp_path, monkeypatch
+):
+    fake(_rows)
+    solved = []
+    monkeypatch.setattr(background, "figure_fields", lambda b: solved.append(b) or "F")
+    jobs = background.start_model_figures(
+        SimpleNamespace(name="b"), tmp_path, groups=(("forward_mesh",), ("sensitivity", "current"))
+    )
+    rows = [job.result() for job in jobs]
+    assert len(solved) == 1  # in the parent, once for both children
+    assert rows == [
+        [("Title", "x.png", f"b [('fields', 'F'), ('only', {g!r}), ('segmentation', False)]")]
+        for g in (("forward_mesh",), ("sensitivity", "current"))
+    ]
+
+
+def test_every_model_figure_is_in_one_group_and_unknown_names_are_refused(tmp_path):
+    names = [n for g in background.FIGURE_GROUPS for n in g]
+    assert sorted(names) == sorted(MODEL_FIGURES)
+    with pytest.raises(BridgeError, match=r"unknown build figure.*lcurve"):
+        build_figures(SimpleNamespace(source=SimpleNamespace(ct=None)), tmp_path, only=["lcurve"])

@@ -14,7 +14,9 @@ from eidors_bridge import read_mat
 from eidors_bridge.cli import main
 from eidors_bridge.commands._mesh_options import SIZE_OPTIONS, sizes_from_args
 from eidors_bridge.errors import BridgeError
+from eidors_bridge.figures.build import FIGURE_TITLES
 from eidors_bridge.mat.matfile import read_forward_model, read_inverse_model
+from eidors_bridge.pipeline.build import STAGES
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages
 from eidors_bridge.pipeline.recovery import lung_recovery
@@ -150,6 +152,18 @@ def test_demo_writes_every_promised_file(demo_dir):
     assert record["sizes"]["n_elec"] == 32 and record["sizes"]["n_meas"] == 928
     assert set(record["timings_s"]) >= {"read and segment", "meshes and electrodes"}
     assert "numpy" in record["versions"]
+
+
+@pytest.mark.slow
+def test_demo_figures_of_every_child_in_report_order_with_stage_cpu(demo_dir):
+    # the model figures render in two children: the report keeps one order regardless
+    record = json.loads((demo_dir / "build.json").read_text())
+    titles = [row[0] for row in record["figures"]]
+    assert set(FIGURE_TITLES) - {"Segmentation"} <= set(titles)
+    assert titles == [t for t in FIGURE_TITLES if t in titles]
+    assert set(STAGES) <= set(record["cpu_s"])
+    assert all(v >= 0 for v in record["cpu_s"].values())
+    assert record["cpu_s"]["meshes and electrodes"] > 0
 
 
 @pytest.mark.slow
