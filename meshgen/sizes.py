@@ -13,14 +13,7 @@ from dataclasses import dataclass, replace
 from meshgen import labels as L
 from meshgen.errors import TetgenError
 
-__all__ = ["PRESETS", "RESTORES_VOLUME", "YIELDS_TO", "MeshSizes", "get_sizes"]
-
-#: Organs that step back from another organ by the whole gap of the pair, the other one
-#: keeping its shape (:meth:`MeshSizes.pair_gap`): the smaller of two touching organs.
-#: Measured on LIDC: the heart giving way instead was left a ring around the aorta (a
-#: handle its cut cannot plug) and, on the phantom, a concave crease around the vessel's
-#: root that its chords cut through; half the gap each crossed at 79 pairs (3 mm, coarse).
-YIELDS_TO: dict[int, tuple[int, ...]] = {L.GREAT_VESSELS: (L.HEART,)}
+__all__ = ["PRESETS", "RESTORES_VOLUME", "MeshSizes", "get_sizes"]
 
 #: Organs whose surface grows outwards, into soft tissue only (every gap kept), until it
 #: encloses the volume of its labels again (:func:`meshgen.surface.extract.extract_surfaces`),
@@ -197,24 +190,15 @@ class MeshSizes:
         """Gap (mm) the surface of ``region`` keeps from the smoothed mask of ``other``
         (two organs that are not lungs; each is lined against the other's mask).
 
-        Organs that touch along a wide face (the great vessels leave the heart at the
-        valve planes) are not split half and half: each one's chords cut the other's
-        half there and their surfaces cross. The vessels take the whole gap of the pair
-        and the heart keeps its shape (0), as the lungs keep theirs. Any other pair steps
-        apart by half of the larger gap each.
+        Each steps back by half of the larger gap. The heart and the great vessels, which
+        touch along the valve planes, are no such pair: with both chosen they are one blood
+        surface (:data:`meshgen.regions.BLOOD`; a gap between them held 17 % of the LIDC
+        vessels, and no split of it kept their surfaces from crossing).
 
-        >>> s = MeshSizes()
-        >>> s.pair_gap(L.GREAT_VESSELS, L.HEART), s.pair_gap(L.HEART, L.GREAT_VESSELS)
-        (3.52, 0.0)
-        >>> s.pair_gap(L.HEART, L.BONE)
+        >>> MeshSizes().pair_gap(L.HEART, L.BONE)
         1.76
         """
-        pair = max(self.gap_of(region), self.gap_of(other))
-        if other in YIELDS_TO.get(region, ()):
-            return pair
-        if region in YIELDS_TO.get(other, ()):
-            return 0.0
-        return round(0.5 * pair, 6)
+        return round(0.5 * max(self.gap_of(region), self.gap_of(other)), 6)
 
     def volume_of(self, region: int) -> float:
         """Maximum tet volume (mL) of a forward-mesh region (label value)."""

@@ -675,7 +675,7 @@ def extract_surfaces(
     for o in _lining_order([o for o in surface_organs if o not in lungs], sizes):
         # heart, vessels, bone step back from the lungs by the whole gap (tied to their
         # edge: sizes.gap_of), from each other by sizes.pair_gap (half of the larger gap
-        # each; the vessels the whole of it from the heart, which keeps its shape) beyond
+        # each; heart and vessels together are one blood surface) beyond
         # how far the other one grew, and from the skin by at least a quarter of its edge
         # (the skin's chords cut inside the smooth surface by up to that much at the rim
         # where the image crops the body)

@@ -40,6 +40,7 @@ from meshgen.regions import (
 from meshgen.sizes import MeshSizes, get_sizes
 from meshgen.surface.extract import check_surfaces, extract_surfaces
 from meshgen.surface.field import ImplicitSurface
+from meshgen.tetra.bone import assign_label_region, mesh_bone_lattice
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.tetra.split import split_region
 from meshgen.types import TetMesh, TriSurface, Volume
@@ -79,6 +80,7 @@ def tetrahedralize(
     min_dihedral: float = 8.0,
     tissue_region: int = L.SOFT_TISSUE,
     verbose_report: bool = False,
+    interior_points: np.ndarray | None = None,
 ) -> tuple[TetMesh, str]:
     """Tetrahedralise the thorax with the organs as regions.
 
@@ -100,6 +102,9 @@ def tetrahedralize(
         Region id of the space between the thorax and the organs.
     verbose_report : bool
         Run TetGen with ``V`` and return its full report (otherwise ``Q``).
+    interior_points : ndarray of shape (n, 3), optional
+        Points (metres) strictly inside the thorax, off every surface, that TetGen keeps
+        as vertices (the bone lattice, :mod:`meshgen.tetra.bone`).
 
     Returns
     -------
@@ -134,6 +139,9 @@ def tetrahedralize(
     offsets = np.cumsum([0] + [s.points.shape[0] for s in surfaces])
     points = np.concatenate([s.points for s in surfaces])
     faces = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
+    if interior_points is not None and len(interior_points):
+        # vertices of no facet: TetGen inserts them and keeps them
+        points = np.concatenate([points, np.asarray(interior_points, dtype=np.float64)])
     markers = np.concatenate(
         [thorax.markers + SKIN_OFFSET]
         + [
@@ -206,6 +214,7 @@ def build_forward_mesh(
     sizes: str | MeshSizes = "default",
     improve: bool = True,
     check: bool = True,
+    interior_points: np.ndarray | None = None,
 ) -> TetMesh:
     """The forward mesh: thorax with the organs (lungs) as regions, improved.
 
@@ -224,6 +233,8 @@ def build_forward_mesh(
     check : bool
         Check the surfaces first (:func:`meshgen.surface.check_surfaces`): TetGen
         crashes or fails on intersecting surfaces, this says which and where.
+    interior_points : ndarray, optional
+        Extra vertices (metres) inside the thorax (:func:`tetrahedralize`).
 
     Raises
     ------
@@ -257,6 +268,7 @@ def build_forward_mesh(
         thorax, organs, organ_regions,
         max_volume=_region_volumes(sizes, organ_regions),
         radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+        interior_points=interior_points,
     )  # fmt: skip
     return _improved(mesh, improve, "forward")
 
@@ -483,9 +495,12 @@ def mesh_labels(
     sizes = get_sizes(sizes)
     organs = tuple(int(o) for o in organs)
     t0 = time.perf_counter()
-    cleaned, cropped = clear_crop_ends(labels, organs, sizes.thorax_edge)
-    cleaned, dropped = drop_small_pieces(cleaned, organs, sizes.min_piece_ml)
-    surfaces = extract_surfaces(cleaned, sizes, organs=organs)
+    # bone as tets (sizes.bone_spacing): no bone surface, its tets taken from the labels
+    tet_bone = L.BONE in organs and sizes.bone_spacing > 0
+    with_surface = tuple(o for o in organs if not (tet_bone and o == L.BONE))
+    cleaned, cropped = clear_crop_ends(labels, with_surface, sizes.thorax_edge)
+    cleaned, dropped = drop_small_pieces(cleaned, with_surface, sizes.min_piece_ml)
+    surfaces = extract_surfaces(cleaned, sizes, organs=with_surface)
     organ_volumes = _organ_volumes(surfaces, cleaned, dropped, cropped)
     if dropped:
         surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
@@ -497,6 +512,7 @@ def mesh_labels(
         t1 = time.perf_counter()
     # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new.
     check = prepare_surfaces is not None
+    lattice = mesh_bone_lattice(surfaces, labels, sizes.bone_spacing) if tet_bone else None
     # The inverse mesh is independent of the forward one: a forked child makes it meanwhile
     # (the same mesh as made here; "inverse" is then the time waited for it afterwards).
     with ForkedCall(
@@ -504,9 +520,11 @@ def mesh_labels(
     ) as inverse:
         fwd = build_forward_mesh(
             surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes,
-            improve=improve, check=check,
+            improve=improve, check=check, interior_points=lattice,
         )  # fmt: skip
         fwd = split_blood(fwd, surfaces)
+        if tet_bone:
+            fwd, organ_volumes[L.NAMES[L.BONE]], surfaces = _bone_tets(fwd, labels, surfaces)
         t2 = time.perf_counter()
         inv = inverse.result()
     t3 = time.perf_counter()
@@ -514,6 +532,21 @@ def mesh_labels(
     return ThoraxMeshes(
         surfaces=surfaces, forward=fwd, inverse=inv, timings=timings, organ_volumes=organ_volumes
     )
+
+
+def _bone_tets(fwd: TetMesh, labels: Volume, surfaces):
+    """``fwd`` with its bone tets (:func:`meshgen.tetra.bone.assign_label_region`), the
+    bone's volume chain for :attr:`ThoraxMeshes.organ_volumes` and the surfaces with the
+    bone's label volume among their ``segmented_volumes``."""
+    fwd, stats = assign_label_region(fwd, labels, L.BONE, from_region=L.SOFT_TISSUE)
+    chain = {
+        "labels_ml": stats["labels_ml"], "crop_ends_ml": 0.0, "dropped_ml": 0.0,
+        # the labels inside the soft tissue (not in the lungs or heart, not cut by the skin)
+        "smoothed_ml": stats["meshable_ml"], "cleared_ml": stats["meshable_ml"],
+        "grown_mm": 0.0, "dice": stats["dice"], "threshold": stats["threshold"],
+    }  # fmt: skip
+    seg = {**surfaces.segmented_volumes, L.NAMES[L.BONE]: stats["labels_ml"]}
+    return fwd, chain, dataclasses.replace(surfaces, segmented_volumes=seg)
 
 
 def volume_comparison(meshes: ThoraxMeshes) -> dict[str, dict[str, float]]:

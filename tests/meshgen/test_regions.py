@@ -71,6 +71,10 @@ def test_sizes_give_heart_and_bone_their_own_edges_and_volumes():
         s.with_(organ_gap=0.0)
     with pytest.raises(Exception, match="organ_gap_ratio"):
         s.with_(organ_gap_ratio=-0.1)
+    # bone as tets by default, with a lattice finer in the finer presets
+    assert get_sizes("ultra-fine").bone_spacing < s.bone_spacing < get_sizes("coarse").bone_spacing
+    with pytest.raises(Exception, match="bone_spacing"):
+        s.with_(bone_spacing=-1.0)
     # the heart's gap to the lungs grows with its edge (flat tets in a thin gap)
     assert s.gap_of(L.HEART) == pytest.approx(s.organ_gap_ratio * s.heart_edge)
     assert s.with_(organ_gap=5.0).gap_of(L.HEART) == 5.0
@@ -132,19 +136,23 @@ def test_heart_and_bone_become_regions_with_their_volumes(organ_meshes):
     counts = np.bincount(np.asarray(lab.data).ravel(), minlength=8) * lab.voxel_volume_ml
     assert vol["heart"]["segmented_ml"] == pytest.approx(counts[L.HEART], rel=1e-6)
     assert abs(vol["heart"]["relative"]) < 0.03
-    # bone loses what the gaps cut off; the mesh matches the cleared mask
-    assert abs(vol["bone"]["relative_cleared"]) < 0.03
-    assert vol["bone"]["cleared_ml"] < vol["bone"]["segmented_ml"]
+    # bone as tets (sizes.bone_spacing): the labels' volume in the soft tissue, which is
+    # nearly all of it (what lies outside the smooth skin or in the lungs is not)
+    assert abs(vol["bone"]["relative_cleared"]) < 0.01
+    assert abs(vol["bone"]["relative"]) < 0.03
+    assert vol["bone"]["cleared_ml"] <= vol["bone"]["segmented_ml"]
+    assert m.organ_volumes["bone"]["dice"] > 0.7
     # the lungs are not changed by the extra organs
     for lung in ("right_lung", "left_lung"):
         assert abs(vol[lung]["relative"]) < 0.03
 
 
 @pytest.mark.slow
-def test_bone_keeps_its_gap_to_skin_and_lungs(organ_meshes):
-    _, m = organ_meshes
+def test_bone_keeps_its_gap_to_skin_and_lungs():
+    # bone as a closed surface (bone_spacing 0)
+    sizes = get_sizes("coarse").with_(bone_spacing=0.0)
+    m = mesh_labels(phantom_labels_with_heart(), sizes, organs=parse_regions("bone"))
     s = m.surfaces
-    sizes = get_sizes("coarse")
     bone = next(o for o, r in zip(s.organs, s.organ_regions, strict=True) if r == L.BONE)
     # the gap holds between the smooth surfaces; each triangulation may give up a fraction
     # of a mm of it (volume-restoring offset, chords), so half of it is what is checked

@@ -48,12 +48,10 @@ def _surface(surfaces, region):
     )
 
 
-def test_vessels_take_the_whole_gap_from_the_heart():
+def test_other_organ_pairs_split_their_gap():
     s = get_sizes("coarse")
-    pair = max(s.gap_of(L.HEART), s.gap_of(L.GREAT_VESSELS))
-    assert s.pair_gap(L.GREAT_VESSELS, L.HEART) == pair
-    assert s.pair_gap(L.HEART, L.GREAT_VESSELS) == 0.0
-    # other pairs still split the gap
+    # heart and vessels are one blood surface: no pair gap of theirs is used; any other
+    # pair steps apart by half of the larger gap each
     assert s.pair_gap(L.HEART, L.BONE) == pytest.approx(
         0.5 * max(s.gap_of(L.HEART), s.gap_of(L.BONE))
     )
@@ -94,9 +92,9 @@ def test_grow_to_volume_gives_back_the_gap_and_keeps_it():
 
 def test_growing_organs_are_lined_first():
     s = get_sizes("default")
-    organs = (L.BONE, L.HEART, L.GREAT_VESSELS)
-    # the vessels are lined against where the heart grew to, bone against both
-    assert _lining_order(organs, s) == [L.HEART, L.GREAT_VESSELS, L.BONE]
+    # bone is lined against where the heart (the blood surface) or the vessels grew to
+    assert _lining_order((L.BONE, L.HEART), s) == [L.HEART, L.BONE]
+    assert _lining_order((L.BONE, L.GREAT_VESSELS), s) == [L.GREAT_VESSELS, L.BONE]
     assert _lining_order((L.BONE,), s) == [L.BONE]
 
 
