@@ -98,6 +98,13 @@ class MeshSizes:
         gives the piece back its label volume (:func:`meshgen.surface.levels.keep_piece_volumes`;
         the opening and the Gaussian took 29 % of the LIDC bone; 0 turns it off). LIDC:
         median 1.1 mm, at most 2.0 mm with the 1.5 mm smoothing (3 mm CT: 1.2, 2.1 mm).
+    bone_spacing : float
+        Bone as a region of the tets instead of a surface (:mod:`meshgen.tetra.bone`): the
+        spacing (mm) of the lattice of points TetGen is given over the bone labels, whose
+        tets are then assigned to bone by the labels until they hold the labels' volume.
+        0 meshes bone as a closed surface with ``bone_edge``, ``bone_sigma`` and the gaps.
+        LIDC, default sizes, no electrodes: the surface kept 69 % of the 3 mm CT's bone
+        labels (Dice 0.73); 6 mm tets keep 99.6 % (Dice 0.89), 7 mm 99.8 % (0.87).
     """
 
     thorax_edge: float = 15.0
@@ -124,6 +131,7 @@ class MeshSizes:
     min_piece_ml: float = 0.5
     bone_sigma: float = 1.0
     bone_level_shift: float = 1.5
+    bone_spacing: float = 6.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -149,6 +157,8 @@ class MeshSizes:
             raise TetgenError(f"organ_gap_ratio={self.organ_gap_ratio!r} must be in [0, 1]")
         if not self.bone_level_shift >= 0:
             raise TetgenError(f"bone_level_shift={self.bone_level_shift!r} must be >= 0")
+        if not self.bone_spacing >= 0:
+            raise TetgenError(f"bone_spacing={self.bone_spacing!r} must be >= 0 (0: a surface)")
         if not self.min_piece_ml >= 0:
             raise TetgenError(f"min_piece_ml={self.min_piece_ml!r} must be >= 0")
         if not self.lung_close_radius >= 0:
@@ -217,7 +227,7 @@ PRESETS: dict[str, MeshSizes] = {
         thorax_edge=20.0, lung_edge=15.0, inverse_edge=30.0, tissue_volume=20.0,
         lung_volume=15.0, inverse_volume=40.0, clearance=5.0, sigma=3.0, work_spacing=3.0,
         lung_close_radius=2.5, heart_edge=15.0, bone_edge=9.0, heart_volume=15.0,
-        bone_volume=4.0, organ_gap=3.0, bone_sigma=1.5,
+        bone_volume=4.0, organ_gap=3.0, bone_sigma=1.5, bone_spacing=9.0,
     ),
     # Paper scale: about 45-60 k forward tets, 6-9 k inverse tets (with 2 x 16 electrodes).
     "default": MeshSizes(),
@@ -227,6 +237,7 @@ PRESETS: dict[str, MeshSizes] = {
         lung_volume=0.4, inverse_volume=8.0, clearance=3.0, work_spacing=1.2,
         min_dihedral=12.0, electrode_ratio=1.0 / 3.0, lung_close_radius=2.5,
         heart_edge=5.5, bone_edge=4.0, heart_volume=0.4, bone_volume=0.15, organ_gap=1.5,
+        bone_spacing=4.0,
     ),
 }  # fmt: skip
 
