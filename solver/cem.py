@@ -32,7 +32,7 @@ from solver.assembly import StiffnessPattern
 from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
 from solver.model import ForwardModel
-from solver.sorting import run_starts, sorted_unique, sorted_with_order, stable_argsort
+from solver.sorting import run_starts, sorted_unique, stable_argsort
 from solver.topology import face_keys
 
 log = logging.getLogger(__name__)
@@ -381,7 +381,7 @@ class CemSystem:
             on_pattern(n_cem, upper_indptr, upper_indices)
 
         # the upper entry of every key: of its unique pair, nu for the ground's pairs
-        _, order = sorted_with_order(keys, drop + 1)
+        order = stable_argsort(keys, drop + 1)
         pair_id = np.cumsum(new)  # 1 + unique pair of each sorted key
         pair_id -= 1
         slots = np.empty(keys.size, dtype=np.int64)

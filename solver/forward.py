@@ -249,8 +249,9 @@ def fill_order(model: ForwardModel) -> np.ndarray:
     sys = cem_system(model)
     n_free = model.n_nodes - 1  # the reduced unknowns: nodes without the ground, then CEM
     nodes = sp.csc_matrix((np.ones(sys.indices.size), sys.indices, sys.indptr))[:n_free, :n_free]
-    # nesdis rather than plain METIS: the same fill (1.45 M against 1.48 M entries on the
-    # extruded thorax) in supernodes PARDISO factors ~30 % faster (0.044 against 0.062 s)
+    # nesdis rather than plain METIS: a little less fill (1.45 M against 1.48 M entries on
+    # the extruded thorax) and PARDISO's factorisation + half solves 5-7 % faster
+    # (interleaved runs, extruded thorax and Visible Human thorax)
     order = sys.keep[fill_ordering(nodes, ordering="nesdis")]
     return np.append(order, model.gnd_node)
 

@@ -34,6 +34,12 @@ def sorted_unique(a: np.ndarray) -> np.ndarray:
     return s[keep]
 
 
+def _int_keys(keys: np.ndarray) -> np.ndarray:
+    """``keys`` flat, as int32 (kept: the packing widens them) or int64."""
+    keys = np.asarray(keys).ravel()
+    return keys if keys.dtype == np.int32 else keys.astype(np.int64, copy=False)
+
+
 def stable_argsort(keys: np.ndarray, key_bound: int) -> np.ndarray:
     """Stable sorting permutation of non-negative integer keys below ``key_bound``.
 
@@ -46,12 +52,13 @@ def stable_argsort(keys: np.ndarray, key_bound: int) -> np.ndarray:
     >>> stable_argsort(np.array([5, 1, 5, 0]), 6).tolist()
     [3, 1, 0, 2]
     """
-    keys = np.asarray(keys, dtype=np.int64).ravel()
+    keys = _int_keys(keys)
     n = keys.size
     shift = max(int(n - 1).bit_length(), 1)
     if int(max(key_bound, 1) - 1).bit_length() + shift > 63:
         return np.argsort(keys, kind="stable")
-    packed = (keys << shift) | np.arange(n, dtype=np.int64)
+    packed = np.left_shift(keys, shift, dtype=np.int64)  # one new array; the rest in place
+    packed |= np.arange(n, dtype=np.int64)
     packed.sort()
     packed &= (1 << shift) - 1
     return packed
@@ -69,13 +76,14 @@ def sorted_with_order(keys: np.ndarray, key_bound: int) -> tuple[np.ndarray, np.
     >>> s.tolist(), order.tolist()
     ([0, 1, 5, 5], [3, 1, 0, 2])
     """
-    keys = np.asarray(keys, dtype=np.int64).ravel()
+    keys = _int_keys(keys)
     n = keys.size
     shift = max(int(n - 1).bit_length(), 1)
     if int(max(key_bound, 1) - 1).bit_length() + shift > 63:
         order = np.argsort(keys, kind="stable")
         return keys[order], order
-    packed = (keys << shift) | np.arange(n, dtype=np.int64)
+    packed = np.left_shift(keys, shift, dtype=np.int64)
+    packed |= np.arange(n, dtype=np.int64)
     packed.sort()
     sk = packed >> shift
     order = packed
