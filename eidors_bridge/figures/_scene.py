@@ -11,7 +11,6 @@ the camera direction is where the camera sits, seen from the model centre.
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 import subprocess
@@ -128,24 +127,55 @@ sys.exit(0 if img.std() > 1 else 3)
 """
 
 
-@functools.lru_cache(maxsize=1)
+#: The probe of this process: its ``Popen`` while it runs, then its ``result``; ``pid``
+#: tells a forked child that a running probe is its parent's (never waited on there).
+_PROBE_RUN: dict = {}
+
+
+def start_opengl_probe() -> None:
+    """Start the off-screen OpenGL probe of :func:`rendering_backend` in the background.
+
+    A build calls this early (while it meshes) so that the figure processes it forks later
+    inherit the answer instead of each paying the probe's second of CPU. Idempotent.
+    """
+    if _PROBE_RUN.get("pid") == os.getpid():
+        return
+    _PROBE_RUN.clear()
+    _PROBE_RUN["pid"] = os.getpid()
+    env = dict(os.environ)
+    env.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    try:
+        _PROBE_RUN["proc"] = subprocess.Popen(
+            [sys.executable, "-c", _PROBE], env=env, text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        )  # fmt: skip
+    except OSError as exc:
+        _PROBE_RUN["result"] = f"probe failed to run: {exc}"
+
+
 def _probe_opengl() -> str:
     """Empty string when an off-screen OpenGL context works, else the reason.
 
     Runs in a child process because a broken EGL/OSMesa set-up can abort the process
-    instead of raising.
+    instead of raising; once per process (a forked process inherits a finished answer).
     """
-    env = dict(os.environ)
-    env.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    try:
-        r = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
-                           text=True, timeout=120)  # fmt: skip
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"probe failed to run: {exc}"
-    if r.returncode == 0:
-        return ""
-    tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
-    return f"exit code {r.returncode}: {' | '.join(tail)}"
+    if "result" in _PROBE_RUN:
+        return _PROBE_RUN["result"]
+    start_opengl_probe()
+    proc = _PROBE_RUN.pop("proc", None)
+    if proc is not None:
+        try:
+            out, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired as exc:
+            proc.kill()
+            proc.communicate()
+            _PROBE_RUN["result"] = f"probe failed to run: {exc}"
+        else:
+            tail = (err or out).strip().splitlines()[-3:]
+            _PROBE_RUN["result"] = (
+                "" if proc.returncode == 0 else f"exit code {proc.returncode}: {' | '.join(tail)}"
+            )
+    return _PROBE_RUN["result"]
 
 
 def rendering_backend(backend: str = "auto") -> str:

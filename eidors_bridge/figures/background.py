@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from eidors_bridge.figures._scene import rendering_backend, start_opengl_probe
 from eidors_bridge.figures.build import FigureFields, build_figures, figure_fields
 from meshgen.childproc import die_with_parent
 
@@ -146,6 +147,7 @@ def start_model_figures(
     if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
         return []
     fields = _fields(b)
+    rendering_backend("auto")  # the children inherit the answer (see start_opengl_probe)
     return [
         BackgroundFigures(b, Path(work), segmentation=False, fields=fields, only=tuple(g))
         for g in groups
@@ -174,4 +176,6 @@ def start_build_figures(
     """
     if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
         return None
+    # the model figures' OpenGL probe runs beside the meshing, once for all children
+    start_opengl_probe()
     return BackgroundFigures(b, Path(work), **parts)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from eidors_bridge.figures import (
     FigureError,
     TetLocator,
+    _scene,
     animate_time_series,
     axial_slice,
     interpolate_nodes,
@@ -269,6 +271,28 @@ def test_no_opengl_falls_back_or_raises(monkeypatch, caplog):
     assert "no EGL device" in caplog.text
     with pytest.raises(FigureError, match="VTK_DEFAULT_OPENGL_WINDOW"):
         rendering_backend("pyvista")
+
+
+def test_opengl_probe_started_early_runs_once_and_forked_children_inherit_it(monkeypatch):
+    # a build starts the probe while it meshes; its figure children must not probe again
+    monkeypatch.setattr(_scene, "_PROBE_RUN", {})
+    monkeypatch.setattr(_scene, "_PROBE", "import sys; sys.exit(3)")
+    _scene.start_opengl_probe()
+    proc = _scene._PROBE_RUN["proc"]
+    _scene.start_opengl_probe()  # idempotent: the same process
+    assert _scene._PROBE_RUN["proc"] is proc
+    assert _scene._probe_opengl() == "exit code 3: "
+    assert "proc" not in _scene._PROBE_RUN and proc.returncode == 3
+
+    def child(conn):
+        conn.send((_scene._probe_opengl(), "proc" in _scene._PROBE_RUN))
+
+    ctx = mp.get_context("fork")
+    parent, end = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=child, args=(end,))
+    p.start()
+    assert parent.recv() == ("exit code 3: ", False)
+    p.join()
 
 
 def test_face_keys_ignore_vertex_order_at_any_mesh_size():
