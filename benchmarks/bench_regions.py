@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from _common import DATA_DIR, run_recorded
 
+from eidors_bridge.figures.sampling import TetLocator
 from eidors_bridge.pipeline.build import build_models
 from eidors_bridge.pipeline.models import BuildOptions
 from eidors_bridge.pipeline.recovery import lung_recovery
@@ -41,6 +42,7 @@ from meshgen.electrodes import default_layout
 from meshgen.io import read_ct, read_volume, write_labels
 from meshgen.quality import quality_report
 from meshgen.regions import clear_crop_ends, drop_small_pieces
+from meshgen.segment.evaluate import dice
 from meshgen.segment.pipeline import segment_ct
 from meshgen.tetra.mesh import volume_comparison
 from solver.inverse import reconstruct
@@ -88,6 +90,21 @@ def meshable_ml(labels, surfaces, sizes, organ: int) -> float:
     return float(ok.sum()) * cleared.voxel_volume_ml
 
 
+def mesh_dice(mesh, labels, regions) -> dict[str, float]:
+    """Dice of each meshed region against its labels: the label grid's voxel centres in the
+    box of those labels, each given the region of the forward tet it lies in."""
+    data = np.asarray(labels.data)
+    box = np.argwhere(np.isin(data, list(regions)))
+    if box.size == 0:
+        return {}
+    idx = np.indices(box.max(0) - box.min(0) + 1).reshape(3, -1).T + box.min(0)
+    x = (idx @ labels.affine[:3, :3].T + labels.affine[:3, 3]) * 1e-3
+    elem, _ = TetLocator.from_mesh(mesh.nodes, mesh.elems).locate(x)
+    meshed = np.where(elem >= 0, mesh.elem_regions[np.maximum(elem, 0)], 0)
+    truth = data[tuple(idx.T)]
+    return {L.NAMES[r]: dice(meshed == r, truth == r) for r in regions}
+
+
 def _print_build(regions: str, b, secs: float, labels) -> None:
     """One row per model: sizes, quality, volumes; the organs' volume steps below it."""
     m = b.meshed.meshes
@@ -115,6 +132,14 @@ def _print_build(regions: str, b, secs: float, labels) -> None:
             f"{v['smoothed_ml']:.0f}, after the gaps {v['cleared_ml']:.0f} mL "
             f"({100 * (v['cleared_ml'] / v['labels_ml'] - 1):+.1f} % of the labels); labels "
             f"the gaps leave {held:.0f} mL: mesh {100 * (mesh_ml / held - 1):+.1f} %",
+            flush=True,
+        )
+    named = [next(k for k, n in L.NAMES.items() if n == name) for name in m.organ_volumes]
+    if named:
+        scores = mesh_dice(m.forward, labels, named)
+        print(
+            f"{'':18} Dice of the meshed regions on the label grid: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in scores.items()),
             flush=True,
         )
 
