@@ -384,7 +384,8 @@ class ThoraxMeshes:
         ``crop_ends_ml`` (within a skin edge of where the image cuts the body),
         ``dropped_ml`` (pieces below ``min_piece_ml``), ``smoothed_ml`` (the smoothed mask)
         and ``cleared_ml`` (after the gap to skin, lungs and other organs, and the heart's
-        and vessels' growth back into soft tissue), mL; ``grown_mm``: that growth.
+        and vessels' growth back into soft tissue; as one blood surface: their share of
+        it), mL; ``grown_mm``: that growth.
     """
 
     surfaces: object
@@ -484,7 +485,9 @@ def mesh_labels(
         Organ labels meshed as regions (:func:`meshgen.regions.parse_regions`); the lungs
         by default. Heart, vessels and bone get their own edge length, tet volume and a
         gap to the skin and the lungs (``sizes.gap_of``); their pieces below
-        ``sizes.min_piece_ml`` are dropped. The inverse mesh never has organs.
+        ``sizes.min_piece_ml`` are dropped. Heart and vessels chosen together are one
+        blood surface, its tets split between them by the labels (:func:`split_blood`).
+        The inverse mesh never has organs.
 
     Raises
     ------
