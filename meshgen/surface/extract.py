@@ -600,7 +600,10 @@ def extract_surfaces(
     # Coarse voxels need at least 0.6 voxel of smoothing, or their steps stay as bumps.
     sigma = max(sizes.sigma, 0.6 * float(labels.spacing.max()))
     kw = dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
-    body = smoothed_mask(
+    # The thorax mask is smoothed in a forked child while this process smooths the organs
+    # (meshgen.childproc: the same mask as made here; in this process where no fork).
+    body_job = ForkedCall(
+        smoothed_mask,
         labels,
         None,
         close_radius=sizes.close_radius,
@@ -658,9 +661,17 @@ def extract_surfaces(
     def name_of(o: int) -> str:
         return BLOOD_NAME if blood and o == BLOOD[0] else L.NAMES.get(o, f"label_{o}")
 
+    body = body_job.result()
     log.info("masks smoothed in %.2f s", time.perf_counter() - t0)
 
     implicit = {"thorax": ImplicitSurface([(body, 1.0, 0.0)], name="thorax")}
+    # The forward and inverse skins are made in forked children while this process makes
+    # the organs, from here on: the organs' implicit surfaces and handle cuts too (the same
+    # surfaces as made here; should an organ fail too, its error is the one raised).
+    skins = [
+        ForkedCall(surface_from_implicit, implicit["thorax"], edge, "thorax", grid_ratio=2.0)
+        for edge in (sizes.thorax_edge, sizes.inverse_edge)
+    ]
     if blood:
         # the masks the blood region's tets are split by
         for o in BLOOD:
@@ -700,13 +711,6 @@ def extract_surfaces(
             implicit[name], cuts[name] = cut_handles(implicit[name])
 
     t1 = time.perf_counter()
-    # The forward and inverse skins are made in forked children while this process makes
-    # the organs (the same surfaces as made here; should an organ fail too, its error is
-    # the one raised).
-    skins = [
-        ForkedCall(surface_from_implicit, implicit["thorax"], edge, "thorax", grid_ratio=2.0)
-        for edge in (sizes.thorax_edge, sizes.inverse_edge)
-    ]
     organ_surfs = []
     for o in surface_organs:
         name = name_of(o)
