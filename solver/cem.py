@@ -360,8 +360,8 @@ class CemSystem:
         # the sorted keys alone give the pattern; the sorting permutation (for the slots
         # of each element entry) is made after the pattern is handed to on_pattern
         sorted_keys = np.sort(keys)
-        new = run_starts(sorted_keys)
-        ekeys = sorted_keys[new].astype(np.int64)
+        starts = np.flatnonzero(run_starts(sorted_keys))
+        ekeys = sorted_keys[starts].astype(np.int64)
         if ekeys.size and ekeys[-1] == drop:
             ekeys = ekeys[:-1]
         n_edge = ekeys.size
@@ -382,14 +382,14 @@ class CemSystem:
 
         # the upper entry of every key: of its unique pair, nu for the ground's pairs
         order = stable_argsort(keys, drop + 1)
-        pair_id = np.cumsum(new)  # 1 + unique pair of each sorted key
-        pair_id -= 1
         slots = np.empty(keys.size, dtype=np.int64)
-        slots[order] = edge_entry[pair_id]
+        # the sorted keys come in runs, one per unique key (the last may be the ground's)
+        slots[order] = np.repeat(edge_entry[: starts.size], np.diff(starts, append=keys.size))
         diag_entry = upper_indptr.copy()
         diag_entry[-1] = nu  # index -1: the ground's diagonal, dropped
         elem_slot = np.empty((iu.size, m), dtype=np.int64)
-        elem_slot[on_diag] = diag_entry[red_t]
+        for p in np.flatnonzero(on_diag):
+            np.take(diag_entry, red_t[iu[p]], out=elem_slot[p])
         elem_slot[offd] = slots[: key_el.size].reshape(offd.size, m)
         cslot = np.where(cdiag, diag_entry[clo], slots[key_el.size :])
         used = np.zeros(nr + 1, dtype=bool)
