@@ -124,7 +124,12 @@ def _print_build(regions: str, b, secs: float, labels) -> None:
     )
     for name, v in m.organ_volumes.items():
         region = next(k for k, n in L.NAMES.items() if n == name)
-        held = meshable_ml(labels, m.surfaces, m.surfaces.sizes, region)
+        # bone as tets (MeshSizes.bone_spacing) has no surface and no gaps: what it can
+        # hold is its labels in the soft tissue (meshgen.tetra.bone.assign_label_region)
+        if name in m.surfaces.implicit:
+            held = meshable_ml(labels, m.surfaces, m.surfaces.sizes, region)
+        else:
+            held = v["cleared_ml"]
         mesh_ml = vc[name]["mesh_ml"]
         print(
             f"{'':18} {name}: labels {v['labels_ml']:.0f} mL, crop ends "

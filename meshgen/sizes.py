@@ -103,8 +103,9 @@ class MeshSizes:
         spacing (mm) of the lattice of points TetGen is given over the bone labels, whose
         tets are then assigned to bone by the labels until they hold the labels' volume.
         0 meshes bone as a closed surface with ``bone_edge``, ``bone_sigma`` and the gaps.
-        LIDC, default sizes, no electrodes: the surface kept 69 % of the 3 mm CT's bone
-        labels (Dice 0.73); 6 mm tets keep 99.6 % (Dice 0.89), 7 mm 99.8 % (0.87).
+        LIDC 3 mm CT, default sizes, no electrodes: the surface kept 69 % of the bone
+        labels (Dice 0.70 by volume) in 110k tets; 7 mm tets keep 99.6 % (Dice 0.83) in
+        99k tets, 6 mm 99.7 % (0.84) in 122k, 8 mm 99.2 % (0.80) in 80k.
     """
 
     thorax_edge: float = 15.0
@@ -131,7 +132,7 @@ class MeshSizes:
     min_piece_ml: float = 0.5
     bone_sigma: float = 1.0
     bone_level_shift: float = 1.5
-    bone_spacing: float = 6.0
+    bone_spacing: float = 7.0
 
     def __post_init__(self) -> None:
         for name in (

@@ -75,8 +75,10 @@ def bone_lattice(
         ``None``: the triangulation's winding number decides) and whether the points
         must lie inside (the skin) or outside (lungs, heart).
     margin : float, optional
-        Points up to this far (mm) from a voxel centre of ``label`` are kept, so that the
-        tets across the bone's edge have vertices on both sides; default ``h / 2``.
+        Points up to this far (mm) beyond the voxels of ``label`` are kept, so that the
+        tets across the bone's edge have vertices on both sides; default ``h / 4`` (LIDC
+        3 mm CT at 7 mm: 99k tets and a Dice of 0.825 by volume; ``h / 2``: 117k, 0.823;
+        none: 0.81 at 6 mm).
     clearance : float, optional
         Smallest distance (mm) of a point from each surface; default ``h / 2`` (nearer
         points would make tets smaller than the surface's edges there).
@@ -94,7 +96,7 @@ def bone_lattice(
     if not spacing > 0:
         raise TetgenError(f"bone lattice spacing {spacing!r} must be positive (mm)")
     h = float(spacing)
-    margin = 0.5 * h if margin is None else float(margin)
+    margin = 0.25 * h if margin is None else float(margin)
     clearance = 0.5 * h if clearance is None else float(clearance)
     idx = np.argwhere(np.asarray(labels.data) == label)
     if idx.size == 0:

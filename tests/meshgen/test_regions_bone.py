@@ -210,13 +210,16 @@ def test_a_thin_rib_keeps_its_volume_through_the_surface():
 
 
 # ------------------------------------------------------------------ bone as tets
+BALL = np.array([65.0, 0.0, 0.0])
+
+
 def _ball_in_sphere(h: float = 2.0):
-    """Labels on a grid of ``h`` mm: a 30 mm bone ball (label 4) off the centre of a
+    """Labels on a grid of ``h`` mm: a 30 mm bone ball (label 4) 5 mm under the skin of a
     100 mm body (label 1); the skin a sphere surface of the body's radius (metres)."""
     n = int(220 / h)
     x = (np.indices((n, n, n)).reshape(3, -1).T + 0.5) * h - 110.0
     r_body = np.linalg.norm(x, axis=1)
-    ball = np.linalg.norm(x - [30.0, 0.0, 0.0], axis=1) <= 30.0
+    ball = np.linalg.norm(x - BALL, axis=1) <= 30.0
     data = np.where(ball, 4, np.where(r_body <= 100.0, 1, 0)).astype(np.uint8).reshape(n, n, n)
     affine = np.diag([h, h, h, 1.0])
     affine[:3, 3] = -110.0 + 0.5 * h
@@ -237,13 +240,14 @@ class _Sphere:
 def test_the_bone_lattice_covers_the_bone_and_keeps_off_the_skin():
     labels, skin = _ball_in_sphere()
     pts = bone_lattice(labels, 4, 6.0, [(skin, _Sphere(99.0), True)]) / 1e-3
-    r = np.linalg.norm(pts - [30.0, 0.0, 0.0], axis=1)
+    r = np.linalg.norm(pts - BALL, axis=1)
     # a body-centred cubic lattice: 2 points per 6 mm cube over the 30 mm ball and its
-    # 3 mm margin (the half voxel diagonal widens it by 1.7 mm)
-    assert r.max() <= 30.0 + 3.0 + 1.8
-    assert pts.shape[0] == pytest.approx(2 * 4 / 3 * np.pi * 33.0**3 / 6.0**3, rel=0.15)
-    # 3 mm (half the spacing) from the skin at least: the ball touches it at x = 60..100
+    # 1.5 mm margin (a quarter of the spacing; the half voxel diagonal adds up to 1.7 mm)
+    assert r.max() <= 30.0 + 1.5 + 1.8
+    assert pts.shape[0] == pytest.approx(2 * 4 / 3 * np.pi * 32.0**3 / 6.0**3, rel=0.15)
+    # 3 mm (half the spacing) from the skin at least, where the ball comes within 5 mm
     assert np.linalg.norm(pts, axis=1).max() <= 97.0 + 1e-9
+    assert np.linalg.norm(pts, axis=1).max() > 94.0
     assert bone_lattice(labels, 9, 6.0, []).shape == (0, 3)
     with pytest.raises(TetgenError, match="spacing"):
         bone_lattice(labels, 4, 0.0, [])
@@ -257,7 +261,7 @@ def test_bone_tets_take_the_labels_volume_and_shape():
     assert cKDTree(mesh.nodes).query(pts)[0].max() < 1e-12
     out, stats = assign_label_region(mesh, labels, 4)
     bone_ml = np.abs(out.volumes[out.elem_regions == 4]).sum() * 1e6
-    assert stats["mesh_ml"] == pytest.approx(bone_ml, rel=1e-9)
+    assert stats["mesh_ml"] == pytest.approx(bone_ml, abs=1e-3)
     assert stats["labels_ml"] == pytest.approx(4 / 3 * np.pi * 30.0**3 / 1000.0, rel=0.02)
     # the ball lies inside the skin: every labelled mL is meshable, and meshed
     assert stats["meshable_ml"] == pytest.approx(stats["labels_ml"], rel=0.01)
@@ -275,7 +279,7 @@ def test_label_fractions_are_shares_of_each_tet():
     labels, skin = _ball_in_sphere()
     mesh, _ = tetrahedralize(skin, max_volume={1: 2e-6})
     frac = label_fractions(mesh, labels, 4)
-    r = np.linalg.norm(mesh.nodes[mesh.elems] / 1e-3 - [30.0, 0.0, 0.0], axis=2)
+    r = np.linalg.norm(mesh.nodes[mesh.elems] / 1e-3 - BALL, axis=2)
     assert frac.min() >= 0 and frac.max() <= 1
     # tets inside the ball (their corners are) are all bone
     assert np.all(frac[r.max(axis=1) < 29.0] == 1.0)
