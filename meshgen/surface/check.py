@@ -107,15 +107,23 @@ def _orient(a, b, c, d):
 
 
 def _segment_hits_triangle(p, q, a, b, c):
-    """Strict crossing of segment p-q through triangle a-b-c (all (k, 3))."""
+    """Strict crossing of segment p-q through triangle a-b-c (all (k, 3)).
+
+    The in-triangle test is made only for the segments whose ends lie on opposite sides
+    of the plane (few: most candidate pairs are neighbours that do not cross), on those
+    rows alone; ``_orient`` is elementwise, so the answers are those of testing all rows.
+    """
     s1 = _orient(a, b, c, p)
     s2 = _orient(a, b, c, q)
-    cross = s1 * s2 < 0
-    t1 = _orient(p, q, a, b)
-    t2 = _orient(p, q, b, c)
-    t3 = _orient(p, q, c, a)
-    inside = ((t1 > 0) & (t2 > 0) & (t3 > 0)) | ((t1 < 0) & (t2 < 0) & (t3 < 0))
-    return cross & inside
+    out = s1 * s2 < 0
+    rows = np.flatnonzero(out)
+    if rows.size:
+        p, q, a, b, c = p[rows], q[rows], a[rows], b[rows], c[rows]
+        t1 = _orient(p, q, a, b)
+        t2 = _orient(p, q, b, c)
+        t3 = _orient(p, q, c, a)
+        out[rows] = ((t1 > 0) & (t2 > 0) & (t3 > 0)) | ((t1 < 0) & (t2 < 0) & (t3 < 0))
+    return out
 
 
 def intersecting_pairs(
@@ -146,10 +154,17 @@ def intersecting_pairs(
     pairs = candidate_pairs(points, faces, cell, among)
     if pairs.size == 0:
         return pairs
+    # Boxes of the faces first (a face is in many candidate pairs; the minimum of three
+    # vertices is exact, so the same pairs pass as with boxes made per pair), and the
+    # vertices gathered only for the pairs whose boxes overlap.
+    corner = points[faces]
+    lo = np.minimum(np.minimum(corner[:, 0], corner[:, 1]), corner[:, 2])
+    hi = np.maximum(np.maximum(corner[:, 0], corner[:, 1]), corner[:, 2])
+    a, b = pairs[:, 0], pairs[:, 1]
+    overlap = np.all(lo[a] <= hi[b], axis=1) & np.all(lo[b] <= hi[a], axis=1)
+    pairs = pairs[overlap]
     fa, fb = faces[pairs[:, 0]], faces[pairs[:, 1]]
-    pa, pb = points[fa], points[fb]
-    overlap = np.all(pa.min(1) <= pb.max(1), axis=1) & np.all(pb.min(1) <= pa.max(1), axis=1)
-    pairs, fa, fb, pa, pb = pairs[overlap], fa[overlap], fb[overlap], pa[overlap], pb[overlap]
+    pa, pb = corner[pairs[:, 0]], corner[pairs[:, 1]]
     shared = (fa[:, :, None] == fb[:, None, :]).sum(axis=(1, 2))
     hit = np.zeros(pairs.shape[0], dtype=bool)
 
