@@ -2,10 +2,10 @@
 
 Run ``python benchmarks/bench_mesh_stage.py [--ct PATH]``. Reads and segments the full
 LIDC CT once (as ``thoraxmesh build CT --ring-z 0.40 0.60`` does), then runs
-:func:`meshgen.thorax.mesh_thorax` twice in this process: as the build does (the forward
-and inverse skins remeshed, the inverse skin's electrodes imprinted and the inverse mesh
-made in forked children, :class:`meshgen.childproc.ForkedCall`) and with every step in
-the process itself. Prints
+:func:`meshgen.thorax.mesh_thorax` twice in this process: as the build does (the thorax
+mask smoothed beside the organ masks, the forward and inverse skins remeshed, the inverse
+skin's electrodes imprinted and the inverse mesh made in forked children,
+:class:`meshgen.childproc.ForkedCall`) and with every step in the process itself. Prints
 wall and CPU seconds (this process and its children) per run with its sub-steps and the
 load average, and checks that both runs made the same forward and inverse meshes (hash of
 nodes and elements; the lungs-only LIDC forward mesh is cc4b57de05ca0d13).
