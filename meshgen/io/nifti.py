@@ -139,9 +139,13 @@ def read(path: str | Path, spacing=None) -> Volume:
         return volume
     # scaled after the reorientation: its transposing copy moves the stored int16 voxels,
     # half the bytes of float32 (1.6x faster on the LIDC CT, the same values)
-    scaled = volume.data.astype(np.float32)
-    scaled *= np.float32(slope)
-    scaled += np.float32(inter)
+    # the cast fused into the first operation (the same float32 numbers as casting first),
+    # and no multiplication by a slope of 1 (the LIDC CT's): one pass over the voxels
+    if slope == 1.0:
+        scaled = np.add(volume.data, np.float32(inter), dtype=np.float32)
+    else:
+        scaled = np.multiply(volume.data, np.float32(slope), dtype=np.float32)
+        scaled += np.float32(inter)
     return Volume(scaled, volume.affine, volume.meta)
 
 

@@ -57,3 +57,19 @@ def test_stream_ending_before_the_voxels_names_the_bytes(tmp_path):
     f.write_bytes(gzip.compress(raw[: len(raw) - 100]))
     with pytest.raises(CTReadError, match=r"not a readable NIfTI file .*bytes the header"):
         read_ct(f)
+
+
+@pytest.mark.parametrize("slope, inter", [(1.0, -1024.0), (0.5, -1000.0)])
+def test_scaling_gives_the_cast_then_scaled_voxels(tmp_path, slope, inter):
+    img = _image()
+    img.header.set_slope_inter(slope, inter)
+    nib.save(img, str(tmp_path / "s.nii"))
+    got = read_ct(tmp_path / "s.nii").data
+    raw = np.asarray(_image().dataobj)  # the stored int16 voxels (seeded)
+    ref = raw.astype(np.float32)
+    ref *= np.float32(slope)
+    ref += np.float32(inter)
+    # the reader reorients (LPS-like storage): the same values, in another order
+    assert got.dtype == np.float32
+    assert np.array_equal(np.sort(got.ravel()), np.sort(ref.ravel()))
+    assert raw.dtype == np.int16
