@@ -81,9 +81,23 @@ def _lam(xf: np.ndarray, gc: np.ndarray, hc: np.ndarray) -> np.ndarray:
     return out
 
 
+def _max4(lam: np.ndarray) -> np.ndarray:
+    """Per plane, the largest coordinate of the four vertices: (p, 4) from (p, 4, 4).
+
+    Three elementwise maxima of (p, 4) slices, about twice as fast as a reduction over the
+    middle axis of the (p, 4, 4) array.
+    """
+    return np.maximum(np.maximum(lam[:, 0], lam[:, 1]), np.maximum(lam[:, 2], lam[:, 3]))
+
+
+def _min4(lam: np.ndarray) -> np.ndarray:
+    """Per plane, the smallest coordinate of the four vertices (see :func:`_max4`)."""
+    return np.minimum(np.minimum(lam[:, 0], lam[:, 1]), np.minimum(lam[:, 2], lam[:, 3]))
+
+
 def _separated(lam: np.ndarray) -> np.ndarray:
     """True where one plane has every vertex on or behind it (zero-volume overlap)."""
-    return np.any(np.all(lam <= _EPS, axis=1), axis=1)
+    return np.any(_max4(lam) <= _EPS, axis=1)
 
 
 def _bfs_pairs(xf, gc, hc, nb, seeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,12 +119,13 @@ def _bfs_pairs(xf, gc, hc, nb, seeds) -> tuple[np.ndarray, np.ndarray, np.ndarra
         out_f.append(f)
         out_c.append(c)
         out_l.append(lam)
-        cross = np.any(lam < -_EPS, axis=1) & (nb[c] >= 0)  # (p, 4) faces to step over
+        cross = (_min4(lam) < -_EPS) & (nb[c] >= 0)  # (p, 4) faces to step over
         pi, fj = np.nonzero(cross)
         key = sorted_unique(f[pi] * n_c + nb[c[pi], fj])
         pos = np.minimum(np.searchsorted(visited, key), visited.size - 1)
         new = key[visited[pos] != key]
-        visited = np.sort(np.concatenate([visited, new]))
+        # two sorted runs: the stable sort (timsort) merges them in linear time
+        visited = np.sort(np.concatenate([visited, new]), kind="stable")
         f, c = new // n_c, new % n_c
     return np.concatenate(out_f), np.concatenate(out_c), np.concatenate(out_l)
 
@@ -271,7 +286,7 @@ def tet_intersection_fractions(
 
 def _pair_fractions(fi, ci, lam, xc, gf, hf):
     """(rows, cols, fractions) for candidate pairs with fine vertices ``lam``."""
-    full = np.all(lam >= -_EPS, axis=(1, 2))
+    full = np.all(_min4(lam) >= -_EPS, axis=1)
     part = np.flatnonzero(~full)
     # Coarse vertices in fine barycentric coordinates: a fine face plane may separate.
     mu = _lam(xc[ci[part]], gf[fi[part]], hf[fi[part]])

@@ -33,20 +33,23 @@ def positive_fraction(f: np.ndarray) -> np.ndarray:
     [0.125, 0.5, 1.0]
     """
     s = -np.sort(-f, axis=1)  # descending: s0 >= s1 >= s2 >= s3
-    a, b, c, d = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
     n_in = (s >= 0).sum(axis=1)
     out = np.where(n_in == 4, 1.0, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        one = a**3 / ((a - b) * (a - c) * (a - d))
-        two = (
-            a * a / ((a - c) * (a - d))
-            - a * b * c / ((a - c) * (a - d) * (b - c))
-            - b * b * d / ((a - d) * (b - c) * (b - d))
-        )
-        three = 1.0 - (-d) ** 3 / ((a - d) * (b - d) * (c - d))
-    out = np.where(n_in == 1, one, out)
-    out = np.where(n_in == 2, two, out)
-    out = np.where(n_in == 3, three, out)
+    # each formula on its own rows only (a third of the arithmetic of all three on all
+    # rows, and no divisions by the zeros of the other cases)
+    i = np.flatnonzero(n_in == 1)
+    a, b, c, d = s[i].T
+    out[i] = a**3 / ((a - b) * (a - c) * (a - d))
+    i = np.flatnonzero(n_in == 2)
+    a, b, c, d = s[i].T
+    out[i] = (
+        a * a / ((a - c) * (a - d))
+        - a * b * c / ((a - c) * (a - d) * (b - c))
+        - b * b * d / ((a - d) * (b - c) * (b - d))
+    )
+    i = np.flatnonzero(n_in == 3)
+    a, b, c, d = s[i].T
+    out[i] = 1.0 - (-d) ** 3 / ((a - d) * (b - d) * (c - d))
     return out
 
 
