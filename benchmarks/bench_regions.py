@@ -24,6 +24,8 @@ from __future__ import annotations
 import argparse
 import inspect
 import logging
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -105,7 +107,16 @@ def mesh_dice(mesh, labels, regions) -> dict[str, float]:
     return {L.NAMES[r]: dice(meshed == r, truth == r) for r in regions}
 
 
-def _print_build(regions: str, b, secs: float, labels) -> None:
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of the children it has reaped (the forked ones)."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _print_build(regions: str, b, secs: float, labels, cpu: float = float("nan")) -> None:
     """One row per model: sizes, quality, volumes; the organs' volume steps below it."""
     m = b.meshed.meshes
     q = quality_report(m.forward)
@@ -119,7 +130,8 @@ def _print_build(regions: str, b, secs: float, labels) -> None:
     print(
         f"{regions:18} {q.n_tets:8d} {100 * q.dihedral_in_band:8.3f} "
         f"{q.n_aspect_gt10:6d} {secs:7.0f}  {vols}; meshing "
-        f"{b.timings.get('meshes and electrodes', float('nan')):.0f} s",
+        f"{b.timings.get('meshes and electrodes', float('nan')):.0f} s; CPU {cpu:.0f} s "
+        f"(load {os.getloadavg()[0]:.1f})",
         flush=True,
     )
     for name, v in m.organ_volumes.items():
@@ -182,11 +194,11 @@ def main(argv=None) -> int:
                 hyperparameter="lcurve" if regions == "lungs" else 0.03,
                 input_kind="labels",
             )
-            t = time.perf_counter()
+            t, c = time.perf_counter(), cpu_seconds()
             b = build_models(path, opts)
             secs = time.perf_counter() - t
             built[regions] = (b, secs)
-            _print_build(regions, b, secs, labels)
+            _print_build(regions, b, secs, labels, cpu=cpu_seconds() - c)
     base, _ = built["lungs"]
     inv = base.inv_model
     sims = {

@@ -28,6 +28,7 @@ from scipy import ndimage
 
 from meshgen import labels as L
 from meshgen.errors import MeshgenError
+from meshgen.segment.morph import mask_box
 from meshgen.types import Volume
 
 __all__ = [
@@ -135,7 +136,10 @@ def drop_small_pieces(
     for o in organs:
         if o in REGION_GROUPS["lungs"]:
             continue
-        comp, n = ndimage.label(data == o, structure=np.ones((3, 3, 3), dtype=bool))
+        # labelled on the organ's box only (the heart's is a fiftieth of the LIDC grid)
+        mask = data == o
+        box = mask_box(mask) or (slice(0, 0),) * 3
+        comp, n = ndimage.label(mask[box], structure=np.ones((3, 3, 3), dtype=bool))
         counts = np.bincount(comp.ravel(), minlength=n + 1)[1:]
         small = np.flatnonzero(counts * vox < min_ml) + 1
         name = L.NAMES.get(int(o), f"label_{o}")
@@ -147,7 +151,7 @@ def drop_small_pieces(
         if small.size:
             if out is None:
                 out = data.copy()
-            out[np.isin(comp, small)] = L.SOFT_TISSUE
+            out[box][np.isin(comp, small)] = L.SOFT_TISSUE
             log.info(
                 "%s: dropped %d of %d pieces below %.2g mL (%.2f mL in all) as soft tissue",
                 name,

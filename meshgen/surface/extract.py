@@ -38,7 +38,7 @@ from meshgen.segment.topology import mask_topology
 from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
 from meshgen.surface.carve import carve_balls
 from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
-from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
+from meshgen.surface.field import ImplicitSurface, SmoothedMask, affine_rows, smoothed_mask
 from meshgen.surface.genus import GENUS_ZERO_REGIONS, check_genus, cut_handles
 from meshgen.surface.levels import keep_piece_volumes
 from meshgen.surface.remesh import remesh
@@ -532,25 +532,32 @@ def _grow_to_volume(
     def grown(d: float) -> ImplicitSurface:
         return ImplicitSurface([(mask, sign, offset - d), *implicit.terms[1:]], implicit.name)
 
-    if implicit.volume() >= target:
-        return implicit, 0.0
     top = grown(max_grow)
-    if top.volume() < target:
+    # The volume is a count of the primary grid's voxels where f > 0: those the other
+    # terms keep and whose primary distance d0 exceeds offset - d. So the growth is read
+    # off the sorted d0 of the kept voxels (one evaluation instead of a bisection's ten).
+    idx = np.argwhere(mask.values > top.primary_level)
+    d0 = mask.from_fractions(mask.values[tuple(idx.T)])
+    pts = affine_rows(idx, mask.affine[:3, :3], mask.affine[:3, 3]).T
+    kept = d0 > offset - max_grow
+    for m, s, o in implicit.terms[1:]:
+        alive = np.flatnonzero(kept)
+        kept[alive] = s * m.distance(pts[alive]) - o > 0
+    voxel = abs(float(np.linalg.det(mask.affine[:3, :3])))
+    need = int(np.ceil(target / voxel - 1e-9))
+    if np.count_nonzero(kept & (d0 > offset)) >= need:
+        return implicit, 0.0
+    if np.count_nonzero(kept) < need:
         log.info(
             "%s: grown by the most allowed, %.2f mm, it encloses %.1f of %.1f mL",
-            implicit.name, max_grow, top.volume() / 1000.0, target / 1000.0,
+            implicit.name, max_grow, np.count_nonzero(kept) * voxel / 1000.0, target / 1000.0,
         )  # fmt: skip
         return top, max_grow
-    # the volume is a voxel count, a step function of d: bisection to 0.01 mm
-    lo, hi = 0.0, max_grow
-    while hi - lo > 0.01:
-        mid = 0.5 * (lo + hi)
-        if grown(mid).volume() < target:
-            lo = mid
-        else:
-            hi = mid
-    log.info("%s: grown by %.2f mm to the volume of its labels", implicit.name, hi)
-    return grown(hi), hi
+    # the need-th largest d0 is then just inside
+    nth = float(-np.partition(-d0[kept], need - 1)[need - 1])
+    d = float(np.clip(offset - nth + 1e-6, 0.0, max_grow))
+    log.info("%s: grown by %.2f mm to the volume of its labels", implicit.name, d)
+    return grown(d), d
 
 
 def extract_surfaces(
@@ -615,7 +622,8 @@ def extract_surfaces(
     # Heart and vessels both chosen: one blood surface of their union (no gap between
     # them), split into the two regions by their own masks once meshed
     # (meshgen.tetra.split); it has the heart's region id, edge, gaps and growth. Their
-    # own masks are not opened: they only say which organ each tet of the blood is.
+    # own masks are neither opened nor plugged: they only say which organ each tet of the
+    # blood is.
     blood = all(o in organs for o in BLOOD)
     for o in organs:
         lung = o in lungs
@@ -639,7 +647,9 @@ def extract_surfaces(
                 else 0.25 * sizes.edge_of(o)
             ),
             close_radius=sizes.lung_close_radius if lung else 0.0,
-            genus_zero=o in GENUS_ZERO_REGIONS,
+            # (as the split's masks, the heart's tunnels are not plugged: 2.5 s of the
+            # full LIDC CT's smoothing)
+            genus_zero=o in GENUS_ZERO_REGIONS and not (blood and o in BLOOD),
             name=L.NAMES.get(o, f"label_{o}"),
             **o_kw,
         )

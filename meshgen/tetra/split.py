@@ -43,8 +43,10 @@ def split_region(
     The highest-scored tets up to ``share`` of the region's volume become ``new_region``
     (a 1-D search for the score threshold on the cumulative volume). A tet whose face
     neighbours in the region are at least three of the other side is then moved to that
-    side (``smooth_passes`` times, in pairs that keep the volumes): a lone tet across the
-    split would touch its own region along an edge only.
+    side (``smooth_passes`` times), and the tets around an edge where either side touches
+    itself only along the edge join one side: both sides' boundaries are 2-manifolds. What
+    that moves is made up by aiming the cut further (up to four cuts, to 0.2 %), then by
+    moving single tets across it, nearest the threshold first, that pinch no edge.
 
     Parameters
     ----------
@@ -59,14 +61,14 @@ def split_region(
     share : float
         Fraction of the region's volume given away, in (0, 1).
     smooth_passes : int
-        Rounds of the neighbour rule (0: neither it nor the mending).
+        Rounds of the neighbour rule (0: none of the rule, the mending, the balancing).
 
     Returns
     -------
     TetMesh, dict
         The mesh with the new region ids (nodes and tets unchanged) and ``threshold``
         (mm, the score at the cut), ``kept_ml``, ``given_ml``, ``moved`` (tets moved by
-        the neighbour rule and the mending).
+        the neighbour rule, the mending and the balancing).
 
     Raises
     ------
@@ -98,6 +100,8 @@ def split_region(
             break
         aim = float(np.clip(aim + miss, cum[0], cum[-2]))
     given, threshold, moved, _ = best
+    if smooth_passes > 0:
+        moved += _balance(elems, nb, given, score, vol, target, 2e-3 * target)
     regions = mesh.elem_regions.copy()
     regions[sel[given]] = new_region
     info = {
@@ -169,6 +173,46 @@ def _pinched_edges(elems: np.ndarray, nb: np.ndarray, given: np.ndarray) -> np.n
         k, c = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
         keys.append(k[c != 2])
     return np.unique(np.concatenate(keys))
+
+
+def _balance(
+    elems: np.ndarray,
+    nb: np.ndarray,
+    given: np.ndarray,
+    score: np.ndarray,
+    vol: np.ndarray,
+    target: float,
+    tol: float,
+    steps: int = 64,
+) -> int:
+    """Tets across the cut moved one at a time (``given`` changed in place) until the given
+    volume is within ``tol`` of ``target``; tets moved.
+
+    Large tets (coarse sizes: the 3 mm LIDC vessels are a few dozen tets) leave the re-aimed
+    cut off by a tet or two. The tet on the interface nearest the threshold that does not
+    overshoot goes next; one that would pinch an edge stays.
+    """
+    tried = np.zeros(given.size, dtype=bool)
+    moved = 0
+    for _ in range(steps):
+        miss = target - float(vol[given].sum())
+        if abs(miss) <= tol:
+            break
+        more = miss > 0
+        touching = np.where(nb >= 0, given[np.maximum(nb, 0)] != given[:, None], False)
+        cand = np.flatnonzero(
+            (given != more) & touching.any(axis=1) & ~tried & (vol < 2.0 * abs(miss))
+        )
+        if cand.size == 0:
+            break
+        pick = cand[np.argmax(score[cand])] if more else cand[np.argmin(score[cand])]
+        given[pick] = more
+        if _pinched_edges(elems, nb, given).size:
+            given[pick] = not more
+            tried[pick] = True
+        else:
+            moved += 1
+    return moved
 
 
 def _mend_pinched_edges(

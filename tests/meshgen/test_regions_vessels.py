@@ -77,6 +77,7 @@ def test_grow_to_volume_gives_back_the_gap_and_keeps_it():
     grown, d = _grow_to_volume(gapped, target, 3.0)
     assert 0.0 < d < 3.0
     assert grown.volume() == pytest.approx(target, rel=0.01)
+    assert grown.volume() >= target  # the least growth that holds the labels
     # it grew into soft tissue only: nowhere inside it is nearer the lung than the gap
     pts = np.argwhere(np.ones(lab.shape, bool)).astype(float)
     inside = grown.value(pts) > 0
