@@ -33,6 +33,7 @@ from solver.errors import ModelError
 from solver.linsolve import SymbolicCache
 from solver.model import ForwardModel
 from solver.sorting import run_starts, sorted_unique, stable_argsort
+from solver.threads import start_thread
 from solver.topology import face_keys
 
 log = logging.getLogger(__name__)
@@ -299,6 +300,7 @@ class CemSystem:
         model: ForwardModel,
         *,
         on_pattern: Callable[[int, np.ndarray, np.ndarray], object] | None = None,
+        background: bool = False,
     ) -> CemSystem:
         """Resolve electrodes and precompute the sparse structure of ``model``.
 
@@ -309,6 +311,10 @@ class CemSystem:
             Called as ``on_pattern(n_cem, upper_indptr, upper_indices)`` as soon as the
             sparsity pattern is known and before the element matrices are computed, e.g.
             to start a symbolic analysis in another thread meanwhile.
+        background : bool
+            Compute the element gradients and local matrices in a helper thread beside
+            the pattern (numpy releases the GIL in their loops): for a one-shot solve on
+            two cores.  Same results; the default keeps everything in the calling thread.
 
         Raises
         ------
@@ -316,8 +322,10 @@ class CemSystem:
             Degenerate elements, unused nodes, a model in unconnected pieces, or bad
             electrodes (see :func:`resolve_electrodes`).
         """
-        elecs = tuple(resolve_electrodes(model))
         elems = np.asarray(model.elems, dtype=np.int64)
+        # the element matrices need the geometry alone
+        local = start_thread(_element_matrices, model.nodes, elems) if background else None
+        elecs = tuple(resolve_electrodes(model))
         n = model.n_nodes
         cem = [e for e in elecs if e.kind == "cem"]
         n_cem = len(cem)
@@ -402,8 +410,7 @@ class CemSystem:
             )
         _check_connected(upper_indptr, upper_indices, nr, keep, n)
 
-        pattern = StiffnessPattern.build(model.nodes, elems, csr=False)
-        pattern.local_upper_t  # noqa: B018 - computed here, with the rest of the set-up
+        pattern = _element_matrices(model.nodes, elems) if local is None else local.result()
         ok = cslot < nu
         cem_unit = sp.csr_matrix((cv[ok], (cslot[ok], ccol[ok])), shape=(nu, max(n_cem, 1)))
         z = np.array([e.z_contact for e in cem], dtype=np.complex128)
@@ -535,6 +542,13 @@ class CemSystem:
         out = np.zeros((self.n_total, *v_reduced.shape[1:]), dtype=v_reduced.dtype)
         out[self.keep] = v_reduced
         return out
+
+
+def _element_matrices(nodes: np.ndarray, elems: np.ndarray) -> StiffnessPattern:
+    """Gradients, volumes and the entry-major local upper triangles of the elements."""
+    pattern = StiffnessPattern.build(nodes, elems, csr=False)
+    pattern.local_upper_t  # noqa: B018 - computed now, with the rest of the set-up
+    return pattern
 
 
 def _contact_triplets(

@@ -14,7 +14,7 @@ import logging
 import time
 import weakref
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -29,6 +29,7 @@ from solver.linsolve import HAVE_CHOLMOD, Factor, analyze, factorize, fill_order
 from solver.model import ForwardModel
 from solver.sorting import is_permutation
 from solver.stim import check_stimulation
+from solver.threads import start_thread
 
 log = logging.getLogger(__name__)
 
@@ -62,12 +63,13 @@ def cem_system(
 
     The cache is keyed by the model object (models are immutable); it is dropped when the
     model is garbage collected.  ``on_pattern`` is passed to :meth:`CemSystem.build` when
-    the system is built by this call (and not called otherwise).
+    the system is built by this call (and not called otherwise), with ``background``.
     """
     sys = _SYSTEMS.get(model)
     if sys is None:
         t0 = time.perf_counter()
-        sys = CemSystem.build(model, on_pattern=on_pattern)
+        # with a hook this is a one-shot solve: the element matrices in a thread too
+        sys = CemSystem.build(model, on_pattern=on_pattern, background=on_pattern is not None)
         _SYSTEMS[model] = sys
         log.info(
             "built CEM system for %r: %d nodes, %d elems, %d CEM electrodes in %.3f s",
@@ -334,9 +336,7 @@ def _early_analysis(
         if n_cem == 0 or n_cem != model.n_elec:
             return
         perm = _stored_perm(model, indptr.size - 1)
-        ex = ThreadPoolExecutor(max_workers=1)
-        box["analysis"] = ex.submit(_pardiso_analysis, indptr, indices, n_cem, perm)
-        ex.shutdown(wait=False)  # the thread ends with the analysis
+        box["analysis"] = start_thread(_pardiso_analysis, indptr, indices, n_cem, perm)
 
     return start
 

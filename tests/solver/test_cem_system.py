@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from solver import forward
+from solver import ModelError, forward
 from solver import pardiso as pardiso_mod
 from solver.cem import CemSystem
 from solver.examples import box_ring_model, cube_resistor
@@ -129,3 +129,15 @@ def test_no_early_analysis_when_it_would_not_be_used(monkeypatch):
     monkeypatch.setattr(pardiso_mod, "available", lambda: False)
     assert _early_analysis(m, sigma, None, box) is None
     assert not box
+
+
+def test_background_element_matrices_give_the_same_bits_and_errors():
+    m = box_ring_model()
+    sigma = _sigma(m, 1)
+    ref = CemSystem.build(m).upper_data(sigma)
+    assert np.array_equal(CemSystem.build(m.with_(), background=True).upper_data(sigma), ref)
+    nodes = m.nodes.copy()
+    e = m.elems[0]
+    nodes[e[3]] = nodes[e[0]] + 0.5 * (nodes[e[1]] - nodes[e[0]])  # a flat first element
+    with pytest.raises(ModelError, match="degenerate"):
+        CemSystem.build(m.with_(nodes=nodes), background=True)
