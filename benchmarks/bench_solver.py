@@ -229,12 +229,16 @@ def pardiso_stages(fwd: ForwardModel, sig: np.ndarray, repeat: int, sys_: CemSys
     """The first forward's stages with MKL PARDISO, on a foreign mesh and a built model.
 
     The analysis runs in a thread from the moment the pattern is known, beside the rest of
-    the set-up, so the critical path is pattern + max(analysis, rest) + factor (+ block).
+    the set-up (whose element matrices a helper thread computes from the start, as
+    ``forward`` does), so the critical path is pattern + max(analysis, rest) + factor
+    (+ block).
     """
     wall_p, wall_r, mark = [], [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        CemSystem.build(fresh(fwd), on_pattern=lambda *_a: mark.append(time.perf_counter()))
+        CemSystem.build(
+            fresh(fwd), on_pattern=lambda *_a: mark.append(time.perf_counter()), background=True
+        )
         t1 = time.perf_counter()
         wall_p.append(mark[-1] - t0)
         wall_r.append(t1 - mark[-1])
@@ -258,7 +262,8 @@ def pardiso_stages(fwd: ForwardModel, sig: np.ndarray, repeat: int, sys_: CemSys
     print("  |---|---|---|")
     for name, x, y in (
         ("CEM pattern (before the analysis can start)", t_pat, t_pat),
-        ("rest of the set-up + matrix values (beside the analysis)", t_rest, t_rest),
+        ("rest of the set-up + matrix values (element matrices in a helper thread)", t_rest,
+         t_rest),
         ("PARDISO analysis (in a thread)", t_pa, t_oa),
         (f"factorisation (foreign: with the {k} x {k} Schur complement)", t_pf, t_of),
         (f"electrode block ({k} forward half solves)", None, t_ol),
