@@ -7,11 +7,12 @@ import itertools
 
 import numpy as np
 import pytest
+import pyvista as pv
 from scipy import ndimage as ndi
 
 from eidors_bridge.figures.sampling import TetLocator
 from meshgen import labels as L
-from meshgen.errors import TetgenError
+from meshgen.errors import SurfaceError, TetgenError
 from meshgen.io import read_ct
 from meshgen.regions import BLOOD, BLOOD_NAME, parse_regions
 from meshgen.segment.evaluate import dice
@@ -19,10 +20,10 @@ from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
 from meshgen.surface.extract import _grow_to_volume, _lining_order, extract_surfaces
 from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
-from meshgen.surface.genus import region_genus
+from meshgen.surface.genus import check_genus, region_genus
 from meshgen.tetra.mesh import mesh_labels, volume_comparison
 from meshgen.tetra.split import split_region
-from meshgen.types import TetMesh, Volume
+from meshgen.types import TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency
 from tests.meshgen.organ_labels import phantom_labels_with_heart
 
@@ -211,3 +212,19 @@ def test_lidc_heart_and_vessels_mesh_as_two_regions(shared_data):
     truth = d[tuple(idx.T)]
     assert dice(meshed == L.HEART, truth == L.HEART) > 0.88
     assert dice(meshed == L.GREAT_VESSELS, truth == L.GREAT_VESSELS) > 0.77
+
+
+def test_blood_surface_may_have_several_genus_zero_pieces():
+    balls = [pv.Icosphere(radius=0.02, center=(x, 0, 0), nsub=2) for x in (0.0, 0.05)]
+    faces = [b.faces.reshape(-1, 4)[:, 1:] for b in balls]
+    two = TriSurface(
+        np.vstack([b.points for b in balls]),
+        np.vstack([faces[0], faces[1] + balls[0].n_points]),
+        name=BLOOD_NAME,
+    )
+    # a vessel piece the lungs' gap cut off the heart: allowed for the blood surface only
+    assert check_genus([two], [L.HEART], several=(BLOOD_NAME,)) == {
+        BLOOD_NAME: {"genus": [0, 0], "repairs": []}
+    }
+    with pytest.raises(SurfaceError, match="blood surface has 2 pieces"):
+        check_genus([two], [L.HEART])
