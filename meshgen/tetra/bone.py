@@ -32,6 +32,7 @@ from meshgen.surface.check import closest_distance, winding_number
 from meshgen.surface.extract import ThoraxSurfaces
 from meshgen.surface.field import ImplicitSurface
 from meshgen.types import TetMesh, TriSurface, Volume
+from solver.topology import face_adjacency
 
 __all__ = [
     "assign_label_region",
@@ -178,6 +179,7 @@ def assign_label_region(
     *,
     region: int | None = None,
     from_region: int = 1,
+    off_skin: bool = True,
 ) -> tuple[TetMesh, dict[str, float]]:
     """Relabel the ``from_region`` tets richest in ``label`` as ``region`` until they hold
     the labels' volume inside ``from_region``.
@@ -192,6 +194,10 @@ def assign_label_region(
         Region id given to the chosen tets (default ``label``).
     from_region : int
         Only tets of this region change (soft tissue); lungs and heart keep theirs.
+    off_skin : bool
+        Tets with a face on the mesh boundary stay ``from_region``: ribs come within a
+        millimetre of the skin in the labels, and a bone tet there would put an electrode
+        straight onto bone; the volume goes to the next richest tets instead.
 
     Returns
     -------
@@ -214,6 +220,9 @@ def assign_label_region(
         raise TetgenError(
             f"no tet of region {from_region} overlaps label {label}: nothing to assign"
         )
+    if off_skin:
+        inner = (face_adjacency(mesh.elems, mesh.nodes.shape[0]).neighbor[cand] >= 0).all(axis=1)
+        cand, frac, vol = cand[inner], frac[inner], vol[inner]
     # richest first, ties in tet order: the first tets whose volume reaches the target
     order = np.lexsort((cand, -frac))
     cum = np.cumsum(vol[order])

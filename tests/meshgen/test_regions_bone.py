@@ -17,6 +17,7 @@ from meshgen.surface.topology import component_volumes, face_components
 from meshgen.tetra.bone import assign_label_region, bone_lattice, label_fractions, region_dice
 from meshgen.tetra.mesh import tetrahedralize
 from meshgen.types import TriSurface, Volume
+from solver.topology import face_adjacency
 
 pv = pytest.importorskip("pyvista")
 
@@ -213,13 +214,13 @@ def test_a_thin_rib_keeps_its_volume_through_the_surface():
 BALL = np.array([65.0, 0.0, 0.0])
 
 
-def _ball_in_sphere(h: float = 2.0):
-    """Labels on a grid of ``h`` mm: a 30 mm bone ball (label 4) 5 mm under the skin of a
-    100 mm body (label 1); the skin a sphere surface of the body's radius (metres)."""
+def _ball_in_sphere(h: float = 2.0, centre: np.ndarray = BALL):
+    """Labels on a grid of ``h`` mm: a 30 mm bone ball (label 4), by default 5 mm under the
+    skin of a 100 mm body (label 1); the skin a sphere surface of the body's radius (metres)."""
     n = int(220 / h)
     x = (np.indices((n, n, n)).reshape(3, -1).T + 0.5) * h - 110.0
     r_body = np.linalg.norm(x, axis=1)
-    ball = np.linalg.norm(x - BALL, axis=1) <= 30.0
+    ball = np.linalg.norm(x - centre, axis=1) <= 30.0
     data = np.where(ball, 4, np.where(r_body <= 100.0, 1, 0)).astype(np.uint8).reshape(n, n, n)
     affine = np.diag([h, h, h, 1.0])
     affine[:3, 3] = -110.0 + 0.5 * h
@@ -273,6 +274,19 @@ def test_bone_tets_take_the_labels_volume_and_shape():
     assert set(np.unique(out.elem_regions).tolist()) == {1, 4}
     with pytest.raises(TetgenError, match="no tet of region 1 overlaps label 9"):
         assign_label_region(mesh, labels, 9)
+
+
+def test_bone_tets_keep_off_the_skin_and_still_take_the_volume():
+    # the ball reaches through the skin: tets on the skin share its bone
+    labels, skin = _ball_in_sphere(centre=np.array([75.0, 0.0, 0.0]))
+    mesh, _ = tetrahedralize(skin, max_volume={1: 20e-6})
+    on_skin = (face_adjacency(mesh.elems).neighbor < 0).any(axis=1)
+    near, _ = assign_label_region(mesh, labels, 4, off_skin=False)
+    assert np.count_nonzero(on_skin & (near.elem_regions == 4)) > 0
+    out, stats = assign_label_region(mesh, labels, 4)
+    assert not np.any(on_skin & (out.elem_regions == 4))
+    bone_ml = np.abs(out.volumes[out.elem_regions == 4]).sum() * 1e6
+    assert bone_ml == pytest.approx(stats["meshable_ml"], rel=0.03)
 
 
 def test_label_fractions_are_shares_of_each_tet():
