@@ -1,6 +1,7 @@
 """Where ``thoraxmesh build`` spends its time, per stage, with the figures in parallel or not.
 
-Run ``python benchmarks/bench_build_stages.py [--ct PATH] [--profile N]``. Builds the full
+Run ``python benchmarks/bench_build_stages.py [--ct PATH] [--profile N] [--regions LIST]
+[--parallel-only]``. Builds the full
 LIDC CT (2 x 16 electrodes at 0.40 / 0.60, with figures) twice in this process: as
 ``thoraxmesh build`` does (the figures render in child processes while the meshes and the
 inverse model are made, :mod:`eidors_bridge.figures.background`) and with the figures drawn
@@ -10,7 +11,9 @@ the build ran before). Prints each stage's seconds and share, the CPU seconds it
 (the machine is shared: compare shares and CPU seconds, not wall seconds, between runs on a
 busy machine), and checks that both runs made the same forward mesh (node and tet counts and a
 hash of nodes and elements). ``--profile N`` adds the N functions with the most own time
-of the parallel run (cProfile; the figure children are not in it).
+of the parallel run (cProfile; the figure children are not in it). ``--regions`` is
+``build``'s option (default ``lungs``); ``--parallel-only`` makes only the first build, as
+``thoraxmesh build`` runs, and prints its forward mesh's regions and quality.
 """
 
 from __future__ import annotations
@@ -50,18 +53,37 @@ def table(title: str, timings: dict[str, float], total: float, cpu: dict[str, fl
     return rows
 
 
+def print_regions(quality: dict) -> None:
+    """The forward mesh's dihedral band and aspect, and each volume against its labels."""
+    fwd = quality["forward"]
+    print(
+        f"  forward mesh: {fwd['n_tets']:,} tets, {100 * fwd['dihedral_in_band']:.3f} % of "
+        f"dihedrals in band, {fwd['n_aspect_gt10']} with aspect > 10"
+    )
+    for name, v in quality["volumes"].items():
+        print(
+            f"  {name:<16} mesh {v['mesh_ml']:9.1f} mL, labels {v['segmented_ml']:9.1f} mL, "
+            f"{100 * v['relative']:+.2f} %"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", type=Path, default=CT)
     ap.add_argument("--profile", type=int, default=0, metavar="N")
+    ap.add_argument("--regions", default="lungs")
+    ap.add_argument("--parallel-only", action="store_true")
     args = ap.parse_args()
     if not args.ct.exists():
         print(f"no CT at {args.ct}")
         return 1
     # the options exactly as the command line makes them
-    cli = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--out", "unused"]
-    options = options_from_args(build_parser().parse_args(cli))
-    print(f"input {args.ct.name}, 2 rings of 16 at 0.40/0.60, figures on; cores {os.cpu_count()}")
+    cli = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--regions", args.regions]
+    options = options_from_args(build_parser().parse_args([*cli, "--out", "unused"]))
+    print(
+        f"input {args.ct.name}, 2 rings of 16 at 0.40/0.60, regions {args.regions}, figures on; "
+        f"cores {os.cpu_count()}"
+    )
     hashes = {}
     with tempfile.TemporaryDirectory(prefix="bench-build-stages-") as tmp:
         print(f"parallel figures (thoraxmesh build): start, {load()}")
@@ -77,6 +99,12 @@ def main() -> int:
         print("\n".join(table("parallel figures", b.timings, wall, cpu)))
         print(f"  end, {load()}")
         hashes["parallel"] = (b.meshed.meshes.forward, mesh_hash(b.meshed.meshes.forward))
+        if args.parallel_only:
+            quality = json.loads((Path(tmp) / "parallel" / "quality.json").read_text())
+            print_regions(quality)
+            m, h = hashes["parallel"]
+            print(f"forward mesh: {m.nodes.shape[0]:,} nodes, {m.elems.shape[0]:,} tets, hash {h}")
+            return 0
 
         print(f"figures afterwards, in-process (as before): start, {load()}")
         stages = Stages(STAGES, stream=None)
