@@ -23,6 +23,7 @@ from typing import TextIO
 
 import numpy as np
 
+from eidors_bridge.figures.sampling import TetLocator
 from meshgen.io.atomic import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,6 +40,14 @@ RESULTS_DIR = REPO / "docs" / "results"
 def load() -> str:
     """The load averages (1, 5, 15 min) as benchmarks print them next to a timing."""
     return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def voxel_regions(mesh, labels, idx: np.ndarray) -> np.ndarray:
+    """Region of the forward tet each voxel centre ``idx`` (k, 3) of the label grid lies in
+    (0 outside the mesh), to compare meshed regions with the labels voxel by voxel."""
+    x = (idx @ labels.affine[:3, :3].T + labels.affine[:3, 3]) * 1e-3
+    elem, _ = TetLocator.from_mesh(mesh.nodes, mesh.elems).locate(x)
+    return np.where(elem >= 0, mesh.elem_regions[np.maximum(elem, 0)], 0)
 
 
 def mesh_hash(mesh) -> str:

@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import resource
 import time
 
 import numpy as np
-from _common import DATA_DIR, load, run_recorded
+from _common import DATA_DIR, load, run_recorded, voxel_regions
 from scipy import ndimage as ndi
 
-from eidors_bridge.figures.sampling import TetLocator
+from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen import labels as L
 from meshgen.io import read_ct, read_volume
 from meshgen.quality import quality_report
@@ -39,24 +38,12 @@ from meshgen.tetra.mesh import mesh_labels, volume_comparison
 
 CT = DATA_DIR / "ct"
 TS_GROUPS = {"ribs": range(92, 116), "sternum": (116,), "vertebrae": range(25, 51)}
-MM = 1e-3
-
-
-def cpu_seconds() -> float:
-    """User + system CPU of this process and its reaped children (TetGen, the skins)."""
-    a = resource.getrusage(resource.RUSAGE_SELF)
-    b = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def mesh_bone_voxels(mesh, labels, near: np.ndarray) -> np.ndarray:
     """Voxels of the labels' grid (among ``near``) whose centre lies in a bone tet."""
     idx = np.argwhere(near)
-    x = (idx @ labels.affine[:3, :3].T + labels.affine[:3, 3]) * MM
-    elem, _ = TetLocator.from_mesh(mesh.nodes, mesh.elems).locate(x)
-    hit = np.zeros(idx.shape[0], dtype=bool)
-    ok = elem >= 0
-    hit[ok] = mesh.elem_regions[elem[ok]] == L.BONE
+    hit = voxel_regions(mesh, labels, idx) == L.BONE
     out = np.zeros(labels.shape, dtype=bool)
     out[tuple(idx[hit].T)] = True
     return out

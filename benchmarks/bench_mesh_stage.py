@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import sys
 import time
 from pathlib import Path
@@ -25,16 +24,10 @@ from _common import DATA_DIR, load, mesh_hash, run_recorded
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
+from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen import childproc
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
-
-
-def cpu() -> float:
-    """CPU seconds of this process and of its reaped children."""
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> int:
@@ -55,9 +48,9 @@ def main() -> int:
         if not forks:
             childproc.can_fork = lambda: False  # what happens where fork is impossible
         print(f"{name}: start, {load()}")
-        c0, t0 = cpu(), time.perf_counter()
+        c0, t0 = cpu_seconds(), time.perf_counter()
         m = mesh_and_electrodes(source, options)
-        wall, used = time.perf_counter() - t0, cpu() - c0
+        wall, used = time.perf_counter() - t0, cpu_seconds() - c0
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in m.meshes.timings.items())
         print(f"  wall {wall:.1f} s, CPU {used:.1f} s (with children); {steps}")
         print(f"  end, {load()}")

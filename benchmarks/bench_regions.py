@@ -25,17 +25,16 @@ import argparse
 import inspect
 import logging
 import os
-import resource
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from _common import DATA_DIR, run_recorded
+from _common import DATA_DIR, run_recorded, voxel_regions
 
-from eidors_bridge.figures.sampling import TetLocator
 from eidors_bridge.pipeline.build import build_models
 from eidors_bridge.pipeline.models import BuildOptions
+from eidors_bridge.pipeline.progress import cpu_seconds
 from eidors_bridge.pipeline.recovery import lung_recovery
 from eidors_bridge.pipeline.simulate import simulate_lungs
 from meshgen import labels as L
@@ -100,20 +99,9 @@ def mesh_dice(mesh, labels, regions) -> dict[str, float]:
     if box.size == 0:
         return {}
     idx = np.indices(box.max(0) - box.min(0) + 1).reshape(3, -1).T + box.min(0)
-    x = (idx @ labels.affine[:3, :3].T + labels.affine[:3, 3]) * 1e-3
-    elem, _ = TetLocator.from_mesh(mesh.nodes, mesh.elems).locate(x)
-    meshed = np.where(elem >= 0, mesh.elem_regions[np.maximum(elem, 0)], 0)
+    meshed = voxel_regions(mesh, labels, idx)
     truth = data[tuple(idx.T)]
     return {L.NAMES[r]: dice(meshed == r, truth == r) for r in regions}
-
-
-def cpu_seconds() -> float:
-    """CPU seconds of this process and of the children it has reaped (the forked ones)."""
-    own, kids = (
-        resource.getrusage(resource.RUSAGE_SELF),
-        resource.getrusage(resource.RUSAGE_CHILDREN),
-    )
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _print_build(regions: str, b, secs: float, labels, cpu: float = float("nan")) -> None:

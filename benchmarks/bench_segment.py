@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from _common import DATA_DIR, run_recorded
 
+from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen import labels as L
 from meshgen.io import read_ct, read_labels
 from meshgen.phantom import make_phantom
@@ -35,13 +36,6 @@ from meshgen.segment.heart import segment_heart
 from meshgen.segment.pipeline import segment_ct
 
 DATA = DATA_DIR / "ct"
-
-
-def cpu_seconds() -> float:
-    """CPU seconds of this process and its reaped children (segment_ct forks the bone)."""
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def timed_segment(ct, repeat: int):

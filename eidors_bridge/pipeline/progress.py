@@ -18,7 +18,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import IO
 
-__all__ = ["Stages", "format_table"]
+__all__ = ["Stages", "cpu_seconds", "format_table"]
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ class Stages:
         """Time one stage; on failure the bar says which stage failed."""
         done = len(self.timings)
         self._show(f"{self._bar(done)} {name} ...", final=False)
-        t0, c0 = time.perf_counter(), _cpu_seconds()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         try:
             yield
         except BaseException:
@@ -76,7 +76,7 @@ class Stages:
             raise
         dt = time.perf_counter() - t0
         self.timings[name] = dt
-        self.cpu[name] = _cpu_seconds() - c0
+        self.cpu[name] = cpu_seconds() - c0
         log.info("stage %s done in %.2f s", name, dt)
         self._show(f"{self._bar(done + 1)} {name} {dt:.1f} s", final=True)
 
@@ -86,7 +86,7 @@ class Stages:
         return time.perf_counter() - self._t0
 
 
-def _cpu_seconds() -> float:
+def cpu_seconds() -> float:
     """User + system CPU seconds of this process and of its reaped children."""
     own, kids = (
         resource.getrusage(resource.RUSAGE_SELF),
