@@ -45,8 +45,9 @@ from meshgen.regions import parse_regions
 from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
 from meshgen.surface.extract import extract_surfaces
-from meshgen.tetra.mesh import ML, ThoraxMeshes, tetrahedralize, volume_comparison
+from meshgen.tetra.mesh import ThoraxMeshes, tetrahedralize, volume_comparison
 from meshgen.thorax import mesh_thorax
+from meshgen.types import ML
 
 DEFAULT_CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 

@@ -15,7 +15,11 @@ import numpy as np
 
 from solver.assembly import elem_volumes
 
-__all__ = ["TetMesh", "TriSurface", "Volume"]
+__all__ = ["ML", "MM", "TetMesh", "TriSurface", "Volume"]
+
+#: Metres per millimetre (volume grids) and cubic metres per millilitre (mesh volumes).
+MM = 1e-3
+ML = 1e-6
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,7 +51,7 @@ from meshgen.surface.topology import (
     remove_unused_points,
     vertex_normals,
 )
-from meshgen.types import TriSurface, Volume
+from meshgen.types import MM, TriSurface, Volume
 
 __all__ = [
     "ThoraxSurfaces",
@@ -61,8 +61,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-MM = 1e-3  # metres per millimetre
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,7 +31,7 @@ from meshgen.errors import TetgenError
 from meshgen.surface.check import closest_distance, winding_number
 from meshgen.surface.extract import ThoraxSurfaces
 from meshgen.surface.field import ImplicitSurface
-from meshgen.types import TetMesh, TriSurface, Volume
+from meshgen.types import ML, MM, TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency
 
 __all__ = [
@@ -44,8 +44,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MM = 1e-3  # metres per millimetre
-ML = 1e-6  # cubic metres per millilitre
 #: Barycentric sample points per tet (fixed: the same mesh gives the same regions).
 _SAMPLES = np.random.default_rng(20261217).dirichlet(np.ones(4), size=32)
 #: Tets per chunk of the sampling (bounds the memory to a few tens of MB).

@@ -43,7 +43,7 @@ from meshgen.surface.field import ImplicitSurface
 from meshgen.tetra.bone import assign_label_region, mesh_bone_lattice
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
 from meshgen.tetra.split import split_region
-from meshgen.types import TetMesh, TriSurface, Volume
+from meshgen.types import ML, TetMesh, TriSurface, Volume
 from solver.topology import face_adjacency, face_keys
 
 __all__ = [
@@ -61,7 +61,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-ML = 1e-6  # cubic metres per millilitre
 #: TetGen facet marker = surface marker + offset (TetGen's 0 means "no marker").
 SKIN_OFFSET = 1
 #: Facet marker of an organ surface = offset + region id.

@@ -15,15 +15,12 @@ import numpy as np
 
 from meshgen.errors import TetgenError
 from meshgen.surface.field import SmoothedMask
-from meshgen.types import TetMesh
+from meshgen.types import ML, MM, TetMesh
 from solver.topology import face_adjacency
 
 __all__ = ["split_region"]
 
 log = logging.getLogger(__name__)
-
-MM = 1e-3  # metres per millimetre
-ML = 1e-6  # cubic metres per millilitre
 
 
 def split_region(
