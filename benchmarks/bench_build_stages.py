@@ -67,6 +67,16 @@ def print_regions(quality: dict) -> None:
         )
 
 
+def print_profile(prof: cProfile.Profile | None, n: int) -> None:
+    """The ``n`` functions with the most own time of the parallel run, if it was profiled."""
+    if prof is None:
+        return
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(n)
+    print(f"cProfile, parallel run, top {n} by own time:")
+    print("\n".join(line for line in buf.getvalue().splitlines() if line.strip())[:6000])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", type=Path, default=CT)
@@ -104,6 +114,7 @@ def main() -> int:
             print_regions(quality)
             m, h = hashes["parallel"]
             print(f"forward mesh: {m.nodes.shape[0]:,} nodes, {m.elems.shape[0]:,} tets, hash {h}")
+            print_profile(prof, args.profile)
             return 0
 
         print(f"figures afterwards, in-process (as before): start, {load()}")
@@ -122,11 +133,7 @@ def main() -> int:
     same = len({h for _, h in hashes.values()}) == 1
     print(f"same forward mesh: {'yes' if same else 'NO'}")
     print(f"wall time, parallel / afterwards: {wall:.1f} s / {wall2:.1f} s = {wall / wall2:.2f}")
-    if prof:
-        buf = io.StringIO()
-        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(args.profile)
-        print(f"cProfile, parallel run, top {args.profile} by own time:")
-        print("\n".join(line for line in buf.getvalue().splitlines() if line.strip())[:6000])
+    print_profile(prof, args.profile)
     return 0 if same else 1
 
 
