@@ -712,16 +712,20 @@ def extract_surfaces(
             members = BLOOD if name == BLOOD_NAME else (o,)
             target = float(present[list(members)].sum()) * labels.voxel_volume_ml * 1000.0
             implicit[name], grown[o] = _grow_to_volume(implicit[name], target, sizes.gap_of(o))
-    cuts: dict[str, list[dict]] = {}
-    for o in surface_organs:
-        if o in GENUS_ZERO_REGIONS:
-            name = name_of(o)
-            implicit[name], cuts[name] = cut_handles(implicit[name])
-
     t1 = time.perf_counter()
-    organ_surfs = []
+    cuts: dict[str, list[dict]] = {}
+    # Each organ is remeshed in a forked child too, started as soon as its handles are cut
+    # (in this process: its implicit surface keeps the inside voxels it found), so the two
+    # cores share every surface (the lungs, one after the other here, were the critical
+    # path: 9 of the 14 s on the full LIDC CT).
+    organ_jobs = []
     for o in surface_organs:
         name = name_of(o)
+        if o in GENUS_ZERO_REGIONS:
+            implicit[name], cuts[name] = cut_handles(implicit[name])
+        elif len(implicit[name].terms) > 1:
+            # found here, once: the child's volume match and the mesh report read them
+            implicit[name].inside_voxels()
         lung = o in lungs
         edge = sizes.edge_of(o)
         # Bone is thin everywhere: a surface that still folds after one local refinement
@@ -730,8 +734,9 @@ def extract_surfaces(
         # folds); the bone around the folds is carved out once, then folded pieces of at
         # most 2 % of the mask (the volume target is 3 %) are dropped, larger ones refused.
         pieces = not lung and o not in GENUS_ZERO_REGIONS
-        organ_surfs.append(
-            surface_from_implicit(
+        organ_jobs.append(
+            ForkedCall(
+                surface_from_implicit,
                 implicit[name],
                 edge,
                 name,
@@ -750,6 +755,8 @@ def extract_surfaces(
                 # gaps to skin and lungs (0.04 % without)
             )
         )
+    # organs first: should one fail, its error is the one raised, as before
+    organ_surfs = [job.result() for job in organ_jobs]
     thorax, inverse = (job.result() for job in skins)
     log.info(
         "surfaces remeshed in %.2f s: thorax %d, inverse thorax %d, %s faces",
