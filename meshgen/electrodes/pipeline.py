@@ -169,21 +169,25 @@ def imprint_thorax_surfaces(
 
     Notes
     -----
-    The inverse skin needs only the forward electrodes' infos, which are final before the
-    forward skin is coarsened around them: it is imprinted then, in a forked child
-    (:class:`~meshgen.childproc.ForkedCall`) while this process coarsens the forward skin.
-    The result is the one of imprinting the two skins one after the other.
+    The inverse skin needs only the sites placed on the forward skin (ring electrodes are
+    placed again from their ring height, start angle and arc fraction; explicit ones move
+    to the closest point of the inverse skin): it is imprinted in a forked child
+    (:class:`~meshgen.childproc.ForkedCall`) from the moment they are placed, while this
+    process imprints and coarsens the forward skin. The result is the one of imprinting
+    the two skins one after the other.
     """
     sizes = getattr(surfaces, "sizes", None)
     ratio = sizes.electrode_ratio if sizes is not None else MESH_RATIO
     with ExitStack() as stack:
         inverse: list[ForkedCall] = []
 
-        def start_inverse(fwd: list[ElectrodeInfo]) -> None:
+        def start_inverse(sites: list[ElectrodeSite]) -> None:
+            if on_placed is not None:
+                on_placed(sites)  # a refusal comes before any imprinting
             size = inverse_mesh_size
             if size is None:
-                size = 1.5 * max(math.sqrt(i.shape.area / math.pi) for i in fwd)
-            job = ForkedCall(add_electrodes, surfaces.inverse_thorax, fwd, mesh_size=size)
+                size = 1.5 * max(math.sqrt(s.shape.area / math.pi) for s in sites)
+            job = ForkedCall(add_electrodes, surfaces.inverse_thorax, sites, mesh_size=size)
             inverse.append(stack.enter_context(job))
 
         thorax, fwd = add_electrodes(
@@ -192,8 +196,7 @@ def imprint_thorax_surfaces(
             landmarks=landmarks,
             mesh_size=mesh_size,
             mesh_ratio=ratio,
-            on_placed=on_placed,
-            on_imprinted=start_inverse,
+            on_placed=start_inverse,
         )
         inv_thorax, inv = inverse[0].result()
     return replace(surfaces, thorax=thorax, inverse_thorax=inv_thorax), fwd, inv

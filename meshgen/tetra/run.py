@@ -135,18 +135,23 @@ def interior_point(surface: TriSurface, outside: Sequence[TriSurface] = ()) -> n
     nrm = n[picks].mean(axis=1)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
     cand = np.concatenate([base - t * edge * nrm for t in (0.4, 1.0, 2.5)])
-    ok = winding_number(cand, p, f) > 0.5
     gap = closest_distance(cand, p, f)
     for o in outside:
-        ok &= winding_number(cand, o.points, o.faces) < 0.5
         gap = np.minimum(gap, closest_distance(cand, o.points, o.faces))
-    if not ok.any():
-        raise TetgenError(
-            f"found no point inside the {surface.name} surface region to seed "
-            "TetGen with; the surfaces may overlap"
-        )
-    gap[~ok] = -np.inf
-    return cand[int(np.argmax(gap))]
+    # The winding numbers (a pass over every face per candidate) are the cost: test the
+    # candidates from the largest gap down and stop at the first one inside ``surface`` and
+    # outside the others; a stable order makes that the first index among equal gaps, as
+    # an argmax over all the valid candidates would.
+    for j in np.argsort(-gap, kind="stable"):
+        x = cand[j : j + 1]
+        if winding_number(x, p, f)[0] <= 0.5:
+            continue
+        if all(winding_number(x, o.points, o.faces)[0] < 0.5 for o in outside):
+            return cand[j]
+    raise TetgenError(
+        f"found no point inside the {surface.name} surface region to seed "
+        "TetGen with; the surfaces may overlap"
+    )
 
 
 def surface_components(surface: TriSurface) -> list[TriSurface]:
