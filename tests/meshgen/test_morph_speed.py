@@ -47,6 +47,18 @@ def test_ball_morph_equals_scipy_on_the_whole_array(seed, erode):
     assert got.sum() != mask.sum()  # the operation did change something
 
 
+@pytest.mark.parametrize("fill", [False, True])
+@pytest.mark.parametrize("erode", [True, False])
+def test_ball_morph_of_an_empty_or_full_array_equals_scipy(fill, erode):
+    # no boundary voxel inside: only the border (outside empty) can erode a full mask
+    mask = np.full((9, 11, 7), fill)
+    ball = _ball(2.0, np.array([0.7, 0.7, 2.5]))
+    ref = (ndi.binary_erosion if erode else ndi.binary_dilation)(mask, structure=ball)
+    got = _ball_morph(mask, ball, erode=erode)
+    np.testing.assert_array_equal(got, ref)
+    assert got.dtype == bool and got.shape == mask.shape
+
+
 def test_closing_and_opening_match_scipy_with_padding():
     spacing = np.array([0.703125, 0.703125, 2.5])
     mask = _mask(seed=4)
