@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.errors import ModelError
-from solver.sorting import sorted_unique
+from solver.sorting import sorted_unique, sorted_with_order
 
 __all__ = ["TET_EDGES", "TET_FACES", "TRI_EDGES", "FaceAdjacency", "face_adjacency", "face_keys"]
 
@@ -80,7 +80,7 @@ def face_keys(rows: np.ndarray, n_nodes: int, *, unique: bool = False) -> np.nda
     >>> big.dtype.itemsize, bool(big[0] == big[1])
     (24, True)
     """
-    s = np.sort(np.asarray(rows, dtype=np.int64), axis=1)
+    s = _sorted_rows(np.asarray(rows, dtype=np.int64))
     if s.ndim != 2:
         raise ModelError(f"face_keys needs a 2-D array of node indices, got shape {s.shape}")
     m, k = s.shape
@@ -106,6 +106,21 @@ def face_keys(rows: np.ndarray, n_nodes: int, *, unique: bool = False) -> np.nda
     keep = np.ones(key.size, dtype=bool)
     keep[1:] = key[1:] != key[:-1]  # np.not_equal has no loop for void keys
     return key[keep]
+
+
+#: Compare-exchange networks that sort 2, 3 or 4 columns (column pairs, in order).
+_NETWORKS = {2: [(0, 1)], 3: [(0, 1), (1, 2), (0, 1)], 4: [(0, 1), (2, 3), (0, 2), (1, 3), (1, 2)]}
+
+
+def _sorted_rows(rows: np.ndarray) -> np.ndarray:
+    """``np.sort(rows, axis=1)``; rows of 2-4 by column-wise min/max (a sorting network),
+    several times faster than numpy's per-row sort on the short rows of mesh faces."""
+    if rows.ndim != 2 or rows.shape[1] not in _NETWORKS:
+        return np.sort(rows, axis=1)
+    cols = [rows[:, j] for j in range(rows.shape[1])]
+    for i, j in _NETWORKS[rows.shape[1]]:
+        cols[i], cols[j] = np.minimum(cols[i], cols[j]), np.maximum(cols[i], cols[j])
+    return np.stack(cols, axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,8 +201,11 @@ def face_adjacency(elems: np.ndarray, n_nodes: int | None = None) -> FaceAdjacen
     table = TET_FACES if k == 4 else TRI_EDGES
     n = (int(elems.max()) + 1 if elems.size else 1) if n_nodes is None else int(n_nodes)
     key = face_keys(elems[:, table].reshape(-1, k - 1), n)
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+    if key.dtype == np.int64:
+        ks, order = sorted_with_order(key, max(n, 1) ** (k - 1))
+    else:
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
     i = np.flatnonzero(ks[1:] == ks[:-1])
     a, b = order[i], order[i + 1]  # flat (element, local face) slots of equal faces
     neighbor = np.full(m * k, -1, dtype=np.int64)
