@@ -21,6 +21,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -80,6 +81,7 @@ def tetrahedralize(
     tissue_region: int = L.SOFT_TISSUE,
     verbose_report: bool = False,
     interior_points: np.ndarray | None = None,
+    meanwhile: Callable[[], None] | None = None,
 ) -> tuple[TetMesh, str]:
     """Tetrahedralise the thorax with the organs as regions.
 
@@ -104,6 +106,9 @@ def tetrahedralize(
     interior_points : ndarray of shape (n, 3), optional
         Points (metres) strictly inside the thorax, off every surface, that TetGen keeps
         as vertices (the bone lattice, :mod:`meshgen.tetra.bone`).
+    meanwhile : callable, optional
+        Called while TetGen runs in its child process (:func:`run_tetgen`), e.g. the
+        surface check; its exception comes before any error of this function.
 
     Returns
     -------
@@ -116,6 +121,28 @@ def tetrahedralize(
     TetgenError
         TetGen failed or crashed, a region got no tets, or the sizes ask for too many tets.
     """
+    try:
+        points, faces, markers, regions, switches = _tetgen_input(
+            thorax, organs, organ_regions, max_volume, radius_edge, min_dihedral,
+            tissue_region, verbose_report, interior_points,
+        )  # fmt: skip
+    except Exception:
+        if meanwhile is not None:
+            meanwhile()  # a failed surface check explains more than what follows from it
+        raise
+    t0 = time.perf_counter()
+    nodes, elems, attr, tri, tri_m, text = run_tetgen(
+        points, faces, markers, regions, switches, meanwhile=meanwhile
+    )
+    return _tetgen_output(nodes, elems, attr, tri, tri_m, text, regions, switches, t0)
+
+
+def _tetgen_input(
+    thorax, organs, organ_regions, max_volume, radius_edge, min_dihedral, tissue_region,
+    verbose_report, interior_points,
+):  # fmt: skip
+    """TetGen's points, facets, facet markers, region seeds and switches (see
+    :func:`tetrahedralize`)."""
     if organ_regions is None:
         by_name = {v: k for k, v in L.NAMES.items()}
         try:
@@ -163,8 +190,12 @@ def tetrahedralize(
         )
     )
     switches = f"pq{radius_edge:g}/{min_dihedral:g}aA" + ("V" if verbose_report else "Q")
-    t0 = time.perf_counter()
-    nodes, elems, attr, tri, tri_m, text = run_tetgen(points, faces, markers, regions, switches)
+    return points, faces, markers, regions, switches
+
+
+def _tetgen_output(nodes, elems, attr, tri, tri_m, text, regions, switches, t0):
+    """The :class:`TetMesh` from TetGen's output: regions checked, tets oriented, boundary
+    faces with their facet markers."""
     log.info(
         "TetGen -%s: %d nodes, %d tets in %.2f s",
         switches,
@@ -261,13 +292,13 @@ def build_forward_mesh(
         organ_regions = [by_name.get(s.name, -1) for s in organs]
         if -1 in organ_regions:
             raise TetgenError("organ surfaces need names from meshgen.labels or organ_regions")
-    if check:
-        check_surfaces(thorax, organs)
+    # the check runs here while TetGen works in its child (its error still comes first)
     mesh, _ = tetrahedralize(
         thorax, organs, organ_regions,
         max_volume=_region_volumes(sizes, organ_regions),
         radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
         interior_points=interior_points,
+        meanwhile=partial(check_surfaces, thorax, organs) if check else None,
     )  # fmt: skip
     return _improved(mesh, improve, "forward")
 
@@ -286,11 +317,10 @@ def build_inverse_mesh(
     two meshes share no nodes (no inverse crime). Raises as :func:`build_forward_mesh`.
     """
     sizes = get_sizes(sizes)
-    if check:
-        check_surfaces(thorax, [])
     mesh, _ = tetrahedralize(
         thorax, [], [], max_volume={L.SOFT_TISSUE: sizes.inverse_volume * ML},
         radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
+        meanwhile=partial(check_surfaces, thorax, []) if check else None,
     )  # fmt: skip
     return _improved(mesh, improve, "inverse")
 

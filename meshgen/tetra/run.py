@@ -15,7 +15,7 @@ import os
 import signal
 import sys
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import tetgen
@@ -86,14 +86,18 @@ def _child(conn, parent_pid, args):  # pragma: no cover - runs in the forked pro
         conn.close()
 
 
-def run_tetgen(*args):
+def run_tetgen(*args, meanwhile: Callable[[], None] | None = None):
     """Run TetGen in a forked child; returns its outputs or raises :class:`TetgenError`.
 
-    The child never outlives this process: it is killed and reaped when the call ends in
-    any way (also Ctrl-C or SIGTERM turned into an exception), and the kernel kills it if
-    this process dies outright (``kill -9``).
+    ``meanwhile`` is called in this process while the child works (e.g. the surface check,
+    on the other core); what it raises is raised (and the child killed) before any TetGen
+    failure. The child never outlives this process: it is killed and reaped when the call
+    ends in any way (also Ctrl-C or SIGTERM turned into an exception), and the kernel kills
+    it if this process dies outright (``kill -9``).
     """
     if "fork" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        if meanwhile is not None:
+            meanwhile()
         return _run_tetgen(*args)
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
@@ -101,6 +105,8 @@ def run_tetgen(*args):
     proc.start()
     child.close()
     try:
+        if meanwhile is not None:
+            meanwhile()
         try:
             status, payload = parent.recv()
         except EOFError:

@@ -274,3 +274,24 @@ def test_lidc_3mm_ct_meets_targets(shared_data):
     assert 35_000 < fwd.n_tets < 70_000 and 5_000 < inv.n_tets < 10_000
     # The crevice at the left hilum (closed in the lung mask) left 9 flat tets here.
     assert fwd.n_aspect_gt10 <= 2
+
+
+class _CheckFailed(Exception):
+    pass
+
+
+def _failing_check() -> None:
+    raise _CheckFailed("the surface check ran and failed")
+
+
+def test_the_check_beside_tetgen_raises_first():
+    # build_*_mesh run the surface check while TetGen works in its child: a failed check
+    # wins over TetGen's result and over errors of the input preparation
+    outer, lungs = _phantom_surfaces()
+    with pytest.raises(_CheckFailed):
+        tetrahedralize(outer, lungs, meanwhile=_failing_check)
+    with pytest.raises(_CheckFailed):
+        tetrahedralize(outer, [_sphere(0.03, name="liver")], meanwhile=_failing_check)
+    calls = []
+    mesh, _ = tetrahedralize(outer, lungs, meanwhile=lambda: calls.append(1))
+    assert calls == [1] and mesh.elems.shape[0] > 0
