@@ -225,7 +225,7 @@ def plot_current_streamlines(
         zc = float(np.mean(centres[[source, sink], 2])) if z_slice is None else float(z_slice)
         lo, hi = md.nodes.min(axis=0) * 1000.0, md.nodes.max(axis=0) * 1000.0
         layers.insert(0, ct_slice_layer(ct, zc * 1000.0, (lo - 10.0, hi + 10.0)))
-    px = panel_pixels(size, 2)
+    px = panel_pixels(size, 2, bar_columns=1)
     bar = ColourBar(MAGNITUDE_CMAP, clim, "|J| [A/m²]", log_scale=True)
     imgs = render_many([(layers, "left_oblique"), (layers, "posterior_oblique")], px, backend)
     panels = [
@@ -233,4 +233,4 @@ def plot_current_streamlines(
         Panel(f"(b) {VIEWS['posterior_oblique'].caption}", imgs[1], colourbar=bar),
     ]
     title = f"Current streamlines, electrode {source + 1} -> {sink + 1} ({len(lines)} lines)"
-    return compose(panels, path, size, title=title, ncols=2)
+    return compose(panels, path, size, title=title, ncols=2, layout="fixed")

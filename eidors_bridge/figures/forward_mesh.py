@@ -106,4 +106,4 @@ def plot_forward_mesh(
     ]
     title = (f"Forward mesh: {md.nodes.shape[0]} nodes, {md.elems.shape[0]} tets, "
              f"{md.boundary.shape[0]} boundary faces")  # fmt: skip
-    return compose(panels, path, size, title=title, ncols=3)
+    return compose(panels, path, size, title=title, ncols=3, layout="fixed")

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.ticker import LogLocator
 
 from eidors_bridge.figures._output import FigureError, new_figure, save_figure
 from meshgen import quality as q
@@ -106,10 +107,14 @@ def plot_quality_histograms(
             ax.bar(x + (m - (len(names) - 1) / 2) * width, np.where(counts > 0, counts, np.nan),
                    width, label=lab, color=_COLOURS[m % len(_COLOURS)])  # fmt: skip
         ax.set_yscale("log")
+        # minor grid at 2 and 5 of each decade: eight minor ticks a decade made most of
+        # the figure's cost (every tick is a line, a marker and a text)
+        ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
         ax.set_ylabel("count")
-        ax.set_title(title, fontsize=10)
+        # a plain text, not set_title: placing a title measures the axis's every tick
+        ax.text(0.5, 1.015, title, transform=ax.transAxes, ha="center", va="bottom", fontsize=10)
         ax.grid(True, axis="y", which="both", alpha=0.3)
         if hkey == "dihedral_hist":
             band = [f"{n}: {100 * float(reps[n]['dihedral_in_band']):.2f} %" for n in names
@@ -121,5 +126,7 @@ def plot_quality_histograms(
                         bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})  # fmt: skip
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle("Tetrahedral mesh quality (TetGen -V bins)", fontsize=12)
-    fig.tight_layout()
+    # fixed margins (room for the rotated bin labels and the count label): tight_layout
+    # measured every tick text and cost two more draws of the figure
+    fig.subplots_adjust(left=0.04, right=0.995, bottom=0.18, top=0.88, wspace=0.14)
     return save_figure(fig, path)

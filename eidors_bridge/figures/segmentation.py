@@ -160,4 +160,4 @@ def plot_segmentation(
               legend=legend if n == 0 else ())
         for n, (sl, hc, vc, flip, letters, title) in enumerate(cuts)
     ]  # fmt: skip
-    return compose(panels, path, size, title="Segmentation on the CT", ncols=3)
+    return compose(panels, path, size, title="Segmentation on the CT", ncols=3, layout="fixed")

@@ -117,17 +117,17 @@ def plot_sensitivity(
         rng = np.random.default_rng(0)
         show = np.sort(rng.choice(show, max_points, replace=False))
     cen = md.centroids[show] * 1000.0
+    px = panel_pixels(size, 2, bar_columns=1)
     pts = Layer(
         "points",
         cen,
         point_rgb=colours(v[show], DIVERGING_CMAP, (-vmax, vmax)),
-        size=float(np.clip(1.2 * panel_pixels(size, 2)[0] / np.sqrt(show.size), 2.0, 10.0)),
+        size=float(np.clip(1.2 * px[0] / np.sqrt(show.size), 2.0, 10.0)),
         lit=False,
     )
     texts = [f"I+ {d[0] + 1}", f"I- {d[1] + 1}", f"V+ {p[0] + 1}", f"V- {p[1] + 1}"]
     elec = electrode_layers(md, [*d, *p], texts)
     layers = [skin_layer(md, 0.08), pts, *elec]
-    px = panel_pixels(size, 2)
     bar = ColourBar(DIVERGING_CMAP, (-vmax, vmax), f"sensitivity [{unit}]")
     imgs = render_many([(layers, "anterior"), (layers, "superior")], px, backend)
     panels = [
@@ -136,4 +136,4 @@ def plot_sensitivity(
     ]
     title = (f"Sensitivity, drive {d[0] + 1}-{d[1] + 1}, pick-up {p[0] + 1}-{p[1] + 1} "
              f"(largest {100 * fraction:.0f} % of |S| shown)")  # fmt: skip
-    return compose(panels, path, size, title=title, ncols=2)
+    return compose(panels, path, size, title=title, ncols=2, layout="fixed")
