@@ -257,6 +257,21 @@ def _constrained_edges(elems: np.ndarray, topo: TetTopology, n: int) -> np.ndarr
     return face_keys(tri[:, TRI_EDGES].reshape(-1, 2), n, unique=True)
 
 
+def _topology(
+    elems: np.ndarray, regions: np.ndarray, n: int, last: TetTopology | None
+) -> TetTopology:
+    """The :class:`TetTopology` of ``elems``: ``last`` again when a pass left the tets and
+    regions as they were (building one is the improvement's largest fixed cost). It holds
+    copies, so that a pass changing the arrays in place cannot make it look current."""
+    if (
+        last is not None
+        and np.array_equal(last.elems, elems)
+        and np.array_equal(last.regions, regions)
+    ):
+        return last
+    return TetTopology(elems.copy(), regions.copy(), n)
+
+
 def improve_mesh(
     mesh: TetMesh, *, goal: float = 1.25, max_rounds: int = 12, smooth_passes: int = 4
 ) -> tuple[TetMesh, ImproveStats]:
@@ -289,8 +304,9 @@ def improve_mesh(
     bad_before = int((q < 1.0).sum())
     moved = removals = flips = caps = collapses = 0
     rounds = 0
+    topo = None
     for rounds in range(1, max_rounds + 1):
-        topo = TetTopology(elems, regions, n)
+        topo = _topology(elems, regions, n, topo)
         before = int((q < goal).sum())
         for _ in range(smooth_passes):
             nodes, q, k = _smooth_pass(nodes, elems, topo, q, goal)
@@ -300,17 +316,16 @@ def improve_mesh(
         nodes, elems, regions, q, k0 = collapse_short_interior_edges(
             nodes, elems, regions, topo, q, goal
         )
-        if k0:
-            topo = TetTopology(elems, regions, n)
+        topo = _topology(elems, regions, n, topo)
         con = _constrained_edges(elems, topo, n)
         elems, regions, q, k1 = edge_removal_pass(nodes, elems, regions, topo, q, goal, con)
-        topo = TetTopology(elems, regions, n)
+        topo = _topology(elems, regions, n, topo)
         elems, regions, q, k2 = face_flip_pass(nodes, elems, regions, topo, q, goal)
-        topo = TetTopology(elems, regions, n)
+        topo = _topology(elems, regions, n, topo)
         elems, regions, q, bkeys, bmarks, k3 = _cap_pass(
             nodes, elems, regions, topo, q, goal, bkeys, bmarks
         )
-        topo = TetTopology(elems, regions, n)
+        topo = _topology(elems, regions, n, topo)
         regions, k4 = _interface_cap_pass(nodes, elems, regions, topo, q, goal)
         k3 += k4
         removals, flips, caps = removals + k1, flips + k2, caps + k3
@@ -329,7 +344,7 @@ def improve_mesh(
         )
         if after == 0 or (k0 + k1 + k2 + k3 == 0 and after >= before):
             break
-    topo = TetTopology(elems, regions, n)
+    topo = _topology(elems, regions, n, topo)
     ti, kk = np.nonzero(topo.neighbor < 0)
     boundary = elems[ti[:, None], TET_FACES[kk]]
     order = np.argsort(bkeys)
