@@ -53,6 +53,33 @@ FILL_ORDER_KEY = "thoraxmesh_fill_order"
 
 _SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
+#: Factorisations kept per system by conductivity (the latest ones): a build solves the
+#: same two conductivities (1 S/m, lungs at 0.3 S/m) for the figures, the simulated frames
+#: and the Jacobian.
+_KEPT_FACTORS = 2
+
+
+def _same_system(a: ForwardModel, b: ForwardModel) -> bool:
+    """Whether two models have the same conductivity-independent system.
+
+    ``ForwardModel.with_`` (a new ``coarse2fine``, name or ``extra``) copies the index
+    arrays but keeps the electrode and stimulation objects, so those are compared by
+    identity and the arrays by value (0.1 ms against a 0.15 s system build).
+    """
+    objects_a, objects_b = (*a.electrodes, *a.stimulation), (*b.electrodes, *b.stimulation)
+    same_objects = len(objects_a) == len(objects_b) and len(a.electrodes) == len(b.electrodes)
+    same_objects = same_objects and all(x is y for x, y in zip(objects_a, objects_b, strict=True))
+    return (
+        same_objects
+        and a.gnd_node == b.gnd_node
+        and a.elems.shape == b.elems.shape
+        and a.nodes.shape == b.nodes.shape
+        and a.boundary.shape == b.boundary.shape
+        and np.array_equal(a.nodes, b.nodes)
+        and np.array_equal(a.elems, b.elems)
+        and np.array_equal(a.boundary, b.boundary)
+    )
+
 
 def cem_system(
     model: ForwardModel,
@@ -62,10 +89,17 @@ def cem_system(
     """The conductivity-independent system of ``model`` (built once, then cached).
 
     The cache is keyed by the model object (models are immutable); it is dropped when the
-    model is garbage collected.  ``on_pattern`` is passed to :meth:`CemSystem.build` when
-    the system is built by this call (and not called otherwise), with ``background``.
+    model is garbage collected.  A model derived from a cached one with the same mesh,
+    electrodes and stimulation (``model.with_(coarse2fine=...)``) shares its system, and
+    so its symbolic analysis and kept factorisations.  ``on_pattern`` is passed to
+    :meth:`CemSystem.build` when the system is built by this call (and not called
+    otherwise), with ``background``.
     """
     sys = _SYSTEMS.get(model)
+    if sys is None:
+        sys = next((s for m, s in list(_SYSTEMS.items()) if _same_system(m, model)), None)
+        if sys is not None:
+            _SYSTEMS[model] = sys
     if sys is None:
         t0 = time.perf_counter()
         # with a hook this is a one-shot solve: the element matrices in a thread too
@@ -149,6 +183,35 @@ def element_conductivity(
     return sigma
 
 
+def _kept_factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> Factor | None:
+    """A factorisation of this system made for the same conductivity and contact data."""
+    for s, c, f in sys.recent.get("factors", ()):
+        same_contact = (c is None) == (cem_data is None) and (
+            c is None or np.array_equal(c, cem_data)
+        )
+        if same_contact and s.shape == sigma.shape and np.array_equal(s, sigma):
+            return f
+    return None
+
+
+def _keep_factor(
+    sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None, factor: Factor
+) -> None:
+    """Remember ``factor`` for ``sigma`` (the latest :data:`_KEPT_FACTORS` are kept)."""
+    kept = [k for k in sys.recent.get("factors", ()) if k[2] is not factor]
+    c = None if cem_data is None else np.array(cem_data)
+    sys.recent["factors"] = [(np.array(sigma), c, factor), *kept][:_KEPT_FACTORS]
+
+
+def _factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> Factor:
+    """The factorisation of the system at ``sigma`` (kept, or made and kept)."""
+    f = _kept_factor(sys, sigma, cem_data)
+    if f is None:
+        f = factorize(sys.matrix(sigma, cem_data), cache=sys.symbolic)
+        _keep_factor(sys, sigma, cem_data, f)
+    return f
+
+
 def solve_fields(
     model: ForwardModel,
     sigma: np.ndarray,
@@ -176,13 +239,12 @@ def solve_fields(
     """
     sys = cem_system(model)
     t0 = time.perf_counter()
-    a = sys.matrix(sigma, None if z_contact is None else sys.contact_data(z_contact))
-    f = factorize(a, cache=sys.symbolic)
+    f = _factor(sys, sigma, None if z_contact is None else sys.contact_data(z_contact))
     t1 = time.perf_counter()
     v = sys.expand(f.solve(sys.rhs(currents)))
     log.info(
         "factorised %d unknowns (%s) in %.3f s, %d solves in %.3f s",
-        a.shape[0],
+        sys.n_reduced,
         f.method,
         t1 - t0,
         v.shape[1],
@@ -263,7 +325,10 @@ def with_fill_order(model: ForwardModel) -> ForwardModel:
     without scikit-sparse, which computes it: the ordering only saves time)."""
     if not HAVE_CHOLMOD:
         return model
-    return model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
+    out = model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
+    # the same system (built for the ordering), kept when ``model`` itself is dropped
+    _SYSTEMS[out] = cem_system(model)
+    return out
 
 
 def stored_ordering(model: ForwardModel) -> np.ndarray | None:
@@ -523,11 +588,17 @@ def forward(
         v_el = np.asarray(sys.n2e @ v)
     else:
         t0 = time.perf_counter()
-        upper = sys.upper_data(sigma, None if z_contact is None else sys.contact_data(z_contact))
-        real = not np.iscomplexobj(upper)
+        cem_data = None if z_contact is None else sys.contact_data(z_contact)
+        kept = _kept_factor(sys, sigma, cem_data)
+        upper = None if kept is not None else sys.upper_data(sigma, cem_data)
+        real = kept is not None or not np.iscomplexobj(upper)
         first = sys.symbolic.symbolic is None and not sys.recent.get("solved")
         sys.recent["solved"] = True
-        if first and real and pardiso.available():
+        if kept is not None:
+            # the same matrix was factorised already (figures, simulated frames, Jacobian)
+            f, method = kept, f"{kept.method}, kept"
+            v_cem = cem_transfer_impedance(f, k) @ np.asarray(currents)
+        elif first and real and pardiso.available():
             # First solve of this pattern: MKL PARDISO's analysis + factorisation returns
             # the Schur complement of the electrode unknowns, measured cheaper than
             # CHOLMOD's AMD analysis, its larger factor and the half solves.
@@ -542,6 +613,7 @@ def forward(
                 # refactorised after a one-shot: straight to the reusable METIS analysis
                 sys.symbolic.symbolic = analyze(a, ordering="metis")
             f = factorize(a, cache=sys.symbolic)
+            _keep_factor(sys, sigma, cem_data, f)
             method = f.method
             # Currents enter the CEM unknowns only: their voltages need the transfer
             # impedance alone (half of k solves); node voltages are solved when read.

@@ -10,6 +10,7 @@ the command line prints :func:`build_report`.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import json
 import logging
@@ -20,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 from eidors_bridge.figures.background import (
@@ -34,8 +36,9 @@ from eidors_bridge.pipeline.inverse2d import slab_dual
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages, format_table
-from eidors_bridge.pipeline.simulate import CONDUCTIVITY_FILE, simulate_lungs
+from eidors_bridge.pipeline.simulate import CONDUCTIVITY_FILE, LungFrames, simulate_lungs
 from eidors_bridge.report.folder import write_folder_report
+from meshgen.childproc import ForkedCall
 from meshgen.conductivity import SOURCE as CONDUCTIVITY_SOURCE
 from meshgen.conductivity import conductivities as conductivity_table
 from meshgen.electrodes import write_mesh_electrodes
@@ -56,11 +59,11 @@ from meshgen.thorax import (
     mesh_thorax,
     ring_stimulation,
 )
-from meshgen.types import Volume
+from meshgen.types import TetMesh, Volume
 from solver.c2f import coarse2fine, parameter_map
 from solver.forward import with_fill_order
 from solver.hyperparameter import select_hyperparameter
-from solver.model import InverseModel
+from solver.model import ForwardModel, InverseModel
 
 __all__ = [
     "BuildOptions",
@@ -189,7 +192,14 @@ def build_models(
         on_labels(BuiltModels(source, None, None, None, None, options, {}))
     with stages.stage("meshes and electrodes"):
         meshed = mesh_and_electrodes(source, options)
-    with stages.stage("models and coarse2fine"):
+    with stages.stage("models and coarse2fine"), contextlib.ExitStack() as children:
+        # the exact map needs the two meshes alone: a child computes it on the other core
+        # while this process makes the models, the figure fields and the simulated frames
+        dual = None
+        if options.inverse == "3d":
+            dual = children.enter_context(
+                ForkedCall(_dual_map, meshed.meshes.forward, meshed.meshes.inverse)
+            )
         n_elec = len(meshed.fwd_electrodes)
         stim, sel = ring_stimulation(
             layout,
@@ -217,15 +227,16 @@ def build_models(
             name="thoraxmesh reconstruction model",
             meas_select=sel,
         )
+        hp = options.hyperparameter
+        # the typical lung frames need the forward model alone: solved while the child is
+        # still clipping
+        sim = simulate_lungs(fwd) if isinstance(hp, str) else None
         if options.inverse == "2d":
             # the belt-plane section and the exact slab map (no row normalisation: fine
             # elements outside the slab keep the background, as in EIDORS)
             rec, c2f, source.info["inverse_2d"] = slab_dual(fwd, options.sizes, options.slab)
         else:
-            # Exact fractions, then every fine element made to follow the coarse cells
-            # (the two skins differ slightly; see solver.c2f.parameter_map).
-            c2f = parameter_map(coarse2fine(fwd, rec), fwd, rec)
-        hp = options.hyperparameter
+            c2f = dual.result()
         inv = InverseModel(
             fwd_model=fwd.with_(coarse2fine=c2f),
             rec_model=rec,
@@ -234,14 +245,34 @@ def build_models(
             name=f"thoraxmesh dual 3D-{options.inverse.upper()} inverse model",
         )
         if isinstance(hp, str):
-            inv = inv.with_(hyperparameter=_typical_hyperparameter(inv, hp))
+            inv = inv.with_(hyperparameter=_typical_hyperparameter(inv, hp, fwd, sim))
     return BuiltModels(source, meshed, fwd, rec, inv, options, dict(stages.timings))
 
 
-def _typical_hyperparameter(inv: InverseModel, method: str) -> float:
-    """The L-curve (or GCV) choice for a typical lung-sized change on this model."""
+def _dual_map(fine: TetMesh, coarse: TetMesh) -> sp.csr_matrix:
+    """The dual model's ``coarse2fine``: exact fractions, then every fine element made to
+    follow the coarse cells (the two skins differ slightly; see
+    :func:`solver.c2f.parameter_map`)."""
+    fine_model = ForwardModel(nodes=fine.nodes, elems=fine.elems)
+    coarse_model = ForwardModel(nodes=coarse.nodes, elems=coarse.elems)
+    return parameter_map(coarse2fine(fine_model, coarse_model), fine_model, coarse_model)
 
-    sim = simulate_lungs(inv.fwd_model.with_(coarse2fine=None))
+
+def _typical_hyperparameter(
+    inv: InverseModel,
+    method: str,
+    fwd: ForwardModel | None = None,
+    sim: LungFrames | None = None,
+) -> float:
+    """The L-curve (or GCV) choice for a typical lung-sized change on this model.
+
+    ``fwd``: ``inv.fwd_model`` without ``coarse2fine`` (default: made from it), in a build
+    the model the figures solved on (its system and factorisations are shared,
+    :func:`solver.forward.cem_system`); ``sim``: its :func:`simulate_lungs` frames, if
+    solved already.
+    """
+    if sim is None:
+        sim = simulate_lungs(fwd if fwd is not None else inv.fwd_model.with_(coarse2fine=None))
     hp = select_hyperparameter(inv, sim.vh, sim.vi, method=method).hp
     log.info("inv_model hyperparameter %.3g (%s on simulated lungs at 0.3 S/m)", hp, method)
     return hp

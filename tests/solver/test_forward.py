@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import pickle
 
 import numpy as np
@@ -316,3 +317,42 @@ def test_first_solve_backends_agree(one_shot, monkeypatch):
         assert cem_system(fresh).symbolic.symbolic is sym  # one-shot only once
     else:
         assert cem_system(fresh).recent["factor"] is not None
+
+
+@pytest.mark.skipif(not HAVE_CHOLMOD, reason="needs scikit-sparse")
+def test_derived_model_shares_system_and_factorisations(monkeypatch):
+    fwd_mod = importlib.import_module("solver.forward")  # the package exports forward()
+    m = box_ring_model()
+    sig = np.linspace(0.5, 1.5, m.n_elems)
+    want = forward(m, sig, node_voltages=True)
+    derived = m.with_(name="derived", coarse2fine=sp.identity(m.n_elems, format="csr"))
+    assert cem_system(derived) is cem_system(m)
+    made = []
+    real_factorize = fwd_mod.factorize
+
+    def counting(a, **kw):
+        made.append(a.shape)
+        return real_factorize(a, **kw)
+
+    monkeypatch.setattr(fwd_mod, "factorize", counting)
+    got = forward(derived, sig)
+    v, _ = solve_fields(derived, sig, m.stim_matrix)
+    assert made == []  # the factorisation of the same conductivity was kept
+    np.testing.assert_allclose(got.meas, want.meas, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(v[: m.n_nodes], want.node_voltages, rtol=1e-10, atol=1e-14)
+    # another conductivity (or contact impedance) is factorised afresh, and right
+    other = forward(derived, 2.0 * sig)
+    fresh = forward(box_ring_model(), 2.0 * sig)  # a model of its own: nothing shared
+    np.testing.assert_allclose(other.meas, fresh.meas, rtol=1e-10)
+    z = forward(derived, sig, z_contact=0.02)
+    assert len(made) == 2
+    assert not np.allclose(z.meas, want.meas)
+
+
+def test_other_mesh_gets_its_own_system():
+    m = box_ring_model()
+    moved = m.with_(nodes=m.nodes * 1.5)
+    assert cem_system(moved) is not cem_system(m)
+    r1, r2 = forward(m, 1.0), forward(moved, 1.0)
+    # the same shape 1.5 times larger: voltages scale by 1 / 1.5 in the bulk
+    assert not np.allclose(r1.meas, r2.meas)

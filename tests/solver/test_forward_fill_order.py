@@ -74,7 +74,8 @@ def test_fill_order_covers_every_node_ground_last():
 def test_forward_with_stored_order_equals_without(monkeypatch):
     m = box_ring_model()
     sig = _sigma(m)
-    want = forward(m, sig, node_voltages=True)
+    # a model of its own: a model derived from a solved one shares its factorisations
+    want = forward(box_ring_model(), sig, node_voltages=True)
     used = []
     lower = pardiso_mod.PardisoSystem.solve_lower
 
