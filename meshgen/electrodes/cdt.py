@@ -189,32 +189,43 @@ def smooth_points(
     e = e[first]  # distinct edges in row order, as np.unique(e, axis=0)
     deg = np.bincount(e.ravel(), minlength=n).astype(np.float64)
     mov = np.asarray(movable, dtype=bool) & (deg > 0)
-    corner_pt = tri.ravel()
-    corner_tri = np.repeat(np.arange(tri.shape[0]), 3)
+    # Corners grouped by point, for the worst angle around each point (a minimum, so the
+    # grouping order does not matter) and the neighbour sums (each point's terms in the
+    # order np.add.at would add them: all "e[:, 0]" rows, then all "e[:, 1]" rows).
+    by_pt = np.argsort(tri.ravel(), kind="stable")
+    pts_at = tri.ravel()[by_pt]
+    star_pts = np.unique(pts_at)
+    star_start = np.searchsorted(pts_at, star_pts)
+    corner_tri = by_pt // 3
+    nb_to = np.concatenate([e[:, 0], e[:, 1]])
+    nb_from = np.concatenate([e[:, 1], e[:, 0]])
+
+    def worst(angles: np.ndarray) -> np.ndarray:
+        out = np.full(n, np.inf)
+        if star_pts.size:
+            out[star_pts] = np.minimum.reduceat(angles[corner_tri], star_start)
+        return out
+
+    before = triangle_min_angles(xy, tri)
     for _ in range(n_iter):
-        acc = np.zeros_like(xy)
-        np.add.at(acc, e[:, 0], xy[e[:, 1]])
-        np.add.at(acc, e[:, 1], xy[e[:, 0]])
+        acc = np.stack(
+            [np.bincount(nb_to, weights=xy[nb_from, k], minlength=n) for k in range(2)], axis=1
+        )
         prop = xy.copy()
         prop[mov] = acc[mov] / deg[mov, None]
-        before = triangle_min_angles(xy, tri)
-        worst_b = np.full(n, np.inf)
-        np.minimum.at(worst_b, corner_pt, before[corner_tri])
         after = triangle_min_angles(prop, tri)
-        worst_a = np.full(n, np.inf)
-        np.minimum.at(worst_a, corner_pt, after[corner_tri])
-        take = mov & (worst_a > worst_b)
+        take = mov & (worst(after) > worst(before))
         new = np.where(take[:, None], prop, xy)
-        bad = triangle_min_angles(new, tri) <= 0
-        while bad.any():  # undo moves around inverted triangles (rare)
+        now = triangle_min_angles(new, tri)
+        while (now <= 0).any():  # undo moves around inverted triangles (rare)
             undo = np.zeros(n, dtype=bool)
-            undo[tri[bad].ravel()] = True
+            undo[tri[now <= 0].ravel()] = True
             new[undo & take] = xy[undo & take]
             take &= ~undo
-            bad = triangle_min_angles(new, tri) <= 0
+            now = triangle_min_angles(new, tri)
         if not take.any():
             break
-        xy = new
+        xy, before = new, now  # the angles of the new positions are the next "before"
     return xy
 
 

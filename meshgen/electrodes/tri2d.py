@@ -244,8 +244,17 @@ def locate(xy: np.ndarray, tri_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ) / det
     l3 = 1.0 - l1 - l2
     mn = np.minimum(np.minimum(l1, l2), l3)
-    best = np.lexsort((-mn, q_idx))  # per query, the best candidate first
-    first = best[np.unique(q_idx[best], return_index=True)[1]]
+    if q_idx.size == 0:
+        return out_t, out_b
+    # Per query (its candidates are consecutive) the first candidate with the largest
+    # smallest coordinate; NaN (degenerate triangles) never wins over a number.
+    has = np.flatnonzero(nc)
+    n_of = nc[has]
+    key = np.where(np.isnan(mn), -np.inf, mn)
+    best = np.maximum.reduceat(key, np.cumsum(n_of) - n_of)
+    pos = np.flatnonzero(key == np.repeat(best, n_of))
+    grp = q_idx[pos]
+    first = pos[np.concatenate([[True], grp[1:] != grp[:-1]])]
     ok = mn[first] > -1e-9
     sel = first[ok]
     out_t[q_idx[sel]] = cand[sel]
@@ -266,12 +275,12 @@ def triangle_min_angles(xy: np.ndarray, tri: np.ndarray) -> np.ndarray:
     p = xy[tri]
     e = [p[:, 1] - p[:, 0], p[:, 2] - p[:, 1], p[:, 0] - p[:, 2]]
     ln = [np.linalg.norm(v, axis=1) for v in e]
-    ang = []
+    # The smallest angle has the largest cosine: one arccos per triangle, not three.
+    cos = None
     for i in range(3):
-        u, v = -e[i - 1], e[i]
-        cos = np.einsum("ij,ij->i", u, v) / np.maximum(ln[i - 1] * ln[i], 1e-300)
-        ang.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-    out = np.min(np.stack(ang, axis=1), axis=1)
+        c = -np.einsum("ij,ij->i", e[i - 1], e[i]) / np.maximum(ln[i - 1] * ln[i], 1e-300)
+        cos = c if cos is None else np.maximum(cos, c)
+    out = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     if p.shape[2] == 2:
         det = e[0][:, 0] * (-e[2][:, 1]) - e[0][:, 1] * (-e[2][:, 0])
         out = np.where(det > 0, out, -out)
