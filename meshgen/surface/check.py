@@ -40,8 +40,9 @@ def candidate_pairs(
     With ``among`` (a boolean mask of faces) only the pairs with at least one face in it.
     """
     p = points[faces]
-    lo = p.min(axis=1)
-    hi = p.max(axis=1)
+    # the corners' min / max columnwise: the same values as p.min(axis=1), at a fifth
+    lo = np.minimum(np.minimum(p[:, 0], p[:, 1]), p[:, 2])
+    hi = np.maximum(np.maximum(p[:, 0], p[:, 1]), p[:, 2])
     if cell is None:
         cell = float(np.median(np.linalg.norm(p[:, 1] - p[:, 0], axis=1))) * 1.5
     origin = lo.min(axis=0)
@@ -161,11 +162,22 @@ def intersecting_pairs(
     lo = np.minimum(np.minimum(corner[:, 0], corner[:, 1]), corner[:, 2])
     hi = np.maximum(np.maximum(corner[:, 0], corner[:, 1]), corner[:, 2])
     a, b = pairs[:, 0], pairs[:, 1]
-    overlap = np.all(lo[a] <= hi[b], axis=1) & np.all(lo[b] <= hi[a], axis=1)
+    # per coordinate on 1-d columns (gathers of rows and np.all along the short axis cost
+    # four times as much)
+    overlap = np.ones(a.size, dtype=bool)
+    for x in range(3):
+        lo_x, hi_x = np.ascontiguousarray(lo[:, x]), np.ascontiguousarray(hi[:, x])
+        overlap &= lo_x[a] <= hi_x[b]
+        overlap &= lo_x[b] <= hi_x[a]
     pairs = pairs[overlap]
     fa, fb = faces[pairs[:, 0]], faces[pairs[:, 1]]
     pa, pb = corner[pairs[:, 0]], corner[pairs[:, 1]]
-    shared = (fa[:, :, None] == fb[:, None, :]).sum(axis=(1, 2))
+    # eq[i][j]: corner i of the first face is corner j of the second (1-d columns: the
+    # (k, 3, 3) comparison and its sums along short axes cost three times as much)
+    eq = [[fa[:, i] == fb[:, j] for j in range(3)] for i in range(3)]
+    in_b = [eq[i][0] | eq[i][1] | eq[i][2] for i in range(3)]  # corner i of a is in b
+    in_a = [eq[0][j] | eq[1][j] | eq[2][j] for j in range(3)]  # corner j of b is in a
+    shared = sum(eq[i][j].view(np.int8) for i in range(3) for j in range(3))
     hit = np.zeros(pairs.shape[0], dtype=bool)
 
     none = shared == 0
@@ -180,11 +192,11 @@ def intersecting_pairs(
 
     one = shared == 1
     if one.any():
-        ia, ib = fa[one], fb[one]
         A, B = pa[one], pb[one]
         # Local position of the shared vertex in each face; the opposite edge is the other two.
-        ja = np.argmax((ia[:, :, None] == ib[:, None, :]).any(axis=2), axis=1)
-        jb = np.argmax((ib[:, :, None] == ia[:, None, :]).any(axis=2), axis=1)
+        # (the one shared corner: the index of the only true column)
+        ja = in_b[1][one].view(np.int8) + 2 * in_b[2][one].view(np.int8)
+        jb = in_a[1][one].view(np.int8) + 2 * in_a[2][one].view(np.int8)
         r = np.arange(A.shape[0])
         a1, a2 = A[r, (ja + 1) % 3], A[r, (ja + 2) % 3]
         b1, b2 = B[r, (jb + 1) % 3], B[r, (jb + 2) % 3]

@@ -313,7 +313,9 @@ def _fill_cavities(mask: np.ndarray) -> np.ndarray:
             [comp[[0, -1]].ravel(), comp[:, [0, -1]].ravel(), comp[..., [0, -1]].ravel()]
         )
     )
-    return mask | ~np.isin(comp, border)
+    kept = np.zeros(n + 1, dtype=bool)  # a lookup per voxel: np.isin sorts them all
+    kept[border] = True
+    return mask | ~kept[comp]
 
 
 def _ball(radius: float, spacing: np.ndarray) -> np.ndarray:

@@ -52,6 +52,26 @@ def unit(v: np.ndarray) -> np.ndarray:
     return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
 
 
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=-1)`` of vectors along a last axis of length 3, bit for bit.
+
+    The same sums in the same order, ``(x x + y y) + z z``, on whole columns: numpy
+    reduces a short axis one row at a time, ten times slower on the remeshing's arrays.
+    """
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _row_max3(v: np.ndarray) -> np.ndarray:
+    """``v.max(axis=1)`` of an (n, 3) array, columnwise (same values, a tenth of the time)."""
+    return np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2])
+
+
+def _row_min3(v: np.ndarray) -> np.ndarray:
+    """``v.min(axis=1)`` of an (n, 3) array (no NaN), columnwise."""
+    return np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2])
+
+
 def _edge_rank(lengths: np.ndarray, descending: bool) -> np.ndarray:
     """Rank of each edge by length with the edge index as tie-break (deterministic)."""
     ids = np.arange(lengths.size)
@@ -83,7 +103,7 @@ def split_pass(
     """
     table = edge_table(faces)
     e = table.edges
-    length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    length = _norm3(points[e[:, 0]] - points[e[:, 1]])
     max_len = 4.0 / 3.0 * 0.5 * (size[e[:, 0]] + size[e[:, 1]])
     rank = _edge_rank(length, descending=True)
     local = np.argmin(rank[table.face_edges], axis=1)  # longest edge of each face
@@ -169,7 +189,7 @@ def collapse_short_edges(
     n = points.shape[0]
     table = edge_table(faces)
     e = table.edges
-    length = np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+    length = _norm3(points[e[:, 0]] - points[e[:, 1]])
     cand = _collapse_candidates(table, length, size, n, short, only_faces, fixed, skip)
     if kept is not None:
         kept["refused"] = np.zeros((0, 2), dtype=np.int64)
@@ -260,7 +280,8 @@ def _independent_collapses(
     ndarray of int64
         Chosen edge indices, ascending.
     """
-    rank = _edge_rank(length, descending=False).astype(np.float64)
+    int_rank = _edge_rank(length, descending=False)
+    rank = int_rank.astype(np.float64)
     rank[~cand] = np.inf
     vmin = np.full(n, np.inf)
     np.minimum.at(vmin, e[:, 0], rank)
@@ -270,10 +291,12 @@ def _independent_collapses(
     owner[e[sel, 0]] = rank[sel]
     owner[e[sel, 1]] = rank[sel]
     fo = owner[faces]
-    fmin = fo.min(axis=1)
+    fmin = _row_min3(fo)
     lose = np.isfinite(fo) & (fo > fmin[:, None])
-    lost_rank = np.unique(fo[lose])
-    sel &= ~np.isin(rank, lost_rank)
+    # ranks are edge positions 0 .. n_edges - 1: a table of the lost ones, not np.isin
+    lost = np.zeros(rank.size, dtype=bool)
+    lost[fo[lose].astype(np.int64)] = True
+    sel &= ~lost[int_rank]
     return np.flatnonzero(sel)
 
 
@@ -309,8 +332,11 @@ def _link_condition(
         c = np.concatenate([faces[f, (j + 1) % 3], faces[f, (j + 2) % 3]])
         return np.unique(np.concatenate([t, t]) * n + c)
 
-    keys = np.sort(np.concatenate([neighbour_keys(a), neighbour_keys(b)]))
-    common = keys[1:][keys[1:] == keys[:-1]]  # each list is duplicate-free
+    # the keys in both (sorted, each list duplicate-free): a search of one in the other
+    # gives what sorting their concatenation and taking the repeats gave
+    ka, kb = neighbour_keys(a), neighbour_keys(b)
+    at = np.searchsorted(kb, ka).clip(max=max(kb.size - 1, 0))
+    common = ka[kb[at] == ka] if kb.size else ka[:0]
     row, col = common // n, common % n
     n_common = np.bincount(row, minlength=k)
     valence = np.bincount(e.ravel(), minlength=n)
@@ -356,8 +382,9 @@ def _collapse_harms_faces(
     which[a] = np.arange(a.size)
     which[b] = np.arange(a.size)
     fw = which[faces]
-    touched = (fw >= 0).any(axis=1)
-    fid = fw.max(axis=1)
+    at_any = fw >= 0
+    touched = at_any[:, 0] | at_any[:, 1] | at_any[:, 2]
+    fid = _row_max3(fw)
     is_a = np.zeros(n, dtype=bool)
     is_a[a] = True
     is_b = np.zeros(n, dtype=bool)
@@ -365,12 +392,15 @@ def _collapse_harms_faces(
     in_a = is_a[faces] & (fw >= 0)
     in_b = is_b[faces] & (fw >= 0)
     # the two faces on the edge vanish; every other face at a or b moves
-    both = (in_a.sum(axis=1) + in_b.sum(axis=1)) == 2
+    in_ab = in_a.view(np.int8) + in_b.view(np.int8)
+    both = (in_ab[:, 0] + in_ab[:, 1] + in_ab[:, 2]) == 2
     mf = np.flatnonzero(touched & ~both)
     owner_edge = fid[mf]
     new_p = points[faces[mf]].copy()
-    at = fw[mf] >= 0
-    new_p[at] = np.repeat(mid[owner_edge], at.sum(axis=1), axis=0)
+    at = at_any[mf]
+    n_at = at.view(np.int8)
+    n_at = n_at[:, 0] + n_at[:, 1] + n_at[:, 2]
+    new_p[at] = np.repeat(mid[owner_edge], n_at, axis=0)
     old_n = unit(face_area_vectors(points, faces[mf]))
     nn = np.cross(new_p[:, 1] - new_p[:, 0], new_p[:, 2] - new_p[:, 0])
     bad_face = np.einsum("ij,ij->i", unit(nn), old_n) < min_cos
@@ -379,11 +409,12 @@ def _collapse_harms_faces(
     merged = 0.5 * (size[a] + size[b])
     if fixed is not None:
         merged[fixed[a]] = size[a[fixed[a]]]
-    vs[at] = np.repeat(merged[owner_edge], at.sum(axis=1))
+    vs[at] = np.repeat(merged[owner_edge], n_at)
     limit = stretch * 0.5 * (vs + np.roll(vs, -1, axis=1))
     new_edge = at | np.roll(at, -1, axis=1)
-    edge_len = np.linalg.norm(new_p - np.roll(new_p, -1, axis=1), axis=2)
-    bad_face |= (new_edge & (edge_len > limit)).any(axis=1)
+    edge_len = _norm3(new_p - np.roll(new_p, -1, axis=1))
+    long = new_edge & (edge_len > limit)
+    bad_face |= long[:, 0] | long[:, 1] | long[:, 2]
     if min_angle > 0:
         bad_face |= (_tri_min_angle(new_p) < min_angle) & (
             _tri_min_angle(points[faces[mf]]) >= min_angle
