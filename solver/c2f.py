@@ -180,14 +180,23 @@ def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarra
     q = np.repeat(fbox, cnt)
     start = np.cumsum(cnt) - cnt
     c = cbox[np.arange(q.size) - np.repeat(start, cnt) + np.repeat(first, cnt)]
-    f = fine_ids[q]
+    cell_of = np.repeat(np.arange(fkey.size), cnt)  # the shared cell of each candidate
+    # One axis at a time on contiguous columns, dropping the pairs apart on it (most
+    # candidates): gathering (N, 3) rows for all of them was 60 % of this function.
+    lows: list[np.ndarray] = []
+    for axis in range(3):
+        f = fine_ids[q]
+        lo_ax = np.maximum(lo_f[:, axis][f], lo_c[:, axis][c])
+        ok = lo_ax <= np.minimum(hi_f[:, axis][f], hi_c[:, axis][c])
+        q, c, cell_of = q[ok], c[ok], cell_of[ok]
+        lows = [x[ok] for x in lows] + [lo_ax[ok]]
+    lo = np.stack(lows, axis=1)
     # Boxes sharing several cells meet in each of them: a pair is kept only in the cell
     # holding the lower corner of the two boxes' intersection (exactly one cell, which
     # both boxes cover), which spares a unique() of about 10 candidates per pair.
-    lo = np.maximum(lo_f[f], lo_c[c])
-    ok = np.all(lo <= np.minimum(hi_f[f], hi_c[c]), axis=1)
-    ok[ok] = linear(index(lo[ok])) == np.repeat(fkey, cnt)[ok]
-    q, f, c = q[ok], f[ok], c[ok]
+    ok = linear(index(lo)) == fkey[cell_of]
+    q, c = q[ok], c[ok]
+    f = fine_ids[q]
     rank = np.empty(lo_c.shape[0], dtype=np.int64)
     rank[np.argsort(lo_c[:, 0], kind="stable")] = np.arange(lo_c.shape[0])
     keep = np.lexsort((rank[c], q))

@@ -142,8 +142,21 @@ def nodes_give_faces(electrode: Electrode, boundary: np.ndarray, n_nodes: int) -
     )
 
 
-def _check_faces_on_boundary(faces: np.ndarray, boundary: np.ndarray, n: int, here: str):
-    bad = ~np.isin(row_keys(faces, n), row_keys(boundary, n))
+def _check_faces_on_boundary(
+    faces: np.ndarray,
+    boundary: np.ndarray,
+    n: int,
+    here: str,
+    boundary_keys: np.ndarray | None = None,
+) -> None:
+    """Refuse faces that are not boundary faces; ``boundary_keys``: the sorted
+    :func:`row_keys` of ``boundary``, when checking many electrodes of one model (sorting
+    them once instead of per electrode was 0.25 s per LIDC model)."""
+    if boundary_keys is None:
+        boundary_keys = np.sort(row_keys(boundary, n))
+    keys = row_keys(faces, n)
+    pos = np.minimum(np.searchsorted(boundary_keys, keys), boundary_keys.size - 1)
+    bad = boundary_keys[pos] != keys if boundary_keys.size else np.ones(keys.size, bool)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise FormatError(
@@ -166,12 +179,15 @@ def check_electrodes(model: ForwardModel, where: str = "fwd_model") -> None:
         Naming the electrode (1-based) and why.
     """
     n = model.n_nodes
+    keys = None
     for i, e in enumerate(model.electrodes):
         here = f"{where}.electrode({i + 1})"
         if e.faces.shape[0]:
             if e.faces.shape[1] != model.boundary.shape[1]:
                 raise FormatError(f"{here}: faces have {e.faces.shape[1]} columns")
-            _check_faces_on_boundary(e.faces, model.boundary, n, here)
+            if keys is None:
+                keys = np.sort(row_keys(model.boundary, n))
+            _check_faces_on_boundary(e.faces, model.boundary, n, here, keys)
         elif e.nodes.size > 1:
             faces_of_nodes(e.nodes, model.boundary, n, here)
             if np.isin(model.boundary, e.nodes).all(axis=1).any():
