@@ -30,6 +30,7 @@ from meshgen.surface.ops import (
     split_pass,
     unit,
 )
+from meshgen.surface.topology import vertex_sums
 
 __all__ = ["delaunay_flips", "remesh", "tangential_relax"]
 
@@ -56,13 +57,9 @@ def tangential_relax(
     area = 0.5 * np.sqrt(np.einsum("ij,ij->i", fn, fn))
     cen = (points[faces[:, 0]] + points[faces[:, 1]] + points[faces[:, 2]]) / 3.0
     n = points.shape[0]
-    wsum = np.zeros(n)
-    csum = np.zeros((n, 3))
-    nsum = np.zeros((n, 3))
-    for j in range(3):
-        np.add.at(wsum, faces[:, j], area)
-        np.add.at(csum, faces[:, j], cen * area[:, None])
-        np.add.at(nsum, faces[:, j], fn)
+    wsum = vertex_sums(faces, area, n)
+    csum = vertex_sums(faces, cen * area[:, None], n)
+    nsum = vertex_sums(faces, fn, n)
     target = csum / np.maximum(wsum, 1e-300)[:, None]
     normal = unit(nsum)
     move = target - points

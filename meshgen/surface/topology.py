@@ -24,6 +24,7 @@ __all__ = [
     "manifold_problems",
     "remove_unused_points",
     "vertex_normals",
+    "vertex_sums",
 ]
 
 
@@ -202,13 +203,45 @@ def remove_unused_points(points: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
     return points[used], new_index[faces]
 
 
+def vertex_sums(faces: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sum at every vertex of the values of the faces at it, shape ``(n,)`` or ``(n, k)``.
+
+    Bit for bit ``for j in range(3): np.add.at(out, faces[:, j], values)`` on zeros: one
+    weighted ``np.bincount`` per column over the corner columns one after the other adds
+    the same numbers in the same order, about eight times faster.
+
+    Parameters
+    ----------
+    faces : ndarray of shape (m, 3)
+    values : ndarray of shape (m,) or (m, k)
+        One value (or row) per face.
+    n : int
+        Number of vertices.
+
+    Returns
+    -------
+    ndarray of float64
+
+    Examples
+    --------
+    >>> vertex_sums(np.array([[0, 1, 2], [0, 2, 3]]), np.array([1.0, 2.0]), 4).tolist()
+    [3.0, 1.0, 3.0, 2.0]
+    """
+    index = np.asarray(faces, dtype=np.int64).T.ravel()  # corner 0 of all faces, then 1, 2
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        return np.bincount(index, weights=np.tile(v, 3), minlength=n)
+    out = np.empty((n, v.shape[1]))
+    for c in range(v.shape[1]):
+        out[:, c] = np.bincount(index, weights=np.tile(v[:, c], 3), minlength=n)
+    return out
+
+
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals, shape ``(n_points, 3)`` (zero for unused points)."""
     p = points[faces]
     fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    vn = np.zeros_like(points)
-    for j in range(3):
-        np.add.at(vn, faces[:, j], fn)
+    vn = vertex_sums(faces, fn, points.shape[0])
     norm = np.linalg.norm(vn, axis=1, keepdims=True)
     return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
 
