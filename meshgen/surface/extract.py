@@ -558,6 +558,47 @@ def _grow_to_volume(
     return grown(d), d
 
 
+def _organ_mask(
+    labels: Volume, o: int, sizes: MeshSizes, kw: dict, *, lung: bool, blood: bool
+) -> SmoothedMask:
+    """The smoothed mask of organ label ``o`` (``kw``: sigma, work spacing, crop), as
+    :func:`extract_surfaces` makes it for a lung (``lung``) or another organ, ``blood``
+    when heart and vessels are both meshed (one blood surface)."""
+    # Lungs are also closed: a crevice narrower than the edge length (near the hilum)
+    # becomes a pit of nearly folded triangles whose nodes the mesh improvement never
+    # moves, and flat tets stay in it. Other organs (heart, thin ribs) are opened by a
+    # quarter of their own edge only. Bone is smoothed less: thin ribs lose their volume
+    # to a wide Gaussian (sizes.bone_sigma).
+    o_kw = kw
+    if o == L.BONE:
+        o_kw = {**kw, "sigma": max(sizes.bone_sigma, 0.6 * float(labels.spacing.max()))}
+    mask = smoothed_mask(
+        labels,
+        [o],
+        keep_largest=lung,
+        open_radius=(
+            max(sizes.open_radius, 0.25 * sizes.lung_edge)
+            if lung
+            else 0.0
+            if blood and o in BLOOD
+            else 0.25 * sizes.edge_of(o)
+        ),
+        close_radius=sizes.lung_close_radius if lung else 0.0,
+        # (as the split's masks, the heart's tunnels are not plugged: 2.5 s of the full
+        # LIDC CT's smoothing)
+        genus_zero=o in GENUS_ZERO_REGIONS and not (blood and o in BLOOD),
+        name=L.NAMES.get(o, f"label_{o}"),
+        **o_kw,
+    )
+    if o == L.BONE and sizes.bone_level_shift > 0:
+        # the opening and the Gaussian took 29 % of the LIDC bone (thin ribs): each
+        # piece's level is moved back to its label volume (meshgen.surface.levels)
+        mask, _ = keep_piece_volumes(
+            mask, labels, (o,), max_shift=sizes.bone_level_shift * mask.sigma, name=L.NAMES[o]
+        )
+    return mask
+
+
 def extract_surfaces(
     labels: Volume,
     sizes: str | MeshSizes = "default",
@@ -623,41 +664,18 @@ def extract_surfaces(
     # own masks are neither opened nor plugged: they only say which organ each tet of the
     # blood is.
     blood = all(o in organs for o in BLOOD)
-    for o in organs:
-        lung = o in lungs
-        # Lungs are also closed: a crevice narrower than the edge length (near the
-        # hilum) becomes a pit of nearly folded triangles whose nodes the mesh
-        # improvement never moves, and flat tets stay in it. Other organs (heart, thin
-        # ribs) are opened by a quarter of their own edge only. Bone is smoothed less:
-        # thin ribs lose their volume to a wide Gaussian (sizes.bone_sigma).
-        o_kw = kw
-        if o == L.BONE:
-            o_kw = {**kw, "sigma": max(sizes.bone_sigma, 0.6 * float(labels.spacing.max()))}
-        masks[o] = smoothed_mask(
-            labels,
-            [o],
-            keep_largest=lung,
-            open_radius=(
-                max(sizes.open_radius, 0.25 * sizes.lung_edge)
-                if lung
-                else 0.0
-                if blood and o in BLOOD
-                else 0.25 * sizes.edge_of(o)
-            ),
-            close_radius=sizes.lung_close_radius if lung else 0.0,
-            # (as the split's masks, the heart's tunnels are not plugged: 2.5 s of the
-            # full LIDC CT's smoothing)
-            genus_zero=o in GENUS_ZERO_REGIONS and not (blood and o in BLOOD),
-            name=L.NAMES.get(o, f"label_{o}"),
-            **o_kw,
-        )
-        if o == L.BONE and sizes.bone_level_shift > 0:
-            # the opening and the Gaussian took 29 % of the LIDC bone (thin ribs): each
-            # piece's level is moved back to its label volume (meshgen.surface.levels)
-            masks[o], _ = keep_piece_volumes(
-                masks[o], labels, (o,), max_shift=sizes.bone_level_shift * masks[o].sigma,
-                name=L.NAMES[o],
-            )  # fmt: skip
+    # every organ's mask but the last in a forked child too (the lungs: one each, beside
+    # the thorax's), the last here; collected in order, so the first organ to fail is the
+    # one whose error is raised, as when made one after the other
+    order = list(organs)
+    mask_jobs = [
+        ForkedCall(_organ_mask, labels, o, sizes, kw, lung=o in lungs, blood=blood)
+        for o in order[:-1]
+    ]
+    last = [_organ_mask(labels, o, sizes, kw, lung=o in lungs, blood=blood) for o in order[-1:]]
+    for o, job in zip(order[:-1], mask_jobs, strict=True):
+        masks[o] = job.result()
+    masks.update(zip(order[-1:], last, strict=True))
     surface_organs = [o for o in organs if not (blood and o in BLOOD[1:])]
     lining = dict(masks)
     if blood:
