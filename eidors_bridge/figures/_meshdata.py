@@ -8,7 +8,9 @@ brings either to one small record.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -38,10 +40,33 @@ class MeshData:
     markers: np.ndarray
     electrodes: tuple[np.ndarray, ...]
 
-    @property
+    @cached_property
     def centroids(self) -> np.ndarray:
-        """Tet centroids ``(n_elems, 3)``, metres."""
+        """Tet centroids ``(n_elems, 3)``, metres (computed once; several figures ask)."""
         return self.nodes[self.elems].mean(axis=1)
+
+    @cached_property
+    def frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`electrode_frames` of this mesh, computed once."""
+        return _electrode_frames(self)
+
+    @cached_property
+    def _outer(self) -> tuple[np.ndarray, np.ndarray]:
+        """Owner tet of every boundary face, and the sorted face keys to look faces up."""
+        faces, owner = subset_boundary(self.elems)
+        keys = face_keys(faces, self.nodes.shape[0])
+        order = np.argsort(keys)
+        return owner[order], keys[order]
+
+    def face_owners(self, faces: np.ndarray) -> np.ndarray:
+        """The tet each of ``faces`` ``(k, 3)`` bounds the mesh with, ``-1`` for a face that
+        is not on the boundary."""
+        owner, keys = self._outer
+        if keys.size == 0 or len(faces) == 0:
+            return np.full(len(faces), -1, dtype=np.int64)
+        fk = face_keys(np.asarray(faces), self.nodes.shape[0])
+        pos = np.minimum(np.searchsorted(keys, fk), keys.size - 1)
+        return np.where(keys[pos] == fk, owner[pos], -1)
 
 
 def subset_boundary(
@@ -80,8 +105,15 @@ def subset_boundary(
     return faces[once], owner[once]
 
 
+#: The record of each mesh still alive: the figures of a build draw the same two (the
+#: forward mesh and model) several times, and the record keeps what it computed once.
+_MESH_DATA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def mesh_data(mesh: TetMesh | ForwardModel | MeshData) -> MeshData:
     """Normalise a ``TetMesh`` or a 3D ``ForwardModel`` to :class:`MeshData`.
+
+    The same record for the same (immutable) mesh object while it lives.
 
     Raises
     ------
@@ -90,6 +122,14 @@ def mesh_data(mesh: TetMesh | ForwardModel | MeshData) -> MeshData:
     """
     if isinstance(mesh, MeshData):
         return mesh
+    md = _MESH_DATA.get(mesh) if isinstance(mesh, TetMesh | ForwardModel) else None
+    if md is None:
+        md = _mesh_data(mesh)
+        _MESH_DATA[mesh] = md
+    return md
+
+
+def _mesh_data(mesh: TetMesh | ForwardModel) -> MeshData:
     if isinstance(mesh, TetMesh):
         nodes, elems = mesh.nodes, mesh.elems
         regions = mesh.elem_regions
@@ -138,15 +178,16 @@ def electrode_frames(md: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     areas : ndarray of shape (n_elec,)
         m^2.
     """
+    return tuple(a.copy() for a in md.frames)  # type: ignore[return-value]
+
+
+def _electrode_frames(md: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = len(md.electrodes)
     centres = np.full((n, 3), np.nan)
     normals = np.full((n, 3), np.nan)
     areas = np.zeros(n)
     if n == 0:
         return centres, normals, areas
-    faces, owner = subset_boundary(md.elems)
-    keys = face_keys(faces, md.nodes.shape[0])
-    order = np.argsort(keys)
     cent = md.centroids
     for k, ef in enumerate(md.electrodes):
         if ef.size == 0:
@@ -154,9 +195,8 @@ def electrode_frames(md: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p = md.nodes[ef]
         fc = p.mean(axis=1)
         av = 0.5 * np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        ek = face_keys(ef, md.nodes.shape[0])
-        pos = order[np.minimum(np.searchsorted(keys, ek, sorter=order), order.size - 1)]
-        inward = np.where((keys[pos] == ek)[:, None], cent[owner[pos]] - fc, 0.0)
+        own = md.face_owners(ef)
+        inward = np.where((own >= 0)[:, None], cent[np.maximum(own, 0)] - fc, 0.0)
         # Flip each face's area vector so that it points away from its own tet.
         av *= np.where(np.einsum("ij,ij->i", av, inward) > 0, -1.0, 1.0)[:, None]
         a = np.linalg.norm(av, axis=1)

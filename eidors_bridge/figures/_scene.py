@@ -11,17 +11,29 @@ the camera direction is where the camera sits, seen from the model centre.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from eidors_bridge.figures._output import FigureError, new_figure
 
-__all__ = ["VIEWS", "Layer", "View", "colours", "render", "render_many", "rendering_backend"]
+__all__ = [
+    "VIEWS",
+    "Layer",
+    "View",
+    "colours",
+    "off_screen_plotter",
+    "plotter_session",
+    "render",
+    "render_many",
+    "rendering_backend",
+]
 
 log = logging.getLogger(__name__)
 
@@ -62,10 +74,13 @@ class Layer:
     """One thing to draw.
 
     ``kind`` is ``"mesh"`` (triangles ``faces``), ``"points"``, ``"lines"`` (polylines
-    ``lines``, a list of index arrays into ``points``) or ``"labels"`` (``texts`` at
-    ``points``). Colour is one of ``color`` (RGB), ``face_rgb`` ``(n_faces, 3)`` or
-    ``point_rgb`` ``(n_points, 3)``, all in 0..1. Data colours should be drawn with
-    ``lit=False`` so that shading does not shift them away from the colour bar.
+    ``lines``, a list of index arrays into ``points``), ``"labels"`` (``texts`` at
+    ``points``) or ``"image"`` (the RGB picture ``texture`` ``(rows, cols, 3)`` on the
+    quadrilateral of the four ``points``: row 0 runs from ``points[0]`` to ``points[1]``,
+    the last row from ``points[3]`` to ``points[2]``). Colour is one of ``color`` (RGB),
+    ``face_rgb`` ``(n_faces, 3)`` or ``point_rgb`` ``(n_points, 3)``, all in 0..1. Data
+    colours should be drawn with ``lit=False`` so that shading does not shift them away
+    from the colour bar.
     """
 
     kind: str
@@ -81,6 +96,26 @@ class Layer:
     show_edges: bool = False
     lit: bool = True
     smooth: bool = False
+    texture: np.ndarray | None = None
+
+
+def _image_as_mesh(ly: Layer, max_side: int = 96) -> Layer:
+    """An ``"image"`` layer as a mesh with a colour per point (for the matplotlib renderer)."""
+    tex = np.asarray(ly.texture, dtype=np.float64)
+    step = max(1, -(-max(tex.shape[:2]) // max_side))
+    tex = tex[::step, ::step]
+    rows, cols = tex.shape[:2]
+    # texel centres, bilinear between the four corners
+    u = (np.arange(cols) + 0.5) / cols
+    v = (np.arange(rows) + 0.5) / rows
+    uu, vv = np.meshgrid(u, v)
+    c = np.asarray(ly.points, dtype=np.float64)
+    w = np.stack([(1 - uu) * (1 - vv), uu * (1 - vv), uu * vv, (1 - uu) * vv], axis=-1)
+    pts = (w.reshape(-1, 4) @ c).reshape(-1, 3)
+    a = (np.arange(rows - 1)[:, None] * cols + np.arange(cols - 1)[None, :]).ravel()
+    quads = np.stack([a, a + 1, a + cols + 1, a + cols], axis=1)
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    return Layer("mesh", pts, tri, point_rgb=tex.reshape(-1, 3), opacity=ly.opacity, lit=ly.lit)
 
 
 def colours(values: np.ndarray, cmap: str, clim: tuple[float, float], log_scale: bool = False):
@@ -205,6 +240,66 @@ def rendering_backend(backend: str = "auto") -> str:
     return "matplotlib"
 
 
+#: The plotter of this process's open :func:`plotter_session`: ``pid`` (a forked child
+#: never uses its parent's OpenGL context) and ``plotter`` once the first picture made it.
+_SESSION: dict = {}
+
+
+@contextlib.contextmanager
+def plotter_session() -> Iterator[None]:
+    """Render every picture inside with one off-screen pyvista plotter, closed at the end.
+
+    An OpenGL context and its compiled shaders cost about half a second of CPU (software
+    rendering) before the first picture; the figures of a build share one. Nested
+    sessions are the outer one.
+    """
+    if _SESSION.get("pid") == os.getpid():
+        yield
+        return
+    _SESSION.clear()
+    _SESSION["pid"] = os.getpid()
+    try:
+        yield
+    finally:
+        pl = _SESSION.pop("plotter", None)
+        _SESSION.clear()
+        if pl is not None:
+            pl.close()
+
+
+@contextlib.contextmanager
+def off_screen_plotter(size: tuple[int, int]) -> Iterator:
+    """An empty off-screen ``pyvista.Plotter`` of ``size`` pixels with a white background.
+
+    The session's plotter (resized, its actors removed) inside :func:`plotter_session`,
+    else a new one closed on leaving.
+    """
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv  # after the variable: VTK picks its window class on import
+
+    in_session = _SESSION.get("pid") == os.getpid()
+    pl = _SESSION.get("plotter") if in_session else None
+    if pl is None:
+        # no multisampling: pyvista's default of 8 samples doubles the cost of every
+        # software-rendered picture, and the pictures are drawn at their shown size
+        pl = pv.Plotter(off_screen=True, window_size=list(size))
+        pl.render_window.SetMultiSamples(1)  # before the first render makes the buffers
+        if in_session:
+            _SESSION["plotter"] = pl
+    else:
+        pl.window_size = list(size)
+        # clear_actors keeps the light kit (clear() would remove the lights too)
+        pl.renderer.clear_actors()
+        pl.renderer.RemoveAllViewProps()
+        pl.camera_set = False
+    pl.set_background("white")
+    try:
+        yield pl
+    finally:
+        if not in_session:
+            pl.close()
+
+
 def _bounds(layers: list[Layer]) -> tuple[np.ndarray, np.ndarray]:
     pts = [ly.points for ly in layers if len(ly.points)]
     if not pts:
@@ -225,6 +320,15 @@ def _add_layers(pl, layers: list[Layer]) -> None:
                                 show_points=False, shape_opacity=0.5, always_visible=True,
                                 text_color="black", shape_color="white",
                                 render=False)  # fmt: skip
+            continue
+        if ly.kind == "image":
+            quad = pv.PolyData(np.asarray(ly.points, dtype=np.float64), np.array([4, 0, 1, 2, 3]))
+            quad.active_texture_coordinates = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+            # a pyvista texture reads an array as a picture, its row 0 at the top (v = 1)
+            rgb = (np.clip(ly.texture, 0, 1) * 255).astype(np.uint8)[::-1]
+            tex = pv.Texture(np.ascontiguousarray(rgb))
+            tex.interpolate = True
+            pl.add_mesh(quad, texture=tex, render=False, **kw)
             continue
         if ly.kind == "mesh":
             cells = np.hstack([np.full((len(ly.faces), 1), 3), ly.faces]).ravel()
@@ -274,30 +378,24 @@ def _set_camera(pl, layers: list[Layer], view: View, size: tuple[int, int]) -> N
 
 
 def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int]):
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-    import pyvista as pv
-
-    # One plotter (one OpenGL context) for all views of a figure: contexts are costly.
-    pl = pv.Plotter(off_screen=True, window_size=list(size))
     out = []
     try:
-        for layers, view in scenes:
-            # clear_actors keeps the light kit (clear() would remove the lights too).
-            pl.renderer.clear_actors()
-            pl.renderer.RemoveAllViewProps()
-            pl.set_background("white")
-            _add_layers(pl, layers)
-            _set_camera(pl, layers, view, size)
-            # the one render of this view (a no-op before the first screenshot, which
-            # renders itself; later screenshots would return the previous picture)
-            pl.render()
-            out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])
+        # one plotter (one OpenGL context) for all views: contexts are costly
+        with off_screen_plotter(size) as pl:
+            for layers, view in scenes:
+                # clear_actors keeps the light kit (clear() would remove the lights too)
+                pl.renderer.clear_actors()
+                pl.renderer.RemoveAllViewProps()
+                _add_layers(pl, layers)
+                _set_camera(pl, layers, view, size)
+                # the one render of this view (a no-op before the first screenshot, which
+                # renders itself; later screenshots would return the previous picture)
+                pl.render()
+                out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])
     except FigureError:
         raise
     except Exception as exc:  # VTK reports context problems as assorted exceptions
         raise FigureError(f"pyvista rendering failed: {exc}") from exc
-    finally:
-        pl.close()
     return out
 
 
@@ -309,6 +407,8 @@ def _render_matplotlib(layers: list[Layer], view: View, size: tuple[int, int]) -
     for ly in layers:
         if len(ly.points) == 0:
             continue
+        if ly.kind == "image":
+            ly = _image_as_mesh(ly)
         if ly.kind == "mesh":
             fc = ly.face_rgb if ly.face_rgb is not None else [ly.color]
             if ly.face_rgb is None and ly.point_rgb is not None:

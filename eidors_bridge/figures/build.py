@@ -16,6 +16,7 @@ import numpy as np
 
 from eidors_bridge import figures as F
 from eidors_bridge.errors import BridgeError
+from eidors_bridge.figures._scene import plotter_session
 from meshgen import labels as L
 from meshgen.quality import quality_report
 from solver.forward import forward, sensitivity
@@ -171,6 +172,19 @@ def build_figures(
             f"unknown build figure(s) {', '.join(sorted(unknown))}; choose from "
             + ", ".join(MODEL_FIGURES)
         )
+    # the 3D figures share one OpenGL context
+    with plotter_session():
+        return _build_figures(b, work, segmentation, models, fields, wanted)
+
+
+def _build_figures(
+    b: BuiltModels,
+    work: Path,
+    segmentation: bool,
+    models: bool,
+    fields: FigureFields | None,
+    wanted: Collection[str],
+) -> list[tuple[str, str, str]]:
     figs: list[tuple[str, str, str]] = []
     ct = b.source.ct
     if segmentation and ct is not None:

@@ -17,42 +17,38 @@ from eidors_bridge.figures._meshdata import (
     MeshData,
     electrode_frames,
     mesh_data,
-    subset_boundary,
 )
 from eidors_bridge.figures._output import FigureError
 from eidors_bridge.figures._scene import VIEWS, Layer, colours, render_many
 from eidors_bridge.figures._style import CT_WINDOW, MAGNITUDE_CMAP
 from eidors_bridge.figures.forward_mesh import skin_layer
-from eidors_bridge.figures.sampling import sample_elements
 from eidors_bridge.figures.sensitivity import electrode_layers
 from meshgen.types import TetMesh, Volume
 from solver.model import ForwardModel
-from solver.topology import face_keys
 
 __all__ = ["ct_slice_layer", "plot_current_streamlines", "trace_streamlines"]
 
 
-def _seeds(md: MeshData, electrode: int, n_seeds: int) -> np.ndarray:
-    """Points just inside the electrode: on segments from its faces to their tets' centroids."""
+def _seeds(md: MeshData, electrode: int, n_seeds: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points just inside the electrode, on segments from its faces to their tets' centroids,
+    and the tet each lies in."""
     ef = md.electrodes[electrode]
-    faces, owner = subset_boundary(md.elems)
-    keys = face_keys(faces, md.nodes.shape[0])
-    order = np.argsort(keys)
-    ek = face_keys(ef, md.nodes.shape[0])
-    pos = order[np.minimum(np.searchsorted(keys, ek, sorter=order), order.size - 1)]
-    ok = keys[pos] == ek
+    own = md.face_owners(ef)
+    ok = own >= 0
     if not ok.any():
         raise FigureError(f"electrode {electrode + 1} has no faces on the mesh boundary")
     p = md.nodes[ef[ok]]  # (f, 3, 3)
-    inner = md.centroids[owner[pos[ok]]]  # (f, 3)
+    inner = md.centroids[own[ok]]  # (f, 3)
     # Per face: its centroid and the midpoints towards each vertex, moved a third of the
     # way to the owning tet's centroid (so every seed lies inside that tet).
     fc = p.mean(axis=1)
     on_face = np.concatenate([fc[:, None], 0.5 * (p + fc[:, None])], axis=1)  # (f, 4, 3)
     pts = (on_face + (inner[:, None] - fc[:, None]) / 3.0).reshape(-1, 3)
+    tets = np.repeat(own[ok], 4)
     if pts.shape[0] > n_seeds:
-        pts = pts[np.random.default_rng(0).choice(pts.shape[0], n_seeds, replace=False)]
-    return pts
+        pick = np.random.default_rng(0).choice(pts.shape[0], n_seeds, replace=False)
+        pts, tets = pts[pick], tets[pick]
+    return pts, tets
 
 
 def trace_streamlines(
@@ -86,7 +82,7 @@ def trace_streamlines(
     grid = pv.UnstructuredGrid(cells, np.full(md.elems.shape[0], pv.CellType.TETRA), nodes)
     grid.cell_data["J"] = current_density
     grid = grid.cell_data_to_point_data()
-    seeds = pv.PolyData(_seeds(md, source, n_seeds) * 1000.0)
+    seeds = pv.PolyData(_seeds(md, source, n_seeds)[0] * 1000.0)
     extent = float(np.ptp(nodes, axis=0).max())
     out = grid.streamlines_from_source(
         seeds, vectors="J", integration_direction="forward", max_length=3.0 * extent,
@@ -111,12 +107,13 @@ def ct_slice_layer(
     z_mm: float,
     bounds_mm: tuple[np.ndarray, np.ndarray],
     window: tuple[float, float] = CT_WINDOW,
-    max_pixels: int = 256,
+    max_pixels: int = 512,
 ) -> Layer:
-    """The axial CT slice nearest ``z_mm`` as a grey textured rectangle (RAS mm).
+    """The axial CT slice nearest ``z_mm`` as a grey picture on a rectangle (RAS mm).
 
     Cropped to ``bounds_mm`` (x-y lower and upper corner) and subsampled to at most
-    ``max_pixels`` per side.
+    ``max_pixels`` per side; an ``"image"`` layer (one textured quadrilateral: a mesh
+    with a vertex per voxel cost more to render than the rest of the figure).
     """
     aff = ct.affine
     z = aff[2, 3] + aff[2, 2] * np.arange(ct.shape[2])
@@ -128,16 +125,17 @@ def ct_slice_layer(
     iy = np.flatnonzero((y >= lo[1]) & (y <= hi[1]))
     if ix.size < 2 or iy.size < 2:
         raise FigureError("the CT does not cover the mesh in x-y; are both in the same RAS frame?")
-    ix = ix[:: max(1, ix.size // max_pixels)]
-    iy = iy[:: max(1, iy.size // max_pixels)]
-    gx, gy = np.meshgrid(x[ix], y[iy], indexing="ij")
-    pts = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z[k])])
-    hu = np.asarray(ct.data[np.ix_(ix, iy, [k])], dtype=np.float64).ravel()
-    nx, ny = ix.size, iy.size
-    a = (np.arange(nx - 1)[:, None] * ny + np.arange(ny - 1)[None, :]).ravel()
-    quads = np.stack([a, a + ny, a + ny + 1, a + 1], axis=1)
-    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
-    return Layer("mesh", pts, tri, point_rgb=colours(hu, "gray", window), lit=False)
+    ix = ix[:: max(1, -(-ix.size // max_pixels))]
+    iy = iy[:: max(1, -(-iy.size // max_pixels))]
+    hu = np.asarray(ct.data[np.ix_(ix, iy, [k])], dtype=np.float64)[:, :, 0]
+    # rows along y, columns along x; the corners half a sample beyond the outer centres
+    rgb = colours(hu.T.ravel(), "gray", window).reshape(iy.size, ix.size, 3)
+    dx = 0.5 * (x[ix[-1]] - x[ix[0]]) / (ix.size - 1)
+    dy = 0.5 * (y[iy[-1]] - y[iy[0]]) / (iy.size - 1)
+    x0, x1 = x[ix[0]] - dx, x[ix[-1]] + dx
+    y0, y1 = y[iy[0]] - dy, y[iy[-1]] + dy
+    corners = np.array([[x0, y0, z[k]], [x1, y0, z[k]], [x1, y1, z[k]], [x0, y1, z[k]]])
+    return Layer("image", corners, texture=rgb, lit=False)
 
 
 def plot_current_streamlines(
@@ -195,9 +193,9 @@ def plot_current_streamlines(
             raise FigureError(f"{name} electrode {e} is not a 0-based index of an electrode "
                               f"with faces (0..{n_el - 1})")  # fmt: skip
     _, normals, _ = electrode_frames(md)
-    near = _seeds(md, source, 200)
-
-    j_in = sample_elements(md.nodes, md.elems, np.nan_to_num(j), near)
+    # J is constant per tet and every seed lies in a known tet: no point location needed
+    _, near = _seeds(md, source, 200)
+    j_in = np.nan_to_num(j)[near]
     if float(np.nanmean(j_in @ normals[source])) > 0:
         raise FigureError(f"the current leaves the body at electrode {source + 1}, so it is the "
                           f"sink: swap source and sink (source={sink}, sink={source})")  # fmt: skip

@@ -35,6 +35,7 @@ from matplotlib.patches import Rectangle
 
 from eidors_bridge.figures._labels import PlacedLabel, place_labels, text_box_size
 from eidors_bridge.figures._output import new_figure, save_figure
+from eidors_bridge.figures._scene import off_screen_plotter
 from meshgen.electrodes.imprint import ElectrodeInfo
 from meshgen.types import TriSurface
 
@@ -253,10 +254,8 @@ def _pyvista_pictures(
     # One actor with a colour per face: every actor costs a full software render pass.
     rgb = np.vstack([_SKIN, _colours(n)])[np.clip(surface.markers, 0, n)]
     mesh.cell_data["rgb"] = (rgb * 255).astype(np.uint8)
-    pl = pv.Plotter(off_screen=True, window_size=list(size))
-    pl.set_background("white")
     out = []
-    try:
+    with off_screen_plotter(size) as pl:
         actor = None
         for frame, show_edges in zip(frames, edges, strict=True):
             if actor is not None:
@@ -274,8 +273,6 @@ def _pyvista_pictures(
             pl.renderer.ResetCameraClippingRange()
             pl.render()
             out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])
-    finally:
-        pl.close()
     return out
 
 

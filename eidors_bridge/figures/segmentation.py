@@ -42,6 +42,23 @@ def _overlay(lab: np.ndarray, alpha: float) -> np.ndarray:
     return rgba
 
 
+def _labels_present(lab: np.ndarray, shown: list[np.ndarray]) -> list[int]:
+    """The label values in ``lab`` other than outside, ascending.
+
+    ``shown`` are slices of ``lab``: what they hold is present. A thoraxmesh label map holds
+    a handful of small integers, mostly all in the slices, so only the others are looked
+    for in the volume, one comparison each, instead of ``np.unique``'s sort of every voxel
+    (a second on a 512 x 512 x 133 CT); wider ranges (foreign label maps) still take it.
+    """
+    seen = {int(v) for sl in shown for v in np.unique(sl)}
+    if np.issubdtype(lab.dtype, np.integer) and lab.size:
+        lo, hi = int(lab.min()), int(lab.max())
+        if hi - lo <= 16:
+            values = [v for v in range(lo, hi + 1) if v in seen or (lab == v).any()]
+            return [v for v in values if v != L.OUTSIDE]
+    return [int(v) for v in np.unique(lab) if v != L.OUTSIDE]
+
+
 def _edges(c: np.ndarray) -> tuple[float, float]:
     h = (c[1] - c[0]) if c.size > 1 else 1.0
     return float(c[0] - h / 2), float(c[-1] + h / 2)
@@ -101,12 +118,15 @@ def plot_segmentation(
             )
     coords = _axis_coords(ct)
     if point_mm is None:
-        lungs = (np.isin(lab, (L.RIGHT_LUNG, L.LEFT_LUNG))) if lab is not None else None
+        right_3d = lab == L.RIGHT_LUNG if lab is not None else None
+        lungs = right_3d | (lab == L.LEFT_LUNG) if lab is not None else None
         if lungs is not None and lungs.any():
-            # Lung centre of mass from the three marginal voxel counts.
-            marg = [lungs.sum(axis=tuple(b for b in range(3) if b != a)) for a in range(3)]
+            # Lung centre of mass from the three marginal voxel counts: x and y from the
+            # counts per (x, y) column, one pass over the volume for those and one for z.
+            cols = np.count_nonzero(lungs, axis=2)
+            marg = [cols.sum(axis=1), cols.sum(axis=0), np.count_nonzero(lungs, axis=(0, 1))]
             ijk = np.array([np.average(np.arange(m.size), weights=m) for m in marg])
-            right = (lab == L.RIGHT_LUNG).sum(axis=(1, 2))
+            right = np.count_nonzero(right_3d, axis=2).sum(axis=1)
             if right.any():  # the sagittal cut through the right lung, not the mediastinum
                 ijk[0] = np.average(np.arange(right.size), weights=right)
         else:
@@ -130,7 +150,7 @@ def plot_segmentation(
         (np.s_[i, :, :], y, z, True, "APSI",
          f"sagittal x = {x[i]:.0f} mm (seen from the left, anterior on image left)"),
     ]  # fmt: skip
-    present = [] if lab is None else [int(v) for v in np.unique(lab) if v != L.OUTSIDE]
+    present = [] if lab is None else _labels_present(lab, [lab[c[0]] for c in cuts])
     # A thoraxmesh label map has at most 5 labels; a foreign one (e.g. 100+ organ labels)
     # gets the first few named.
     legend = tuple((region_name(v), region_colour(v)) for v in present[:_MAX_LEGEND])
