@@ -17,8 +17,10 @@ Sections:
    (``ModelRunner.measure``, the backend it picked).
 3. *LocalCluster, 1 and 2 workers*: wall samples/s, samples per worker CPU-second, the
    scaling 1 -> 2, and the two stores compared sample for sample.
-4. *external cluster*: ``dask scheduler`` + ``dask worker`` processes started here,
-   ``--scheduler ADDRESS``; the store compared with the LocalCluster one.
+4. *external cluster*: ``dask scheduler`` + ``dask worker`` processes started here (the
+   workers with :func:`eidors_bridge.dataset.run.worker_environment`, the settings the
+   LocalCluster's workers get), ``--scheduler ADDRESS``; the store compared with the
+   LocalCluster one.
 5. *resume*: ``thoraxmesh dataset`` killed (SIGKILL, its process group) once the manifest
    lists a chunk, then ``--resume``; compared sample for sample with the uninterrupted run.
 6. *voxel grid* (``--grid``; ``--grid-only`` runs just the model and this section): CPU of
@@ -54,6 +56,7 @@ from distributed import Client
 
 from eidors_bridge.dataset import DatasetOptions, make_dataset
 from eidors_bridge.dataset.grid import parse_grid, voxel_grid
+from eidors_bridge.dataset.run import worker_environment
 from eidors_bridge.dataset.scenarios import choose_scenario, draw, sample_rng
 from eidors_bridge.dataset.simulate import ModelRunner
 from eidors_bridge.dataset.store import DatasetStoreError, open_store, read_manifest
@@ -203,10 +206,12 @@ def _external(model: Path, out: Path, opts: DatasetOptions, ref: Path) -> None:
                 break
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
+        # the workers get the settings the LocalCluster's have (quiet event loop)
         procs.append(subprocess.Popen(
             ["dask", "worker", "--scheduler-file", str(sched_file), "--nworkers", "2",
              "--nthreads", "1", "--no-dashboard"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp,
+            env={**env, **worker_environment()}, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL, cwd=tmp,
         ))  # fmt: skip
         with Client(address) as c:
             c.wait_for_workers(2, timeout=300)

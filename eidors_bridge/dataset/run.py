@@ -27,11 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import dask
 import numpy as np
 from distributed import as_completed
 
 from eidors_bridge.dataset.grid import GRID_FILL, VoxelGrid, parse_grid, voxel_grid
-from eidors_bridge.dataset.scenarios import SCENARIOS, check_scenarios
+from eidors_bridge.dataset.scenarios import SCENARIO_VERSION, SCENARIOS, check_scenarios
 from eidors_bridge.dataset.simulate import (
     ChunkSpec,
     ModelRunner,
@@ -62,12 +63,44 @@ from meshgen.io.atomic import atomic_directory, read_marker
 from meshgen.version import distribution_version
 from solver.checks import check_number
 
-__all__ = ["COMMAND", "DatasetOptions", "DatasetRun", "make_dataset", "plan_chunks"]
+__all__ = [
+    "COMMAND",
+    "WORKER_CONFIG",
+    "DatasetOptions",
+    "DatasetRun",
+    "make_dataset",
+    "plan_chunks",
+    "worker_environment",
+]
 
 log = logging.getLogger(__name__)
 
 #: Command name in the store's output marker.
 COMMAND = "dataset"
+#: Dask settings of the LocalCluster's workers. A worker's event loop wakes on timers
+#: whatever its task does: the statistical profiler every 10 ms, the tick every 20 ms, the
+#: memory and system monitors every 0.1 / 0.5 s. Measured on the LIDC model, that was
+#: 5-20 % of a worker's CPU beside its task (more the longer a task's wall time, so more on
+#: a loaded machine); with these it is under 1 %. Workers of an external cluster get them
+#: from the environment (:func:`worker_environment`) or their Dask config file.
+WORKER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+def worker_environment() -> dict[str, str]:
+    """:data:`WORKER_CONFIG` as environment variables for ``dask worker`` processes.
+
+    >>> worker_environment()["DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"]
+    'False'
+    """
+    return {
+        "DASK_" + key.upper().replace(".", "__").replace("-", "_"): str(value)
+        for key, value in WORKER_CONFIG.items()
+    }
 
 
 @dataclass(frozen=True)
@@ -382,6 +415,8 @@ def make_dataset(
     rec = {
         **options.record(folders),
         "conductivities": [dict(r.anatomy.conductivities) for r in runners],
+        # and with the same scenario frames (another version's samples would not match)
+        "scenario_version": SCENARIO_VERSION,
     }
     if exists:
         _check_resumable(out, rec)
@@ -436,7 +471,11 @@ def _run(
         if st is not None:
             check_layout(st, layout)
         if todo:
-            with dask_client(workers, scheduler, processes=processes) as client:
+            # the LocalCluster's workers copy the config current when they are started
+            with (
+                dask.config.set(WORKER_CONFIG),
+                dask_client(workers, scheduler, processes=processes) as client,
+            ):
                 n_workers = len(client.scheduler_info().get("workers", {}))
                 t0 = time.perf_counter()
                 # the rate counts from here: cluster start-up is not simulation

@@ -32,8 +32,13 @@ where listed, else ``right`` / ``left``):
 * ``contact``: z_contact of n_electrodes random electrodes * factor; n_electrodes [1, 4],
   factor [0.5, 5] (conductivity at the reference).
 * ``random``: reference * exp(amplitude * f(x)), f a unit-variance Gaussian random field
-  (squared-exponential kernel of correlation length, 128 random Fourier features) at the
-  nodes, averaged per element; length [0.02, 0.08] m, amplitude [0.05, 0.3].
+  (squared-exponential kernel of correlation length, 128 random Fourier features,
+  evaluated in float32 since :data:`SCENARIO_VERSION` 2) at the nodes, averaged per
+  element; length [0.02, 0.08] m, amplitude [0.05, 0.3].
+
+:data:`SCENARIO_VERSION` numbers the way the table turns a sample's draws into its
+frames; a store records it and ``--resume`` refuses a store made with another one (its
+samples would not match those the run adds).
 
 Every draw is
 made from the sample's own generator (:func:`sample_rng`), so sample ``i`` of seed ``s`` is
@@ -62,6 +67,7 @@ __all__ = [
     "GAS",
     "REFERENCE",
     "SCENARIOS",
+    "SCENARIO_VERSION",
     "Anatomy",
     "Draw",
     "Scenario",
@@ -88,6 +94,10 @@ GAS = 1e-4
 EDGE = 0.05
 #: Random Fourier features of the Gaussian random field.
 _FEATURES = 128
+#: Version of the scenario table's frames: 1 until session 7 (random field in float64),
+#: 2 since (the same draws, the random field's features in float32: its samples differ
+#: from version 1's by ~1e-6 of the field).
+SCENARIO_VERSION = 2
 SIDES = ("both", "right", "left")
 
 
@@ -326,11 +336,16 @@ def _contact(a: Anatomy, p: dict, rng: np.random.Generator) -> Draw:
 
 def _random(a: Anatomy, p: dict, rng: np.random.Generator) -> Draw:
     # random Fourier features of exp(-|x - x'|^2 / (2 length^2)): unit variance, smooth;
-    # evaluated at the nodes and averaged per element (5x fewer points than centroids)
-    omega = rng.standard_normal((a.nodes.shape[1], _FEATURES)) / p["length"]
-    phase = rng.uniform(0.0, 2.0 * np.pi, _FEATURES)
-    amp = rng.standard_normal(_FEATURES)
-    f_nodes = np.cos(a.nodes @ omega + phase) @ amp * np.sqrt(2.0 / _FEATURES)
+    # evaluated at the nodes and averaged per element (5x fewer points than centroids).
+    # The features are float32 (SIMD cosine, ~15x cheaper than float64's scalar one); their
+    # rounding, ~1e-6 of a field of unit variance, is far below any amplitude drawn.
+    omega = (rng.standard_normal((a.nodes.shape[1], _FEATURES)) / p["length"]).astype(np.float32)
+    phase = rng.uniform(0.0, 2.0 * np.pi, _FEATURES).astype(np.float32)
+    amp = rng.standard_normal(_FEATURES).astype(np.float32)
+    arg = np.ascontiguousarray(a.nodes, dtype=np.float32) @ omega
+    arg += phase
+    np.cos(arg, out=arg)
+    f_nodes = (arg @ amp).astype(np.float64) * np.sqrt(2.0 / _FEATURES)
     f = f_nodes[a.elems].mean(axis=1)
     return Draw(a.reference * np.exp(p["amplitude"] * f), None, p)
 

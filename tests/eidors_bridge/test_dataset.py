@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 
+import dask
 import h5py
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ import zarr
 from eidors_bridge.cli import main
 from eidors_bridge.dataset import SCENARIOS, DatasetOptions, make_dataset
 from eidors_bridge.dataset import run as run_module
-from eidors_bridge.dataset.scenarios import GAS, REFERENCE, draw, sample_rng
+from eidors_bridge.dataset.scenarios import GAS, REFERENCE, SCENARIO_VERSION, draw, sample_rng
 from eidors_bridge.dataset.simulate import ModelRunner
 from eidors_bridge.dataset.store import DatasetStoreError, read_manifest
 from eidors_bridge.errors import FormatError
@@ -164,6 +165,22 @@ def test_random_field_is_smooth_and_seeded(model_dirs):
     assert not np.array_equal(d1.sigma, other.sigma)
 
 
+def test_random_field_float32_features_match_float64_ones(model_dirs):
+    # version 2 of the scenarios evaluates the same features in float32
+    a = ModelRunner(model_dirs[0]).anatomy
+    d = draw("random", a, sample_rng(5, 2))
+    rng = sample_rng(5, 2)
+    choose = {k: rng.uniform(lo, hi) for k, (lo, hi) in SCENARIOS["random"].ranges.items()}
+    assert choose == {k: d.params[k] for k in choose}
+    omega = rng.standard_normal((3, 128)) / choose["length"]
+    phase = rng.uniform(0.0, 2.0 * np.pi, 128)
+    amp = rng.standard_normal(128)
+    f = (np.cos(a.nodes @ omega + phase) @ amp * np.sqrt(2.0 / 128))[a.elems].mean(axis=1)
+    want = a.reference * np.exp(choose["amplitude"] * f)
+    np.testing.assert_allclose(d.sigma, want, rtol=1e-5)
+    assert d.sigma.dtype == np.float64
+
+
 def test_runner_measurements_equal_forward_also_with_changed_contacts(model_dirs):
     r = ModelRunner(model_dirs[0])
     sigma = r.anatomy.reference * np.linspace(0.8, 1.2, r.fwd.n_elems)
@@ -245,6 +262,34 @@ def test_resume_after_a_failed_task_equals_an_uninterrupted_run(model_dirs, tmp_
     again = make_dataset(model_dirs, tmp_path / "cut", opts, resume=True, workers=1,
                          processes=False, stream=None)  # fmt: skip
     assert again.samples_written == 0
+
+
+def test_store_records_its_scenario_version_and_workers_run_quiet(
+    model_dirs, tmp_path, monkeypatch
+):
+    real = run_module.simulate_chunk
+    seen = []
+
+    def recording(spec):
+        seen.append(dask.config.get("distributed.worker.profile.enabled"))
+        return real(spec)
+
+    monkeypatch.setattr(run_module, "simulate_chunk", recording)
+    _run(model_dirs[:1], tmp_path / "s", samples=4)
+    # the tasks ran under WORKER_CONFIG (no statistical profiler), this process did not
+    assert seen and not any(seen)
+    assert dask.config.get("distributed.worker.profile.enabled") is True
+    root = zarr.open_group(str(tmp_path / "s"), mode="r")
+    assert root.attrs["scenario_version"] == SCENARIO_VERSION
+    # samples of another scenario version are not mixed into a store
+    monkeypatch.setattr(run_module, "SCENARIO_VERSION", SCENARIO_VERSION + 1)
+    with pytest.raises(DatasetStoreError, match="scenario_version"):
+        opts = DatasetOptions(samples=4, seed=7, chunk=3, snr_db=40.0)
+        make_dataset(model_dirs[:1], tmp_path / "s", opts, resume=True, workers=1,
+                     processes=False, stream=None)  # fmt: skip
+    env = run_module.worker_environment()
+    assert env["DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL"] == "5s"
+    assert len(env) == len(run_module.WORKER_CONFIG)
 
 
 def test_xarray_and_hdf5_read_back(model_dirs, tmp_path):
