@@ -207,7 +207,13 @@ def _factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> F
     """The factorisation of the system at ``sigma`` (kept, or made and kept)."""
     f = _kept_factor(sys, sigma, cem_data)
     if f is None:
-        f = factorize(sys.matrix(sigma, cem_data), cache=sys.symbolic)
+        a = sys.matrix(sigma, cem_data)
+        metis = sys.recent.pop("metis_first", False) and sys.symbolic.symbolic is None
+        if metis and HAVE_CHOLMOD and not np.iscomplexobj(a.data):
+            # a model kept for reuse (with_fill_order): its first factorisation is not
+            # its last, so the reusable METIS analysis at once (not AMD, then METIS)
+            sys.symbolic.symbolic = analyze(a, ordering="metis")
+        f = factorize(a, cache=sys.symbolic)
         _keep_factor(sys, sigma, cem_data, f)
     return f
 
@@ -327,7 +333,8 @@ def with_fill_order(model: ForwardModel) -> ForwardModel:
         return model
     out = model.with_(extra={**model.extra, FILL_ORDER_KEY: fill_order(model)})
     # the same system (built for the ordering), kept when ``model`` itself is dropped
-    _SYSTEMS[out] = cem_system(model)
+    sys = _SYSTEMS[out] = cem_system(model)
+    sys.recent["metis_first"] = True
     return out
 
 

@@ -13,7 +13,7 @@ from eidors_bridge.mat.matfile import read_mat, write_mat
 from solver import SolverError, forward
 from solver import pardiso as pardiso_mod
 from solver.examples import box_ring_model
-from solver.forward import FILL_ORDER_KEY, fill_order, with_fill_order
+from solver.forward import FILL_ORDER_KEY, cem_system, fill_order, solve_fields, with_fill_order
 from solver.linsolve import HAVE_CHOLMOD, fill_ordering
 
 needs_pardiso = pytest.mark.skipif(
@@ -167,3 +167,16 @@ def test_extruded_thorax_with_stored_order_equals_eidors(thorax):
     # the EIDORS fwd_solve reference of the same conductivity, to round-off
     assert _rel(got.meas, thorax["ref"]["vi"]) <= 1e-12
     assert _rel(got.meas, forward(fwd, sig).meas) <= 1e-12
+
+
+@needs_cholmod
+def test_model_with_fill_order_is_analysed_once_with_metis():
+    m = with_fill_order(box_ring_model())
+    sig = _sigma(m)
+    v, _ = solve_fields(m, sig, m.stim_matrix)  # the first factorisation: METIS at once
+    sym = cem_system(m).symbolic.symbolic
+    assert sym.ordering == "metis"
+    forward(m, 2.0 * sig)  # a second conductivity reuses that analysis
+    assert cem_system(m).symbolic.symbolic is sym
+    want, _ = solve_fields(box_ring_model(), sig, m.stim_matrix)  # AMD, then METIS
+    assert _rel(v, want) <= 1e-10
