@@ -11,9 +11,12 @@ segments the full LIDC CT and extracts the surfaces as ``thoraxmesh build CT --r
 
 CPU seconds include forked children (TetGen). Then the whole span as the build runs it
 (:func:`meshgen.electrodes.imprint_thorax_surfaces` with the inverse skin in a forked child,
-the inverse mesh in another beside the forward one): wall and CPU. Each is run ``--repeat``
+the inverse mesh in another beside the forward one): wall and CPU, and on its meshes the
+evidence a changed mesh needs (dihedrals in band, aspect > 10, volumes against the labels,
+electrode area CV, lung genus). Each is run ``--repeat``
 times (the smallest CPU is printed) and every repeat must give the same skins and meshes
-(hashes; the LIDC forward / inverse meshes are cc4b57de05ca0d13 / f8c692c787f4ca85).
+(hashes; the LIDC forward / inverse meshes are d7fd645abb30a406 / 7c52e865030cbbec since the
+coarsening lost its valence flips, cc4b57de05ca0d13 / f8c692c787f4ca85 before).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from _common import DATA_DIR, load, mesh_hash, run_recorded
 
 from eidors_bridge.cli import build_parser
@@ -33,8 +37,18 @@ from eidors_bridge.pipeline.build import read_and_segment
 from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen.childproc import ForkedCall
 from meshgen.electrodes import add_electrodes, imprint_thorax_surfaces
+from meshgen.electrodes.model import mesh_electrode_infos
 from meshgen.electrodes.placement import place_electrodes
-from meshgen.tetra.mesh import build_forward_mesh, build_inverse_mesh, mesh_labels
+from meshgen.quality import quality_report
+from meshgen.surface.topology import face_components
+from meshgen.tetra.mesh import (
+    ThoraxMeshes,
+    build_forward_mesh,
+    build_inverse_mesh,
+    mesh_labels,
+    volume_comparison,
+)
+from solver.topology import face_adjacency
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -65,6 +79,41 @@ def build_surfaces(ct: Path):
     except _Captured:
         pass
     return got["surfaces"], options.resolved_layout(), source.info["landmarks_mm"]
+
+
+def region_genus(mesh, region: int) -> tuple[int, int]:
+    """(pieces, total genus) of the boundary of one region's tets (Euler characteristic)."""
+    tets = mesh.elems[mesh.elem_regions == region]
+    faces = face_adjacency(tets).boundary()[0]
+    used = np.unique(faces)
+    edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+    pieces = int(face_components(faces).max()) + 1
+    chi = used.size - edges.shape[0] + faces.shape[0]
+    return pieces, (2 * pieces - chi) // 2
+
+
+def evidence(meshes, fwd_e, inv_e) -> None:
+    """What a changed mesh must show (common.md): quality, volumes, electrodes, lungs."""
+    print("\nevidence on the span's meshes:")
+    for name, m in (("forward", meshes.forward), ("inverse", meshes.inverse)):
+        q = quality_report(m)
+        print(
+            f"  {name}: {q.n_tets:,} tets, {q.n_nodes:,} nodes; dihedrals in band "
+            f"{q.dihedral_in_band * 100:.3f} %, tets with aspect > 10: {q.n_aspect_gt10}, "
+            f"dihedral {q.dihedral[0]:.2f} .. {q.dihedral[1]:.2f} deg"
+        )
+    for name, v in volume_comparison(meshes).items():
+        print(f"  volume {name}: {v['mesh_ml']:.1f} mL vs {v['segmented_ml']:.1f} mL "
+              f"({v['relative'] * 100:+.3f} %)")  # fmt: skip
+    for name, m, infos in (("forward", meshes.forward, fwd_e), ("inverse", meshes.inverse, inv_e)):
+        areas = np.array([i.area for i in mesh_electrode_infos(m, infos)])
+        print(
+            f"  {name} electrodes: {areas.size}, area CV {areas.std() / areas.mean():.2e}, "
+            f"mean {areas.mean() * 1e6:.3f} mm^2"
+        )
+    for r in (2, 3):
+        pieces, genus = region_genus(meshes.forward, r)
+        print(f"  region {r} (lung) boundary: {pieces} piece(s), genus {genus}")
 
 
 def timed(fn, repeat: int):
@@ -135,7 +184,7 @@ def main() -> int:
     part("inverse mesh: check + TetGen + improve", inv_mesh)
 
     def span():
-        prepared, _, _ = imprint_thorax_surfaces(surfaces, layout, landmarks=landmarks)
+        prepared, fwd_e, inv_e = imprint_thorax_surfaces(surfaces, layout, landmarks=landmarks)
         with ForkedCall(
             build_inverse_mesh, prepared.inverse_thorax, sizes=sizes, check=True
         ) as job:
@@ -143,15 +192,17 @@ def main() -> int:
                 prepared.thorax, prepared.organs, prepared.organ_regions, sizes=sizes
             )
             inv = job.result()
-        return None, f"{mesh_hash(fwd)} / {mesh_hash(inv)}"
+        meshes = ThoraxMeshes(surfaces=prepared, forward=fwd, inverse=inv)
+        return (meshes, fwd_e, inv_e), f"{mesh_hash(fwd)} / {mesh_hash(inv)}"
 
-    part("span as the build runs it (forked children)", span)
+    meshes, fwd_e, inv_e = part("span as the build runs it (forked children)", span)
     print(f"\n{'part':48s} {'CPU s':>7s} {'wall s':>7s}  result hash")
     for name, cpu, wall, marks, same in rows:
         print(f"{name:48s} {cpu:7.2f} {wall:7.2f}  {marks}{'' if same else '  DIFFERS'}")
     coarsen = rows[1][1] - rows[0][1]
     print(f"(forward coarsening: {coarsen:.2f} s CPU, the difference of the first two rows)")
     print(f"end {load()}; same results in every repeat: {'yes' if ok else 'NO'}")
+    evidence(meshes, fwd_e, inv_e)
     return 0 if ok else 1
 
 

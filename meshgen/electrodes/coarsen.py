@@ -8,8 +8,8 @@ skin triangles back to the size field
 
     h(x) = min(h_skin, h_e + grading * d(x)),
 
-``d`` the distance from the nearest electrode's outline, by edge collapses, valence
-flips and tangential smoothing projected back onto the imprinted surface. Electrode
+``d`` the distance from the nearest electrode's outline, by edge collapses and
+tangential smoothing projected back onto the imprinted surface, then Delaunay flips. Electrode
 triangles, their vertices (so the outlines and areas), and every vertex of the skin that
 imprinting did not create stay exactly as they are. On the LIDC thorax (default sizes,
 2 x 16 electrodes of r = 10 mm as 13-gons) the forward skin goes from 8.3k to 5.9k
@@ -105,7 +105,7 @@ def coarsen_around_electrodes(
     grading : float
         Size increase per unit distance from an outline.
     rounds : int
-        Rounds of collapses, flips and smoothing.
+        Rounds of collapses and smoothing.
 
     Returns
     -------
@@ -149,13 +149,11 @@ def coarsen_around_electrodes(
             n_coll += k
             if k == 0 and len(refused) == 0:
                 break
-        frozen = markers > 0
-        for _ in range(4):
-            faces, k = flip_pass(
-                pts, faces, "valence", 30.0, frozen_faces=frozen, min_angle=MIN_ANGLE
-            )
-            if k == 0:
-                break
+        # No valence flips here: flip_pass picks flips that share vertices, and on the
+        # imprinted skins its passes raised the valence deviation instead (LIDC forward
+        # skin: squared deviation 1786 -> 2562 -> 2642 -> 3584 in three passes, ~1,400 flips
+        # in every pass of every round, all over the skin) at a third of this function's
+        # time; without them the skin has fewer faces and a larger smallest angle.
         pts = _smooth(pts, faces, fixed, ref_p, ref_f)
         if n_coll == 0:
             break
