@@ -183,13 +183,16 @@ class SmoothedMask:
 
     def bounds(self, threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
         """RAS-mm box ``(lo, hi)`` of the voxels above ``threshold``."""
-        idx = np.argwhere(self.values > threshold)
-        if idx.size == 0:
+        # the index box (not every voxel's index: np.argwhere of the thorax grid was a
+        # quarter of a second per surface)
+        box = mask_box(self.values > threshold)
+        if box is None:
             raise ValueError("empty mask")
         corners = np.array(
             [[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.float64
         )
-        lo, hi = idx.min(axis=0) - 1.0, idx.max(axis=0) + 1.0
+        lo = np.array([b.start for b in box], dtype=np.float64) - 1.0
+        hi = np.array([b.stop - 1 for b in box], dtype=np.float64) + 1.0
         pts = lo + corners * (hi - lo)
         ras = pts @ self.affine[:3, :3].T + self.affine[:3, 3]
         return ras.min(axis=0), ras.max(axis=0)
