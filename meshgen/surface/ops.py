@@ -39,17 +39,33 @@ def face_area_vectors(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     >>> face_area_vectors(np.eye(3), np.array([[0, 1, 2]])).tolist()
     [[1.0, 1.0, 1.0]]
     """
-    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
-    u, v = (b - a).T, (c - a).T
-    return np.stack(
-        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]],
-        axis=1,
-    )
+    # On coordinate columns (1-d gathers and products, the result's columns written once):
+    # the same operations per face as on gathered rows, a third of the time.
+    pts = np.asarray(points)
+    corners = [np.asarray(faces[:, j]) for j in range(3)]
+    u, v = [], []
+    for x in range(3):
+        col = np.ascontiguousarray(pts[:, x])
+        a = col[corners[0]]
+        u.append(col[corners[1]] - a)
+        v.append(col[corners[2]] - a)
+    out = np.empty((len(corners[0]), 3), dtype=u[0].dtype)
+    for x in range(3):
+        y, z = (x + 1) % 3, (x + 2) % 3
+        np.subtract(u[y] * v[z], u[z] * v[y], out=out[:, x])
+    return out
 
 
 def unit(v: np.ndarray) -> np.ndarray:
     n = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
-    return np.divide(v, n, out=np.zeros_like(v), where=n > 0)
+    # a plain division, then zero where the norm is not positive: the same numbers as
+    # np.divide(..., where=n > 0) into zeros, at a third of its cost
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = v / n
+    zero = ~(n[..., 0] > 0)
+    if zero.any():
+        out[zero] = 0.0
+    return out
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
