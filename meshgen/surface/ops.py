@@ -88,11 +88,39 @@ def _row_min3(v: np.ndarray) -> np.ndarray:
     return np.minimum(np.minimum(v[:, 0], v[:, 1]), v[:, 2])
 
 
+def _stable_float_order(values: np.ndarray) -> np.ndarray:
+    """``np.argsort(values, kind="stable")`` of a float array, bit for bit.
+
+    numpy's stable sort of floats is a merge sort several times slower than its default
+    sort; the default sort's order is the stable one wherever the values differ, and the
+    runs of equal values (ties; -0.0 equals 0.0) are put in index order by one sort of
+    ``run << bits | index`` packed into int64. NaN (never in lengths or gains) is left
+    to numpy.
+    """
+    n = values.size
+    if n < 2 or np.isnan(values).any():
+        return np.argsort(values, kind="stable")
+    order = np.argsort(values)
+    s = values[order]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(s[1:], s[:-1], out=new[1:])
+    if new.all():
+        return order
+    shift = int(n - 1).bit_length()
+    packed = np.cumsum(new, dtype=np.int64) - 1
+    packed <<= shift
+    packed |= order
+    packed.sort()
+    packed &= (1 << shift) - 1
+    return packed
+
+
 def _edge_rank(lengths: np.ndarray, descending: bool) -> np.ndarray:
     """Rank of each edge by length with the edge index as tie-break (deterministic)."""
     ids = np.arange(lengths.size)
     # a stable sort breaks ties by index: lexsort((ids, lengths)) at half the cost
-    order = np.argsort(-lengths if descending else lengths, kind="stable")
+    order = _stable_float_order(-lengths if descending else lengths)
     rank = np.empty(lengths.size, dtype=np.int64)
     rank[order] = ids
     return rank
@@ -647,7 +675,7 @@ def _independent_flips(
         Edges to flip, ascending.
     """
     score = np.where(ok, gain, -np.inf)
-    order = np.argsort(-score, kind="stable")  # ties by index, as lexsort with the index
+    order = _stable_float_order(-score)  # ties by index, as lexsort with the index
     srank = np.empty(score.size, dtype=np.int64)
     srank[order] = np.arange(score.size)
     best_local = np.argmin(srank[table.face_edges], axis=1)
