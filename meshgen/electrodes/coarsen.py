@@ -59,17 +59,24 @@ def graded_size(
 
 
 def project_onto(
-    ref_points: np.ndarray, ref_faces: np.ndarray, x: np.ndarray, k: int = 8
+    ref_points: np.ndarray,
+    ref_faces: np.ndarray,
+    x: np.ndarray,
+    k: int = 8,
+    tree: cKDTree | None = None,
 ) -> np.ndarray:
     """Closest points of ``x`` (q, 3) on the reference triangle surface.
 
     Each point is tested against the ``k`` faces with the nearest centroids (the points
     are close to the surface and move little, so the closest face is among them).
+    ``tree``: a ``cKDTree`` of those centroids (``ref_points[ref_faces].mean(axis=1)``),
+    for a caller projecting onto the same surface again and again.
     """
     if x.shape[0] == 0:
         return x.copy()
     tri = ref_points[ref_faces]
-    tree = cKDTree(tri.mean(axis=1))
+    if tree is None:
+        tree = cKDTree(tri.mean(axis=1))
     k = min(k, ref_faces.shape[0])
     _, cand = tree.query(x, k=k)
     cand = cand.reshape(x.shape[0], k)
@@ -122,6 +129,7 @@ def coarsen_around_electrodes(
     he = np.asarray(h_e, dtype=np.float64)
     hs = np.maximum(np.asarray(h_skin, dtype=np.float64), he)
     ref_p, ref_f = pts.copy(), faces.copy()
+    ref = (ref_p, ref_f, cKDTree(ref_p[ref_f].mean(axis=1)))  # the surface to project onto
     n0 = faces.shape[0]
     for _ in range(rounds):
         fixed = ~movable
@@ -154,14 +162,14 @@ def coarsen_around_electrodes(
         # skin: squared deviation 1786 -> 2562 -> 2642 -> 3584 in three passes, ~1,400 flips
         # in every pass of every round, all over the skin) at a third of this function's
         # time; without them the skin has fewer faces and a larger smallest angle.
-        pts = _smooth(pts, faces, fixed, ref_p, ref_f)
+        pts = _smooth(pts, faces, fixed, ref)
         if n_coll == 0:
             break
     for _ in range(4):
         faces, k = flip_pass(pts, faces, "delaunay", 30.0, frozen_faces=markers > 0)
         if k == 0:
             break
-    pts = _smooth(pts, faces, fixed, ref_p, ref_f, weight=0.3)
+    pts = _smooth(pts, faces, fixed, ref, weight=0.3)
     size = graded_size(pts, c, r, he, hs, grading)
     # Needles and caps next to fixed vertices: collapse the short edge of a needle (onto
     # its fixed end), flip the long edge of a cap.
@@ -187,10 +195,11 @@ def coarsen_around_electrodes(
     return TriSurface(pts, faces, markers, name=surface.name)
 
 
-def _smooth(pts, faces, fixed, ref_p, ref_f, weight: float = 0.5):
+def _smooth(pts, faces, fixed, ref, weight: float = 0.5):
     moved = tangential_relax(pts, faces, weight=weight, fixed=fixed)
     free = np.flatnonzero(~fixed)
-    moved[free] = project_onto(ref_p, ref_f, moved[free])
+    ref_p, ref_f, tree = ref
+    moved[free] = project_onto(ref_p, ref_f, moved[free], tree=tree)
     # A move that would turn a face by more than ~80 degrees is undone, and so is one that
     # makes a triangle much poorer (a flat cap can fold over in one step).
     out = guarded_move(pts, faces, moved)

@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import connected_components
 
 from meshgen.electrodes.geometry import face_normals, unique_edges
 from meshgen.electrodes.layout import ElectrodeShape
+from meshgen.electrodes.tri2d import TriangleGrid
 from meshgen.errors import ElectrodeError
 from solver.topology import face_keys
 
@@ -128,6 +129,8 @@ class Patch:
         self.loc = inv2.reshape(-1, 3)
         self.uv = uv[used]
         self.tri_xy = self.uv[self.loc]
+        #: The chart triangles binned once: every point location in the patch uses them.
+        self.grid = TriangleGrid(self.tri_xy)
         # Vertex normals (area-weighted over all faces at each vertex) for Phong lifting.
         touch = np.flatnonzero(np.isin(faces, self.verts).any(axis=1))
         fn, fa = face_normals(pts, faces[touch])

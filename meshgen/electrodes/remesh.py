@@ -31,7 +31,6 @@ from meshgen.electrodes.patch import (
 )
 from meshgen.electrodes.placement import ElectrodeSite
 from meshgen.electrodes.tri2d import (
-    locate,
     offset_rings,
     shape_interior,
     shape_outline,
@@ -70,7 +69,7 @@ def _raise_for_bad_boundary_triangles(
 
 def _in_domain(xy: np.ndarray, tri: np.ndarray, patch: Patch) -> np.ndarray:
     """The triangles whose centroid lies in the patch (drops the convex hull's extras)."""
-    where, _ = locate(xy[tri].mean(axis=1), patch.tri_xy)
+    where, _ = patch.grid.locate(xy[tri].mean(axis=1))
     return tri[where >= 0]
 
 
@@ -279,7 +278,7 @@ def _chart_points(
     ba, bb = patch.uv[patch.bdy[:, 0]], patch.uv[patch.bdy[:, 1]]
     seg_len = np.linalg.norm(bb - ba, axis=1)
     if ring.shape[0]:
-        inside, _ = locate(ring, patch.tri_xy)
+        inside, _ = patch.grid.locate(ring)
         ring, spacing = ring[inside >= 0], spacing[inside >= 0]
     if ring.shape[0]:
         dist, j = segment_distance(ring, ba, bb)
@@ -292,7 +291,7 @@ def _chart_points(
     if len(pending):
         pend = np.asarray(pending, dtype=np.float64)
         uv = chart(pend, site.centre, site.tangent, site.bitangent)
-        where, _ = locate(uv, patch.tri_xy)
+        where, _ = patch.grid.locate(uv)
         dseg, _ = segment_distance(uv, ba, bb)
         ok = (where >= 0) & (dseg > 0.05 * h_e)
         ok &= signed_distance(kind, a, b, uv) > 0.25 * h_e
@@ -387,7 +386,7 @@ def _refine_outside(
     for _ in range(REFINE_ROUNDS):
         cand = refinement_points(mesh.xy, mesh.tri, mesh.sg, MIN_ANGLE)
         if cand.shape[0]:
-            where, _ = locate(cand, patch.tri_xy)
+            where, _ = patch.grid.locate(cand)
             cand = cand[(where >= 0) & ~inside_convex(outline, cand)]
         if cand.shape[0] == 0:
             break
@@ -521,7 +520,7 @@ def _lift(
     xyz[i_prot] = pts.prot_xyz
     lift &= mesh.active
     li = np.flatnonzero(lift)
-    tl, bary = locate(xy[li], patch.tri_xy)
+    tl, bary = patch.grid.locate(xy[li])
     if np.any(tl < 0):
         raise ElectrodeError(f"electrode {site.number}: a new mesh point fell outside the patch")
     corner = points[patch.verts[patch.loc[tl]]]

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 __all__ = [
+    "TriangleGrid",
     "circumcentres",
     "locate",
     "offset_rings",
@@ -203,63 +204,86 @@ def locate(xy: np.ndarray, tri_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     >>> i.tolist(), b[0].round(2).tolist()
     ([0, 1, -1], [0.6, 0.2, 0.2])
     """
-    xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
-    nq, nt = xy.shape[0], tri_xy.shape[0]
-    out_t = np.full(nq, -1, dtype=np.int64)
-    out_b = np.zeros((nq, 3))
-    if nq == 0 or nt == 0:
+    return TriangleGrid(tri_xy).locate(xy)
+
+
+class TriangleGrid:
+    """Triangles binned on a uniform grid by their bounding boxes, for :func:`locate`.
+
+    Build it once for a triangle set that many point sets are located in (an electrode
+    patch's chart); :meth:`locate` gives what :func:`locate` gives.
+
+    Parameters
+    ----------
+    tri_xy : ndarray of shape (t, 3, 2)
+        Counter-clockwise triangles.
+    """
+
+    def __init__(self, tri_xy: np.ndarray) -> None:
+        self.tri_xy = tri_xy
+        nt = tri_xy.shape[0]
+        if nt == 0:
+            return
+        lo, hi = tri_xy.min(axis=1), tri_xy.max(axis=1)
+        h = float(np.median(np.max(hi - lo, axis=1))) or 1.0
+        origin = lo.min(axis=0)
+        i0 = np.floor((lo - origin) / h).astype(np.int64)
+        i1 = np.floor((hi - origin) / h).astype(np.int64)
+        ncell = int(i1[:, 1].max()) + 1
+        span = i1 - i0 + 1
+        cnt = span[:, 0] * span[:, 1]
+        t_idx = np.repeat(np.arange(nt), cnt)
+        off = np.arange(t_idx.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        w = span[t_idx, 0]
+        cell = (i0[t_idx, 0] + off % w) * ncell + (i0[t_idx, 1] + off // w)
+        order = np.argsort(cell, kind="stable")
+        cell, t_idx = cell[order], t_idx[order]
+        self.grid = (origin, h, ncell, i1.max(axis=0), cell, t_idx)
+
+    def locate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Containing triangle and barycentric coordinates of each point (see :func:`locate`)."""
+        tri_xy = self.tri_xy
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        nq, nt = xy.shape[0], tri_xy.shape[0]
+        out_t = np.full(nq, -1, dtype=np.int64)
+        out_b = np.zeros((nq, 3))
+        if nq == 0 or nt == 0:
+            return out_t, out_b
+        origin, h, ncell, top, cell, t_idx = self.grid
+        qi = np.floor((xy - origin) / h).astype(np.int64)
+        inside = (qi >= 0).all(axis=1) & (qi <= top).all(axis=1)
+        qcell = np.where(inside, qi[:, 0] * ncell + qi[:, 1], -1)
+        a = np.searchsorted(cell, qcell, side="left")
+        b = np.searchsorted(cell, qcell, side="right")
+        nc = np.where(inside, b - a, 0)
+        q_idx = np.repeat(np.arange(nq), nc)
+        cand = t_idx[np.repeat(a, nc) + np.arange(q_idx.size) - np.repeat(np.cumsum(nc) - nc, nc)]
+        p = xy[q_idx]
+        ta, tb, tc = tri_xy[cand, 0], tri_xy[cand, 1], tri_xy[cand, 2]
+        det = (tb[:, 0] - ta[:, 0]) * (tc[:, 1] - ta[:, 1]) - (tb[:, 1] - ta[:, 1]) * (
+            tc[:, 0] - ta[:, 0]
+        )
+        px, py = p[:, 0], p[:, 1]
+        l1 = ((tb[:, 0] - px) * (tc[:, 1] - py) - (tb[:, 1] - py) * (tc[:, 0] - px)) / det
+        l2 = ((tc[:, 0] - px) * (ta[:, 1] - py) - (tc[:, 1] - py) * (ta[:, 0] - px)) / det
+        l3 = 1.0 - l1 - l2
+        mn = np.minimum(np.minimum(l1, l2), l3)
+        if q_idx.size == 0:
+            return out_t, out_b
+        # Per query (its candidates are consecutive) the first candidate with the largest
+        # smallest coordinate; NaN (degenerate triangles) never wins over a number.
+        has = np.flatnonzero(nc)
+        n_of = nc[has]
+        key = np.where(np.isnan(mn), -np.inf, mn)
+        best = np.maximum.reduceat(key, np.cumsum(n_of) - n_of)
+        pos = np.flatnonzero(key == np.repeat(best, n_of))
+        grp = q_idx[pos]
+        first = pos[np.concatenate([[True], grp[1:] != grp[:-1]])]
+        ok = mn[first] > -1e-9
+        sel = first[ok]
+        out_t[q_idx[sel]] = cand[sel]
+        out_b[q_idx[sel]] = np.stack([l1[sel], l2[sel], l3[sel]], axis=1)
         return out_t, out_b
-    lo, hi = tri_xy.min(axis=1), tri_xy.max(axis=1)
-    h = float(np.median(np.max(hi - lo, axis=1))) or 1.0
-    origin = lo.min(axis=0)
-    i0 = np.floor((lo - origin) / h).astype(np.int64)
-    i1 = np.floor((hi - origin) / h).astype(np.int64)
-    ncell = int(i1[:, 1].max()) + 1
-    span = i1 - i0 + 1
-    cnt = span[:, 0] * span[:, 1]
-    t_idx = np.repeat(np.arange(nt), cnt)
-    off = np.arange(t_idx.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    w = span[t_idx, 0]
-    cell = (i0[t_idx, 0] + off % w) * ncell + (i0[t_idx, 1] + off // w)
-    order = np.argsort(cell, kind="stable")
-    cell, t_idx = cell[order], t_idx[order]
-    qi = np.floor((xy - origin) / h).astype(np.int64)
-    inside = (qi >= 0).all(axis=1) & (qi <= i1.max(axis=0)).all(axis=1)
-    qcell = np.where(inside, qi[:, 0] * ncell + qi[:, 1], -1)
-    a = np.searchsorted(cell, qcell, side="left")
-    b = np.searchsorted(cell, qcell, side="right")
-    nc = np.where(inside, b - a, 0)
-    q_idx = np.repeat(np.arange(nq), nc)
-    cand = t_idx[np.repeat(a, nc) + np.arange(q_idx.size) - np.repeat(np.cumsum(nc) - nc, nc)]
-    p = xy[q_idx]
-    ta, tb, tc = tri_xy[cand, 0], tri_xy[cand, 1], tri_xy[cand, 2]
-    det = (tb[:, 0] - ta[:, 0]) * (tc[:, 1] - ta[:, 1]) - (tb[:, 1] - ta[:, 1]) * (
-        tc[:, 0] - ta[:, 0]
-    )
-    l1 = (
-        (tb[:, 0] - p[:, 0]) * (tc[:, 1] - p[:, 1]) - (tb[:, 1] - p[:, 1]) * (tc[:, 0] - p[:, 0])
-    ) / det
-    l2 = (
-        (tc[:, 0] - p[:, 0]) * (ta[:, 1] - p[:, 1]) - (tc[:, 1] - p[:, 1]) * (ta[:, 0] - p[:, 0])
-    ) / det
-    l3 = 1.0 - l1 - l2
-    mn = np.minimum(np.minimum(l1, l2), l3)
-    if q_idx.size == 0:
-        return out_t, out_b
-    # Per query (its candidates are consecutive) the first candidate with the largest
-    # smallest coordinate; NaN (degenerate triangles) never wins over a number.
-    has = np.flatnonzero(nc)
-    n_of = nc[has]
-    key = np.where(np.isnan(mn), -np.inf, mn)
-    best = np.maximum.reduceat(key, np.cumsum(n_of) - n_of)
-    pos = np.flatnonzero(key == np.repeat(best, n_of))
-    grp = q_idx[pos]
-    first = pos[np.concatenate([[True], grp[1:] != grp[:-1]])]
-    ok = mn[first] > -1e-9
-    sel = first[ok]
-    out_t[q_idx[sel]] = cand[sel]
-    out_b[q_idx[sel]] = np.stack([l1[sel], l2[sel], l3[sel]], axis=1)
-    return out_t, out_b
 
 
 def triangle_min_angles(xy: np.ndarray, tri: np.ndarray) -> np.ndarray:
