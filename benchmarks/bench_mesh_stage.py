@@ -9,11 +9,17 @@ skin's electrodes imprinted and the inverse mesh made in forked children,
 wall and CPU seconds (this process and its children) per run with its sub-steps and the
 load average, and checks that both runs made the same forward and inverse meshes (hash of
 nodes and elements; the lungs-only LIDC forward mesh is cc4b57de05ca0d13).
+
+``--surfaces-only`` runs just :func:`meshgen.surface.extract.extract_surfaces` (on the labels
+as the mesh stage cleans them), both ways, with its three logged steps (masks smoothed,
+surfaces remeshed, surfaces checked) and a hash of each surface's points and faces.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import logging
 import os
 import sys
 import time
@@ -26,6 +32,9 @@ from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
 from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen import childproc
+from meshgen.sizes import get_sizes
+from meshgen.surface.extract import extract_surfaces
+from meshgen.tetra.mesh import clear_crop_ends, drop_small_pieces
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -33,6 +42,7 @@ CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", type=Path, default=CT)
+    ap.add_argument("--surfaces-only", action="store_true", help="time extract_surfaces only")
     args = ap.parse_args()
     if not args.ct.exists():
         print(f"no CT at {args.ct}")
@@ -43,6 +53,8 @@ def main() -> int:
     source = read_and_segment(args.ct, options)
     print(f"input {args.ct.name}: read and segmented in {time.perf_counter() - t0:.1f} s")
     print(f"2 rings of 16 at 0.40/0.60, regions {list(options.organs)}; cores {os.cpu_count()}")
+    if args.surfaces_only:
+        return surfaces_only(source, options)
     hashes = {}
     for name, forks in [("forked children (as the build)", True), ("in-process", False)]:
         if not forks:
@@ -63,6 +75,55 @@ def main() -> int:
         )
     same = len(set(hashes.values())) == 1
     print(f"same meshes: {'yes' if same else 'NO'}")
+    return 0 if same else 1
+
+
+class _Steps(logging.Handler):
+    """Keeps extract_surfaces' "... in N s" step messages."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.steps: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = record.getMessage()
+        if msg.startswith(("masks smoothed", "surfaces remeshed", "surfaces checked")):
+            self.steps.append(msg.split(":")[0].split(";")[0])
+
+
+def _surface_hash(s) -> str:
+    h = hashlib.sha256(s.points.tobytes())
+    h.update(s.faces.tobytes())
+    return h.hexdigest()[:16]
+
+
+def surfaces_only(source, options) -> int:
+    """extract_surfaces with forked children (as the build) and in this process."""
+    sizes = get_sizes(options.sizes)
+    organs = tuple(int(o) for o in options.organs)
+    labels, _ = clear_crop_ends(source.labels, organs, sizes.thorax_edge)
+    labels, _ = drop_small_pieces(labels, organs, sizes.min_piece_ml)
+    log = logging.getLogger("meshgen.surface.extract")
+    steps = _Steps()
+    log.addHandler(steps)
+    log.setLevel(logging.INFO)
+    hashes = {}
+    for name, forks in [("forked children (as the build)", True), ("in-process", False)]:
+        if not forks:
+            childproc.can_fork = lambda: False
+        steps.steps.clear()
+        print(f"extract_surfaces, {name}: start, {load()}")
+        c0, t0 = cpu_seconds(), time.perf_counter()
+        s = extract_surfaces(labels, sizes, organs=organs)
+        wall, used = time.perf_counter() - t0, cpu_seconds() - c0
+        print(f"  wall {wall:.2f} s, CPU {used:.2f} s (with children); {', '.join(steps.steps)}")
+        print(f"  end, {load()}")
+        surfs = [s.thorax, *s.organs, s.inverse_thorax]
+        hashes[name] = tuple(_surface_hash(x) for x in surfs)
+        print("  " + ", ".join(f"{x.name} {x.faces.shape[0]} faces {h}" for x, h in zip(
+            surfs, hashes[name], strict=True)))  # fmt: skip
+    same = len(set(hashes.values())) == 1
+    print(f"same surfaces: {'yes' if same else 'NO'}")
     return 0 if same else 1
 
 
