@@ -40,7 +40,9 @@ def tet_quality(p: np.ndarray) -> np.ndarray:
     >>> round(float(tet_quality(regular[None])[0]), 3)
     5.078
     """
-    c = np.moveaxis(p, (1, 2), (0, 1))  # (4, 3, k): corner, component, tet
+    # (4, 3, k): corner, component, tet; contiguous, so that each coordinate row below is
+    # a dense array (a third faster than strided views of ``p``)
+    c = np.ascontiguousarray(np.moveaxis(p, (1, 2), (0, 1)))
     p0, p1, p2, p3 = c[0], c[1], c[2], c[3]
     e01, e02, e03 = p1 - p0, p2 - p0, p3 - p0
     e12, e13, e23 = p2 - p1, p3 - p1, p3 - p2
