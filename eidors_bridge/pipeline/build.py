@@ -415,26 +415,44 @@ def write_build(b: BuiltModels, work: Path, stages: Stages) -> list[tuple[str, s
     return _write_build(b, work, stages)[0]
 
 
+def _write_model_files(b: BuiltModels, work: Path) -> None:
+    """The files of a build that need neither the inverse model nor the hyperparameter:
+    ``fwd_model.mat``, both VTUs and electrode files, ``thorax.stl``, ``labels.nii.gz``.
+
+    ``b`` needs ``source``, ``meshed`` and ``fwd_model`` only (:func:`build` writes them in
+    a child from the moment the forward model exists).
+    """
+    meshes = b.meshed.meshes
+    write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
+    write_tetmesh_vtu(work / "fwd_mesh.vtu", meshes.forward)
+    write_tetmesh_vtu(work / "inv_mesh.vtu", meshes.inverse)
+    write_mesh_electrodes(work, meshes.forward, b.meshed.fwd_electrodes)
+    write_mesh_electrodes(work, meshes.inverse, b.meshed.inv_electrodes, "inv_")
+    write_stl(work / "thorax.stl", meshes.surfaces.thorax)
+    write_labels(work / "labels.nii.gz", _labels_on_input_grid(b.source))
+
+
 def _write_build(
-    b: BuiltModels, work: Path, stages: Stages, background: Sequence[BackgroundFigures] = ()
+    b: BuiltModels,
+    work: Path,
+    stages: Stages,
+    background: Sequence[BackgroundFigures] = (),
+    model_files: ForkedCall | None = None,
 ) -> tuple[list[tuple[str, str]], dict[str, QualityReport]]:
     """:func:`write_build`, also returning the quality reports of both meshes.
 
     ``background``: the figures already rendering in children (all of them between them;
-    collected here instead of rendering them now).
+    collected here instead of rendering them now). ``model_files``: the
+    :func:`_write_model_files` of ``b`` already under way (collected here instead).
     """
     meshes = b.meshed.meshes
     with stages.stage("write files"):
         quality = b.quality or mesh_quality(b.meshed)
-        write_mat(work / "fwd_model.mat", fwd_model=b.fwd_model)
         write_mat(work / "inv_model.mat", inv_model=b.inv_model)
-        write_tetmesh_vtu(work / "fwd_mesh.vtu", meshes.forward)
-        write_tetmesh_vtu(work / "inv_mesh.vtu", meshes.inverse)
-        write_mesh_electrodes(work, meshes.forward, b.meshed.fwd_electrodes)
-        write_mesh_electrodes(work, meshes.inverse, b.meshed.inv_electrodes, "inv_")
-        write_stl(work / "thorax.stl", meshes.surfaces.thorax)
-
-        write_labels(work / "labels.nii.gz", _labels_on_input_grid(b.source))
+        if model_files is None:
+            _write_model_files(b, work)
+        else:
+            model_files.result()
         volumes = volume_comparison(meshes)
         write_quality_json(
             work / "quality.json",
@@ -551,25 +569,36 @@ def build(
             started = start_model_figures(replace(so_far, quality=dict(quality)), work)
             jobs.extend(started)
             if started:
-                # the children render on both cores from now on: threaded BLAS in here
-                # would only contend with them (OpenBLAS threads spin on a busy core)
+                # the child renders on the second core from now on: threaded BLAS in here
+                # would only contend with it (OpenBLAS threads spin on a busy core)
                 limits.append(threadpool_limits(limits=1))
 
         figures = options.figures
+        files: list[ForkedCall] = []
+
+        def on_forward(so_far: BuiltModels) -> None:
+            if figures:
+                start_model_figures_early(so_far)
+            # a child writes the files that need no inverse model while this process
+            # makes it (in-process, when collected, where no child can be forked)
+            files.append(ForkedCall(_write_model_files, so_far, work))
+
         try:
             b = build_models(
                 ct,
                 options,
                 stages=stages,
                 on_labels=start_segmentation_figure if figures else None,
-                on_forward=start_model_figures_early if figures else None,
+                on_forward=on_forward,
             )
             b = replace(b, quality=dict(quality))
             # every child or none: without a fork everything renders in-process
             every = len(jobs) == 1 + len(FIGURE_GROUPS)
-            summary, quality = _write_build(b, work, stages, jobs if every else ())
+            summary, quality = _write_build(
+                b, work, stages, jobs if every else (), files[0] if files else None
+            )
         finally:
-            for job in jobs:  # a failed build stops its figures too
+            for job in [*jobs, *files]:  # a failed build stops its children too
                 job.close()
             for limit in limits:
                 limit.restore_original_limits()

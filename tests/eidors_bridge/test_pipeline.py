@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import io
 import json
 from html.parser import HTMLParser
@@ -17,6 +18,7 @@ from eidors_bridge.errors import BridgeError
 from eidors_bridge.figures.build import FIGURE_TITLES
 from eidors_bridge.mat.matfile import read_forward_model, read_inverse_model
 from eidors_bridge.pipeline.build import STAGES
+from eidors_bridge.pipeline.models import BuildOptions
 from eidors_bridge.pipeline.outdir import atomic_directory
 from eidors_bridge.pipeline.progress import Stages
 from eidors_bridge.pipeline.recovery import lung_recovery
@@ -289,3 +291,21 @@ def test_nonlinear_difference_images_keep_the_lung_contrast(demo_dir, tmp_path):
     assert -1.2 < x.min() < -0.5
     assert half["recovered_share"] > max(0.6, half_1["recovered_share"])
     assert half["dice"] > 0.65
+
+
+@pytest.mark.slow
+def test_failing_file_writer_child_fails_the_build_and_leaves_nothing(tmp_path, monkeypatch):
+    # the files that need no inverse model are written by a forked child (which inherits
+    # this patch): its error reaches the build, and the half-made folder is removed
+    build_mod = importlib.import_module("eidors_bridge.pipeline.build")
+
+    def full_disk(path, volume):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(build_mod, "write_labels", full_disk)
+    out = tmp_path / "b"
+    options = BuildOptions(sizes="coarse", figures=False, hyperparameter=0.03)
+    with pytest.raises(BridgeError, match="labels.nii.gz: No space left"):
+        build_mod.build(None, out, options, progress=False)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
