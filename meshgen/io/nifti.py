@@ -16,7 +16,15 @@ from meshgen.io._registry import register_format
 from meshgen.io.atomic import atomic_path
 from meshgen.types import Volume
 
+try:  # ISA-L's inflate (the optional ``isal`` package): half zlib's CPU on a CT
+    from isal import isal_zlib as _inflate_lib
+except ImportError:  # pragma: no cover - without it, zlib
+    _inflate_lib = zlib
+
 log = logging.getLogger(__name__)
+
+#: What a damaged compressed stream raises (ISA-L's error is not a zlib.error).
+_INFLATE_ERRORS: tuple[type[Exception], ...] = tuple({zlib.error, _inflate_lib.error})
 
 __all__ = ["read", "write"]
 
@@ -57,11 +65,13 @@ def _check_header(img: nib.Nifti1Image, path: Path) -> None:
 
 
 def _inflated(path: Path, img: nib.Nifti1Image) -> nib.Nifti1Image:
-    """The image of a ``.nii.gz`` inflated in one zlib call, header and voxels.
+    """The image of a ``.nii.gz`` inflated in one call, header and voxels.
 
     nibabel reads a gzip file through :mod:`gzip` in small blocks (1.5 s of CPU for the
-    34 MB LIDC CT against 0.7 s in one call). At most the bytes the header declares are
-    inflated (the header check has bounded them), whatever the stream holds beyond.
+    34 MB LIDC CT against 0.7 s in one zlib call, 0.35 s in one ISA-L call when the
+    ``isal`` package is installed: the same bytes, CRC checked too). At most the bytes the
+    header declares are inflated (the header check has bounded them), whatever the stream
+    holds beyond.
 
     Raises
     ------
@@ -72,13 +82,17 @@ def _inflated(path: Path, img: nib.Nifti1Image) -> nib.Nifti1Image:
     need = int(proxy.offset) + int(np.prod(proxy.shape)) * np.dtype(proxy.dtype).itemsize
     with open(path, "rb") as fh:
         raw = fh.read()
-    inflate = zlib.decompressobj(wbits=31)  # gzip framing, its CRC checked at the end
+    inflate = _inflate_lib.decompressobj(wbits=31)  # gzip framing, its CRC checked at the end
     data = inflate.decompress(raw, need)
     # a file of concatenated gzip members (allowed by the format) goes on in the next one
     while len(data) < need and inflate.eof and inflate.unused_data:
         rest = inflate.unused_data
-        inflate = zlib.decompressobj(wbits=31)
+        inflate = _inflate_lib.decompressobj(wbits=31)
         data += inflate.decompress(rest, need - len(data))
+    if not inflate.eof and len(data) == need:
+        # output full before the gzip trailer was read: read it, so the CRC is checked
+        # (a stream going on beyond the declared voxels yields one more byte, unused)
+        inflate.decompress(inflate.unconsumed_tail, 1)
     if len(data) < need:
         raise CTReadError(
             f"{path}: not a readable NIfTI file (the compressed data end after {len(data)} "
@@ -120,7 +134,13 @@ def read(path: str | Path, spacing=None) -> Volume:
         inter = float(getattr(proxy, "inter", 0.0))
     except FileNotFoundError as exc:
         raise CTReadError(f"{path}: no such file") from exc
-    except (nib.filebasedimages.ImageFileError, OSError, EOFError, zlib.error, ValueError) as exc:
+    except (
+        nib.filebasedimages.ImageFileError,
+        OSError,
+        EOFError,
+        ValueError,
+        *_INFLATE_ERRORS,
+    ) as exc:
         raise CTReadError(f"{path}: not a readable NIfTI file ({exc})") from exc
     data = as_3d(raw, str(path))
     header = img.header

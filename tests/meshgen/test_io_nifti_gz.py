@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import gzip
+import zlib
 
 import nibabel as nib
 import numpy as np
 import pytest
 
 from meshgen.errors import CTReadError
-from meshgen.io import read_ct
+from meshgen.io import nifti, read_ct
 
 
 def _image(shape=(9, 8, 7), scaled=False) -> nib.Nifti1Image:
@@ -73,3 +74,27 @@ def test_scaling_gives_the_cast_then_scaled_voxels(tmp_path, slope, inter):
     assert got.dtype == np.float32
     assert np.array_equal(np.sort(got.ravel()), np.sort(ref.ravel()))
     assert raw.dtype == np.int16
+
+
+def test_isal_and_zlib_inflate_the_same_volume(tmp_path, monkeypatch):
+    pytest.importorskip("isal")
+    img = _image(shape=(40, 30, 20), scaled=True)
+    nib.save(img, str(tmp_path / "a.nii.gz"))
+    assert nifti._inflate_lib is not zlib  # the installed isal is used
+    fast = read_ct(tmp_path / "a.nii.gz")
+    monkeypatch.setattr(nifti, "_inflate_lib", zlib)
+    slow = read_ct(tmp_path / "a.nii.gz")
+    assert np.array_equal(fast.data, slow.data) and fast.data.dtype == slow.data.dtype
+
+
+@pytest.mark.parametrize("lib", ["default", "zlib"])
+def test_crc_mismatch_is_a_read_error(tmp_path, monkeypatch, lib):
+    if lib == "zlib":
+        monkeypatch.setattr(nifti, "_inflate_lib", zlib)
+    packed = bytearray(gzip.compress(_image(shape=(40, 30, 20)).to_bytes()))
+    # a voxel changed in transit: the gzip trailer's CRC no longer matches
+    packed[-8] ^= 0xFF
+    f = tmp_path / "bad.nii.gz"
+    f.write_bytes(bytes(packed))
+    with pytest.raises(CTReadError, match="not a readable NIfTI file"):
+        read_ct(f)
