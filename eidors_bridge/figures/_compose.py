@@ -152,9 +152,6 @@ def _tight(fig, panels: Sequence[Panel], title: str, rows: int, cols: int) -> No
     with warnings.catch_warnings():  # a crowded layout is still better than none
         warnings.simplefilter("ignore", UserWarning)
         fig.tight_layout(rect=(0, 0, 1, 0.95 if title else 1))
-    # tight_layout leaves a placeholder engine behind, which makes savefig draw the whole
-    # figure once more before the real draw; the positions are final already
-    fig.set_layout_engine(None)
 
 
 def compose(

@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+from PIL import Image
+
 from eidors_bridge.errors import BridgeError
 from meshgen.io.atomic import atomic_path
 
@@ -37,8 +40,12 @@ def save_figure(fig, path: str | os.PathLike) -> Path:
 
     A failed save leaves no truncated PNG (:func:`meshgen.io.atomic.atomic_path`).
     """
+    # drawn once on the Agg canvas and written as RGB: the figures are opaque, and an alpha
+    # channel is a quarter more to filter and compress
+    fig.canvas.draw()
+    rgb = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
     with atomic_path(path) as tmp:
         # zlib level 1: a quarter of the encoding time of the default 6 for files about
         # a third larger (the build writes eight figures)
-        fig.savefig(tmp, format="png", dpi=fig.dpi, pil_kwargs={"compress_level": PNG_LEVEL})
+        Image.fromarray(rgb).save(tmp, format="png", compress_level=PNG_LEVEL)
     return Path(path)

@@ -287,11 +287,12 @@ def off_screen_plotter(size: tuple[int, int]) -> Iterator:
         if in_session:
             _SESSION["plotter"] = pl
     else:
-        pl.window_size = list(size)
         # clear_actors keeps the light kit (clear() would remove the lights too)
         pl.renderer.clear_actors()
         pl.renderer.RemoveAllViewProps()
         pl.camera_set = False
+        # the window itself: pyvista's window_size setter renders the scene once more
+        pl.render_window.SetSize(*size)
     pl.set_background("white")
     try:
         yield pl

@@ -6,7 +6,7 @@ the files do not depend on them. :func:`start_build_figures` forks a child that 
 off screen into the build's work folder (pyvista, and matplotlib for the 2D panels) while
 the parent computes the rest: :func:`eidors_bridge.pipeline.build.build` starts one for
 the segmentation figure when the labels exist (it renders while TetGen meshes) and, when
-the forward model exists, two for the others (:func:`start_model_figures`,
+the forward model exists, one for the others (:func:`start_model_figures`,
 :data:`FIGURE_GROUPS`); :meth:`BackgroundFigures.result` collects the
 ``(title, file, caption)`` rows.
 
@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from eidors_bridge.figures._scene import rendering_backend, start_opengl_probe
-from eidors_bridge.figures.build import FigureFields, build_figures, figure_fields
+from eidors_bridge.figures.build import MODEL_FIGURES, FigureFields, build_figures, figure_fields
 from meshgen.childproc import die_with_parent
 
 if TYPE_CHECKING:
@@ -40,9 +40,12 @@ __all__ = ["FIGURE_GROUPS", "BackgroundFigures", "start_build_figures", "start_m
 
 log = logging.getLogger(__name__)
 
-#: The model figures split between two children of about equal CPU time (the LIDC build:
-#: forward mesh 3.5 s + electrodes 2.5 s + quality 1.7 s; sensitivity 2.0 s + current 4.0 s).
-FIGURE_GROUPS = (("forward_mesh", "electrodes", "quality"), ("sensitivity", "current"))
+#: The model figures, one child per group. One child: each child pays about 1.5 s of CPU
+#: for importing pyvista's plotting and an OpenGL context before its first picture, and the
+#: model figures of the LIDC build (about 6 s of CPU together) end in one child on the
+#: second core before the parent ends the models and files on the first (two children
+#: made three processes share two cores, the models then ran at two thirds of a core).
+FIGURE_GROUPS = (MODEL_FIGURES,)
 
 
 def _child(conn, parent_pid: int, b: BuiltModels, work: Path, parts: dict) -> None:
@@ -127,8 +130,7 @@ def start_model_figures(
 ) -> list[BackgroundFigures]:
     """Start the model figures of ``b`` in one child per group of :data:`FIGURE_GROUPS`.
 
-    The fields are solved once, here. On two cores two children finish the figures about
-    when the parent finishes the models and files; one child took twice as long.
+    The fields are solved once, here (for every child).
 
     Parameters
     ----------

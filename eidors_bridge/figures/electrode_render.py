@@ -263,13 +263,15 @@ def _pyvista_pictures(
             actor = pl.add_mesh(mesh, scalars="rgb", rgb=True, show_edges=show_edges,
                                 edge_color=(0.3, 0.3, 0.3), line_width=0.6,
                                 smooth_shading=not show_edges, render=False)  # fmt: skip
+            # set first: else the first render resets the camera to fit all, and reading
+            # pl.camera of an unset camera renders the scene to reset it
+            pl.camera_set = True
             cam = pl.camera
             cam.parallel_projection = True
             cam.focal_point = tuple(frame.centre)
             cam.position = tuple(frame.centre + 10.0 * frame.scale * frame.direction)
             cam.up = tuple(frame.up)
             cam.parallel_scale = frame.scale
-            pl.camera_set = True  # else the first render resets the camera to fit all
             pl.renderer.ResetCameraClippingRange()
             pl.render()
             out.append(np.asarray(pl.screenshot(return_img=True))[..., :3])

@@ -505,14 +505,14 @@ def test_time_series_png_and_gif(tmp_path, thorax):
 
 
 def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
-    from matplotlib.figure import Figure
+    from PIL import Image
 
-    def broken(self, fname, **kw):
+    def broken(self, fname, *args, **kw):
         with open(fname, "wb") as fh:
             fh.write(b"\x89PNG partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(Figure, "savefig", broken)
+    monkeypatch.setattr(Image.Image, "save", broken)
     lam = np.logspace(-3, 0, 5)
     with pytest.raises(OSError, match="disk full"):
         plot_lcurve(1 + lam, 1 / lam, lam, 2, tmp_path / "l.png")
