@@ -6,6 +6,13 @@ stimulation and the exact coarse-to-fine map → files (``fwd_model.mat``,
 Everything is written into a hidden sibling folder that is renamed to ``DIR`` only when
 all stages succeeded (:func:`meshgen.io.atomic.atomic_directory`). Nothing is printed here:
 the command line prints :func:`build_report`.
+
+Where a child can be forked (:func:`meshgen.childproc.can_fork`), the models stage runs
+beside three kinds of children: the exact coarse-to-fine map (from the moment both meshes
+exist), the model figures and the files that need no inverse model (both from the moment
+the forward model exists); the parent meanwhile makes the models, the figure fields, the
+simulated lungs and the hyperparameter, sharing one CEM system and its factorisations
+between them (:func:`solver.forward.cem_system`).
 """
 
 from __future__ import annotations
