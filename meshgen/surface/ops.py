@@ -78,6 +78,16 @@ def _norm3(v: np.ndarray) -> np.ndarray:
     return np.sqrt(x * x + y * y + z * z)
 
 
+def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.cross(u, v)`` of (n, 3) rows, bit for bit: numpy's products and differences
+    (``u1 v2 - u2 v1``, ...) on columns, without its generic machinery (5x faster here)."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape), dtype=np.result_type(u, v))
+    for x in range(3):
+        y, z = (x + 1) % 3, (x + 2) % 3
+        np.subtract(u[:, y] * v[:, z], u[:, z] * v[:, y], out=out[:, x])
+    return out
+
+
 def _row_max3(v: np.ndarray) -> np.ndarray:
     """``v.max(axis=1)`` of an (n, 3) array, columnwise (same values, a tenth of the time)."""
     return np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2])
@@ -440,16 +450,16 @@ def _collapse_harms_faces(
     both = (in_ab[:, 0] + in_ab[:, 1] + in_ab[:, 2]) == 2
     mf = np.flatnonzero(touched & ~both)
     owner_edge = fid[mf]
-    new_p = points[faces[mf]].copy()
+    new_p = points[faces[mf]]  # (a gather: already a copy)
     at = at_any[mf]
     n_at = at.view(np.int8)
     n_at = n_at[:, 0] + n_at[:, 1] + n_at[:, 2]
     new_p[at] = np.repeat(mid[owner_edge], n_at, axis=0)
     old_n = unit(face_area_vectors(points, faces[mf]))
-    nn = np.cross(new_p[:, 1] - new_p[:, 0], new_p[:, 2] - new_p[:, 0])
+    nn = _cross3(new_p[:, 1] - new_p[:, 0], new_p[:, 2] - new_p[:, 0])
     bad_face = np.einsum("ij,ij->i", unit(nn), old_n) < min_cos
     # New edges (those at the merged vertex) against the sizing at both of their ends.
-    vs = size[faces[mf]].copy()
+    vs = size[faces[mf]]
     merged = 0.5 * (size[a] + size[b])
     if fixed is not None:
         merged[fixed[a]] = size[a[fixed[a]]]
