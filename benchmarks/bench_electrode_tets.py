@@ -15,8 +15,9 @@ the inverse mesh in another beside the forward one): wall and CPU, and on its me
 evidence a changed mesh needs (dihedrals in band, aspect > 10, volumes against the labels,
 electrode area CV, lung genus). Each is run ``--repeat``
 times (the smallest CPU is printed) and every repeat must give the same skins and meshes
-(hashes; the LIDC forward / inverse meshes are d7fd645abb30a406 / 7c52e865030cbbec since the
-coarsening lost its valence flips, cc4b57de05ca0d13 / f8c692c787f4ca85 before).
+(hashes; the LIDC forward / inverse meshes are b5d66dd66b950182 / 37e606975d56feb1 since the
+coarsening lost its valence flips and has 4 rounds, cc4b57de05ca0d13 / f8c692c787f4ca85
+before).
 """
 
 from __future__ import annotations
