@@ -95,8 +95,15 @@ def _bar(fig, cb: ColourBar, **where):
     return bar
 
 
-def _fixed(fig, panels: Sequence[Panel], size: tuple[int, int], title: str, cols: int) -> None:
-    """Place the panels at pixel positions (see :func:`panel_pixels`)."""
+def _fixed(
+    fig, panels: Sequence[Panel], size: tuple[int, int], title: str, cols: int
+) -> list[tuple[np.ndarray, int, int]]:
+    """Place the panels at pixel positions (see :func:`panel_pixels`).
+
+    Returns the pictures of exactly their box's size, ``(image, left, top)`` pixels, to
+    be copied beneath the figure's artists (see
+    :func:`~eidors_bridge.figures._output.save_figure`).
+    """
     w_px, h_px = size
     barred = {i % cols for i, p in enumerate(panels) if p.colourbar is not None}
     box_w, box_h = panel_pixels(size, len(panels), cols, len(barred))
@@ -114,6 +121,7 @@ def _fixed(fig, panels: Sequence[Panel], size: tuple[int, int], title: str, cols
 
     if title:
         fig.text(0.5, 1.0 - 0.5 * _TITLE_PX / h_px, title, fontsize=12, ha="center", va="center")
+    pictures: list[tuple[np.ndarray, int, int]] = []
     for i, p in enumerate(panels):
         r, c = divmod(i, cols)
         x = lefts[c] + _MARGIN_PX + 0.5 * spare
@@ -124,15 +132,26 @@ def _fixed(fig, panels: Sequence[Panel], size: tuple[int, int], title: str, cols
         fig.text((x + 0.5 * box_w) / w_px, 1.0 - (y - 0.5 * _PANEL_TITLE_PX) / h_px, p.title,
                  fontsize=9, ha="center", va="center")  # fmt: skip
         if p.image is not None:
-            one_to_one = p.image.shape[1] == box_w and p.image.shape[0] == int(bh)
-            ax.imshow(p.image, interpolation="nearest" if one_to_one else "antialiased")
             ax.set_axis_off()
+            # a picture of its box's size is copied into the drawn figure (matplotlib's
+            # image path converts, resamples and blends it: most of a figure's draw)
+            copied = (
+                p.image.dtype == np.uint8
+                and p.image.shape[:2] == (int(bh), box_w)
+                and round(x) + box_w <= w_px
+                and round(y) + int(bh) <= h_px
+            )
+            if copied:
+                pictures.append((np.asarray(p.image), round(x), round(y)))
+            else:
+                ax.imshow(p.image, interpolation="antialiased")
         if p.draw is not None:
             p.draw(ax)
         if p.colourbar is not None:
             cax = fig.add_axes(rect(x + box_w + 8, y + 0.05 * bh, _BAR_WIDTH_PX, 0.9 * bh))
             _bar(fig, p.colourbar, cax=cax)
         _legend(ax, p)
+    return pictures
 
 
 def _tight(fig, panels: Sequence[Panel], title: str, rows: int, cols: int) -> None:
@@ -188,7 +207,6 @@ def compose(
     rows, cols = _grid(len(panels), ncols)
     fig = new_figure(size)
     if layout == "fixed":
-        _fixed(fig, panels, size, title, cols)
-    else:
-        _tight(fig, panels, title, rows, cols)
+        return save_figure(fig, path, pictures=_fixed(fig, panels, size, title, cols))
+    _tight(fig, panels, title, rows, cols)
     return save_figure(fig, path)

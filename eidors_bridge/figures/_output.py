@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +36,46 @@ def new_figure(size: tuple[int, int], dpi: int = 100):
     return fig
 
 
-def save_figure(fig, path: str | os.PathLike) -> Path:
+def save_figure(
+    fig,
+    path: str | os.PathLike,
+    *,
+    pictures: Sequence[tuple[np.ndarray, int, int]] = (),
+) -> Path:
     """Save a matplotlib figure as PNG atomically (exactly its pixel size); returns ``path``.
 
     A failed save leaves no truncated PNG (:func:`meshgen.io.atomic.atomic_path`).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        From :func:`new_figure`.
+    path : path-like
+    pictures : sequence of (ndarray, int, int)
+        RGB pictures ``(h, w, 3)`` uint8 copied into the figure's pixels beneath all its
+        artists (texts, legends, labels), their top left corner at pixel ``(left, top)``:
+        a picture shown one to one costs a copy instead of matplotlib's image path
+        (conversion, resampling, blending: most of a figure's draw).
     """
-    # drawn once on the Agg canvas and written as RGB: the figures are opaque, and an alpha
-    # channel is a quarter more to filter and compress
-    fig.canvas.draw()
+    if pictures:
+        renderer = fig.canvas.get_renderer()
+        renderer.clear()
+        buf = np.asarray(renderer.buffer_rgba())
+        face = np.asarray(fig.get_facecolor())
+        buf[...] = np.round(255 * face).astype(np.uint8)
+        for img, left, top in pictures:
+            h, w = img.shape[:2]
+            buf[top : top + h, left : left + w, :3] = img[..., :3]
+        # the figure over the pictures, without its background patch (painted above)
+        fig.patch.set_visible(False)
+        try:
+            fig.draw(renderer)
+        finally:
+            fig.patch.set_visible(True)
+    else:
+        fig.canvas.draw()
+    # written as RGB: the figures are opaque, and an alpha channel is a quarter more to
+    # filter and compress
     rgb = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
     with atomic_path(path) as tmp:
         # zlib level 1: a quarter of the encoding time of the default 6 for files about

@@ -349,6 +349,7 @@ def render_electrodes(
             log.warning("pyvista rendering failed (%s); using matplotlib", exc)
     fig = new_figure(size)
     fs = _label_fontsize(panel)
+    beneath: list[tuple[np.ndarray, int, int]] = []
     for j, (frame, title) in enumerate(zip(frames, titles, strict=True)):
         # Axes of exactly the panel's pixels: one picture pixel is one figure pixel, so
         # the label boxes computed in pixels are the boxes drawn.
@@ -358,7 +359,9 @@ def render_electrodes(
         ax.set_ylim(panel[1], 0)
         ax.set_axis_off()
         if pictures is not None:
-            ax.imshow(pictures[j], extent=(0, panel[0], panel[1], 0), interpolation="none")
+            # copied into the figure's pixels beneath the labels (save_figure): cheaper
+            # than matplotlib's image path for a picture shown one to one
+            beneath.append((pictures[j], round(x0), size[1] - 3 - panel[1]))
         else:
             _draw_polygons(ax, surface, frame, edges[j])
         fig.text((x0 + 2) / size[0], 1 - 4 / size[1], title, ha="left", va="top", fontsize=11)
@@ -375,4 +378,4 @@ def render_electrodes(
                                        alpha=0.9))  # fmt: skip
                 ax.text(0.5 * (bx[0] + bx[2]), 0.5 * (bx[1] + bx[3]), lab.text, fontsize=fs,
                         ha="center", va="center_baseline", color="black")  # fmt: skip
-    return save_figure(fig, path)
+    return save_figure(fig, path, pictures=beneath)
