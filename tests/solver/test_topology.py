@@ -76,8 +76,9 @@ def test_tables_face_k_opposite_vertex_k_and_outward():
 
 
 # --- keys ---------------------------------------------------------------------------
-@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("k", [2, 3, 4])
 def test_keys_equal_the_old_formula_and_ignore_row_order(k):
+    # rows of 2-4 are sorted by a min/max network, not np.sort: same keys
     rng = np.random.default_rng(k)
     n = 5000
     rows = rng.integers(0, n, size=(2000, k))
