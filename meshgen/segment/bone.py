@@ -31,6 +31,7 @@ from meshgen.segment.morph import (
     component_sizes,
     disk_xy,
     fill_holes_inplane,
+    mask_box,
     upsample_xy,
 )
 
@@ -41,22 +42,26 @@ _CONN26 = ndi.generate_binary_structure(3, 3)
 
 @dataclass(frozen=True)
 class BonePieces:
-    """Bone candidates before the pieces are judged (:func:`bone_pieces`).
+    """Bone before the pieces are judged (:func:`bone_pieces`).
 
     Attributes
     ----------
-    cand : ndarray of bool, shape of the CT
-        Voxels above the hysteresis floor, in the body, near cortex.
-    any_c, filled_c : ndarray of bool, coarse grid
-        Coarse blocks holding candidates of seeded pieces; the same with in-slice holes
-        filled.
+    bone : ndarray of bool, shape of the CT
+        Bone of every seeded piece, holes filled: what :func:`bone_from_pieces` returns
+        when it drops no piece (it then clears the dropped pieces' blocks).
+    filled_c : ndarray of bool, coarse grid
+        Coarse blocks holding candidates of seeded pieces, in-slice holes filled.
+    labels_c : ndarray of int, coarse grid
+        The pieces of ``filled_c`` (26-connected), numbered 1..``n_pieces``.
+    n_pieces : int
     threshold : float
         The quantile threshold in HU (NaN for an empty body).
     """
 
-    cand: np.ndarray
-    any_c: np.ndarray
+    bone: np.ndarray
     filled_c: np.ndarray
+    labels_c: np.ndarray
+    n_pieces: int
     threshold: float
 
 
@@ -146,7 +151,8 @@ def bone_pieces(
     sub = hu[::2, ::2][body[::2, ::2]]
     if sub.size == 0:
         empty_c = np.zeros(body_c.shape, dtype=bool)
-        return BonePieces(np.zeros(shape, dtype=bool), empty_c, empty_c, float("nan"))
+        no_labels = np.zeros(body_c.shape, dtype=np.int32)
+        return BonePieces(np.zeros(shape, dtype=bool), empty_c, no_labels, 0, float("nan"))
     t_bone = float(np.quantile(sub, quantile))
     lo = t_bone if low_hu is None else min(low_hu, t_bone)
     cand = (hu > lo) & body
@@ -171,7 +177,15 @@ def bone_pieces(
         has_seed[0] = False
         any_c = has_seed[lab]
     filled_c = fill_holes_inplane(any_c, max_hole_mm2 / (sp_c[0] * sp_c[1]))
-    return BonePieces(cand, any_c, filled_c, t_bone)
+    # the voxels of every piece are made here, in the segmentation's forked child, which
+    # has time to spare; the caller, waiting on the lungs, only clears dropped pieces
+    if f == 1:
+        bone = filled_c
+    else:
+        bone = cand & upsample_xy(filled_c, f, shape)
+        bone |= upsample_xy(filled_c & ~any_c, f, shape)
+    lab_f, n_f = ndi.label(filled_c, structure=_CONN26)
+    return BonePieces(bone, filled_c, lab_f, int(n_f), t_bone)
 
 
 def bone_from_pieces(
@@ -185,35 +199,43 @@ def bone_from_pieces(
 ) -> tuple[np.ndarray, float]:
     """The second part of :func:`bone_mask`: small and mediastinal pieces dropped.
 
-    Parameters as in :func:`bone_mask`; ``pieces`` from :func:`bone_pieces`.
+    Parameters as in :func:`bone_mask`; ``pieces`` from :func:`bone_pieces`, whose
+    ``bone`` becomes the result (the dropped pieces cleared in it, in place).
 
     Returns
     -------
     bone : ndarray of bool of shape (nx, ny, nz)
     threshold : float
     """
-    cand, any_c, t_bone = pieces.cand, pieces.any_c, pieces.threshold
-    shape = cand.shape
+    t_bone = pieces.threshold
     if np.isnan(t_bone):
-        return np.zeros(shape, dtype=bool), t_bone
-    filled_c = pieces.filled_c.copy()
-    lab, n = ndi.label(filled_c, structure=_CONN26)
-    if n:
-        drop = component_sizes(lab, n) * (float(np.prod(sp_c)) / 1000.0) < min_ml
-        if lungs_c is not None:
-            # a piece lying (almost) wholly between the lungs is a contrast-filled heart
-            # chamber or vessel, or a calcification; spine and sternum reach outside
-            med = _between_lungs(*lungs_c)
-            inside = ndi.sum_labels(med, lab, np.arange(n + 1)) / np.maximum(
-                component_sizes(lab, n), 1
-            )
-            drop |= inside > mediastinal_fraction
-        drop[0] = True
-        filled_c &= ~drop[lab]
+        return np.zeros(pieces.bone.shape, dtype=bool), t_bone
+    lab, n = pieces.labels_c, pieces.n_pieces
+    if not n:
+        return pieces.bone, t_bone
+    sizes = component_sizes(lab, n)
+    drop = sizes * (float(np.prod(sp_c)) / 1000.0) < min_ml
+    if lungs_c is not None:
+        # a piece lying (almost) wholly between the lungs is a contrast-filled heart
+        # chamber or vessel, or a calcification; spine and sternum reach outside
+        med = _between_lungs(*lungs_c)
+        inside = ndi.sum_labels(med, lab, np.arange(n + 1)) / np.maximum(sizes, 1)
+        drop |= inside > mediastinal_fraction
+    drop[0] = False
+    if not drop.any():
+        return pieces.bone, t_bone
+    dropped_c = drop[lab]
     if f == 1:
-        return filled_c, t_bone
-    holes_c = filled_c & ~any_c
-    bone = (cand & upsample_xy(filled_c, f, shape)) | upsample_xy(holes_c, f, shape)
+        return pieces.bone & ~dropped_c, t_bone
+    # the bone of a piece lies in its blocks: clear them, on their box only
+    bone = pieces.bone
+    box_c = mask_box(dropped_c)
+    assert box_c is not None  # a dropped piece has blocks
+    box = tuple(
+        slice(b.start * k, min(b.stop * k, size))
+        for b, k, size in zip(box_c, (f, f, 1), bone.shape, strict=True)
+    )
+    bone[box] &= ~upsample_xy(dropped_c[box_c], f, bone[box].shape)
     return bone, t_bone
 
 

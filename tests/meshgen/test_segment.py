@@ -9,6 +9,7 @@ from skimage.filters import threshold_isodata
 from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.phantom import make_phantom
+from meshgen.segment.bone import bone_from_pieces, bone_pieces
 from meshgen.segment.pipeline import segment_ct
 from meshgen.segment.threshold import isodata_threshold, slice_thresholds
 from meshgen.types import Volume
@@ -187,3 +188,35 @@ def test_single_lung_is_sided_by_the_body_midline(ph):
     assert res.info["lung_split"]["method"] == "single"
     assert not (res.labels.data == L.LEFT_LUNG).any()
     assert dice(res.labels.data == L.RIGHT_LUNG, ph.labels.data == L.RIGHT_LUNG) >= 0.98
+
+
+def test_bone_from_pieces_clears_exactly_the_dropped_pieces():
+    # two bone blobs on a 2x coarse grid: a big one and a small one
+    hu = np.zeros((40, 40, 12), dtype=np.float32)
+    hu[4:16, 4:16, 2:10] = 900.0  # 1152 voxels
+    hu[28:31, 28:31, 5:7] = 900.0  # 18 voxels
+    hu[8:10, 8:10, 5] = 0.0  # a hole of one coarse block in the big blob: filled in-slice
+    body = np.ones(hu.shape, dtype=bool)
+    body_c = np.ones((20, 20, 12), dtype=bool)
+    sp_c = np.array([2.0, 2.0, 1.0])  # coarse blocks of 4 uL
+    kw = {"quantile": 0.9, "cortex_hu": None, "low_hu": None}
+    pieces = bone_pieces(hu, body, body_c, 2, sp_c, **kw)
+    assert pieces.n_pieces == 2
+    everything = pieces.bone.copy()
+    assert everything[9, 9, 5] and everything[29, 29, 5]
+    kept, _ = bone_from_pieces(pieces, 2, sp_c, min_ml=0.0)
+    np.testing.assert_array_equal(kept, everything)
+    # 0.05 mL drops the small blob's blocks (36 uL) only, in place
+    pieces = bone_pieces(hu, body, body_c, 2, sp_c, **kw)
+    big, _ = bone_from_pieces(pieces, 2, sp_c, min_ml=0.05)
+    want = everything.copy()
+    want[24:, 24:] = False
+    np.testing.assert_array_equal(big, want)
+    assert big.sum() == 12 * 12 * 8
+    pieces = bone_pieces(hu, body, body_c, 2, sp_c, **kw)
+    none, _ = bone_from_pieces(pieces, 2, sp_c, min_ml=10.0)
+    assert not none.any()
+    # on the CT grid itself (f = 1) the same pieces go
+    one = bone_pieces(hu, body, body, 1, np.array([1.0, 1.0, 1.0]), **kw)
+    small_gone, _ = bone_from_pieces(one, 1, np.array([1.0, 1.0, 1.0]), min_ml=0.05)
+    assert small_gone[10, 10, 5] and not small_gone[29, 29, 5]
