@@ -132,7 +132,9 @@ class Patch:
         #: The chart triangles binned once: every point location in the patch uses them.
         self.grid = TriangleGrid(self.tri_xy)
         # Vertex normals (area-weighted over all faces at each vertex) for Phong lifting.
-        touch = np.flatnonzero(np.isin(faces, self.verts).any(axis=1))
+        is_vert = np.zeros(pts.shape[0], dtype=bool)
+        is_vert[self.verts] = True  # a lookup, not np.isin over every face of the skin
+        touch = np.flatnonzero(is_vert[faces].any(axis=1))
         fn, fa = face_normals(pts, faces[touch])
         acc = np.zeros((pts.shape[0], 3))
         for j in range(3):  # the three corners of every touching face
@@ -160,7 +162,10 @@ def outside_neighbours(faces: np.ndarray, skip: np.ndarray, a: np.ndarray, b: np
     """Index of the face holding directed edge ``b -> a`` (the far side of ``a -> b``)."""
     n = int(faces.max()) + 1
     # Candidates: faces outside ``skip`` holding one of the edge end points.
-    near = np.isin(faces, np.concatenate([a, b])).any(axis=1)
+    end = np.zeros(max(n, int(max(a.max(initial=-1), b.max(initial=-1))) + 1), dtype=bool)
+    end[a] = True
+    end[b] = True
+    near = end[faces].any(axis=1)
     f = np.flatnonzero(~skip & near)
     fc = faces[f]
     keys = np.concatenate(
