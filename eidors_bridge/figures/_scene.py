@@ -280,6 +280,9 @@ def off_screen_plotter(size: tuple[int, int]) -> Iterator:
     in_session = _SESSION.get("pid") == os.getpid()
     pl = _SESSION.get("plotter") if in_session else None
     if pl is None:
+        # the off-screen context is ours to find (rendering_backend's probe): spare pyvista
+        # its X server check (a failed `xset` and a test window, a tenth of a second)
+        os.environ.setdefault("ALLOW_PLOTTING", "true")
         # no multisampling: pyvista's default of 8 samples doubles the cost of every
         # software-rendered picture, and the pictures are drawn at their shown size
         pl = pv.Plotter(off_screen=True, window_size=list(size))

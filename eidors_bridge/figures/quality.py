@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.ticker import LogLocator
+from matplotlib.collections import PolyCollection
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from eidors_bridge.figures._output import FigureError, new_figure, save_figure
 from meshgen import quality as q
@@ -26,6 +27,30 @@ HISTOGRAMS = (
     ("dihedral_hist", "dihedral_bins", "dihedral angles [°]"),
 )
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _decade(value: float, _pos=None) -> str:
+    """A count axis label: ``1``, ``10``, ``100``, then ``10³``, ``10⁴``... in plain text
+    (matplotlib's default labels are mathtext, parsed anew for every tick)."""
+    if value <= 0:
+        return ""
+    e = round(np.log10(value))
+    if not np.isclose(value, 10.0**e):
+        return f"{value:g}"
+    return f"{10**e:g}" if -1 <= e <= 2 else "10" + str(e).translate(_SUPERSCRIPT)
+
+
+def _bars(ax, x: np.ndarray, counts: np.ndarray, width: float, bottom: float, **kw) -> None:
+    """Bars of the positive counts as one collection (``ax.bar`` makes an artist each)."""
+    keep = counts > 0
+    x0, x1, top = x[keep] - 0.5 * width, x[keep] + 0.5 * width, counts[keep]
+    verts = np.stack([np.column_stack([x0, np.full(x0.size, bottom)]),
+                      np.column_stack([x0, top]), np.column_stack([x1, top]),
+                      np.column_stack([x1, np.full(x0.size, bottom)])], axis=1)  # fmt: skip
+    ax.add_collection(PolyCollection(verts, linewidths=0, **kw), autolim=False)
 
 
 def _default_bins(key: str) -> tuple[str, ...]:
@@ -97,19 +122,32 @@ def plot_quality_histograms(
         ax = fig.add_subplot(1, 3, p + 1)
         labels = list(reps[names[0]].get(bkey) or _default_bins(bkey))
         x = np.arange(len(labels))
-        for m, name in enumerate(names):
+        all_counts = []
+        for name in names:
             counts = np.asarray(reps[name][hkey], dtype=np.float64)
             if counts.size != len(labels):
                 raise FigureError(f"{name}: {hkey} has {counts.size} bins but {len(labels)} "
                                   "labels")  # fmt: skip
+            all_counts.append(counts)
+        positive = np.concatenate(all_counts)
+        positive = positive[positive > 0]
+        # the limits autoscaling gave the bars: a margin of a tenth of the decades shown
+        lo, hi = (positive.min(), positive.max()) if positive.size else (1.0, 10.0)
+        pad = 0.1 * max(np.log10(hi / lo), 0.5)
+        ylim = (lo / 10**pad, hi * 10**pad)
+        ax.set_yscale("log")
+        for m, (name, counts) in enumerate(zip(names, all_counts, strict=True)):
             n = int(reps[name].get("n_tets", 0)) or None
             lab = name if n is None else f"{name} ({n} tets)"
-            ax.bar(x + (m - (len(names) - 1) / 2) * width, np.where(counts > 0, counts, np.nan),
-                   width, label=lab, color=_COLOURS[m % len(_COLOURS)])  # fmt: skip
-        ax.set_yscale("log")
+            _bars(ax, x + (m - (len(names) - 1) / 2) * width, counts, width, ylim[0],
+                  label=lab, facecolors=_COLOURS[m % len(_COLOURS)])  # fmt: skip
+        ax.set_xlim(-0.5, len(labels) - 0.5)
+        ax.set_ylim(*ylim)
         # minor grid at 2 and 5 of each decade: eight minor ticks a decade made most of
         # the figure's cost (every tick is a line, a marker and a text)
         ax.yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(_decade))
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=7)
         ax.set_ylabel("count")
