@@ -86,13 +86,23 @@ class SegmentationResult:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+#: Voxels per bincount in :func:`label_volumes_ml`.
+_COUNT_SLAB = 1 << 16
+
+
 def label_volumes_ml(labels: Volume) -> dict[str, float]:
     """Volume in mL of every label of :mod:`meshgen.labels` in ``labels``."""
-    data = np.asarray(labels.data)
-    # one comparison per label: cheaper than bincount, which casts every voxel to intp
+    flat = np.asarray(labels.data).reshape(-1)
+    if flat.dtype != np.uint8:  # other integers: one comparison per label
+        counts = {v: np.count_nonzero(flat == v) for v in L.NAMES}
+    else:
+        # one pass: bincount on slabs of 64 k voxels (each cast to intp stays in cache; one
+        # comparison per label costs 1.6x this, a bincount of the whole volume casts 280 MB)
+        counts = np.zeros(256, dtype=np.int64)
+        for start in range(0, flat.size, _COUNT_SLAB):
+            counts += np.bincount(flat[start : start + _COUNT_SLAB], minlength=256)
     return {
-        name: round(float(np.count_nonzero(data == v)) * labels.voxel_volume_ml, 3)
-        for v, name in L.NAMES.items()
+        name: round(float(counts[v]) * labels.voxel_volume_ml, 3) for v, name in L.NAMES.items()
     }
 
 

@@ -147,8 +147,14 @@ def left_right_check(labels: Volume) -> dict[str, Any]:
     data = np.asarray(labels.data)
     vml = labels.voxel_volume_ml
     right, left = data == L.RIGHT_LUNG, data == L.LEFT_LUNG
-    v_r, v_l = float(right.sum()) * vml, float(left.sum()) * vml
     out: dict[str, Any] = {"right_left_ratio": None, "mediastinum_right_mm": None, "warning": None}
+    # every count below is taken on the lungs' box (a third of the LIDC CT's voxels)
+    box = mask_box(right | left)
+    if box is None:
+        return out
+    n_r = np.count_nonzero(right[box], axis=(1, 2))  # lung voxels per i of the box
+    n_l = np.count_nonzero(left[box], axis=(1, 2))
+    v_r, v_l = float(n_r.sum()) * vml, float(n_l.sum()) * vml
     if v_r == 0.0 or v_l == 0.0:
         return out
     out["right_left_ratio"] = round(v_r / v_l, 4)
@@ -160,8 +166,6 @@ def left_right_check(labels: Volume) -> dict[str, Any]:
     counts = np.zeros(data.shape[0])
     if labels.affine[0, 0] != 0.0:
         # rows crossing both lungs lie in the lungs' box, and so does the gap between them
-        box = mask_box(right | left)
-        assert box is not None  # both lungs have voxels
         r, lf, d = right[box], left[box], data[box]
         (r_first, r_last), (l_first, l_last) = _row_ends(r), _row_ends(lf)
         both = (r_first >= 0) & (l_first >= 0)
@@ -178,8 +182,9 @@ def left_right_check(labels: Volume) -> dict[str, Any]:
         out["mediastinum_right_mm"] = round(offset, 2)
     reasons = []
     # a label file made elsewhere can carry the lungs on the wrong sides outright
-    cx_r = float((right.sum(axis=(1, 2)) * x).sum() / right.sum())
-    cx_l = float((left.sum(axis=(1, 2)) * x).sum() / left.sum())
+    x_box = x[box[0]]
+    cx_r = float((n_r * x_box).sum() / n_r.sum())
+    cx_l = float((n_l * x_box).sum() / n_l.sum())
     if cx_r < cx_l:
         reasons.append(
             f"the right lung's centre (x {cx_r:.0f} mm) is on the patient's left of the left "

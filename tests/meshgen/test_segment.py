@@ -10,7 +10,7 @@ from meshgen import labels as L
 from meshgen.errors import SegmentationError
 from meshgen.phantom import make_phantom
 from meshgen.segment.bone import bone_from_pieces, bone_pieces
-from meshgen.segment.pipeline import segment_ct
+from meshgen.segment.pipeline import label_volumes_ml, segment_ct
 from meshgen.segment.threshold import isodata_threshold, slice_thresholds
 from meshgen.types import Volume
 
@@ -220,3 +220,15 @@ def test_bone_from_pieces_clears_exactly_the_dropped_pieces():
     one = bone_pieces(hu, body, body, 1, np.array([1.0, 1.0, 1.0]), **kw)
     small_gone, _ = bone_from_pieces(one, 1, np.array([1.0, 1.0, 1.0]), min_ml=0.05)
     assert small_gone[10, 10, 5] and not small_gone[29, 29, 5]
+
+
+def test_label_volumes_count_every_label_in_any_integer_type():
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, max(L.NAMES) + 1, size=(70, 60, 50)).astype(np.uint8)
+    aff = np.diag([0.5, 0.5, 2.0, 1.0])  # 0.5 uL voxels
+    vol = Volume(data, aff)
+    got = label_volumes_ml(vol)
+    vml = vol.voxel_volume_ml
+    want = {n: round(float(np.count_nonzero(data == v)) * vml, 3) for v, n in L.NAMES.items()}
+    assert got == want and sum(got.values()) == pytest.approx(data.size * 0.5e-3, abs=0.01)
+    assert label_volumes_ml(Volume(data.astype(np.int16), aff)) == want
