@@ -672,9 +672,15 @@ def extract_surfaces(
         ForkedCall(_organ_mask, labels, o, sizes, kw, lung=o in lungs, blood=blood)
         for o in order[:-1]
     ]
-    last = [_organ_mask(labels, o, sizes, kw, lung=o in lungs, blood=blood) for o in order[-1:]]
+    last_error: Exception | None = None
+    try:
+        last = [_organ_mask(labels, o, sizes, kw, lung=o in lungs, blood=blood) for o in order[-1:]]
+    except Exception as exc:  # raised after the organs before it: theirs come first
+        last, last_error = [], exc
     for o, job in zip(order[:-1], mask_jobs, strict=True):
         masks[o] = job.result()
+    if last_error is not None:
+        raise last_error
     masks.update(zip(order[-1:], last, strict=True))
     surface_organs = [o for o in organs if not (blood and o in BLOOD[1:])]
     lining = dict(masks)
