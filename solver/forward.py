@@ -203,19 +203,21 @@ def _keep_factor(
     sys.recent["factors"] = [(np.array(sigma), c, factor), *kept][:_KEPT_FACTORS]
 
 
-def _factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> Factor:
-    """The factorisation of the system at ``sigma`` (kept, or made and kept)."""
+def _factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> tuple[Factor, bool]:
+    """The factorisation of the system at ``sigma`` and whether it was kept (else made
+    now, and kept)."""
     f = _kept_factor(sys, sigma, cem_data)
-    if f is None:
-        a = sys.matrix(sigma, cem_data)
-        metis = sys.recent.pop("metis_first", False) and sys.symbolic.symbolic is None
-        if metis and HAVE_CHOLMOD and not np.iscomplexobj(a.data):
-            # a model kept for reuse (with_fill_order): its first factorisation is not
-            # its last, so the reusable METIS analysis at once (not AMD, then METIS)
-            sys.symbolic.symbolic = analyze(a, ordering="metis")
-        f = factorize(a, cache=sys.symbolic)
-        _keep_factor(sys, sigma, cem_data, f)
-    return f
+    if f is not None:
+        return f, True
+    a = sys.matrix(sigma, cem_data)
+    metis = sys.recent.pop("metis_first", False) and sys.symbolic.symbolic is None
+    if metis and HAVE_CHOLMOD and not np.iscomplexobj(a.data):
+        # a model kept for reuse (with_fill_order): its first factorisation is not its
+        # last, so the reusable METIS analysis at once (not AMD, then METIS)
+        sys.symbolic.symbolic = analyze(a, ordering="metis")
+    f = factorize(a, cache=sys.symbolic)
+    _keep_factor(sys, sigma, cem_data, f)
+    return f, False
 
 
 def solve_fields(
@@ -245,11 +247,12 @@ def solve_fields(
     """
     sys = cem_system(model)
     t0 = time.perf_counter()
-    f = _factor(sys, sigma, None if z_contact is None else sys.contact_data(z_contact))
+    f, kept = _factor(sys, sigma, None if z_contact is None else sys.contact_data(z_contact))
     t1 = time.perf_counter()
     v = sys.expand(f.solve(sys.rhs(currents)))
     log.info(
-        "factorised %d unknowns (%s) in %.3f s, %d solves in %.3f s",
+        "%s %d unknowns (%s) in %.3f s, %d solves in %.3f s",
+        "kept the factorisation of" if kept else "factorised",
         sys.n_reduced,
         f.method,
         t1 - t0,
