@@ -540,3 +540,79 @@ def test_every_view_of_one_plotter_is_fitted():
         fill = max(np.ptp(rows) / img.shape[0], np.ptp(cols) / img.shape[1])
         assert fill > 0.9, (view, fill)
     assert not np.array_equal(imgs[0], imgs[1]) and not np.array_equal(imgs[1], imgs[2])
+
+
+def test_one_plotter_per_session_resized_and_closed():
+    """Inside a plotter session every picture comes from one plotter, at its own size,
+    with nothing left of the picture before; the session closes it."""
+    from eidors_bridge.figures._scene import Layer, plotter_session
+
+    if rendering_backend("auto") != "pyvista":
+        pytest.skip("no off-screen OpenGL here")
+    pts = np.array([[0.0, 0, 0], [100, 0, 0], [0, 0, 100], [100, 0, 100]])
+    red = [Layer("mesh", pts, np.array([[0, 1, 3], [0, 3, 2]]), color=(1.0, 0, 0), lit=False)]
+    blue = [Layer("mesh", pts + np.array([300.0, 0, 0]), np.array([[0, 1, 3], [0, 3, 2]]),
+                  color=(0.0, 0, 1.0), lit=False)]  # fmt: skip
+    with plotter_session():
+        a = render(red, "anterior", (120, 90))
+        first = _scene._SESSION["plotter"]
+        b = render(blue, "anterior", (80, 140))
+        assert _scene._SESSION["plotter"] is first
+    assert _scene._SESSION == {}
+    assert a.shape == (90, 120, 3) and b.shape == (140, 80, 3)
+    assert (a[..., 0] > 200).mean() > 0.5 and (a[..., 2] > 200).mean() < 0.5
+    assert not np.any((b[..., 0] > 200) & (b[..., 1] < 60) & (b[..., 2] < 60))  # no red left
+
+
+@pytest.mark.parametrize("backend", ["pyvista", "matplotlib"])
+def test_image_layer_rows_run_from_the_first_edge(backend):
+    """An ``"image"`` layer: row 0 of the texture on the edge points[0] -> points[1]."""
+    from eidors_bridge.figures._scene import Layer
+
+    if backend == "pyvista" and rendering_backend("auto") != "pyvista":
+        pytest.skip("no off-screen OpenGL here")
+    tex = np.zeros((8, 12, 3))
+    tex[:4, :, 0] = 1.0  # rows 0-3 red
+    tex[4:, :, 2] = 1.0  # rows 4-7 blue
+    # an axial rectangle: row 0 at y = 0 (posterior), the last row at y = 80 (anterior)
+    corners = np.array([[0.0, 0, 0], [120, 0, 0], [120, 80, 0], [0, 80, 0]])
+    img = render([Layer("image", corners, texture=tex, lit=False)], "superior", (120, 80), backend)
+    # the top view has anterior up: the blue rows above the red ones
+    c = img.astype(int)
+    red = np.flatnonzero(((c[..., 0] - c[..., 2]) > 100).any(axis=1))
+    blue = np.flatnonzero(((c[..., 2] - c[..., 0]) > 100).any(axis=1))
+    assert red.size and blue.size
+    assert blue.max() <= red.min() + 2
+
+
+def test_pictures_are_copied_beneath_the_artists(tmp_path):
+    from eidors_bridge.figures._output import new_figure, save_figure
+
+    fig = new_figure((60, 40))
+    fig.text(0.5, 0.5, "X", fontsize=20, ha="center", va="center", color="black")
+    pic = np.zeros((20, 30, 3), np.uint8)
+    pic[..., 1] = 255
+    out = np.asarray(PIL.open(save_figure(fig, tmp_path / "p.png", pictures=[(pic, 5, 3)])))
+    assert out.shape == (40, 60, 3)
+    assert np.array_equal(out[3:23, 5:8], pic[:, :3])  # the picture's left edge, untouched
+    assert np.all(out[30:, :] == 255)  # the white background elsewhere
+    centre = out[12:28, 22:38]
+    assert (centre.max(axis=2) < 80).any()  # the text is drawn over the picture
+
+
+def test_quality_count_labels_are_plain_text():
+    from eidors_bridge.figures.quality import _decade
+
+    assert [_decade(v) for v in (1, 10, 100, 1e3, 1e5, 0.1, 20)] == [
+        "1", "10", "100", "10³", "10⁵", "0.1", "20"
+    ]  # fmt: skip
+
+
+def test_segmentation_legend_finds_labels_outside_the_slices():
+    from eidors_bridge.figures.segmentation import _labels_present
+
+    lab = np.zeros((6, 6, 6), np.uint8)
+    lab[1:5, 1:5, 1:5] = 1
+    lab[0, 0, 5] = 4  # bone in one voxel none of the slices shows
+    assert _labels_present(lab, [lab[:, :, 2], lab[:, 3, :]]) == [1, 4]
+    assert _labels_present(lab.astype(np.int32) * 40, [lab[:, :, 2]]) == [40, 160]
