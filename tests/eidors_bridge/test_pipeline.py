@@ -158,7 +158,8 @@ def test_demo_writes_every_promised_file(demo_dir):
 
 @pytest.mark.slow
 def test_demo_figures_of_every_child_in_report_order_with_stage_cpu(demo_dir):
-    # the model figures render in two children: the report keeps one order regardless
+    # the figures render in children (segmentation, then the model figures): the report
+    # keeps one order regardless
     record = json.loads((demo_dir / "build.json").read_text())
     titles = [row[0] for row in record["figures"]]
     assert set(FIGURE_TITLES) - {"Segmentation"} <= set(titles)
