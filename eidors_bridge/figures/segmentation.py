@@ -12,6 +12,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.colors import Normalize
 
 from eidors_bridge.figures._compose import ColourBar, Panel, compose
 from eidors_bridge.figures._output import FigureError
@@ -40,6 +42,19 @@ def _overlay(lab: np.ndarray, alpha: float) -> np.ndarray:
         rgba[sel, :3] = region_colour(int(v))
         rgba[sel, 3] = _ALPHA.get(int(v), alpha)
     return rgba
+
+
+def _composite(
+    hu: np.ndarray, lab: np.ndarray | None, window: tuple[float, float], alpha: float
+) -> np.ndarray:
+    """The CT slice in grey with the labels blended over it, RGB uint8 (one picture for
+    matplotlib instead of a colour-mapped slice and a float RGBA overlay to blend)."""
+    grey = colormaps[CT_CMAP](Normalize(*window, clip=True)(hu))[..., :3]
+    if lab is None:
+        return np.round(255 * grey).astype(np.uint8)
+    over = _overlay(lab, alpha)
+    a = over[..., 3:]
+    return np.round(255 * (grey * (1 - a) + over[..., :3] * a)).astype(np.uint8)
 
 
 def _labels_present(lab: np.ndarray, shown: list[np.ndarray]) -> list[int]:
@@ -158,11 +173,8 @@ def plot_segmentation(
     def drawer(sl, hc, vc, flip, letters):
         def draw(ax):
             ext = (*_edges(hc), *_edges(vc))
-            ax.imshow(data[sl].T, origin="lower", extent=ext, cmap=CT_CMAP, vmin=window[0],
-                      vmax=window[1], interpolation="nearest")  # fmt: skip
-            if lab is not None:
-                ax.imshow(_overlay(lab[sl].T, alpha), origin="lower", extent=ext,
-                          interpolation="nearest")  # fmt: skip
+            pic = _composite(data[sl].T, None if lab is None else lab[sl].T, window, alpha)
+            ax.imshow(pic, origin="lower", extent=ext, interpolation="nearest")
             if flip:
                 ax.invert_xaxis()
             ax.set_xticks([])
