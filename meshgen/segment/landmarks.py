@@ -118,7 +118,9 @@ def lung_extent(labels: Volume, min_share: float = 0.01) -> tuple[float, float] 
         A slice counts when its lung cross-section is at least this share of the largest.
     """
     d = np.asarray(labels.data)
-    area = np.isin(d, (L.RIGHT_LUNG, L.LEFT_LUNG)).sum(axis=(0, 1))
+    # two comparisons and a count over the slices' rows: half np.isin(...).sum(axis=(0, 1))
+    lung = (d == L.RIGHT_LUNG) | (d == L.LEFT_LUNG)
+    area = np.count_nonzero(lung.reshape(-1, lung.shape[2]), axis=0)
     if not area.any():
         return None
     keep = np.flatnonzero(area >= min_share * area.max())
