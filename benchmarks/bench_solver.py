@@ -23,6 +23,8 @@ mapping crashes under Octave.
 from __future__ import annotations
 
 import argparse
+import copy
+import itertools
 import os
 import resource
 import shutil
@@ -104,13 +106,28 @@ def load_thorax():
 
 
 def fresh(model: ForwardModel, **changes) -> ForwardModel:
-    """A new model object (so no cached structure is reused)."""
-    return model.with_(**changes)
+    """A new model object that shares nothing cached with ``model``.
+
+    ``solver.forward`` shares one CEM system (and its kept factorisations) between models
+    derived by ``with_`` with the same electrode objects, so a fresh model gets copies of
+    its electrodes: a cold solve then pays for the whole set-up, as EIDORS with its cache
+    off does.
+    """
+    electrodes = tuple(copy.copy(e) for e in model.electrodes)
+    return model.with_(electrodes=electrodes, **changes)
 
 
 def foreign(model: ForwardModel) -> ForwardModel:
     """``model`` without a stored fill-reducing ordering (as a mesh from elsewhere)."""
-    return model.with_(extra={k: v for k, v in model.extra.items() if k != FILL_ORDER_KEY})
+    return fresh(model, extra={k: v for k, v in model.extra.items() if k != FILL_ORDER_KEY})
+
+
+def varied(value, step: float = 1e-9):
+    """``value`` times 1, 1 + step, 1 + 2 step, ... on each call: a repeated "warm" solve
+    then factorises a new matrix each time instead of reusing the factorisation that
+    ``solver.forward`` keeps for a conductivity it has seen (EIDORS's cache is off)."""
+    counter = itertools.count()
+    return lambda: value * (1.0 + step * next(counter))
 
 
 # --- EIDORS ---------------------------------------------------------------------------
@@ -294,8 +311,10 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
     cold_nodes, _ = best(lambda: forward(fresh(fwd), sig, node_voltages=True), repeat)
     t_order, fwd_o = best(lambda: with_fill_order(fwd), 1)
     cold_o, r_o = best(lambda: forward(fresh(fwd_o), sig), repeat)
-    forward(fwd, sig)
-    warm, r = best(lambda: forward(fwd, sig), repeat)
+    r = forward(fresh(fwd), sig)
+    next_sig = varied(sig)
+    forward(fwd, next_sig())
+    warm, _ = best(lambda: forward(fwd, next_sig()), repeat)
     err = np.max(np.abs(r.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
     err_o = np.max(np.abs(r_o.meas - ref["vi"].ravel())) / np.max(np.abs(ref["vi"]))
     print(
@@ -337,20 +356,22 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
     t0 = time.perf_counter()
     jacobian(fresh(fwd, coarse2fine=c2f), 1.0)
     cold = time.perf_counter() - t0
-    warm, jd = best(lambda: jacobian(dual, 1.0), repeat)
+    next_bkgnd = varied(1.0)
+    warm, jd = best(lambda: jacobian(dual, next_bkgnd()), repeat)
     rows.append((f"Jacobian {jd.shape[0]} x {jd.shape[1]} (dual)", warm, cold, "t_jac", ""))
 
     # one-step GN including the Jacobian (NOSER, hp 0.03)
     vh = forward(fwd, 1.0).meas
     vi = r.meas
 
-    def gn(model):
-        return reconstruct(InverseModel(model, hyperparameter=0.03, prior="noser"), vh, vi)
+    def gn(model, bkgnd=1.0):
+        imdl = InverseModel(model, hyperparameter=0.03, prior="noser", jacobian_bkgnd=bkgnd)
+        return reconstruct(imdl, vh, vi)
 
     t0 = time.perf_counter()
     gn(fresh(fwd, coarse2fine=c2f))
     cold = time.perf_counter() - t0
-    warm, _x = best(lambda: gn(dual), repeat)
+    warm, _x = best(lambda: gn(dual, next_bkgnd()), repeat)
     rows.append(
         ("one-step GN incl. Jacobian (NOSER)", warm, cold, "t_gn", "measurement-space form")
     )
@@ -472,8 +493,9 @@ def bench_model(folder: Path, repeat: int) -> None:
         print(f"  (the folder stores no fill ordering: computed here in {t_order:.3f} s)")
     cold, _ = best(lambda: forward(foreign(fwd), sig), repeat)
     cold_o, _ = best(lambda: forward(fresh(fwd), sig), repeat)
-    forward(fwd, sig)
-    warm, _ = best(lambda: forward(fwd, sig), repeat)
+    next_sig = varied(sig)
+    forward(fwd, next_sig())
+    warm, _ = best(lambda: forward(fwd, next_sig()), repeat)
     chol = cholmod_reference(fwd, sig, repeat)
     cpu = best_cpu(lambda: forward(foreign(fwd), sig), repeat)
     cpu_o = best_cpu(lambda: forward(fresh(fwd), sig), repeat)
