@@ -306,7 +306,7 @@ def test_failing_file_writer_child_fails_the_build_and_leaves_nothing(tmp_path, 
     monkeypatch.setattr(build_mod, "write_labels", full_disk)
     out = tmp_path / "b"
     options = BuildOptions(sizes="coarse", figures=False, hyperparameter=0.03)
-    with pytest.raises(BridgeError, match="labels.nii.gz: No space left"):
+    with pytest.raises(BridgeError, match=r"labels\.nii\.gz: No space left"):
         build_mod.build(None, out, options, progress=False)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
