@@ -103,7 +103,12 @@ def test_dual_2d_file_round_trip_and_reconstruct(tmp_path):
     assert abs(sp.csr_matrix(back.fwd_model.coarse2fine) - inv.fwd_model.coarse2fine).max() == 0
     vh, vi = _blob(fine)
     x = reconstruct(inv, vh, vi)
-    np.testing.assert_allclose(reconstruct(back, vh, vi), x, rtol=1e-12, atol=1e-15)
+    # inv shares its CEM system with `fine`, which keeps the factorisations of simulating
+    # vh (solver.forward keeps the latest two); the model read back is a new system,
+    # analysed and factorised afresh: the two agree to round-off (1.4e-14 of 0.3 here)
+    np.testing.assert_allclose(
+        reconstruct(back, vh, vi), x, rtol=1e-10, atol=1e-12 * np.abs(x).max()
+    )
     # the conducting blob (x, y near 0.3) shows up positive, the far corner does not
     c = rec.nodes[rec.elems].mean(axis=1)
     near = np.linalg.norm(c - 0.3, axis=1) < 0.2
