@@ -17,6 +17,7 @@ from meshgen.electrodes.geometry import face_normals, unique_edges
 from meshgen.electrodes.layout import ElectrodeShape
 from meshgen.electrodes.tri2d import TriangleGrid
 from meshgen.errors import ElectrodeError
+from meshgen.surface.topology import vertex_sums
 from solver.topology import face_keys
 
 __all__ = [
@@ -136,10 +137,7 @@ class Patch:
         is_vert[self.verts] = True  # a lookup, not np.isin over every face of the skin
         touch = np.flatnonzero(is_vert[faces].any(axis=1))
         fn, fa = face_normals(pts, faces[touch])
-        acc = np.zeros((pts.shape[0], 3))
-        for j in range(3):  # the three corners of every touching face
-            np.add.at(acc, faces[touch, j], fn * fa[:, None])
-        vn = acc[self.verts]
+        vn = vertex_sums(faces[touch], fn * fa[:, None], pts.shape[0])[self.verts]
         self.vnormals = vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
         self.area2 = float(area2[keep].sum())
         # Boundary half-edges (directed as in the patch faces).
