@@ -12,7 +12,7 @@ from __future__ import annotations
 import inspect
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from meshgen.segment.totalseg import (
     totalseg_to_labels,
 )
 from meshgen.sizes import MeshSizes
+from meshgen.surface.extract import ThoraxMaskJob
 from meshgen.tetra.mesh import ThoraxMeshes, mesh_labels
 from meshgen.types import TetMesh, Volume
 from solver.model import ForwardModel, Stimulation
@@ -85,11 +86,15 @@ class LabelInput:
     info : dict
         Source (``"phantom (...)"`` for the built-in one), kind (``"labels"`` or ``"ct"``),
         segmentation time, volumes, thresholds.
+    thorax_mask : ThoraxMaskJob or None
+        The thorax mask started during the segmentation (``load_labels(on_body=)``), for
+        :func:`mesh_thorax` (``thorax_mask=``).
     """
 
     labels: Volume
     ct: Volume | None
     info: dict[str, Any] = field(default_factory=dict)
+    thorax_mask: ThoraxMaskJob | None = field(default=None, repr=False)
 
 
 def _describe_labels() -> str:
@@ -105,6 +110,7 @@ def load_labels(
     allow_implausible: bool = False,
     heart: bool = False,
     ct_path: str | Path | None = None,
+    on_body: Callable[[Volume], Any] | None = None,
 ) -> LabelInput:
     """Read a label volume, or read and segment a CT; ``None`` gives the built-in phantom.
 
@@ -132,6 +138,9 @@ def load_labels(
     ct_path : str or Path, optional
         The CT alongside a label or TotalSegmentator input (same grid): for figures and,
         with TotalSegmentator labels, for the body outline.
+    on_body : callable, optional
+        When a CT is segmented: called with its final body mask as soon as it is known
+        (``segment_ct(on_body=)``).
 
     Returns
     -------
@@ -196,7 +205,11 @@ def load_labels(
         ct = vol.with_data(data.astype(np.float32, copy=False))
         info["kind"] = "ct"
     t0 = time.perf_counter()
-    res = segment_ct(ct, **({"heart": True} if heart and "heart" in _SEGMENT_OPTIONS else {}))
+    res = segment_ct(
+        ct,
+        **({"heart": True} if heart and "heart" in _SEGMENT_OPTIONS else {}),
+        on_body=on_body,
+    )
     info.update(
         segmentation_s=round(time.perf_counter() - t0, 3),
         segmented_volumes_ml=res.volumes_ml,
@@ -274,6 +287,7 @@ def mesh_thorax(
     landmarks: dict[str, float] | None = None,
     allow_implausible: bool = False,
     organs: Sequence[int] = DEFAULT_REGIONS,
+    thorax_mask: ThoraxMaskJob | None = None,
 ) -> MeshedThorax:
     """Surfaces, electrodes and both tetrahedral meshes of a segmented thorax.
 
@@ -298,6 +312,9 @@ def mesh_thorax(
     organs : sequence of int
         Organ labels meshed as forward-mesh regions (:func:`meshgen.regions.parse_regions`;
         default the lungs).
+    thorax_mask : ThoraxMaskJob, optional
+        The thorax mask started before (:func:`~meshgen.surface.extract.start_thorax_mask`);
+        see :func:`~meshgen.surface.extract.extract_surfaces`.
 
     Returns
     -------
@@ -338,6 +355,7 @@ def mesh_thorax(
         improve=improve,
         prepare_surfaces=imprint if layout is not None else None,
         organs=organs,
+        thorax_mask=thorax_mask,
     )
     if layout is None:
         return MeshedThorax(meshes, [], [], None)

@@ -56,6 +56,7 @@ from meshgen.io.meshes import write_stl, write_tetmesh_vtu
 from meshgen.quality import QualityReport, quality_report, quality_table, write_quality_json
 from meshgen.regions import DEFAULT_REGIONS
 from meshgen.segment.landmarks import segmentation_landmarks
+from meshgen.surface.extract import ThoraxMaskJob, start_thorax_mask
 from meshgen.surface.genus import topology_record
 from meshgen.tetra.mesh import volume_comparison
 from meshgen.thorax import (
@@ -113,7 +114,10 @@ def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput
     Returns
     -------
     LabelInput
+        With ``thorax_mask``: the meshes' thorax mask, started in a forked child as soon as
+        the body was final (during the segmentation of a CT, else once the labels are read).
     """
+    early: list[ThoraxMaskJob] = []
     source = load_labels(
         ct,
         kind=options.input_kind,
@@ -122,7 +126,13 @@ def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput
         allow_implausible=options.allow_implausible,
         heart="heart" in options.regions,
         ct_path=options.ct_path,
+        # the body is final before the lungs and bone are found: the thorax mask of the
+        # meshes stage is smoothed meanwhile on the other core
+        on_body=lambda body: early.append(start_thorax_mask(body, options.sizes)),
     )
+    if not early and np.asarray(source.labels.data).any():  # labels read: final at once
+        early.append(start_thorax_mask(source.labels, options.sizes))
+    source = replace(source, thorax_mask=early[0] if early else None)
     # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
     # the rib-based ones are computed only when the layout names them
     layout = options.resolved_layout()
@@ -154,6 +164,7 @@ def mesh_and_electrodes(source: LabelInput, options: BuildOptions) -> MeshedThor
         landmarks=source.info["landmarks_mm"],
         allow_implausible=options.allow_implausible,
         organs=options.organs,
+        thorax_mask=source.thorax_mask,
     )
 
 

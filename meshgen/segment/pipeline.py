@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -191,6 +192,7 @@ def segment_ct(
     bone_low_hu: float | None = 150.0,
     min_bone_ml: float = 0.1,
     heart: bool = False,
+    on_body: Callable[[Volume], Any] | None = None,
 ) -> SegmentationResult:
     """Segment a chest CT into outside, soft tissue, right/left lung, bone and airways.
 
@@ -235,6 +237,11 @@ def segment_ct(
         Segment the heart too (label 6, :func:`meshgen.segment.heart.segment_heart`), and
         the ascending aorta and superior vena cava cut from it (label 7, from the carina
         down to the heart); off by default: the paper's model is thorax and lungs.
+    on_body : callable, optional
+        Called with the body (bool mask on the CT grid, the CT's affine) as soon as it is
+        final, to start work that needs the body alone while the lungs and bone are found
+        (e.g. :func:`meshgen.surface.extract.start_thorax_mask`): ``labels >= 1`` of the
+        result is this mask, voxel for voxel.
 
     Returns
     -------
@@ -282,6 +289,10 @@ def segment_ct(
         guard_mm=bone_guard_mm,
         low_hu=bone_low_hu,
     )
+    if on_body is not None:
+        # every label written later lies inside the body (_label_volume; the heart only
+        # relabels soft tissue and bone): the body is final here
+        on_body(volume.with_data(body, kind="body"))
     cand, low_big = _lung_candidates(grid, body_c, min_lung_ml)
     clock.lap("candidates")
     air = _coarse_airways(grid, cand, low_big, body_c, enabled=airways)

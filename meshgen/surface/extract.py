@@ -21,6 +21,7 @@ edge length, so forward and inverse meshes cover the same body without sharing a
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Sequence
@@ -54,9 +55,11 @@ from meshgen.surface.topology import (
 from meshgen.types import MM, TriSurface, Volume
 
 __all__ = [
+    "ThoraxMaskJob",
     "ThoraxSurfaces",
     "check_surfaces",
     "extract_surfaces",
+    "start_thorax_mask",
     "surface_from_implicit",
 ]
 
@@ -483,6 +486,100 @@ def check_surfaces(
                 raise SurfaceError(f"the {s.name} surface lies inside the {o.name} surface")
 
 
+def _mask_kw(labels: Volume, sizes: MeshSizes) -> dict:
+    """The smoothing arguments every mask of :func:`extract_surfaces` is made with (they
+    depend on the body ``labels >= 1``, the grid and the sizes only)."""
+    data = np.asarray(labels.data)
+    pad = int(np.ceil(max(sizes.sigma, labels.spacing.max()) * 4 / labels.spacing.min())) + 2
+    crop = _organ_crop(data, pad)
+    # Coarse voxels need at least 0.6 voxel of smoothing, or their steps stay as bumps.
+    sigma = max(sizes.sigma, 0.6 * float(labels.spacing.max()))
+    return dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
+
+
+def _thorax_mask_call(labels: Volume, sizes: MeshSizes, kw: dict) -> ForkedCall:
+    """The thorax's :func:`smoothed_mask` (labels >= 1) started in a forked child."""
+    return ForkedCall(
+        smoothed_mask,
+        labels,
+        None,
+        close_radius=sizes.close_radius,
+        open_radius=max(sizes.open_radius, 0.2 * sizes.thorax_edge),
+        **kw,
+    )
+
+
+def _body_key(labels: Volume) -> tuple:
+    """What the thorax mask depends on in ``labels``: grid, affine and the body's voxels."""
+    body = np.asarray(labels.data) >= 1
+    digest = hashlib.blake2b(np.packbits(body).tobytes(), digest_size=16).hexdigest()
+    return body.shape, np.asarray(labels.affine, dtype=np.float64).tobytes(), digest
+
+
+@dataclass(eq=False)
+class ThoraxMaskJob:
+    """The thorax's smoothed mask being made in a forked child before the labels are final
+    (:func:`start_thorax_mask`), for :func:`extract_surfaces` (``thorax_mask=``).
+
+    Attributes
+    ----------
+    key : tuple
+        Grid shape, affine and a digest of the body (``labels >= 1``) it was started from.
+    sizes : MeshSizes
+        The sizes it was started with.
+    job : ForkedCall or None
+        The pending call; ``None`` once taken.
+    """
+
+    key: tuple
+    sizes: MeshSizes
+    job: ForkedCall | None
+
+    def take(self, labels: Volume, sizes: MeshSizes) -> ForkedCall | None:
+        """The pending call if it was started from the body, grid and sizes of
+        ``labels`` / ``sizes`` (the mask :func:`extract_surfaces` would make itself),
+        else ``None`` (the child is then ended); a job is taken once."""
+        job, self.job = self.job, None
+        if job is None:
+            return None
+        if self.sizes == sizes and self.key == _body_key(labels):
+            return job
+        log.info("thorax mask: started from another body, grid or sizes; made again")
+        job.close()
+        return None
+
+
+def start_thorax_mask(labels: Volume, sizes: str | MeshSizes = "default") -> ThoraxMaskJob:
+    """Start the thorax's smoothed mask as :func:`extract_surfaces` makes it, from the body
+    alone, e.g. in a segmentation as soon as the body is final.
+
+    Parameters
+    ----------
+    labels : Volume
+        Labels, or the body mask (bool); every voxel >= 1 is thorax.
+    sizes : str or MeshSizes
+        The sizes :func:`extract_surfaces` will be called with.
+
+    Returns
+    -------
+    ThoraxMaskJob
+        For ``extract_surfaces(..., thorax_mask=)``, which checks that its labels have the
+        same body, grid and sizes and otherwise makes the mask again.
+
+    Raises
+    ------
+    SurfaceError
+        ``labels`` is not 3D or has no body voxel.
+    """
+    sizes = get_sizes(sizes)
+    data = np.asarray(labels.data)
+    if data.ndim != 3 or not data.any():
+        raise SurfaceError(f"no 3D body to start the thorax mask from (shape {data.shape})")
+    return ThoraxMaskJob(
+        _body_key(labels), sizes, _thorax_mask_call(labels, sizes, _mask_kw(labels, sizes))
+    )
+
+
 def _organ_crop(data: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:
     """Index box ``(lo, hi)`` of the non-zero labels, grown by ``pad`` voxels."""
     body = data >= 1
@@ -604,6 +701,7 @@ def extract_surfaces(
     sizes: str | MeshSizes = "default",
     *,
     organs: Sequence[int] = (L.RIGHT_LUNG, L.LEFT_LUNG),
+    thorax_mask: ThoraxMaskJob | None = None,
 ) -> ThoraxSurfaces:
     """Surfaces of the thorax (labels >= 1) and of each organ region, ready for TetGen.
 
@@ -616,6 +714,10 @@ def extract_surfaces(
     organs : sequence of int
         Labels meshed as inner regions. Lungs by default; airways (label 5) are never part
         of a lung. Other labels (e.g. bone) get their own surface with every piece kept.
+    thorax_mask : ThoraxMaskJob, optional
+        The thorax mask started earlier (:func:`start_thorax_mask`, e.g. during the
+        segmentation once the body was final); used only when it was started from the same
+        body (``labels >= 1``), grid and sizes, otherwise discarded and made here.
 
     Returns
     -------
@@ -641,21 +743,13 @@ def extract_surfaces(
             f"the label volume has no voxels of {', '.join(missing)}: a thorax model needs "
             "both lungs; check the segmentation (labels: 2 right lung, 3 left lung)"
         )
-    pad = int(np.ceil(max(sizes.sigma, labels.spacing.max()) * 4 / labels.spacing.min())) + 2
-    crop = _organ_crop(data, pad)
-    # Coarse voxels need at least 0.6 voxel of smoothing, or their steps stay as bumps.
-    sigma = max(sizes.sigma, 0.6 * float(labels.spacing.max()))
-    kw = dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
+    kw = _mask_kw(labels, sizes)
     # The thorax mask is smoothed in a forked child while this process smooths the organs
-    # (meshgen.childproc: the same mask as made here; in this process where no fork).
-    body_job = ForkedCall(
-        smoothed_mask,
-        labels,
-        None,
-        close_radius=sizes.close_radius,
-        open_radius=max(sizes.open_radius, 0.2 * sizes.thorax_edge),
-        **kw,
-    )
+    # (meshgen.childproc: the same mask as made here; in this process where no fork), or
+    # was started before (thorax_mask) from the same body.
+    body_job = thorax_mask.take(labels, sizes) if thorax_mask is not None else None
+    if body_job is None:
+        body_job = _thorax_mask_call(labels, sizes, kw)
     masks: dict[int, SmoothedMask] = {}
     lungs = [o for o in organs if o in (L.RIGHT_LUNG, L.LEFT_LUNG)]
     # Heart and vessels both chosen: one blood surface of their union (no gap between

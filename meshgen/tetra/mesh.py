@@ -39,7 +39,7 @@ from meshgen.regions import (
     drop_small_pieces,
 )
 from meshgen.sizes import MeshSizes, get_sizes
-from meshgen.surface.extract import check_surfaces, extract_surfaces
+from meshgen.surface.extract import ThoraxMaskJob, check_surfaces, extract_surfaces
 from meshgen.surface.field import ImplicitSurface
 from meshgen.tetra.bone import assign_label_region, mesh_bone_lattice
 from meshgen.tetra.run import capture_c_stdout, interior_point, run_tetgen, surface_components
@@ -495,6 +495,7 @@ def mesh_labels(
     improve: bool = True,
     prepare_surfaces: Callable[[Any], Any] | None = None,
     organs: Sequence[int] = DEFAULT_REGIONS,
+    thorax_mask: ThoraxMaskJob | None = None,
 ) -> ThoraxMeshes:
     """Label volume to forward and inverse tet meshes (surfaces, TetGen, improvement).
 
@@ -517,6 +518,10 @@ def mesh_labels(
         ``sizes.min_piece_ml`` are dropped. Heart and vessels chosen together are one
         blood surface, its tets split between them by the labels (:func:`split_blood`).
         The inverse mesh never has organs.
+    thorax_mask : ThoraxMaskJob, optional
+        The thorax mask started before (:func:`~meshgen.surface.extract.start_thorax_mask`),
+        for :func:`~meshgen.surface.extract.extract_surfaces` (which checks it was made
+        from these labels' body).
 
     Raises
     ------
@@ -532,7 +537,7 @@ def mesh_labels(
     with_surface = tuple(o for o in organs if not (tet_bone and o == L.BONE))
     cleaned, cropped = clear_crop_ends(labels, with_surface, sizes.thorax_edge)
     cleaned, dropped = drop_small_pieces(cleaned, with_surface, sizes.min_piece_ml)
-    surfaces = extract_surfaces(cleaned, sizes, organs=with_surface)
+    surfaces = extract_surfaces(cleaned, sizes, organs=with_surface, thorax_mask=thorax_mask)
     organ_volumes = _organ_volumes(surfaces, cleaned, dropped, cropped)
     if dropped:
         surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
