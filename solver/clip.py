@@ -53,94 +53,6 @@ def positive_fraction(f: np.ndarray) -> np.ndarray:
     return out
 
 
-def _patterns():
-    """Per inside-vertex bit mask: (inside vertices, outside vertices)."""
-    out = {}
-    for mask in range(1, 15):
-        ins = [v for v in range(4) if mask >> v & 1]
-        outs = [v for v in range(4) if not mask >> v & 1]
-        out[mask] = (ins, outs)
-    return out
-
-
-_PATTERNS = _patterns()
-
-
-def _split(tets, owner, rel, i):
-    """Keep the part of each tetrahedron with coordinate ``i >= 0``, as tetrahedra.
-
-    A cut leaves one tetrahedron (one vertex inside) or a wedge of three (two or three
-    inside).  ``rel`` is each piece's volume relative to its original tetrahedron;
-    children get their parent's ``rel`` times the closed-form share of their
-    sub-tetrahedron, so no determinants are needed.  Pieces are grouped by which vertices
-    are inside so that every group uses fixed vertex indices.
-    """
-    d = tets[:, :, i]
-    mask = (d >= 0.0) @ np.array([1, 2, 4, 8])
-    whole = mask == 15
-    cut = np.flatnonzero((mask > 0) & ~whole)
-    order = cut[np.argsort(mask[cut], kind="stable")]
-    ms = mask[order]
-    bounds = np.searchsorted(ms, np.arange(1, 16))
-    n_child = {1: 1, 2: 3, 3: 3}
-    sizes = {p: bounds[p] - bounds[p - 1] for p in range(1, 15)}
-    total = int(whole.sum()) + sum(n_child[len(_PATTERNS[p][0])] * sizes[p] for p in sizes)
-    out_t = np.empty((total, 4, 4))
-    out_o = np.empty(total, dtype=np.int64)
-    out_r = np.empty(total)
-    n0 = int(whole.sum())
-    out_t[:n0], out_o[:n0], out_r[:n0] = tets[whole], owner[whole], rel[whole]
-    pos = n0
-    src_t, src_o, src_r, src_d = tets[order], owner[order], rel[order], d[order]
-    for p in range(1, 15):
-        lo, hi = bounds[p - 1], bounds[p]
-        if hi == lo:
-            continue
-        ts, ds, o, r = src_t[lo:hi], src_d[lo:hi], src_o[lo:hi], src_r[lo:hi]
-        ins, outs = _PATTERNS[p]
-        n = hi - lo
-
-        def at(a, b, ts=ts, ds=ds):
-            w = ds[:, a] / (ds[:, a] - ds[:, b])
-            return ts[:, a] + w[:, None] * (ts[:, b] - ts[:, a])
-
-        if len(ins) == 1:
-            a, (b, c, e) = ins[0], outs
-            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
-            blk = out_t[pos : pos + n]
-            blk[:, 0], blk[:, 1], blk[:, 2], blk[:, 3] = ts[:, a], at(a, b), at(a, c), at(a, e)
-            out_o[pos : pos + n] = o
-            out_r[pos : pos + n] = r * (fa**3 / ((fa - fb) * (fa - fc) * (fa - fe)))
-            pos += n
-            continue
-        if len(ins) == 2:  # wedge (a, p_ac, p_ad) - (b, p_bc, p_bd)
-            (a, b), (c, e) = ins, outs
-            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
-            w = (ts[:, a], at(a, c), at(a, e), ts[:, b], at(b, c), at(b, e))
-            share = (
-                fa * fa / ((fa - fc) * (fa - fe)),
-                -fa * fb * fc / ((fa - fc) * (fa - fe) * (fb - fc)),
-                -fb * fb * fe / ((fa - fe) * (fb - fc) * (fb - fe)),
-            )
-        else:  # wedge (a, b, c) - (p_ad, p_bd, p_cd)
-            (a, b, c), (e,) = ins, outs
-            fa, fb, fc, fe = ds[:, a], ds[:, b], ds[:, c], ds[:, e]
-            w = (ts[:, a], ts[:, b], ts[:, c], at(a, e), at(b, e), at(c, e))
-            share = (
-                fa / (fa - fe),
-                -fb * fe / ((fa - fe) * (fb - fe)),
-                fc * fe * fe / ((fa - fe) * (fb - fe) * (fc - fe)),
-            )
-        for verts, sh in zip(((0, 1, 2, 3), (1, 2, 3, 4), (2, 3, 4, 5)), share, strict=True):
-            blk = out_t[pos : pos + n]
-            for slot, v in enumerate(verts):
-                blk[:, slot] = w[v]
-            out_o[pos : pos + n] = o
-            out_r[pos : pos + n] = r * sh
-            pos += n
-    return out_t, out_o, out_r
-
-
 def _sorted_desc(f: np.ndarray) -> tuple[np.ndarray, ...]:
     """The four rows of ``f`` (4, n) sorted descending per column, by a sorting network.
 
@@ -212,8 +124,7 @@ def _cut(v: np.ndarray, rel: np.ndarray, owner: np.ndarray):
     no vertex violates never matter), each with its volume ``rel`` relative to the
     original tetrahedron ``owner``. A cut leaves one tetrahedron (one vertex inside) or a
     wedge of three (two or three inside); the vertices are relabelled inside-first in
-    ascending order, so every case uses fixed vertex indices (the decomposition of
-    :func:`_split` for the same vertex sets).
+    ascending order, so every case uses fixed vertex indices.
     """
     k, _, n = v.shape
     inside = (v[0] >= 0.0).view(np.int8)

@@ -10,7 +10,7 @@ from solver import ModelError, coarse2fine
 from solver import c2f as c2f_mod
 from solver.assembly import elem_volumes
 from solver.c2f import tet_intersection_fractions
-from solver.clip import _split, positive_fraction
+from solver.clip import _cut, positive_fraction
 from solver.examples import grid_mesh
 from solver.model import ForwardModel
 
@@ -90,9 +90,11 @@ def test_nonconvex_coarse_mesh():
 def test_positive_fraction_matches_clipping():
     rng = np.random.default_rng(7)
     f = rng.standard_normal((500, 4))
-    lam = np.zeros((500, 4, 4))
-    lam[:, :, 0] = f  # clip by coordinate 0 only, through the piece splitter
-    _t, o, rel = _split(lam, np.arange(500), np.ones(500), 0)
+    v = np.zeros((2, 4, 500))
+    v[0] = f.T  # clip by the first plane only, through the piece splitter
+    v[1] = 1.0  # a second plane no vertex violates: every piece keeps all of its volume
+    rest, rel, o = _cut(v, np.ones(500), np.arange(500))
+    assert rest.shape == (1, 4, rel.size)
     np.testing.assert_allclose(np.bincount(o, rel, minlength=500), positive_fraction(f), atol=1e-12)
     # a linear function that is 1 - 2 x on the unit corner tet: V(x < 1/2) = 7/8
     assert positive_fraction(np.array([[1.0, -1.0, 1.0, 1.0]]))[0] == pytest.approx(7 / 8)
