@@ -28,6 +28,7 @@ import numpy as np
 from meshgen.io.atomic import atomic_write_text
 from meshgen.types import TetMesh
 from solver.assembly import elem_volumes
+from solver.sorting import run_starts, sorted_with_order
 from solver.topology import TET_EDGES, TET_FACES, face_keys
 
 __all__ = [
@@ -63,13 +64,56 @@ DIHEDRAL_BAND = (10.7, 164.8)
 _FACE_PAIRS = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]])
 
 
-def _face_vectors(nodes: np.ndarray, elems: np.ndarray):
+@dataclass(frozen=True, eq=False)
+class _Measures:
+    """What the quality measures of a tet mesh are computed from, made once for a report.
+
+    ``p`` corners (m, 4, 3); ``vol`` signed volumes; ``vol6`` six times them; ``area_vec``
+    area vectors of the faces opposite each vertex (outward for positive tets), (m, 4, 3);
+    ``area`` their lengths (m, 4); ``edges`` edge lengths in :data:`TET_EDGES` order (m, 6).
+    """
+
+    p: np.ndarray
+    vol: np.ndarray
+    vol6: np.ndarray
+    area_vec: np.ndarray
+    area: np.ndarray
+    edges: np.ndarray
+
+
+def _measures(nodes: np.ndarray, elems: np.ndarray) -> _Measures:
     p = nodes[elems]  # (m, 4, 3)
-    vol6 = 6.0 * elem_volumes(nodes, elems, signed=True)
-    # Area vectors of the faces opposite each vertex (outward for positive tets).
+    vol = elem_volumes(nodes, elems, signed=True)
     f = p[:, TET_FACES]  # (m, 4, 3, 3)
     area_vec = 0.5 * np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0])
-    return p, vol6, area_vec
+    return _Measures(
+        p=p,
+        vol=vol,
+        vol6=6.0 * vol,
+        area_vec=area_vec,
+        area=np.linalg.norm(area_vec, axis=2),
+        edges=np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2),
+    )
+
+
+def _dihedral_angles(m: _Measures) -> np.ndarray:
+    n = m.area_vec / m.area[:, :, None]
+    n = n * np.sign(m.vol6)[:, None, None]  # outward normals whatever the orientation
+    cos = -np.einsum("mij,mij->mi", n[:, _FACE_PAIRS[:, 0]], n[:, _FACE_PAIRS[:, 1]])
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _aspect_ratios(m: _Measures) -> np.ndarray:
+    # Height onto face i is 3 V / A_i = |vol6| / (2 A_i).
+    with np.errstate(divide="ignore"):
+        return m.edges.max(axis=1) * 2.0 * m.area.max(axis=1) / np.abs(m.vol6)
+
+
+def _radius_edge_ratios(m: _Measures) -> np.ndarray:
+    d = m.p[:, 1:] - m.p[:, :1]
+    rhs = 0.5 * np.einsum("mij,mij->mi", d, d)
+    centre = np.linalg.solve(d, rhs[..., None])[..., 0]
+    return np.linalg.norm(centre, axis=1) / m.edges.min(axis=1)
 
 
 def dihedral_angles(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
@@ -81,41 +125,32 @@ def dihedral_angles(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     >>> np.round(dihedral_angles(nodes, np.array([[0, 1, 2, 3]])), 2).tolist()
     [[90.0, 90.0, 90.0, 54.74, 54.74, 54.74]]
     """
-    _, vol6, area_vec = _face_vectors(nodes, elems)
-    n = area_vec / np.linalg.norm(area_vec, axis=2, keepdims=True)
-    n = n * np.sign(vol6)[:, None, None]  # outward normals whatever the orientation
-    cos = -np.einsum("mij,mij->mi", n[:, _FACE_PAIRS[:, 0]], n[:, _FACE_PAIRS[:, 1]])
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return _dihedral_angles(_measures(nodes, elems))
 
 
 def tet_aspect_ratios(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     """Longest edge over smallest height of every tet (TetGen's aspect ratio), ``(n_elems,)``."""
-    p, vol6, area_vec = _face_vectors(nodes, elems)
-    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
-    max_area = np.linalg.norm(area_vec, axis=2).max(axis=1)
-    # Height onto face i is 3 V / A_i = |vol6| / (2 A_i).
-    with np.errstate(divide="ignore"):
-        return edges.max(axis=1) * 2.0 * max_area / np.abs(vol6)
+    return _aspect_ratios(_measures(nodes, elems))
 
 
 def radius_edge_ratios(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
     """Circumradius over shortest edge of every tet, ``(n_elems,)``."""
-    p = nodes[elems]
-    d = p[:, 1:] - p[:, :1]
-    rhs = 0.5 * np.einsum("mij,mij->mi", d, d)
-    centre = np.linalg.solve(d, rhs[..., None])[..., 0]
-    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
-    return np.linalg.norm(centre, axis=1) / edges.min(axis=1)
+    return _radius_edge_ratios(_measures(nodes, elems))
 
 
 def mesh_faces(elems: np.ndarray) -> np.ndarray:
     """Every triangle of the tet mesh once (interior and boundary), shape ``(n_faces, 3)``."""
-    tri = np.sort(elems[:, TET_FACES].reshape(-1, 3), axis=1)
-    # Keys sort like the rows, so this equals np.unique(tri, axis=0) (a slow row sort).
-    _, first = np.unique(
-        face_keys(tri, int(elems.max()) + 1 if elems.size else 1), return_index=True
-    )
-    return tri[first]
+    tri = elems[:, TET_FACES].reshape(-1, 3)
+    n = int(elems.max()) + 1 if elems.size else 1
+    # Keys sort like the sorted rows, so the first row of each key in key order equals
+    # np.unique(np.sort(tri, axis=1), axis=0) (a slow row sort); only those rows are sorted.
+    keys = face_keys(tri, n)
+    if keys.dtype == np.int64:
+        sk, order = sorted_with_order(keys, n**3)
+        first = order[run_starts(sk)]
+    else:  # byte-string keys (meshes of millions of nodes)
+        _, first = np.unique(keys, return_index=True)
+    return np.sort(tri[first], axis=1)
 
 
 def face_angles(nodes: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -195,11 +230,12 @@ def quality_report(mesh: TetMesh) -> QualityReport:
     (1, 3, 2.449)
     """
     nodes, elems = mesh.nodes, mesh.elems
-    p = nodes[elems]
-    vol = np.abs(mesh.volumes)
-    edges = np.linalg.norm(p[:, TET_EDGES[:, 0]] - p[:, TET_EDGES[:, 1]], axis=2)
-    aspect = tet_aspect_ratios(nodes, elems)
-    dihed = dihedral_angles(nodes, elems)
+    # corners, volumes, face areas and edges once for every measure below
+    m = _measures(nodes, elems)
+    vol = np.abs(m.vol)
+    edges = m.edges
+    aspect = _aspect_ratios(m)
+    dihed = _dihedral_angles(m)
     fang = face_angles(nodes, mesh_faces(elems))
     aspect_idx = np.searchsorted(np.asarray(ASPECT_EDGES), aspect, side="left")
     face_idx = np.minimum(np.floor(fang / 10.0).astype(np.int64), 17).ravel()
@@ -222,7 +258,7 @@ def quality_report(mesh: TetMesh) -> QualityReport:
         dihedral_hist=_dihedral_bins(dihed).tolist(),
         dihedral_in_band=in_band,
         n_aspect_gt10=int((aspect > 10.0).sum()),
-        radius_edge_max=float(radius_edge_ratios(nodes, elems).max()),
+        radius_edge_max=float(_radius_edge_ratios(m).max()),
         total_volume=float(vol.sum()),
         region_volumes=regions,
     )

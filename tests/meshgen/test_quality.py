@@ -14,14 +14,17 @@ from meshgen.quality import (
     FACE_LABELS,
     dihedral_angles,
     face_angles,
+    mesh_faces,
     parse_tetgen_report,
     quality_report,
     quality_table,
+    radius_edge_ratios,
     tet_aspect_ratios,
     write_quality_json,
 )
 from meshgen.tetra.mesh import tetrahedralize
 from meshgen.types import TetMesh, TriSurface
+from solver.topology import TET_FACES
 
 
 def _sphere(radius, center=(0.0, 0.0, 0.0), nsub=3, name="", seed=0):
@@ -112,3 +115,23 @@ def test_degenerate_single_face_mesh_report():
     m = TetMesh(nodes, [[0, 1, 2, 3]], [1], [[0, 2, 1]], [0])
     r = quality_report(m)
     assert r.n_aspect_gt10 == 1 and r.dihedral_in_band < 1.0
+
+
+def test_mesh_faces_are_every_triangle_once_in_key_order(tetgen_run):
+    mesh, _ = tetgen_run
+    tri = np.sort(mesh.elems[:, TET_FACES].reshape(-1, 3), axis=1)
+    # np.unique over rows sorts them lexicographically: the order of the face keys
+    assert np.array_equal(mesh_faces(mesh.elems), np.unique(tri, axis=0))
+
+
+def test_report_measures_equal_the_public_functions(tetgen_run):
+    mesh, _ = tetgen_run
+    r = quality_report(mesh)
+    aspect = tet_aspect_ratios(mesh.nodes, mesh.elems)
+    dihed = dihedral_angles(mesh.nodes, mesh.elems)
+    # the report shares one set of corners, areas and edges: the same numbers bit for bit
+    assert r.aspect_ratio == (float(aspect.min()), float(aspect.max()))
+    assert r.dihedral == (float(dihed.min()), float(dihed.max()))
+    assert r.radius_edge_max == float(radius_edge_ratios(mesh.nodes, mesh.elems).max())
+    fang = face_angles(mesh.nodes, mesh_faces(mesh.elems))
+    assert r.face_angle == (float(fang.min()), float(fang.max()))
