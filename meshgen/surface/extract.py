@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -497,9 +498,21 @@ def _mask_kw(labels: Volume, sizes: MeshSizes) -> dict:
     return dict(sigma=sigma, work_spacing=sizes.work_spacing, crop=crop)
 
 
-def _thorax_mask_call(labels: Volume, sizes: MeshSizes, kw: dict) -> ForkedCall:
-    """The thorax's :func:`smoothed_mask` (labels >= 1) started in a forked child."""
+def _niced(niceness: int, caller: int, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)``, at a lower CPU priority (``os.nice``) when run in a forked
+    child of process ``caller`` (where no fork, the caller runs it and keeps its own)."""
+    if niceness and os.getpid() != caller:
+        os.nice(niceness)
+    return fn(*args, **kwargs)
+
+
+def _thorax_mask_call(labels: Volume, sizes: MeshSizes, kw: dict, niceness: int = 0) -> ForkedCall:
+    """The thorax's :func:`smoothed_mask` (labels >= 1) started in a forked child, at
+    ``niceness`` (0: the caller's priority)."""
     return ForkedCall(
+        _niced,
+        niceness,
+        os.getpid(),
         smoothed_mask,
         labels,
         None,
@@ -549,7 +562,9 @@ class ThoraxMaskJob:
         return None
 
 
-def start_thorax_mask(labels: Volume, sizes: str | MeshSizes = "default") -> ThoraxMaskJob:
+def start_thorax_mask(
+    labels: Volume, sizes: str | MeshSizes = "default", *, niceness: int = 10
+) -> ThoraxMaskJob:
     """Start the thorax's smoothed mask as :func:`extract_surfaces` makes it, from the body
     alone, e.g. in a segmentation as soon as the body is final.
 
@@ -559,6 +574,10 @@ def start_thorax_mask(labels: Volume, sizes: str | MeshSizes = "default") -> Tho
         Labels, or the body mask (bool); every voxel >= 1 is thorax.
     sizes : str or MeshSizes
         The sizes :func:`extract_surfaces` will be called with.
+    niceness : int
+        ``os.nice`` increment of the child: it fills the core the caller's work (and its
+        other children, e.g. the bone's) leave idle rather than slowing them; it is needed
+        only once the organ masks are made.
 
     Returns
     -------
@@ -575,9 +594,8 @@ def start_thorax_mask(labels: Volume, sizes: str | MeshSizes = "default") -> Tho
     data = np.asarray(labels.data)
     if data.ndim != 3 or not data.any():
         raise SurfaceError(f"no 3D body to start the thorax mask from (shape {data.shape})")
-    return ThoraxMaskJob(
-        _body_key(labels), sizes, _thorax_mask_call(labels, sizes, _mask_kw(labels, sizes))
-    )
+    job = _thorax_mask_call(labels, sizes, _mask_kw(labels, sizes), niceness)
+    return ThoraxMaskJob(_body_key(labels), sizes, job)
 
 
 def _organ_crop(data: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:

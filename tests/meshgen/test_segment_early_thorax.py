@@ -4,9 +4,12 @@ from another body is discarded, never used."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
+from meshgen import childproc
 from meshgen.phantom import make_phantom
 from meshgen.segment.pipeline import segment_ct
 from meshgen.sizes import get_sizes
@@ -81,3 +84,13 @@ def test_start_thorax_mask_refuses_an_empty_body(segmented):
     _, body, _ = segmented
     with pytest.raises(extract.SurfaceError, match="no 3D body"):
         start_thorax_mask(body.with_data(np.zeros_like(body.data)), "coarse")
+
+
+@pytest.mark.parametrize("forks", [True, False])
+def test_the_early_child_runs_niced_and_never_the_caller(monkeypatch, forks):
+    if not forks:
+        monkeypatch.setattr(childproc, "can_fork", lambda: False)
+    own = os.nice(0)
+    in_job = childproc.ForkedCall(extract._niced, 3, os.getpid(), os.nice, 0).result()
+    assert in_job == (own + 3 if forks else own)
+    assert os.nice(0) == own
