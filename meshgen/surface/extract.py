@@ -35,7 +35,7 @@ from skimage.measure import marching_cubes
 from meshgen import labels as L
 from meshgen.childproc import ForkedCall
 from meshgen.errors import SurfaceError
-from meshgen.regions import BLOOD, BLOOD_NAME
+from meshgen.regions import BLOOD, BLOOD_NAME, label_counts
 from meshgen.segment.topology import mask_topology
 from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
 from meshgen.surface.carve import carve_balls
@@ -752,8 +752,11 @@ def extract_surfaces(
     data = np.asarray(labels.data)
     if data.ndim != 3:
         raise SurfaceError(f"label volume must be 3D, got shape {data.shape}")
-    present = np.bincount(data.ravel(), minlength=8)
-    if present[1:].sum() == 0:
+    # counted once for the checks, the volume targets and the segmented volumes: the few
+    # labels meshed and the body (np.bincount of the whole volume took 0.3-0.5 s on LIDC)
+    present = label_counts(data, organs)
+    n_body = int(np.count_nonzero(data))
+    if n_body == 0:
         raise SurfaceError("the label volume has no body voxels (all labels are 0)")
     missing = [f"{L.NAMES.get(o, o)} (label {o})" for o in organs if present[o] == 0]
     if missing:
@@ -846,7 +849,7 @@ def extract_surfaces(
         implicit[name] = ImplicitSurface(terms, name=name)
         if o in RESTORES_VOLUME and o not in grown:
             members = BLOOD if name == BLOOD_NAME else (o,)
-            target = float(present[list(members)].sum()) * labels.voxel_volume_ml * 1000.0
+            target = float(sum(present[m] for m in members)) * labels.voxel_volume_ml * 1000.0
             implicit[name], grown[o] = _grow_to_volume(implicit[name], target, sizes.gap_of(o))
     t1 = time.perf_counter()
     cuts: dict[str, list[dict]] = {}
@@ -928,7 +931,7 @@ def extract_surfaces(
     # The segmentation's own volumes (before smoothing, opening, clearances), to compare
     # the meshes with.
     vox = labels.voxel_volume_ml
-    volumes = {"thorax": float(present[1:].sum()) * vox}
+    volumes = {"thorax": float(n_body) * vox}
     volumes.update({L.NAMES.get(o, f"label_{o}"): float(present[o]) * vox for o in organs})
     log.info(
         "segmented volumes (mL): %s; after cleaning: thorax %.1f, %s",

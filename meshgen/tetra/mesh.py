@@ -460,11 +460,10 @@ def _drop_small_surface_pieces(surfaces, min_ml: float):
     return dataclasses.replace(surfaces, organs=tuple(organs), organ_regions=tuple(regions))
 
 
-def _organ_volumes(
-    surfaces, labels: Volume, dropped: dict, cropped: dict
-) -> dict[str, dict[str, float]]:
+def _organ_volumes(surfaces, dropped: dict, cropped: dict) -> dict[str, dict[str, float]]:
     """Volumes of the non-lung organs at each step from the labels to the cleared surface."""
-    present = np.bincount(np.asarray(labels.data).ravel(), minlength=max(L.NAMES) + 1)
+    # the label volumes extract_surfaces counted in these labels (no second count of them)
+    segmented = surfaces.segmented_volumes
     out: dict[str, dict[str, float]] = {}
     blood = surfaces.implicit.get(BLOOD_NAME)
     for name, stats in dropped.items():
@@ -476,8 +475,7 @@ def _organ_volumes(
             # heart and vessels as one blood surface: its gaps and growth, their share
             implicit, share = blood, _blood_share(surfaces, region)
         out[name] = {
-            "labels_ml": round(float(present[region] * labels.voxel_volume_ml)
-                               + stats["dropped_ml"] + cropped.get(name, 0.0), 3),
+            "labels_ml": round(segmented[name] + stats["dropped_ml"] + cropped.get(name, 0.0), 3),
             "crop_ends_ml": cropped.get(name, 0.0),
             "dropped_ml": stats["dropped_ml"],
             "smoothed_ml": round(smoothed / 1000.0, 3),
@@ -538,7 +536,7 @@ def mesh_labels(
     cleaned, cropped = clear_crop_ends(labels, with_surface, sizes.thorax_edge)
     cleaned, dropped = drop_small_pieces(cleaned, with_surface, sizes.min_piece_ml)
     surfaces = extract_surfaces(cleaned, sizes, organs=with_surface, thorax_mask=thorax_mask)
-    organ_volumes = _organ_volumes(surfaces, cleaned, dropped, cropped)
+    organ_volumes = _organ_volumes(surfaces, dropped, cropped)
     if dropped:
         surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
     t1 = time.perf_counter()

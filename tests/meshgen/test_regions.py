@@ -16,7 +16,13 @@ from meshgen.conductivity import (
     read_conductivities,
 )
 from meshgen.phantom import make_phantom
-from meshgen.regions import RegionError, check_regions_present, drop_small_pieces, parse_regions
+from meshgen.regions import (
+    RegionError,
+    check_regions_present,
+    drop_small_pieces,
+    label_counts,
+    parse_regions,
+)
 from meshgen.sizes import get_sizes
 from meshgen.surface.check import closest_distance
 from meshgen.tetra.mesh import mesh_labels, volume_comparison
@@ -45,6 +51,18 @@ def test_missing_organ_is_refused_by_name():
     lab = lab.with_data(np.where(lab.data == L.HEART, L.SOFT_TISSUE, lab.data).astype(np.uint8))
     with pytest.raises(RegionError, match=r"heart \(label 6\)"):
         check_regions_present(lab, parse_regions("heart"))
+    # a label beyond the known ones is missing too (not an index error)
+    with pytest.raises(RegionError, match=r"label 9"):
+        check_regions_present(lab, [2, 9])
+    check_regions_present(lab, parse_regions("lungs"))
+
+
+def test_label_counts_equal_a_bincount():
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 8, size=(21, 17, 9)).astype(np.uint8)
+    full = np.bincount(data.ravel(), minlength=8)
+    assert label_counts(data, [2, 3, 6]) == {2: full[2], 3: full[3], 6: full[6]}
+    assert label_counts(data.astype(np.int16), {7, 200}) == {7: full[7], 200: 0}
 
 
 def test_small_bone_pieces_become_soft_tissue():
