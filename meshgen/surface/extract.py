@@ -506,19 +506,15 @@ def _niced(niceness: int, caller: int, fn, *args, **kwargs):
     return fn(*args, **kwargs)
 
 
-def _thorax_mask_call(labels: Volume, sizes: MeshSizes, kw: dict, niceness: int = 0) -> ForkedCall:
-    """The thorax's :func:`smoothed_mask` (labels >= 1) started in a forked child, at
-    ``niceness`` (0: the caller's priority)."""
-    return ForkedCall(
-        _niced,
-        niceness,
-        os.getpid(),
-        smoothed_mask,
+def _thorax_mask(labels: Volume, sizes: MeshSizes, kw: dict | None = None) -> SmoothedMask:
+    """The thorax's :func:`smoothed_mask` (labels >= 1); ``kw`` from :func:`_mask_kw`
+    (computed here when ``None``)."""
+    return smoothed_mask(
         labels,
         None,
         close_radius=sizes.close_radius,
         open_radius=max(sizes.open_radius, 0.2 * sizes.thorax_edge),
-        **kw,
+        **(_mask_kw(labels, sizes) if kw is None else kw),
     )
 
 
@@ -594,7 +590,8 @@ def start_thorax_mask(
     data = np.asarray(labels.data)
     if data.ndim != 3 or not data.any():
         raise SurfaceError(f"no 3D body to start the thorax mask from (shape {data.shape})")
-    job = _thorax_mask_call(labels, sizes, _mask_kw(labels, sizes), niceness)
+    # the crop is found in the child too: the caller only takes the body's digest
+    job = ForkedCall(_niced, niceness, os.getpid(), _thorax_mask, labels, sizes)
     return ThoraxMaskJob(_body_key(labels), sizes, job)
 
 
@@ -770,7 +767,7 @@ def extract_surfaces(
     # was started before (thorax_mask) from the same body.
     body_job = thorax_mask.take(labels, sizes) if thorax_mask is not None else None
     if body_job is None:
-        body_job = _thorax_mask_call(labels, sizes, kw)
+        body_job = ForkedCall(_thorax_mask, labels, sizes, kw)
     masks: dict[int, SmoothedMask] = {}
     lungs = [o for o in organs if o in (L.RIGHT_LUNG, L.LEFT_LUNG)]
     # Heart and vessels both chosen: one blood surface of their union (no gap between

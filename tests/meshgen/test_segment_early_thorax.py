@@ -49,8 +49,8 @@ def test_early_thorax_mask_equals_the_one_extract_surfaces_makes(segmented):
     sizes = get_sizes("coarse")
     job = early.take(res.labels, sizes)
     assert job is not None
-    own = extract._thorax_mask_call(res.labels, sizes, extract._mask_kw(res.labels, sizes))
-    _same_mask(job.result(), own.result())
+    own = extract._thorax_mask(res.labels, sizes, extract._mask_kw(res.labels, sizes))
+    _same_mask(job.result(), own)
     assert early.take(res.labels, sizes) is None  # taken once
 
 
