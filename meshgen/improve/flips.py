@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshgen.improve.ops import TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, in_sorted, tet_quality
+from solver.sorting import run_starts
 from solver.topology import TET_EDGES, TET_FACES, face_keys
 
 __all__ = ["choose_independent", "edge_removal_pass", "face_flip_pass"]
@@ -40,7 +41,7 @@ def _edge_rings(elems: np.ndarray, n_nodes: int, tets: np.ndarray):
     edge = np.stack([a, b], axis=2)  # (m, 6, 2), a < b
     key = face_keys(edge.reshape(-1, 2), n_nodes)
     want = face_keys(edge[tets].reshape(-1, 2), n_nodes, unique=True)
-    sel = np.flatnonzero(np.isin(key, want))
+    sel = np.flatnonzero(in_sorted(key, want))
     key_s = key[sel]
     tet_s = sel // 6
     a_s, b_s = a.ravel()[sel], b.ravel()[sel]
@@ -48,7 +49,9 @@ def _edge_rings(elems: np.ndarray, n_nodes: int, tets: np.ndarray):
     order = np.lexsort((p_s, key_s))
     key_s, tet_s, p_s, q_s = key_s[order], tet_s[order], p_s[order], q_s[order]
     a_s, b_s = a_s[order], b_s[order]
-    _, start, count = np.unique(key_s, return_index=True, return_counts=True)
+    # groups of one edge: runs of the sorted keys (np.unique's first index and counts)
+    start = np.flatnonzero(run_starts(key_s))
+    count = np.diff(np.append(start, key_s.size))
     out = {}
     for size in range(3, 8):
         ed = np.flatnonzero(count == size)
@@ -92,7 +95,11 @@ def choose_independent(op_tets: np.ndarray, gains: np.ndarray, m: int) -> np.nda
 
 
 def edge_removal_pass(nodes, elems, regions, topo: TetTopology, q, goal, con_edges):
-    """Remove interior edges of bad tets, re-triangulating their ring with the best fan."""
+    """Remove interior edges of bad tets, re-triangulating their ring with the best fan.
+
+    ``con_edges`` are the sorted keys of the boundary and interface edges
+    (``face_keys(..., unique=True)``).
+    """
     n = nodes.shape[0]
     bad = np.flatnonzero(q < goal)
     if bad.size == 0:
@@ -134,7 +141,7 @@ def edge_removal_pass(nodes, elems, regions, topo: TetTopology, q, goal, con_edg
             e4 = elems[t_cap]
             at_ab = (e4 == a[ci, None]) | (e4 == b[ci, None])
             cd = np.sort(np.where(at_ab, -1, e4), axis=1)[:, 2:]
-            good[ci[np.isin(face_keys(cd, n), con_edges)]] = False
+            good[ci[in_sorted(face_keys(cd, n), con_edges)]] = False
         g = np.flatnonzero(good)
         pad = np.full((g.size, 7), -1, dtype=np.int64)
         pad[:, :size] = ring_t[g]

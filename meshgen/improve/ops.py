@@ -16,7 +16,7 @@ from scipy import sparse
 
 from solver.topology import TET_FACES, face_adjacency
 
-__all__ = ["TetTopology", "tet_quality"]
+__all__ = ["TetTopology", "in_sorted", "tet_quality"]
 
 _FACE_PAIRS = np.array([[2, 3], [1, 3], [1, 2], [0, 3], [0, 2], [0, 1]])
 _SIN_LO = np.sin(np.radians(10.7))
@@ -28,7 +28,32 @@ def _cross(a, b):
 
 
 def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    # a0 b0 + a1 b1 + a2 b2, left to right as written, summed in place (fewer temporaries)
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out
+
+
+def in_sorted(values: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
+    """``np.isin(values, sorted_keys)`` for integer ``sorted_keys`` sorted ascending.
+
+    One binary search per value instead of ``np.isin``'s sort of both arrays (the edge keys
+    of every tet against those of the bad ones: most of an edge-removal pass's setup).
+
+    Examples
+    --------
+    >>> in_sorted(np.array([[4, 1], [7, 9]]), np.array([1, 4, 9])).tolist()
+    [[True, True], [False, True]]
+    """
+    values = np.asarray(values)
+    sorted_keys = np.asarray(sorted_keys)
+    if sorted_keys.dtype.kind not in "iu" or values.dtype.kind not in "iu":
+        return np.isin(values, sorted_keys)  # byte-string face keys (huge meshes)
+    if sorted_keys.size == 0:
+        return np.zeros(values.shape, dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_keys, values), sorted_keys.size - 1)
+    return sorted_keys[pos] == values
 
 
 def tet_quality(p: np.ndarray) -> np.ndarray:
@@ -54,8 +79,10 @@ def tet_quality(p: np.ndarray) -> np.ndarray:
     g = None
     for i, j in _FACE_PAIRS:
         cos = -_dot(n[i], n[j]) * inv[i] * inv[j]
-        sin = np.sqrt(np.clip(1.0 - cos * cos, 0.0, 1.0))
-        gi = np.where(cos >= 0.0, sin * (1.0 / _SIN_LO), sin * (1.0 / _SIN_HI))
+        # 1 - cos^2 <= 1 always, so only the lower clip bound can act; the factor is
+        # chosen before the product (the same product as multiplying both and choosing)
+        sin = np.sqrt(np.maximum(1.0 - cos * cos, 0.0))
+        gi = sin * np.where(cos >= 0.0, 1.0 / _SIN_LO, 1.0 / _SIN_HI)
         g = gi if g is None else np.minimum(g, gi)
     l2 = np.maximum.reduce([_dot(e, e) for e in (e01, e02, e03, e12, e13, e23)])
     lmax = np.sqrt(l2)

@@ -32,9 +32,10 @@ import numpy as np
 
 from meshgen.improve.collapse import collapse_short_interior_edges
 from meshgen.improve.flips import edge_removal_pass, face_flip_pass
-from meshgen.improve.ops import TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, in_sorted, tet_quality
 from meshgen.types import TetMesh
 from solver.assembly import elem_volumes
+from solver.sorting import run_starts
 from solver.topology import TET_FACES, TRI_EDGES, face_keys
 
 __all__ = ["ImproveStats", "improve_mesh", "orient_positive"]
@@ -88,11 +89,15 @@ def _smooth_pass(nodes, elems, topo: TetTopology, q, goal):
     # A tet may hold one moving node: the candidate with the smallest key in it.
     tkey = key[elems].min(axis=1)
     blocked = np.zeros(n, dtype=bool)
-    np.logical_or.at(blocked, elems.ravel(), np.repeat(tkey, 4) < key[elems].ravel())
+    blocked[elems.ravel()[np.repeat(tkey, 4) < key[elems].ravel()]] = True
     move = cand & ~blocked
     mv = np.flatnonzero(move)
     sub = topo.incidence[mv].tocoo()
     pair_node, pair_tet = sub.row, sub.col  # local node index into mv, tet index
+    # the rows of a CSR slice come in order, every moving node in at least one tet: the
+    # per-node minima are reductions over runs (exact, as np.minimum.at), the per-node
+    # sums weighted bincounts (the same sequential sums as np.add.at on zeros)
+    node_start = np.flatnonzero(run_starts(pair_node))
     pair_j = np.argmax(elems[pair_tet] == mv[pair_node][:, None], axis=1)
     base = nodes[elems[pair_tet]]
     k = mv.size
@@ -100,29 +105,29 @@ def _smooth_pass(nodes, elems, topo: TetTopology, q, goal):
     def min_q(pos: np.ndarray) -> np.ndarray:
         p = base.copy()
         p[np.arange(pair_tet.size), pair_j] = pos[pair_node]
-        qq = tet_quality(p)
-        out = np.full(k, np.inf)
-        np.minimum.at(out, pair_node, qq)
-        return out
+        return np.minimum.reduceat(tet_quality(p), node_start) if k else np.zeros(0)
 
     def soft_min(pos: np.ndarray, tau: float = 0.05) -> np.ndarray:
         p = base.copy()
         p[np.arange(pair_tet.size), pair_j] = pos[pair_node]
         qq = np.maximum(tet_quality(p), -1.0)
-        w = np.zeros(k)
-        np.add.at(w, pair_node, np.exp(-qq / tau))
+        w = np.bincount(pair_node, weights=np.exp(-qq / tau), minlength=k)
         return -tau * np.log(w)
 
     x0 = nodes[mv]
     current = min_q(x0)
     # Neighbour centroid (every other corner of every incident tet).
     others = base.sum(axis=1) - base[np.arange(pair_tet.size), pair_j]
-    csum = np.zeros((k, 3))
-    np.add.at(csum, pair_node, others)
+    csum = np.stack(
+        [np.bincount(pair_node, weights=others[:, c], minlength=k) for c in range(3)], 1
+    )
     cnt = np.bincount(pair_node, minlength=k)
     centroid = csum / (3.0 * cnt)[:, None]
-    scale = np.zeros(k)
-    np.add.at(scale, pair_node, np.linalg.norm(base - x0[pair_node][:, None], axis=2).sum(1) / 3)
+    scale = np.bincount(
+        pair_node,
+        weights=np.linalg.norm(base - x0[pair_node][:, None], axis=2).sum(1) / 3,
+        minlength=k,
+    )
     scale /= cnt
     # Gradient of the soft minimum by central differences.
     h = 1e-3 * scale
@@ -184,14 +189,14 @@ def _cap_pass(nodes, elems, regions, topo: TetTopology, q, goal, bkeys, bmarks):
     btri = elems[bi[:, None], TET_FACES[bk]]
     bedges = face_keys(btri[:, TRI_EDGES].reshape(-1, 2), n, unique=True)
     cdk = face_keys(np.stack([c, d], axis=1), n)
-    ok &= ~two | ~np.isin(cdk, bedges)
+    ok &= ~two | ~in_sorted(cdk, bedges)
     # Three faces: their common vertex (opposite the inner face) must be in no other tet.
     apex = elems[cand, bl[:, 3]]
     uses = np.bincount(elems.ravel(), minlength=n)
     ok &= two | (uses[apex] == 1)
     # Two caps sharing a face would both expose it; keep caps not adjacent to another.
     sel = cand[ok]
-    lonely = ~np.isin(topo.neighbor[sel], sel).any(axis=1)
+    lonely = ~in_sorted(topo.neighbor[sel], sel).any(axis=1)  # sel ascends
     sel, mk = sel[lonely], first[ok][lonely]
     if sel.size == 0:
         return elems, regions, q, bkeys, bmarks, 0
@@ -230,7 +235,7 @@ def _interface_cap_pass(nodes, elems, regions, topo: TetTopology, q, goal):
     # or the boundary already (the surface would pinch there).
     c, d = elems[cand, bl[:, 0]], elems[cand, bl[:, 1]]
     cdk = face_keys(np.stack([c, d], axis=1), n)
-    ok &= ~two | ~np.isin(cdk, _constrained_edges(elems, topo, n))
+    ok &= ~two | ~in_sorted(cdk, _constrained_edges(elems, topo, n))
     # Three faces: their common vertex must be in no other tet of this tet's region.
     apex = elems[cand, bl[:, 3]]
     same = np.zeros(n, dtype=np.int64)
@@ -242,7 +247,7 @@ def _interface_cap_pass(nodes, elems, regions, topo: TetTopology, q, goal):
     ok &= two | (same[apex] == 1)
     sel = cand[ok]
     # Neighbouring caps would change each other's interfaces: keep isolated ones.
-    lonely = ~np.isin(nb[sel], sel).any(axis=1)
+    lonely = ~in_sorted(nb[sel], sel).any(axis=1)  # sel ascends
     sel = sel[lonely]
     if sel.size == 0:
         return regions, 0

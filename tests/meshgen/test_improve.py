@@ -7,7 +7,7 @@ import pytest
 import pyvista as pv
 from scipy.spatial import Delaunay
 
-from meshgen.improve.ops import TetTopology, tet_quality
+from meshgen.improve.ops import TetTopology, in_sorted, tet_quality
 from meshgen.improve.pipeline import improve_mesh, orient_positive
 from meshgen.quality import dihedral_angles, tet_aspect_ratios
 from meshgen.surface.topology import manifold_problems
@@ -162,3 +162,11 @@ def test_flat_tet_in_an_interface_pit_joins_the_other_region():
     new, k = _interface_cap_pass(pts, elems, regions, topo, q, 1.25)
     changed = np.flatnonzero(new != regions)
     assert k == 1 and changed.tolist() == [pick] and new[pick] == 2
+
+
+def test_in_sorted_is_isin_for_sorted_keys():
+    rng = np.random.default_rng(5)
+    keys = np.unique(rng.integers(0, 500, size=120))
+    values = rng.integers(-3, 520, size=(40, 4))
+    assert np.array_equal(in_sorted(values, keys), np.isin(values, keys))
+    assert not in_sorted(values, keys[:0]).any()
