@@ -38,6 +38,7 @@ __all__ = [
     "jacobian",
     "n_parameters",
     "pair_jacobian",
+    "pair_patterns",
 ]
 
 _PLANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -237,6 +238,39 @@ def _setup(model: ForwardModel, conductivity, full: bool = False, normalize: boo
     if model.normalize_measurements if normalize is None else normalize:
         a = sp.csr_matrix(sp.diags(1.0 / vh) @ a)
     return z[: model.n_nodes], a, vh
+
+
+def pair_patterns(
+    model: ForwardModel,
+    conductivity: float | complex | np.ndarray = 1.0,
+    *,
+    normalize: bool | None = None,
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``a`` and ``vh`` of :func:`pair_jacobian` without the sensitivities.
+
+    They need no ``coarse2fine``: a build calls this on the forward model while the map is
+    still being made, which leaves the factorisation at ``conductivity`` in the model's
+    CEM system for the Jacobian of the dual model (:func:`solver.forward.cem_system`).
+
+    Parameters
+    ----------
+    model, conductivity, normalize
+        As for :func:`pair_jacobian`.
+
+    Returns
+    -------
+    a : csr_matrix of shape (n_meas, n_pairs)
+    vh : ndarray of shape (n_meas,)
+
+    Examples
+    --------
+    >>> from solver.examples import cube_resistor
+    >>> a, vh = pair_patterns(cube_resistor())
+    >>> a.shape == (1, 3), vh.shape
+    (True, (1,))
+    """
+    _, a, vh = _setup(model, conductivity, normalize=normalize)
+    return a, vh
 
 
 def n_parameters(model: ForwardModel) -> int:

@@ -19,10 +19,10 @@ import scipy.sparse as sp
 from solver.checks import check_finite_array
 from solver.errors import ModelError
 from solver.forward import forward
-from solver.jacobian import PairJacobian, n_parameters, pair_jacobian
+from solver.jacobian import PairJacobian, n_parameters, pair_jacobian, pair_patterns
 from solver.model import ForwardModel, InverseModel
 from solver.priors import active_parameters, laplace_prior, noser_prior, tikhonov_prior
-from solver.regularised import MeasurementSpace, ParameterSpace
+from solver.regularised import MeasurementSpace, ParameterSpace, pattern_basis
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +30,7 @@ __all__ = [
     "Linearisation",
     "difference_data",
     "linearise",
+    "prepare_linearisation",
     "prior_matrix",
     "select_measurements",
 ]
@@ -247,3 +248,31 @@ def linearise(inv_model: InverseModel) -> Linearisation:
     lin = Linearisation(pj, active, rtr, w)
     _CACHE[inv_model] = lin
     return lin
+
+
+def prepare_linearisation(fwd_model: ForwardModel, jacobian_bkgnd=1.0) -> None:
+    """Do the parts of :func:`linearise` that need no ``coarse2fine`` ahead, into caches.
+
+    The factorisation at ``jacobian_bkgnd`` (kept by the CEM system that every model
+    derived with ``fwd_model.with_()`` shares) and the measurement-pattern basis of the
+    measurement-space system (:func:`solver.regularised.pattern_basis`). A build calls it
+    while the coarse-to-fine map is made in a child, so that the later
+    :func:`linearise` of the dual model finds both.
+
+    Parameters
+    ----------
+    fwd_model : ForwardModel
+        The fine model (without ``coarse2fine``; a scalar background is the same on both).
+    jacobian_bkgnd : float
+        As :attr:`solver.model.InverseModel.jacobian_bkgnd` (a scalar).
+
+    Examples
+    --------
+    >>> from solver.examples import cube_resistor
+    >>> prepare_linearisation(cube_resistor())
+    """
+    a, vh = pair_patterns(fwd_model, jacobian_bkgnd)
+    if not fwd_model.normalize_measurements:
+        pattern_basis(a, np.ones(fwd_model.n_meas))
+    elif np.isscalar(jacobian_bkgnd) and jacobian_bkgnd == 1:
+        pattern_basis(a, np.abs(vh) ** 2)  # the weights of linearise

@@ -21,20 +21,20 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
 import scipy.linalg as la
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from solver.errors import SolverError
 from solver.linsolve import factorize
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MeasurementSpace", "ParameterSpace"]
+__all__ = ["MeasurementSpace", "ParameterSpace", "pattern_basis"]
 
 
 def _hermitian_part(a: np.ndarray) -> np.ndarray:
@@ -47,8 +47,16 @@ def _eigh(a: np.ndarray, driver: str | None = None) -> tuple[np.ndarray, np.ndar
     OpenBLAS's threaded tridiagonalisation collapses when the cores are busy (the build
     draws its figures in parallel): n = 928 took 20 s on 2 threads at load 5, 1.1 s on one.
     """
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas_controller().limit(limits=1, user_api="blas"):
         return la.eigh(a, driver=driver)
+
+
+@cache
+def _blas_controller() -> ThreadpoolController:
+    """One scan of the loaded libraries per process: ``threadpool_limits`` rescans them at
+    every call (0.06 s each in a build process with its hundreds of shared objects); the
+    BLAS is loaded with numpy, before any call here."""
+    return ThreadpoolController()
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,7 +116,7 @@ class MeasurementSpace:
         """From the factored Jacobian ``J = a @ p_t.T``, weights ``w`` and prior ``rtr``."""
         rtr = sp.csr_matrix(rtr)
         n, q = p_t.shape
-        v, sq = _pattern_basis(a, w)
+        v, sq = pattern_basis(a, w)
         r = sq.size
         aw = (a.conj().T @ sp.diags(w)).toarray()  # (q, m)
         f2 = (v.conj().T / sq[:, None]) @ aw
@@ -293,12 +301,31 @@ class _Spectral:
 _BASES: dict = {}
 
 
-def _pattern_basis(a: sp.csr_matrix, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pattern_basis(a: sp.csr_matrix, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``V`` and ``L^(1/2)`` of ``A^H W A = V L V^H`` (positive part), cached.
 
     It depends only on the stimulation / measurement patterns and the weights (with
     normalised measurements ``A`` carries ``1 / vh`` and ``W = vh^2``, which cancel), so
-    reconstructions on the same model reuse it.
+    reconstructions on the same model reuse it, and it can be made before the Jacobian
+    (:func:`solver.linearise.prepare_linearisation`).
+
+    Parameters
+    ----------
+    a : csr_matrix of shape (m, q)
+        Measurement rows from electrode pairs (:attr:`solver.jacobian.PairJacobian.a`).
+    w : ndarray of shape (m,)
+        Measurement weights.
+
+    Returns
+    -------
+    v : ndarray of shape (q, r)
+    sqrt_l : ndarray of shape (r,)
+
+    Examples
+    --------
+    >>> v, sq = pattern_basis(sp.csr_matrix(np.array([[1.0, -1.0]])), np.ones(1))
+    >>> v.shape, sq.round(6).tolist()
+    ((2, 1), [1.414214])
     """
     gw = _hermitian_part((a.conj().T @ sp.diags(w) @ a).toarray())
     key = (gw.shape, hash(np.round(gw, 12).tobytes()))
