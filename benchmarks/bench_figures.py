@@ -4,10 +4,10 @@ Run ``python benchmarks/bench_figures.py [--ct PATH] [--repeat N]``. Builds the 
 once (:func:`eidors_bridge.pipeline.build.build_models`, 2 x 16 electrodes at 0.40 / 0.60,
 regions lungs, as ``bench_build_stages.py``), then:
 
-1. the figures as the build renders them: the children of
-   :mod:`eidors_bridge.figures.background` (the segmentation child and the model-figure
-   children), each one's CPU seconds (all its threads: software OpenGL runs several),
-   their sum being build.json's "figures CPU";
+1. the figures as the build renders them: the figure server of
+   :mod:`eidors_bridge.figures.background` (warm-up, the segmentation job, then the model
+   job with its fields), its CPU seconds (all its threads: software OpenGL runs several),
+   build.json's "figures CPU", and what sending the jobs cost this process;
 2. each figure alone in this process, by CPU seconds (best of ``--repeat``), inside one
    :func:`~eidors_bridge.figures._scene.plotter_session` after a first picture has paid
    for the OpenGL context, and the PNG's pixel size and bytes.
@@ -31,34 +31,36 @@ from PIL import Image
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.figures._scene import plotter_session, rendering_backend
-from eidors_bridge.figures.background import (
-    FIGURE_GROUPS,
-    start_build_figures,
-    start_model_figures,
-)
-from eidors_bridge.figures.build import MODEL_FIGURES, build_figures, figure_fields
+from eidors_bridge.figures.background import start_figure_server
+from eidors_bridge.figures.build import MODEL_FIGURES, build_figures, figure_fields, figure_inputs
 from eidors_bridge.pipeline.build import build_models, mesh_quality
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
 
 def as_built(b, out: Path) -> float:
-    """Render the figures in children as the build does; prints each child, returns the sum."""
-    t0 = time.perf_counter()
-    jobs = [start_build_figures(b, out, segmentation=True, models=False)]
-    jobs += start_model_figures(b, out)
-    if any(j is None for j in jobs) or len(jobs) != 1 + len(FIGURE_GROUPS):
+    """Render the figures in the figure server as the build does; prints its CPU, returns it."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    server = start_figure_server(out)
+    if server is None:
         print("  no fork here: the build renders in-process")
         return float("nan")
-    names = ["segmentation", *(" + ".join(g) for g in FIGURE_GROUPS)]
-    rows = [(name, j.result(), j) for name, j in zip(names, jobs, strict=True)]
+    time.sleep(4.0)  # the build reads and segments meanwhile: the server warms up
+    c1 = time.process_time()
+    server.segmentation(b.source.ct, b.source.labels)
+    c2 = time.process_time()
+    server.models(replace(figure_inputs(b, segmentation=False), ct=None))
+    c3 = time.process_time()
+    rows = server.result()
     wall = time.perf_counter() - t0
-    for name, figs, j in rows:
-        print(f"  child {name:<44} {j.cpu_seconds:6.2f} s CPU {j.seconds:6.1f} s wall, "
-              f"{len(figs)} figure(s)")  # fmt: skip
-    total = sum(j.cpu_seconds or 0.0 for _, _, j in rows)
-    print(f"  figures CPU (build.json): {total:.2f} s; all children done after {wall:.1f} s wall")
-    return total
+    print(
+        f"  figure server: {server.cpu_seconds:6.2f} s CPU, {server.seconds:6.1f} s wall working "
+        f"({server.backend}), {len(rows)} figure(s), done {wall:.1f} s after its start"
+    )
+    print(f"  parent: start {c1 - c0:.3f} s, segmentation job {c2 - c1:.3f} s, model job "
+          f"{c3 - c2:.3f} s CPU")  # fmt: skip
+    print("  server CPU by part: " + ", ".join(f"{k} {v:.2f} s" for k, v in server.job_cpu.items()))
+    return server.cpu_seconds
 
 
 def one_by_one(b, out: Path, fields, repeat: int) -> None:
@@ -103,12 +105,12 @@ def main() -> int:
     print(f"forward mesh {b.meshed.meshes.forward.elems.shape[0]:,} tets; "
           f"3D renderer {rendering_backend('auto')}")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="bench-figures-") as tmp:
-        print(f"as the build renders them (children): start, {load()}")
+        print(f"as the build renders them (figure server): start, {load()}")
         (Path(tmp) / "children").mkdir()
         as_built(b, Path(tmp) / "children")
         c0 = time.process_time()
         fields = figure_fields(b)
-        print(f"  (fields solved in the parent: {time.process_time() - c0:.2f} s CPU)")
+        print(f"  (fields solved in this process: {time.process_time() - c0:.2f} s CPU)")
         print(f"one by one, in-process, best of {args.repeat}: start, {load()}")
         (Path(tmp) / "one").mkdir()
         one_by_one(b, Path(tmp) / "one", fields, args.repeat)

@@ -33,6 +33,7 @@ __all__ = [
     "render",
     "render_many",
     "rendering_backend",
+    "warm_up",
 ]
 
 log = logging.getLogger(__name__)
@@ -211,6 +212,54 @@ def _probe_opengl() -> str:
                 "" if proc.returncode == 0 else f"exit code {proc.returncode}: {' | '.join(tail)}"
             )
     return _PROBE_RUN["result"]
+
+
+def warm_up(failed: str = "") -> str:
+    """Open this process's session plotter and draw one small scene of every layer kind.
+
+    A process that will render (the build's figure server) calls this inside
+    :func:`plotter_session` while it has nothing else to do: pyvista's import, the OpenGL
+    context and the shaders of the later pictures are paid then. The picture it draws
+    takes the place of :func:`rendering_backend`'s probe in this process: a failure
+    (raised, not an abort of the process) sends the 3D views to matplotlib, as the probe
+    would. Matplotlib's fonts are loaded too.
+
+    Parameters
+    ----------
+    failed : str
+        Why OpenGL is known not to work here (e.g. an earlier process died opening a
+        context): no context is opened, the 3D views go to matplotlib.
+
+    Returns
+    -------
+    str
+        The back end the pictures of this process will use.
+    """
+    fig = new_figure((64, 48))
+    fig.text(0.5, 0.5, "warm-up 0123456789", fontsize=9)
+    fig.canvas.draw()
+    why = failed
+    if not why:
+        tri = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10]])
+        faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+        layers = [
+            Layer("mesh", tri, faces, opacity=0.3, smooth=True),
+            Layer("mesh", tri, faces, face_rgb=np.full((4, 3), 0.5), show_edges=True),
+            Layer("points", tri, point_rgb=np.full((4, 3), 0.2), size=6.0, lit=False),
+            Layer("lines", tri, lines=[np.arange(4)], point_rgb=np.zeros((4, 3)), lit=False),
+            Layer("labels", tri[:1], texts=["1"], size=10.0),
+            Layer("image", tri[[0, 1, 3, 2]], texture=np.full((4, 4, 3), 0.5), lit=False),
+        ]
+        try:
+            _render_pyvista([(layers, VIEWS["oblique"])], (64, 48))
+        except Exception as exc:  # VTK reports context problems as assorted exceptions
+            why = f"warm-up picture failed: {exc}"
+    _PROBE_RUN.clear()
+    _PROBE_RUN.update(pid=os.getpid(), result=why)
+    if why and not failed:
+        log.warning("off-screen OpenGL rendering with pyvista failed (%s); drawing 3D views "
+                    "with matplotlib instead", why)  # fmt: skip
+    return "matplotlib" if why else "pyvista"
 
 
 def rendering_backend(backend: str = "auto") -> str:

@@ -7,7 +7,7 @@ the caption, not fatal: the models are the product, the pictures explain them.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,7 +19,9 @@ from eidors_bridge.errors import BridgeError
 from eidors_bridge.figures._scene import plotter_session
 from meshgen import labels as L
 from meshgen.quality import quality_report
-from solver.forward import forward, sensitivity
+from meshgen.types import TetMesh, Volume
+from solver.forward import cem_system, element_conductivity, sensitivity, solve_fields
+from solver.model import ForwardModel
 
 if TYPE_CHECKING:
     from eidors_bridge.pipeline.models import BuiltModels
@@ -28,9 +30,13 @@ __all__ = [
     "FIGURE_TITLES",
     "MODEL_FIGURES",
     "FigureFields",
+    "FigureInputs",
     "build_figures",
     "figure_fields",
+    "figure_inputs",
+    "model_fields",
     "paper_pairs",
+    "render_figures",
 ]
 
 log = logging.getLogger(__name__)
@@ -94,16 +100,27 @@ def figure_fields(b: BuiltModels) -> FigureFields:
     """
     fwd = b.fwd_model
     layout = b.options.resolved_layout()
-    n_ring = layout.rings[0].n_elec if layout.rings else fwd.n_elec
+    return model_fields(fwd, layout.rings[0].n_elec if layout.rings else fwd.n_elec)
+
+
+def model_fields(fwd: ForwardModel, n_ring: int) -> FigureFields:
+    """:func:`figure_fields` of a forward model whose first ring has ``n_ring`` electrodes.
+
+    Only the drawn pattern (the first) is solved in the lungs frame: the current figure
+    shows that one, and the other patterns' node voltages were most of the solve.
+    """
     drive, pickup = paper_pairs(n_ring)
     sens = sensitivity(fwd, 1.0, drive, pickup, density=True)
-    res = forward(fwd, lung_conductivity(fwd))
+    sigma = element_conductivity(fwd, lung_conductivity(fwd))
     stim0 = fwd.stimulation[0].stim_pattern
+    v, _ = solve_fields(fwd, sigma, np.asarray(stim0, dtype=np.float64)[:, None])
+    u = v[: fwd.n_nodes, 0][fwd.elems]  # (m, k)
+    grads = cem_system(fwd).pattern.grads  # (m, k, dim)
     return FigureFields(
         drive=drive,
         pickup=pickup,
         sensitivity=sens,
-        current=res.current_density()[:, :, 0],
+        current=-sigma[:, None] * np.einsum("mkd,mk->md", grads, u),
         source=int(np.argmax(stim0)),
         sink=int(np.argmin(stim0)),
     )
@@ -130,6 +147,57 @@ FIGURE_TITLES = (
     "Current density",
     "Mesh quality",
 )
+
+
+@dataclass(frozen=True, eq=False)
+class FigureInputs:
+    """What the build figures draw, without the rest of a build (a few MB: cheap to send
+    to the process that renders them, :mod:`eidors_bridge.figures.background`).
+
+    Attributes
+    ----------
+    ct : Volume or None
+        The CT in HU (the segmentation figure, and the slice under the streamlines).
+    labels : Volume or None
+        The labels on the CT grid; the segmentation figure is drawn when both are given.
+    forward_mesh : TetMesh or None
+        The model figures are drawn when it and ``fwd_model`` are given.
+    fwd_model : ForwardModel or None
+    quality : mapping or None
+        Quality reports of both meshes (computed from ``forward_mesh`` and
+        ``inverse_mesh`` when missing).
+    inverse_mesh : TetMesh or None
+    n_ring : int
+        Electrodes of the first ring (the pairs of :func:`paper_pairs`).
+    """
+
+    ct: Volume | None = None
+    labels: Volume | None = None
+    forward_mesh: TetMesh | None = None
+    fwd_model: ForwardModel | None = None
+    quality: Mapping | None = None
+    inverse_mesh: TetMesh | None = None
+    n_ring: int = 0
+
+
+def figure_inputs(
+    b: BuiltModels, *, segmentation: bool = True, models: bool = True
+) -> FigureInputs:
+    """The :class:`FigureInputs` of ``b`` for the parts asked for (see :func:`build_figures`)."""
+    ct = b.source.ct
+    seg = {"ct": ct, "labels": b.source.labels} if segmentation and ct is not None else {}
+    if not models:
+        return FigureInputs(**seg)
+    layout = b.options.resolved_layout()
+    fwd = b.fwd_model
+    return FigureInputs(
+        **{"ct": ct, **seg},
+        forward_mesh=b.meshed.meshes.forward,
+        fwd_model=fwd,
+        quality=b.quality or None,
+        inverse_mesh=None if b.quality else b.meshed.meshes.inverse,
+        n_ring=layout.rings[0].n_elec if layout.rings else fwd.n_elec,
+    )
 
 
 def build_figures(
@@ -165,6 +233,12 @@ def build_figures(
     BridgeError
         An unknown name in ``only``.
     """
+    _check_names(only)
+    inputs = figure_inputs(b, segmentation=segmentation, models=models)
+    return render_figures(inputs, work, fields=fields, only=only)
+
+
+def _check_names(only: Collection[str] | None) -> set[str]:
     wanted = set(MODEL_FIGURES if only is None else only)
     unknown = wanted - set(MODEL_FIGURES)
     if unknown:
@@ -172,33 +246,50 @@ def build_figures(
             f"unknown build figure(s) {', '.join(sorted(unknown))}; choose from "
             + ", ".join(MODEL_FIGURES)
         )
+    return wanted
+
+
+def render_figures(
+    inputs: FigureInputs,
+    work: Path,
+    *,
+    fields: FigureFields | None = None,
+    only: Collection[str] | None = None,
+) -> list[tuple[str, str, str]]:
+    """:func:`build_figures` from :class:`FigureInputs`: the segmentation figure when
+    ``inputs`` has labels, the model figures (``only``) when it has the forward model.
+
+    Raises
+    ------
+    BridgeError
+        An unknown name in ``only``.
+    """
+    wanted = _check_names(only)
     # the 3D figures share one OpenGL context
     with plotter_session():
-        return _build_figures(b, work, segmentation, models, fields, wanted)
+        return _build_figures(inputs, work, fields, wanted)
 
 
 def _build_figures(
-    b: BuiltModels,
+    inputs: FigureInputs,
     work: Path,
-    segmentation: bool,
-    models: bool,
     fields: FigureFields | None,
     wanted: Collection[str],
 ) -> list[tuple[str, str, str]]:
     figs: list[tuple[str, str, str]] = []
-    ct = b.source.ct
-    if segmentation and ct is not None:
+    ct = inputs.ct
+    if ct is not None and inputs.labels is not None:
         _attempt(
             figs,
             "Segmentation",
             "Labels over the CT: soft tissue, right lung (patient's "
             "right), left lung, bone, airways (paper Fig. 3).",
-            lambda: F.plot_segmentation(ct, b.source.labels, work / "segmentation.png"),
+            lambda: F.plot_segmentation(ct, inputs.labels, work / "segmentation.png"),
         )
-    if not models:
+    fm = inputs.forward_mesh
+    fwd = inputs.fwd_model
+    if fm is None or fwd is None:
         return figs
-    fm = b.meshed.meshes.forward
-    fwd = b.fwd_model
     if "forward_mesh" in wanted:
         _attempt(
             figs,
@@ -220,7 +311,7 @@ def _build_figures(
             lambda: F.plot_electrodes(fm, work / "electrodes.png"),
         )
     if wanted & {"sensitivity", "current"}:
-        f = fields if fields is not None else figure_fields(b)
+        f = fields if fields is not None else model_fields(fwd, inputs.n_ring)
     if "sensitivity" in wanted:
         drive, pickup, sens = f.drive, f.pickup, f.sensitivity
         _attempt(
@@ -246,9 +337,9 @@ def _build_figures(
         )
     if "quality" in wanted:
         # a build computes the reports before forking the figures: the child need not again
-        quality = b.quality or {
+        quality = inputs.quality or {
             "forward": quality_report(fm),
-            "inverse": quality_report(b.meshed.meshes.inverse),
+            "inverse": quality_report(inputs.inverse_mesh),
         }
         _attempt(
             figs,

@@ -31,13 +31,8 @@ import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
-from eidors_bridge.figures.background import (
-    FIGURE_GROUPS,
-    BackgroundFigures,
-    start_build_figures,
-    start_model_figures,
-)
-from eidors_bridge.figures.build import FIGURE_TITLES, build_figures
+from eidors_bridge.figures.background import FigureServer, start_figure_server
+from eidors_bridge.figures.build import FIGURE_TITLES, build_figures, figure_inputs
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.pipeline.inverse2d import slab_dual
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
@@ -454,13 +449,13 @@ def _write_build(
     b: BuiltModels,
     work: Path,
     stages: Stages,
-    background: Sequence[BackgroundFigures] = (),
+    server: FigureServer | None = None,
     model_files: ForkedCall | None = None,
 ) -> tuple[list[tuple[str, str]], dict[str, QualityReport]]:
     """:func:`write_build`, also returning the quality reports of both meshes.
 
-    ``background``: the figures already rendering in children (all of them between them;
-    collected here instead of rendering them now). ``model_files``: the
+    ``server``: the figure server rendering every figure of the build (collected here
+    instead of rendering them now). ``model_files``: the
     :func:`_write_model_files` of ``b`` already under way (collected here instead).
     """
     meshes = b.meshed.meshes
@@ -486,17 +481,14 @@ def _write_build(
     figures: list[tuple[str, str, str]] = []
     if b.options.figures:
         with stages.stage("figures and report"):
-            if not background:
-                figures = build_figures(b, work)
-            for job in background:
-                figures += job.result()
+            figures = build_figures(b, work) if server is None else server.result()
             # the report lists them in one order, whichever child drew which
             order = {title: i for i, title in enumerate(FIGURE_TITLES)}
             figures.sort(key=lambda row: order.get(row[0], len(order)))
-        if background:
-            # the children's own rendering time; the stage above is only the wait for them
-            stages.timings["figures (in parallel)"] = sum(j.seconds or 0.0 for j in background)
-            stages.timings["figures CPU"] = sum(j.cpu_seconds or 0.0 for j in background)
+        if server is not None:
+            # the server's own working time; the stage above is only the wait for it
+            stages.timings["figures (in parallel)"] = server.seconds or 0.0
+            stages.timings["figures CPU"] = server.cpu_seconds or 0.0
     summary = _summary(b, quality, volumes)
     record = {
         "command": sys.argv,
@@ -570,24 +562,26 @@ def build(
     with atomic_directory(
         out, command=command, overwrite=overwrite, replaces=BUILD_COMMANDS, protect=[ct]
     ) as work:
-        # the figures render in children while the models are made (figures.background):
-        # the segmentation figure during the meshing, the others from the forward model on
-        jobs: list[BackgroundFigures] = []
+        # one figure server renders every figure (figures.background): forked now, it
+        # opens its OpenGL context while this process reads and segments, then draws the
+        # segmentation figure during the meshing and the others from the forward model on
+        server = start_figure_server(work) if options.figures else None
 
         quality: dict[str, QualityReport] = {}
         limits: list[threadpool_limits] = []
 
         def start_segmentation_figure(so_far: BuiltModels) -> None:
-            job = start_build_figures(so_far, work, segmentation=True, models=False)
-            jobs.extend([job] if job is not None else [])
+            if server is not None and so_far.source.ct is not None:
+                server.segmentation(so_far.source.ct, so_far.source.labels)
 
         def start_model_figures_early(so_far: BuiltModels) -> None:
-            # computed once, before the fork: for the quality figure and quality.json
+            # computed once, here: for the quality figure and quality.json
             quality.update(mesh_quality(so_far.meshed))
-            started = start_model_figures(replace(so_far, quality=dict(quality)), work)
-            jobs.extend(started)
-            if started:
-                # the child renders on the second core from now on: threaded BLAS in here
+            if server is not None:
+                # the server has the CT of the segmentation job already
+                inputs = figure_inputs(replace(so_far, quality=dict(quality)), segmentation=False)
+                server.models(replace(inputs, ct=None))
+                # the server renders on the second core from now on: threaded BLAS in here
                 # would only contend with it (OpenBLAS threads spin on a busy core)
                 limits.append(threadpool_limits(limits=1))
 
@@ -610,14 +604,11 @@ def build(
                 on_forward=on_forward,
             )
             b = replace(b, quality=dict(quality))
-            # every child or none: without a fork everything renders in-process
-            every = len(jobs) == 1 + len(FIGURE_GROUPS)
-            summary, quality = _write_build(
-                b, work, stages, jobs if every else (), files[0] if files else None
-            )
+            # without a server (no fork here) everything renders in-process
+            summary, quality = _write_build(b, work, stages, server, files[0] if files else None)
         finally:
-            for job in [*jobs, *files]:  # a failed build stops its children too
-                job.close()
+            for job in [*([server] if server is not None else []), *files]:
+                job.close()  # a failed build stops its children too
             for limit in limits:
                 limit.restore_original_limits()
     summary.append(("stage times", _stage_times(stages.timings)))

@@ -1,4 +1,5 @@
-"""Build figures in a child process: results, a crashing or failing child, stopping it."""
+"""The figure server of a build: its jobs and their arrays, a crashing or failing server,
+stopping it."""
 
 from __future__ import annotations
 
@@ -6,70 +7,150 @@ import logging
 import multiprocessing as mp
 import os
 import time
-from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from eidors_bridge.errors import BridgeError
 from eidors_bridge.figures import background
-from eidors_bridge.figures.build import MODEL_FIGURES, build_figures
+from eidors_bridge.figures.build import FigureInputs, build_figures
+from meshgen.types import Volume
 
 
-def _rows(b, work, **parts):
-    return [("Title", "x.png", f"{b.name} {sorted(parts.items())}")]
+def _volume(seed: int, dtype=np.float32) -> Volume:
+    data = np.random.default_rng(seed).integers(-1000, 1000, (7, 6, 5)).astype(dtype)
+    return Volume(data, np.diag([0.7, 0.7, 2.5, 1.0]))
 
 
-def _crash(b, work, **parts):
-    os._exit(3)
+def _digest(v: Volume | None) -> str:
+    return "none" if v is None else f"{v.data.dtype} {v.data.shape} {float(v.data.sum()):.1f}"
 
 
-def _hang(b, work, **parts):
-    time.sleep(120)
+def _rows(inputs, work, *, fields=None, only=None):
+    """What the fake renderer saw: the arrays' digests, the fields and the figures asked."""
+    what = f"ct {_digest(inputs.ct)}, labels {_digest(inputs.labels)}, fields {fields}"
+    return [("Title", "x.png", f"{what}, only {only}")]
 
 
 @pytest.fixture
 def fake(monkeypatch):
-    """Replace the renderer the child calls (the fork copies the patched module)."""
+    """Replace what the server calls (the fork copies the patched module)."""
+    monkeypatch.setattr(background, "warm_up", lambda failed="": "matplotlib" if failed else "gl")
+    monkeypatch.setattr(background, "model_fields", lambda fwd, n_ring: f"F{n_ring}")
 
-    def use(fn):
-        monkeypatch.setattr(background, "build_figures", fn)
+    def use(**fns):
+        for name, fn in fns.items():
+            monkeypatch.setattr(background, name, fn)
 
     return use
 
 
-def test_the_child_returns_the_rows_of_the_parts_asked_for(fake, tmp_path):
-    fake(_rows)
-    job = background.start_build_figures(SimpleNamespace(name="b"), tmp_path, models=False)
-    assert job is not None
-    assert job.result() == [("Title", "x.png", "b [('models', False)]")]
-    assert job.seconds is not None and job.seconds >= 0
-    assert job.cpu_seconds is not None and job.cpu_seconds >= 0
+def test_the_jobs_arrive_whole_and_the_models_use_the_segmentation_ct(fake, tmp_path):
+    fake(render_figures=_rows)
+    server = background.start_figure_server(tmp_path)
+    assert server is not None
+    ct, labels = _volume(1), _volume(2, np.uint8)
+    server.segmentation(ct, labels)
+    ct.data[...] = 0  # sent already: the picture keeps what was sent
+    server.models(FigureInputs(fwd_model="model", n_ring=16))
+    rows = server.result()
+    want_ct = _digest(_volume(1))
+    assert rows == [
+        ("Title", "x.png", f"ct {want_ct}, labels {_digest(labels)}, fields None, only None"),
+        ("Title", "x.png", f"ct {want_ct}, labels none, fields F16, only None"),
+    ]
+    assert server.backend == "gl"
+    assert server.seconds is not None and server.seconds >= 0
+    assert server.cpu_seconds is not None and server.cpu_seconds >= 0
+    assert not server._proc.is_alive()
 
 
-def test_a_failing_or_dying_child_costs_only_the_pictures(fake, tmp_path, caplog):
+def _fail_fields(fwd, n_ring):
+    raise ValueError("singular")
+
+
+def test_failing_fields_cost_only_their_two_figures(fake, tmp_path, caplog):
     caplog.set_level(logging.WARNING)
-    job = background.start_build_figures(SimpleNamespace(source=None), tmp_path)
-    assert job.result() == []  # the real renderer fails on this stand-in model
-    assert "figures skipped: AttributeError" in caplog.text
-    fake(_crash)
-    assert background.start_build_figures(SimpleNamespace(), tmp_path).result() == []
-    assert "rendering process died (exit code 3)" in caplog.text
+    fake(render_figures=_rows, model_fields=_fail_fields)
+    server = background.start_figure_server(tmp_path)
+    server.models(FigureInputs(fwd_model="model", n_ring=16))
+    (row,) = server.result()
+    assert row[2].endswith("only ('forward_mesh', 'electrodes', 'quality')")
+    assert "sensitivity and current figures failed: singular" in caplog.text
 
 
-def test_close_stops_a_running_child(fake, tmp_path):
-    fake(_hang)
-    job = background.start_build_figures(SimpleNamespace(), tmp_path)
-    job.close()
-    job.close()  # twice is fine
-    assert not job._proc.is_alive()
-    assert job._proc.exitcode == -9  # killed, and reaped by the join
+def _crash_in_warm_up(failed=""):
+    if not failed:
+        os._exit(3)
+    return "matplotlib"
+
+
+@pytest.mark.parametrize("when", ["before the first job", "after the last job"])
+def test_a_server_dying_before_its_first_picture_is_started_again_with_matplotlib(
+    fake, tmp_path, caplog, when
+):
+    caplog.set_level(logging.WARNING)
+    fake(render_figures=_rows, warm_up=_crash_in_warm_up)
+    server = background.start_figure_server(tmp_path)
+    if when == "before the first job":
+        server._proc.join()  # dead when the job is sent
+    server.segmentation(_volume(1), _volume(2, np.uint8))
+    server.models(FigureInputs(fwd_model="model", n_ring=8))
+    rows = server.result()
+    assert [r[2].split(", ")[-2] for r in rows] == ["fields None", "fields F8"]
+    assert server.backend == "matplotlib"
+    assert "died before its first picture (exit code 3)" in caplog.text
+
+
+def _crash_on_models(inputs, work, *, fields=None, only=None):
+    if inputs.fwd_model is not None:
+        os._exit(4)
+    return _rows(inputs, work, fields=fields, only=only)
+
+
+def test_a_server_dying_later_costs_only_the_pictures_not_yet_drawn(fake, tmp_path, caplog):
+    caplog.set_level(logging.WARNING)
+    fake(render_figures=_crash_on_models)
+    server = background.start_figure_server(tmp_path)
+    server.segmentation(_volume(1), _volume(2, np.uint8))
+    server.models(FigureInputs(fwd_model="model", n_ring=8))
+    rows = server.result()
+    assert len(rows) == 1 and "labels uint8" in rows[0][2]
+    assert "rendering process died (exit code 4)" in caplog.text
+
+
+def _raise(inputs, work, *, fields=None, only=None):
+    raise RuntimeError("no display")
+
+
+def test_a_failing_job_is_a_warning(fake, tmp_path, caplog):
+    caplog.set_level(logging.WARNING)
+    fake(render_figures=_raise)
+    server = background.start_figure_server(tmp_path)
+    server.segmentation(_volume(1), _volume(2, np.uint8))
+    assert server.result() == []
+    assert "segmentation figures skipped: RuntimeError: no display" in caplog.text
+
+
+def _hang(inputs, work, *, fields=None, only=None):
+    time.sleep(120)
+
+
+def test_close_stops_a_running_server(fake, tmp_path):
+    fake(render_figures=_hang)
+    server = background.start_figure_server(tmp_path)
+    server.segmentation(_volume(1), _volume(2, np.uint8))
+    server.close()
+    server.close()  # twice is fine
+    assert not server._proc.is_alive()
+    assert server._proc.exitcode == -9  # killed, and reaped by the join
 
 
 def _in_daemon(conn, work):
-    conn.send(background.start_build_figures(SimpleNamespace(), work) is None)
+    conn.send(background.start_figure_server(work) is None)
 
 
-def test_no_child_in_a_daemonic_process(tmp_path):
+def test_no_server_in_a_daemonic_process(tmp_path):
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_in_daemon, args=(child, tmp_path), daemon=True)
@@ -78,25 +159,6 @@ def test_no_child_in_a_daemonic_process(tmp_path):
     proc.join()
 
 
-def test_model_figures_split_between_children_with_the_fields_solved_once(
-    fake, tmp_path, monkeypatch
-):
-    fake(_rows)
-    solved = []
-    monkeypatch.setattr(background, "figure_fields", lambda b: solved.append(b) or "F")
-    jobs = background.start_model_figures(
-        SimpleNamespace(name="b"), tmp_path, groups=(("forward_mesh",), ("sensitivity", "current"))
-    )
-    rows = [job.result() for job in jobs]
-    assert len(solved) == 1  # in the parent, once for both children
-    assert rows == [
-        [("Title", "x.png", f"b [('fields', 'F'), ('only', {g!r}), ('segmentation', False)]")]
-        for g in (("forward_mesh",), ("sensitivity", "current"))
-    ]
-
-
-def test_every_model_figure_is_in_one_group_and_unknown_names_are_refused(tmp_path):
-    names = [n for g in background.FIGURE_GROUPS for n in g]
-    assert sorted(names) == sorted(MODEL_FIGURES)
+def test_unknown_figure_names_are_refused(tmp_path):
     with pytest.raises(BridgeError, match=r"unknown build figure.*lcurve"):
-        build_figures(SimpleNamespace(source=SimpleNamespace(ct=None)), tmp_path, only=["lcurve"])
+        build_figures(None, tmp_path, only=["lcurve"])
