@@ -66,6 +66,7 @@ from meshgen.types import TetMesh, Volume
 from solver.c2f import coarse2fine, parameter_map
 from solver.forward import with_fill_order
 from solver.hyperparameter import select_hyperparameter
+from solver.linearise import prepare_linearisation
 from solver.model import ForwardModel, InverseModel
 
 __all__ = [
@@ -244,6 +245,9 @@ def build_models(
         # the typical lung frames need the forward model alone: solved while the child is
         # still clipping
         sim = simulate_lungs(fwd) if isinstance(hp, str) else None
+        if isinstance(hp, str):
+            # and the hyperparameter's Jacobian factorisation and pattern basis (cached)
+            prepare_linearisation(fwd, InverseModel.jacobian_bkgnd)
         if options.inverse == "2d":
             # the belt-plane section and the exact slab map (no row normalisation: fine
             # elements outside the slab keep the background, as in EIDORS)
