@@ -422,7 +422,11 @@ def _triangulate(
 
 
 def check_surfaces(
-    thorax: TriSurface, organs: Sequence[TriSurface], *, clearance: float = 0.0
+    thorax: TriSurface,
+    organs: Sequence[TriSurface],
+    *,
+    clearance: float = 0.0,
+    fork: bool = False,
 ) -> None:
     """Raise :class:`SurfaceError` unless the surfaces can be tetrahedralised together.
 
@@ -431,6 +435,11 @@ def check_surfaces(
     outside the other organs, and (when ``clearance`` > 0, in mm) at least
     ``clearance / 2`` mm from the skin and from each other (half, because the remeshed
     chords may cut the smooth gap a little).
+
+    With ``fork`` (and organs, and at least :data:`_FORK_CHECK_FACES` faces in all) the
+    intersections are tested in a forked child while this process tests the rest: for
+    where the other core idles (a fork costs 0.05-0.1 s of CPU). The errors and their
+    order are the same.
     """
     surfaces = [thorax, *organs]
     for s in surfaces:
@@ -448,7 +457,31 @@ def check_surfaces(
     owner = np.repeat(np.arange(len(surfaces)), [s.faces.shape[0] for s in surfaces])
     pts = np.concatenate([s.points for s in surfaces])
     tri = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
-    pairs = intersecting_pairs(pts, tri)
+    if not (fork and organs) or tri.shape[0] < _FORK_CHECK_FACES:
+        _refuse_intersections(intersecting_pairs(pts, tri), surfaces, owner, pts, tri)
+        _check_placement(thorax, organs, clearance)
+        return
+    # The intersection test (half of the check) runs in a forked child while this process
+    # makes the inside and clearance tests; its error comes first, as when made one after
+    # the other.
+    with ForkedCall(intersecting_pairs, pts, tri) as pairs_job:
+        later: SurfaceError | None = None
+        try:
+            _check_placement(thorax, organs, clearance)
+        except SurfaceError as exc:
+            later = exc
+        _refuse_intersections(pairs_job.result(), surfaces, owner, pts, tri)
+    if later is not None:
+        raise later
+
+
+#: Faces from which :func:`check_surfaces` tests intersections in a forked child (the
+#: LIDC skin and lungs: 11-12 k; a fork costs about as much as testing 1-2 k).
+_FORK_CHECK_FACES = 6000
+
+
+def _refuse_intersections(pairs, surfaces, owner, pts, tri) -> None:
+    """Raise :class:`SurfaceError` naming the first intersecting pair of triangles."""
     if pairs.size:
         a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
         where = pts[tri[pairs[0, 0]]].mean(axis=0) / MM
@@ -461,6 +494,11 @@ def check_surfaces(
             "a larger clearance"
         )
 
+
+def _check_placement(thorax: TriSurface, organs: Sequence[TriSurface], clearance: float) -> None:
+    """Raise :class:`SurfaceError` unless every organ lies inside the thorax, outside the
+    other organs and (``clearance`` > 0) at least ``clearance / 2`` mm from the skin and
+    from each other (the second half of :func:`check_surfaces`)."""
     for i, s in enumerate(organs):
         probe = s.points[:: max(1, s.points.shape[0] // 32)]
         inside = winding_number(probe, thorax.points, thorax.faces)
@@ -902,7 +940,10 @@ def extract_surfaces(
         ", ".join(f"{s.name} {s.faces.shape[0]}" for s in organ_surfs),
     )
     t2 = time.perf_counter()
-    check_surfaces(thorax, organ_surfs, clearance=c if len(lungs) == len(organs) else min(c, g))
+    # the other core idles here (both halves of the check at once: fork)
+    check_surfaces(
+        thorax, organ_surfs, clearance=c if len(lungs) == len(organs) else min(c, g), fork=True
+    )
     check_surfaces(inverse, [])
     topology = check_genus(
         organ_surfs,

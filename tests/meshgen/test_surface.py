@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import pyvista as pv
 
+from meshgen import childproc
 from meshgen import labels as L
 from meshgen.errors import SurfaceError
 from meshgen.surface.check import (
@@ -14,7 +15,7 @@ from meshgen.surface.check import (
     point_triangle_distance,
     winding_number,
 )
-from meshgen.surface.extract import check_surfaces, extract_surfaces
+from meshgen.surface.extract import _FORK_CHECK_FACES, check_surfaces, extract_surfaces
 from meshgen.surface.remesh import remesh
 from meshgen.surface.topology import edge_table, face_components, manifold_problems
 from meshgen.types import TriSurface
@@ -210,3 +211,26 @@ def test_point_triangle_distance_regions():
                     [1.0, 1.0, 0.0]])  # fmt: skip
     d = point_triangle_distance(pts, *(np.repeat(v, len(pts), axis=0) for v in (a, b, c)))
     assert np.allclose(d, [1.0, np.sqrt(2.0), 1.0, 2.0, np.sqrt(0.5)])
+
+
+@pytest.mark.parametrize("forks", [True, False])
+def test_check_surfaces_of_large_surfaces_keeps_its_error_order(monkeypatch, forks):
+    # above _FORK_CHECK_FACES the intersections are tested in a forked child beside the
+    # inside and clearance tests; its error still comes first, with or without a fork
+    if not forks:
+        monkeypatch.setattr(childproc, "can_fork", lambda: False)
+    outer = _sphere(1.0, nsub=4, name="thorax")
+    assert outer.faces.shape[0] + 5120 >= _FORK_CHECK_FACES
+    check_surfaces(outer, [_sphere(0.4, center=(0.3, 0, 0), nsub=4, name="right_lung")], fork=True)
+    # half out of the thorax: intersecting it and not inside it; the intersection is named
+    poking = _sphere(0.4, center=(0.9, 0, 0), nsub=4, name="right_lung")
+    with pytest.raises(SurfaceError, match=r"right_lung intersects thorax|thorax intersects"):
+        check_surfaces(outer, [poking], clearance=5.0, fork=True)
+    # wholly outside: no intersection, the inside test's error
+    away = _sphere(0.4, center=(3.0, 0, 0), nsub=4, name="right_lung")
+    with pytest.raises(SurfaceError, match="not inside"):
+        check_surfaces(outer, [away], fork=True)
+    # inside but too near the skin: the clearance error
+    near = _sphere(0.4, center=(0.598, 0, 0), nsub=4, name="right_lung")
+    with pytest.raises(SurfaceError, match="within"):
+        check_surfaces(outer, [near], clearance=10.0, fork=True)
