@@ -44,6 +44,9 @@ __all__ = ["coarse2fine", "parameter_map", "tet_intersection_fractions"]
 # Barycentric tolerance: absorbs rounding for points on shared faces.
 _EPS = 1e-12
 _CHUNK = 150_000  # fine elements per batch
+# Fractions below this may belong to pairs a fine face plane separates (a slab of
+# barycentric thickness _EPS holds at most a fraction 3 _EPS); above it none can.
+_SLIVER = 1e-9
 
 
 def _barycentric_maps(nodes: np.ndarray, elems: np.ndarray):
@@ -297,11 +300,16 @@ def _pair_fractions(fi, ci, lam, xc, gf, hf):
     """(rows, cols, fractions) for candidate pairs with fine vertices ``lam``."""
     full = np.all(_min4(lam) >= -_EPS, axis=1)
     part = np.flatnonzero(~full)
-    # Coarse vertices in fine barycentric coordinates: a fine face plane may separate.
-    mu = _lam(xc[ci[part]], gf[fi[part]], hf[fi[part]])
-    part = part[~_separated(mu)]
     frac = clipped_fractions(lam[part]) if part.size else np.zeros(0)
     nz = frac > 0
+    # A fine face plane with every coarse vertex (to _EPS) behind it leaves no overlap.
+    # Clipping gives such pairs 0 (or a sliver of at most ~3 _EPS), so only the few
+    # tiny fractions are tested, in fine barycentric coordinates of the coarse vertices
+    # (testing every pair first cost more than clipping the ~12 % it drops).
+    tiny = np.flatnonzero(nz & (frac < _SLIVER))
+    if tiny.size:
+        t = part[tiny]
+        nz[tiny[_separated(_lam(xc[ci[t]], gf[fi[t]], hf[fi[t]]))]] = False
     part, frac = part[nz], frac[nz]
     rows = np.concatenate([fi[full], fi[part]])
     cols = np.concatenate([ci[full], ci[part]])
