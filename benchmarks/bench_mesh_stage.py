@@ -8,11 +8,19 @@ skin's electrodes imprinted and the inverse mesh made in forked children,
 :class:`meshgen.childproc.ForkedCall`) and with every step in the process itself. Prints
 wall and CPU seconds (this process and its children) per run with its sub-steps and the
 load average, and checks that both runs made the same forward and inverse meshes (hash of
-nodes and elements; the lungs-only LIDC forward mesh is cc4b57de05ca0d13).
+nodes and elements; the lungs-only LIDC forward mesh is b5d66dd66b950182).
 
 ``--surfaces-only`` runs just :func:`meshgen.surface.extract.extract_surfaces` (on the labels
 as the mesh stage cleans them), both ways, with its three logged steps (masks smoothed,
 surfaces remeshed, surfaces checked) and a hash of each surface's points and faces.
+
+``--serial-parts [--repeat N]`` times, one after the other in this process (wall and CPU
+with forked children, the smallest CPU of ``N`` runs), the parts of the stage that ran with
+the other core idle: the region check and the label counts (against one ``np.bincount`` of
+the whole volume, what each of the three counts of the labels cost before), the check of
+the extracted surfaces (with its intersection test forked, as the build, and in one
+process), the forward and inverse mesh improvement on TetGen's meshes (hashes of the
+improved meshes: b5d66dd66b950182 / 37e606975d56feb1) and both meshes' quality reports.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from _common import DATA_DIR, load, mesh_hash, run_recorded
 
 from eidors_bridge.cli import build_parser
@@ -32,9 +41,18 @@ from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
 from eidors_bridge.pipeline.progress import cpu_seconds
 from meshgen import childproc
+from meshgen.electrodes import imprint_thorax_surfaces
+from meshgen.improve.pipeline import improve_mesh
+from meshgen.quality import quality_report
+from meshgen.regions import check_regions_present, label_counts
 from meshgen.sizes import get_sizes
-from meshgen.surface.extract import extract_surfaces
-from meshgen.tetra.mesh import clear_crop_ends, drop_small_pieces
+from meshgen.surface.extract import check_surfaces, extract_surfaces
+from meshgen.tetra.mesh import (
+    build_forward_mesh,
+    build_inverse_mesh,
+    clear_crop_ends,
+    drop_small_pieces,
+)
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -43,6 +61,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ct", type=Path, default=CT)
     ap.add_argument("--surfaces-only", action="store_true", help="time extract_surfaces only")
+    ap.add_argument(
+        "--serial-parts", action="store_true", help="time the parts that ran on one core"
+    )
+    ap.add_argument("--repeat", type=int, default=3, help="runs per part (--serial-parts)")
     args = ap.parse_args()
     if not args.ct.exists():
         print(f"no CT at {args.ct}")
@@ -55,6 +77,8 @@ def main() -> int:
     print(f"2 rings of 16 at 0.40/0.60, regions {list(options.organs)}; cores {os.cpu_count()}")
     if args.surfaces_only:
         return surfaces_only(source, options)
+    if args.serial_parts:
+        return serial_parts(source, options, args.repeat)
     hashes = {}
     for name, forks in [("forked children (as the build)", True), ("in-process", False)]:
         if not forks:
@@ -125,6 +149,57 @@ def surfaces_only(source, options) -> int:
     same = len(set(hashes.values())) == 1
     print(f"same surfaces: {'yes' if same else 'NO'}")
     return 0 if same else 1
+
+
+def serial_parts(source, options, repeat: int) -> int:
+    """The parts of the stage that ran with the other core idle, timed one by one."""
+    sizes = get_sizes(options.sizes)
+    organs = tuple(int(o) for o in options.organs)
+    labels, _ = clear_crop_ends(source.labels, organs, sizes.thorax_edge)
+    labels, _ = drop_small_pieces(labels, organs, sizes.min_piece_ml)
+    data = np.asarray(labels.data)
+    print(f"start, {load()}")
+
+    def part(name: str, fn):
+        best, wall, out = float("inf"), 0.0, None
+        for _ in range(repeat):
+            c0, t0 = cpu_seconds(), time.perf_counter()
+            out = fn()
+            used, w = cpu_seconds() - c0, time.perf_counter() - t0
+            if used < best:
+                best, wall = used, w
+        print(f"  {name:58s} wall {wall:6.3f} s  CPU {best:6.3f} s")
+        return out
+
+    part("check_regions_present", lambda: check_regions_present(labels, organs))
+    part(
+        "label counts of extract_surfaces",
+        lambda: (label_counts(data, organs), np.count_nonzero(data)),
+    )
+    part("(before: one np.bincount of the whole volume)", lambda: np.bincount(data.ravel()))
+    surfaces = extract_surfaces(labels, sizes, organs=organs)
+    c = sizes.clearance
+    for fork in (True, False):
+        part(
+            f"check of the extracted surfaces ({'forked' if fork else 'one process'})",
+            lambda fork=fork: check_surfaces(
+                surfaces.thorax, surfaces.organs, clearance=c, fork=fork
+            ),
+        )
+    layout = options.resolved_layout()
+    prepared, _, _ = imprint_thorax_surfaces(
+        surfaces, layout, landmarks=source.info["landmarks_mm"]
+    )
+    raw_fwd = build_forward_mesh(
+        prepared.thorax, prepared.organs, prepared.organ_regions, sizes=sizes, improve=False
+    )
+    raw_inv = build_inverse_mesh(prepared.inverse_thorax, sizes=sizes, improve=False)
+    fwd, _ = part("improve_mesh, forward mesh", lambda: improve_mesh(raw_fwd))
+    inv, _ = part("improve_mesh, inverse mesh", lambda: improve_mesh(raw_inv))
+    part("mesh_quality (both quality reports)", lambda: (quality_report(fwd), quality_report(inv)))
+    print(f"  improved meshes: forward {mesh_hash(fwd)}, inverse {mesh_hash(inv)}")
+    print(f"end, {load()}")
+    return 0
 
 
 if __name__ == "__main__":
