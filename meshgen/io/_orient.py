@@ -11,6 +11,7 @@ import numpy as np
 
 from meshgen.errors import CTReadError
 from meshgen.types import Volume
+from solver.threads import start_thread
 
 log = logging.getLogger(__name__)
 
@@ -199,11 +200,24 @@ def c_order(data: np.ndarray) -> np.ndarray:
     if data.flags.c_contiguous or data.ndim != 3:
         return np.ascontiguousarray(data)
     out = np.empty(data.shape, dtype=data.dtype)
-    n0, n1, _ = data.shape
-    for i in range(0, n0, _TILE):
-        for j in range(0, n1, _TILE):
-            out[i : i + _TILE, j : j + _TILE] = data[i : i + _TILE, j : j + _TILE]
+    n0 = data.shape[0]
+    if n0 < 4 * _TILE or data.dtype.hasobject:
+        _copy_tiles(out, data, 0, n0)
+        return out
+    # two threads, each on half the rows of tiles (numpy copies without the GIL): the
+    # second core is idle while a CT is read
+    half = (n0 // (2 * _TILE)) * _TILE
+    other = start_thread(_copy_tiles, out, data, half, n0)
+    _copy_tiles(out, data, 0, half)
+    other.result()
     return out
+
+
+def _copy_tiles(out: np.ndarray, data: np.ndarray, start: int, stop: int) -> None:
+    """``out[start:stop] = data[start:stop]`` in ``_TILE`` x ``_TILE`` tiles of axes 0, 1."""
+    for i in range(start, stop, _TILE):
+        for j in range(0, data.shape[1], _TILE):
+            out[i : i + _TILE, j : j + _TILE] = data[i : i + _TILE, j : j + _TILE]
 
 
 def to_storage_grid(volume: Volume, reference: Volume) -> Volume:

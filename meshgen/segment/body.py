@@ -39,13 +39,14 @@ def validate_ct(volume: Volume) -> np.ndarray:
         raise SegmentationError(f"CT of shape {data.shape} is too small to segment")
     if not (np.issubdtype(data.dtype, np.number) and not np.iscomplexobj(data)):
         raise SegmentationError(f"CT voxels must be real numbers, got {data.dtype}")
-    if np.issubdtype(data.dtype, np.floating):
-        n_bad = int(np.count_nonzero(~np.isfinite(data)))
-        if n_bad:
-            raise SegmentationError(
-                f"CT has {n_bad} NaN/infinite voxels; replace them (e.g. with -1024 HU)"
-            )
     lo, hi = float(data.min()), float(data.max())
+    # a NaN anywhere makes the minimum NaN, an infinity the minimum or maximum infinite:
+    # the voxels are counted only then (one pass fewer over a finite CT)
+    if np.issubdtype(data.dtype, np.floating) and not (np.isfinite(lo) and np.isfinite(hi)):
+        n_bad = int(np.count_nonzero(~np.isfinite(data)))
+        raise SegmentationError(
+            f"CT has {n_bad} NaN/infinite voxels; replace them (e.g. with -1024 HU)"
+        )
     if lo == hi:
         raise SegmentationError(f"CT is constant ({lo:g} everywhere): nothing to segment")
     if lo > -500:

@@ -124,7 +124,13 @@ def _erode_apart(
     The two pieces must lie left and right of each other (centroids ``min_side_gap_mm``
     apart in x), not be the upper and lower part of one lung. Returns int markers 1, 2.
     """
-    cur = mask
+    # Erosions and labels on the mask's box: outside it the mask is empty, so each erosion
+    # (border value 0) and each labelling (raster order kept) is what it is on the grid.
+    box = mask_box(mask)
+    if box is None:
+        return None
+    cur = mask[box]
+    weights = np.zeros(mask.shape[0], dtype=np.int64)  # per i over the whole grid, as before
     for it in range(1, max_erosions + 1):
         cur = ndi.binary_erosion(cur, structure=CONN6)
         lab, n = ndi.label(cur, structure=CONN6)
@@ -136,12 +142,16 @@ def _erode_apart(
         sizes[0] = 0
         o = np.argsort(sizes)[::-1]
         if sizes[o[1]] * voxel_ml >= 0.2 * min_lung_ml and sizes[o[1]] >= 0.1 * sizes[o[0]]:
-            xa, xb = (np.average(x_of_i, weights=(lab == c).sum(axis=(1, 2))) for c in o[:2])
-            if abs(xa - xb) < min_side_gap_mm:
+            xs = []
+            for c in o[:2]:
+                weights[:] = 0
+                weights[box[0]] = (lab == c).sum(axis=(1, 2))
+                xs.append(np.average(x_of_i, weights=weights))
+            if abs(xs[0] - xs[1]) < min_side_gap_mm:
                 continue
             markers = np.zeros(mask.shape, dtype=np.int32)
-            markers[lab == o[0]] = 1
-            markers[lab == o[1]] = 2
+            markers[box][lab == o[0]] = 1
+            markers[box][lab == o[1]] = 2
             return markers, it
     return None
 

@@ -55,6 +55,7 @@ from meshgen.segment.morph import (
 )
 from meshgen.segment.threshold import HU_MAX, HU_MIN, ct_thresholds
 from meshgen.types import Volume
+from solver.threads import start_thread
 
 log = logging.getLogger(__name__)
 
@@ -264,9 +265,12 @@ def segment_ct(
     """
     clock = _Clock()
     hu = np.clip(validate_ct(volume), HU_MIN, HU_MAX).astype(np.float32, copy=False)
+    # the block means need no threshold: a thread reduces them (numpy releases the GIL)
+    # while this one finds the thresholds, on the core that is otherwise idle here
+    block_means = start_thread(coarse_grid, hu, volume.spacing, coarse_mm)
     t_slice, t_global, t_raw = ct_thresholds(hu, slice_smoothing)
     clock.lap("thresholds")
-    grid = _coarse_grid(hu, volume.spacing, coarse_mm, t_slice)
+    grid = _coarse_grid(block_means.result(), t_slice)
     clock.lap("coarse")
     # the table goes first, then everything not reachable from the side faces
     body_c = coarse_body(
@@ -365,18 +369,15 @@ def segment_ct(
 
 
 def _coarse_grid(
-    hu: np.ndarray, spacing: np.ndarray, coarse_mm: float, t_slice: np.ndarray
+    block_means: tuple[int, np.ndarray, np.ndarray, float], t_slice: np.ndarray
 ) -> _CoarseGrid:
     """Block means in-plane (slices kept) and the dense voxels on that grid.
 
     Parameters
     ----------
-    hu : ndarray
-        CT in HU, clipped, float32.
-    spacing : ndarray of shape (3,)
-        CT voxel size (mm).
-    coarse_mm : float
-        Wanted in-plane coarse voxel size (mm).
+    block_means : tuple
+        :func:`~meshgen.segment.body.coarse_grid` of the clipped float32 CT: factor,
+        block-mean HU, coarse spacing and voxel volume.
     t_slice : ndarray of shape (nz,)
         Isodata threshold per slice (HU).
 
@@ -384,7 +385,7 @@ def _coarse_grid(
     -------
     _CoarseGrid
     """
-    f, hu_c, sp_c, vox_c = coarse_grid(hu, spacing, coarse_mm)
+    f, hu_c, sp_c, vox_c = block_means
     return _CoarseGrid(f, hu_c, sp_c, vox_c, hu_c > t_slice[None, None, :])
 
 
