@@ -27,6 +27,7 @@ import scipy.sparse as sp
 
 from solver.forward import cem_system, element_conductivity, solve_fields
 from solver.model import ForwardModel
+from solver.sorting import stable_argsort, unique_inverse
 from solver.stim import check_stimulation
 
 log = logging.getLogger(__name__)
@@ -71,7 +72,7 @@ class CoarsePlan:
         # lifted nodes (coarse, fine node), sorted by coarse element
         nodes = model.elems[fine]  # (nnz, kk)
         key = (np.repeat(coarse, kk) * n + nodes.ravel()).astype(np.int64)
-        uniq, inv = np.unique(key, return_inverse=True)
+        uniq, inv = unique_inverse(key, c2f.shape[1] * n)
         inv = inv.reshape(-1, kk)
         pc, pn = uniq // n, uniq % n
         counts = np.bincount(pc, minlength=c2f.shape[1])
@@ -82,7 +83,7 @@ class CoarsePlan:
         sizes = np.unique(pad[pad > 0])
         bucket = np.searchsorted(sizes, pad)  # bucket of every coarse element
         # slot of every coarse element within its bucket
-        order_c = np.argsort(bucket, kind="stable")
+        order_c = stable_argsort(bucket, sizes.size)
         first = np.searchsorted(bucket[order_c], np.arange(sizes.size))
         slot = np.empty(c2f.shape[1], dtype=np.int64)
         slot[order_c] = np.arange(order_c.size) - first[bucket[order_c]]
@@ -90,9 +91,9 @@ class CoarsePlan:
         lb = bucket[pc]
         lpos = np.arange(pc.size) - start[pc]
         eb = bucket[coarse]
-        e_order = np.argsort(eb, kind="stable")
+        e_order = stable_argsort(eb, sizes.size)
         e_first = np.searchsorted(eb[e_order], np.arange(sizes.size + 1))
-        l_order = np.argsort(lb, kind="stable")
+        l_order = stable_argsort(lb, sizes.size)
         l_first = np.searchsorted(lb[l_order], np.arange(sizes.size + 1))
         params, node_b, k_b = [], [], []
         for bi, size in enumerate(sizes):

@@ -149,9 +149,7 @@ class MeasurementSpace:
                     "parameter-space form"
                 ) from exc
             ufull = np.concatenate([p_t.conj(), g.astype(p_t.dtype)], axis=1)
-            z = f.solve(ufull)
-            if z.ndim == 1:
-                z = z[:, None]
+            z = _solve_columns(f, ufull)
             kfull = _hermitian_part(ufull.conj().T @ z)
             k = g.shape[1]
             t = np.zeros((q + k, r + k), dtype=v.dtype)
@@ -299,6 +297,19 @@ class _Spectral:
 
 
 _BASES: dict = {}
+
+#: Right-hand sides per CHOLMOD solve: blocks of 64 columns stay in cache; all 529 of the
+#: LIDC prior at once took 0.8 s against 0.5 s in blocks (same factor, same load).
+_SOLVE_BLOCK = 64
+
+
+def _solve_columns(f, b: np.ndarray) -> np.ndarray:
+    """``f.solve(b)`` for a wide ``b`` (n, k), block of columns by block of columns."""
+    out = np.empty(b.shape, dtype=np.result_type(b.dtype, np.float64))
+    for lo in range(0, b.shape[1], _SOLVE_BLOCK):
+        x = f.solve(np.asfortranarray(b[:, lo : lo + _SOLVE_BLOCK]))
+        out[:, lo : lo + _SOLVE_BLOCK] = x.reshape(b.shape[0], -1)
+    return out
 
 
 def pattern_basis(a: sp.csr_matrix, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
