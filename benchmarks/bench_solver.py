@@ -4,7 +4,8 @@ Run ``python benchmarks/bench_solver.py`` (add ``--no-eidors`` to skip Octave, `
 for the 1 M-tetrahedron forward solve and Jacobian, ``--big-only`` for just that,
 ``--model DIR`` [``--model-only``] for cold/warm forward on a ``thoraxmesh build`` folder
 such as the LIDC model, ``--forward-only`` for just the thorax's cold/warm forward, its
-stages and EIDORS's ``fwd_solve`` in the same run, ~1 minute).
+stages and EIDORS's ``fwd_solve`` in the same run, ~1 minute; ``--orderings`` for the
+fill-reducing orderings alone: time, factor entries and flops, factorisation time).
 
 Reported: sizes, the best of ``--repeat`` wall-clock times for warm calls (the model's
 conductivity-independent structure and symbolic factorisation already built) and for the
@@ -70,7 +71,8 @@ from solver.forward import (  # noqa: E402
     stored_ordering,
     with_fill_order,
 )
-from solver.linsolve import HAVE_CHOLMOD, analyze  # noqa: E402
+from solver.linsolve import HAVE_CHOLMOD, analyze, fill_ordering  # noqa: E402
+from solver.ordering import geometric_nested_dissection, pattern_edges  # noqa: E402
 
 THORAX = DATA / "eidors" / "eidors_extruded_thorax_reference.mat"
 EIDORS_C2F_SECONDS = 663.0  # mk_approx_c2f, 58,474 x 8,196, measured once on this machine
@@ -452,6 +454,68 @@ def bench_thorax(repeat: int, with_eidors: bool, forward_only: bool = False) -> 
             )
 
 
+# --- fill-reducing orderings (--orderings) ---------------------------------------------
+
+
+def _mflop(ps: pardiso.PardisoSystem) -> str:
+    return f"{ps.factor_mflop:,}" if ps.factor_mflop >= 0 else "-"
+
+
+def bench_orderings(name: str, fwd: ForwardModel, repeat: int) -> None:
+    """Ordering time, fill and factorisation time per fill-reducing ordering of the node
+    block (electrode unknowns last), each handed to MKL PARDISO as a user ordering; and
+    PARDISO's own METIS analysis with the Schur complement (what a foreign mesh's first
+    forward uses).  Best wall and CPU time of ``repeat`` calls each (single-threaded)."""
+    if not pardiso.available():
+        print("MKL PARDISO not installed: no ordering comparison")
+        return
+    sys_ = cem_system(fresh(fwd))
+    ia, ja, k = sys_.upper_indptr, sys_.upper_indices, sys_.n_cem
+    n_red = sys_.n_reduced
+    n_free = n_red - k
+    data = np.ascontiguousarray(sys_.upper_data(np.ones(fwd.n_elems)).real)
+    lo, hi = pattern_edges(ia, ja, n_free)
+    coords = fwd.nodes[sys_.keep[:n_free]]
+    nodes = sp.csc_matrix(
+        (np.ones(2 * lo.size), (np.concatenate([lo, hi]), np.concatenate([hi, lo]))),
+        shape=(n_free, n_free),
+    ) + sp.identity(n_free, format="csc")
+    print(
+        f"\nfill-reducing orderings on {name} ({n_free} free nodes, {k} electrode unknowns last):"
+    )
+    print(
+        "| ordering | ordering s (wall / CPU) | PARDISO analysis s | factor entries | "
+        "factor Mflop | factorisation s (wall / CPU) |"
+    )
+    print("|---|---|---|---|---|---|")
+    t_a, ps = best(lambda: pardiso.PardisoSystem(ia, ja, schur=k), repeat)
+    c_a = best_cpu(lambda: pardiso.PardisoSystem(ia, ja, schur=k), repeat)
+    t_f, _ = best(lambda: ps.factorize(data), repeat)
+    c_f = best_cpu(lambda: ps.factorize(data), repeat)
+    print(
+        f"| MKL's METIS inside the analysis (+ Schur complement) | - | {t_a:.4f} / {c_a:.4f} | "
+        f"{ps.factor_nnz:,} | {_mflop(ps)} | {t_f:.4f} / {c_f:.4f} |"
+    )
+    methods = [("geometric nested dissection (solver.ordering)",
+                lambda: geometric_nested_dissection(coords, lo, hi))]  # fmt: skip
+    if HAVE_CHOLMOD:
+        methods += [
+            (f"CHOLMOD {o}", lambda o=o: fill_ordering(nodes, ordering=o))
+            for o in ("amd", "metis", "nesdis")
+        ]
+    for label, order_fn in methods:
+        t_o, order = best(order_fn, repeat)
+        c_o = best_cpu(order_fn, repeat)
+        perm = np.concatenate([np.asarray(order, dtype=np.int64), np.arange(n_free, n_red)])
+        t_a, po = best(lambda perm=perm: pardiso.PardisoSystem(ia, ja, perm=perm), repeat)
+        t_f, _ = best(lambda po=po: po.factorize(data), repeat)
+        c_f = best_cpu(lambda po=po: po.factorize(data), repeat)
+        print(
+            f"| {label} | {t_o:.4f} / {c_o:.4f} | {t_a:.4f} | {po.factor_nnz:,} | "
+            f"{_mflop(po)} | {t_f:.4f} / {c_f:.4f} |"
+        )
+
+
 # --- a built model folder (e.g. the LIDC CT) --------------------------------------------
 
 
@@ -637,7 +701,22 @@ def main(argv=None) -> int:
         action="store_true",
         help="thorax: only the cold/warm forward solve and its stages (and EIDORS fwd_solve)",
     )
+    ap.add_argument(
+        "--orderings",
+        action="store_true",
+        help="only the fill-reducing orderings (time, fill, factorisation) on the thorax "
+        "and the --model folder",
+    )
     args = ap.parse_args(argv)
+    print(f"load average (1, 5, 15 min): {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if args.orderings:
+        if THORAX.exists():
+            bench_orderings("the extruded thorax", load_thorax()[0], args.repeat)
+        if args.model is not None and (args.model / "inv_model.mat").is_file():
+            fwd_m = read_inverse_model(args.model / "inv_model.mat").fwd_model
+            bench_orderings(str(args.model), fwd_m, args.repeat)
+        print(f"load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        return 0
     if args.model is not None:
         if not (args.model / "inv_model.mat").is_file():
             print(f"{args.model} has no inv_model.mat (run thoraxmesh build --out DIR)")

@@ -251,6 +251,7 @@ class PardisoSystem:
         p[1] = 2  # METIS nested dissection
         p[9] = 8  # pivot perturbation 1e-8 (unused for SPD matrices)
         p[17] = -1  # report the entries of the factor
+        p[18] = -1  # and the work of the factorisation (Mflop)
         p[23] = 1  # two-level factorisation: ~15 % faster here, also on one thread
         p[34] = 1  # zero-based indices
         p[35] = 1 if schur else 0
@@ -272,6 +273,12 @@ class PardisoSystem:
     def factor_nnz(self) -> int:
         """Entries of the factor (PARDISO ``iparm[17]`` after the analysis)."""
         return int(self._iparm[17])
+
+    @property
+    def factor_mflop(self) -> int:
+        """Millions of floating-point operations of one factorisation (``iparm[18]``; -1
+        when PARDISO does not report it, as with a Schur complement)."""
+        return int(self._iparm[18])
 
     def _call(self, phase: int, a: np.ndarray, b: np.ndarray, x: np.ndarray, nrhs: int) -> None:
         args = [np.array([v], dtype=np.int32) for v in (1, 1, _MTYPE_REAL_SPD, phase, self.n)]
