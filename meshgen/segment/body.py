@@ -12,13 +12,12 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy import ndimage as ndi
 
 from meshgen.errors import SegmentationError
 from meshgen.segment.morph import (
     block_reduce_xy,
     border_components,
-    disk_xy,
+    disk_morph_xy,
     largest_component,
     refine_band,
 )
@@ -69,8 +68,8 @@ def coarse_grid(hu: np.ndarray, sp: np.ndarray, coarse_mm: float):
 def coarse_body(dense_c, sp_c, vox_c, opening_mm, min_body_ml, t_global) -> np.ndarray:
     """Body on the coarse grid: largest opened dense component, holes filled."""
     r_open = opening_mm / min(sp_c[0], sp_c[1])
-    core = largest_component(ndi.binary_erosion(dense_c, structure=disk_xy(r_open)))
-    body_dense = dense_c & ndi.binary_dilation(core, structure=disk_xy(r_open + 1))
+    core = largest_component(disk_morph_xy(dense_c, r_open, erode=True))
+    body_dense = dense_c & disk_morph_xy(core, r_open + 1, erode=False)
     body_ml = float(body_dense.sum()) * vox_c
     if body_ml < min_body_ml:
         raise SegmentationError(

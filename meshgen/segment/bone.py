@@ -29,7 +29,7 @@ from scipy import ndimage as ndi
 from meshgen.segment.morph import (
     block_reduce_xy,
     component_sizes,
-    disk_xy,
+    disk_morph_xy,
     fill_holes_inplane,
     mask_box,
     upsample_xy,
@@ -162,8 +162,9 @@ def bone_pieces(
         # cortex is a thin shell; a thick bright blob is contrast (a filled vein or
         # chamber): what survives an in-plane opening of ~3 mm radius is no cortex
         r_thick = max(1.0, thick_mm / min(sp_c[0], sp_c[1]))
-        cortex_c = bright_c & ~ndi.binary_opening(bright_c, structure=disk_xy(r_thick))
-        near = ndi.binary_dilation(cortex_c, structure=disk_xy(guard_mm / min(sp_c[0], sp_c[1])))
+        opened = disk_morph_xy(disk_morph_xy(bright_c, r_thick, erode=True), r_thick, erode=False)
+        cortex_c = bright_c & ~opened
+        near = disk_morph_xy(cortex_c, guard_mm / min(sp_c[0], sp_c[1]), erode=False)
         rz = max(1, round(guard_mm / sp_c[2]))
         near = ndi.maximum_filter1d(near.view(np.uint8), 2 * rz + 1, axis=2).view(bool)
         cand &= upsample_xy(near, f, shape)

@@ -15,7 +15,14 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.segmentation import watershed
 
-from meshgen.segment.morph import CONN6, component_sizes, disk_xy, fill_holes_inplane, mask_box
+from meshgen.segment.morph import (
+    CONN6,
+    component_sizes,
+    cross_morph,
+    disk_morph_xy,
+    fill_holes_inplane,
+    mask_box,
+)
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +139,7 @@ def _erode_apart(
     cur = mask[box]
     weights = np.zeros(mask.shape[0], dtype=np.int64)  # per i over the whole grid, as before
     for it in range(1, max_erosions + 1):
-        cur = ndi.binary_erosion(cur, structure=CONN6)
+        cur = cross_morph(cur, erode=True)
         lab, n = ndi.label(cur, structure=CONN6)
         if n < 2:
             if n == 0:
@@ -192,7 +199,8 @@ def smooth_lung(lung, hole_px, r_close, body) -> np.ndarray:
             slice(max(0, b.start - pad), min(n, b.stop + pad)) if ax < 2 else b
             for ax, (b, n) in enumerate(zip(box, out.shape, strict=True))
         )
-        out[box] |= ndi.binary_closing(out[box], structure=disk_xy(r_close)) & body[box]
+        closed = disk_morph_xy(disk_morph_xy(out[box], r_close, erode=False), r_close, erode=True)
+        out[box] |= closed & body[box]
     return out
 
 
@@ -200,7 +208,7 @@ def lung_boundary_hu(hu_c, lungs_c, tissue_c, t_global, enabled) -> float:
     """HU halfway between lung parenchyma and soft tissue (or ``t_global`` if disabled)."""
     if not enabled or not lungs_c.any():
         return float(t_global)
-    core = ndi.binary_erosion(lungs_c, structure=CONN6, iterations=2)
+    core = cross_morph(cross_morph(lungs_c, erode=True), erode=True)
     lung_hu = float(np.median(hu_c[core if core.any() else lungs_c]))
     soft = tissue_c & (hu_c > -200) & (hu_c < 200)
     soft_hu = float(np.median(hu_c[soft])) if soft.any() else 40.0

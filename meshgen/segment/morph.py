@@ -14,6 +14,8 @@ from scipy import ndimage as ndi
 __all__ = [
     "block_reduce_xy",
     "border_components",
+    "cross_morph",
+    "disk_morph_xy",
     "disk_xy",
     "fill_holes_inplane",
     "keep_large_components",
@@ -34,6 +36,83 @@ def disk_xy(radius: float) -> np.ndarray:
     r = int(np.ceil(radius))
     ii, jj = np.mgrid[-r : r + 1, -r : r + 1]
     return (ii**2 + jj**2 <= radius**2 + 1e-9)[:, :, None]
+
+
+def _disk_rectangles(radius: float) -> list[tuple[int, int]]:
+    """Half-sizes ``(hi, hj)`` of rectangles whose union is :func:`disk_xy` of ``radius``.
+
+    Row ``di`` of the disk spans ``|dj| <= w(di)``, ``w`` falling with ``|di|``: each
+    distinct width ``w`` with the largest ``|di|`` that still has it is one rectangle.
+    """
+    disk = disk_xy(radius)[:, :, 0]
+    counts = disk.sum(axis=1)[disk.shape[0] // 2 :]
+    widths = counts[counts > 0] // 2  # half-width of the rows di = 0, 1, ... that hold any
+    rects = []
+    for di in range(len(widths)):
+        if di == len(widths) - 1 or widths[di + 1] < widths[di]:
+            rects.append((di, int(widths[di])))
+    return rects
+
+
+def disk_morph_xy(mask: np.ndarray, radius: float, *, erode: bool) -> np.ndarray:
+    """``ndi.binary_erosion`` (``erode``) or ``ndi.binary_dilation`` of a 3D mask with
+    :func:`disk_xy` of ``radius``, voxel for voxel, at a fraction of the cost.
+
+    The disk is a union of rectangles (:func:`_disk_rectangles`): its erosion is the
+    intersection of the rectangles' erosions, its dilation the union of their dilations,
+    and a rectangle's is a run of shifted ANDs (ORs) along ``i`` and then ``j``, outside
+    the volume empty as ``border_value=0`` has it.
+    """
+    a = np.asarray(mask, dtype=bool)
+    out = None
+    for hi, hj in _disk_rectangles(radius):
+        r = _run_along(_run_along(a, hi, 0, erode), hj, 1, erode)
+        if out is None:
+            out = r.copy() if r is a else r
+        elif erode:
+            out &= r
+        else:
+            out |= r
+    return out
+
+
+def cross_morph(mask: np.ndarray, *, erode: bool, axes: tuple[int, ...] = (0, 1, 2)) -> np.ndarray:
+    """``ndi.binary_erosion`` (``erode``) or ``ndi.binary_dilation`` of a 3D mask with the
+    face-neighbour cross of ``axes`` (all three: :data:`CONN6`; ``(0, 1)``:
+    :data:`CROSS_XY`), voxel for voxel: the cross is the union of one 3-voxel line per
+    axis, so the result is the intersection (union) of three shifted ANDs (ORs)."""
+    a = np.asarray(mask, dtype=bool)
+    out = _run_along(a, 1, axes[0], erode)
+    for axis in axes[1:]:
+        if erode:
+            out &= _run_along(a, 1, axis, erode)
+        else:
+            out |= _run_along(a, 1, axis, erode)
+    return out
+
+
+def _run_along(a: np.ndarray, h: int, axis: int, erode: bool) -> np.ndarray:
+    """AND (``erode``) or OR of ``a`` over the window ``[-h, h]`` along ``axis``, False
+    beyond the ends; ``a`` itself when ``h == 0``."""
+    if h == 0:
+        return a
+    out = a.copy()
+
+    def at(sl: slice) -> tuple[slice, ...]:
+        return (slice(None),) * axis + (sl,)
+
+    n = a.shape[axis]
+    for d in range(1, min(h, n) + 1):
+        if erode:
+            out[at(slice(d, None))] &= a[at(slice(None, -d))]
+            out[at(slice(None, -d))] &= a[at(slice(d, None))]
+        else:
+            out[at(slice(d, None))] |= a[at(slice(None, -d))]
+            out[at(slice(None, -d))] |= a[at(slice(d, None))]
+    if erode:  # the window reaches beyond the ends there
+        out[at(slice(None, h))] = False
+        out[at(slice(max(n - h, 0), None))] = False
+    return out
 
 
 def block_reduce_xy(a: np.ndarray, f: int, how: str = "mean") -> np.ndarray:
@@ -211,8 +290,8 @@ def refine_band(mask_c: np.ndarray, ok, f: int, shape) -> np.ndarray:
         return out
     bc = (box[0], box[1], mask_box(mask_c)[2])
     sub_c = mask_c[bc]
-    outer = ndi.binary_dilation(sub_c, structure=CROSS_XY)
-    inner = ndi.binary_erosion(sub_c, structure=CROSS_XY)
+    outer = cross_morph(sub_c, erode=False, axes=(0, 1))
+    inner = cross_morph(sub_c, erode=True, axes=(0, 1))
     bf = tuple(
         slice(b.start * g, min(b.stop * g, n)) for b, g, n in zip(bc, (f, f, 1), shape, strict=True)
     )

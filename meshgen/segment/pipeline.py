@@ -50,6 +50,7 @@ from meshgen.segment.lungs import assign_leftovers, lung_boundary_hu, smooth_lun
 from meshgen.segment.morph import (
     CONN6,
     component_sizes,
+    cross_morph,
     refine_band,
     upsample_xy,
 )
@@ -518,7 +519,7 @@ def _coarse_lungs(
     """
     f, hu_c, sp_c = grid.factor, grid.hu, grid.spacing
     shape = volume.shape
-    lungs0 = cand & ~ndi.binary_dilation(airway_c, structure=CONN6) if airway_c.any() else cand
+    lungs0 = cand & ~cross_morph(airway_c, erode=False) if airway_c.any() else cand
     # RAS x of every coarse column, taken at the centre of its block of CT voxels
     x_of_i = volume.index_to_ras(
         np.c_[

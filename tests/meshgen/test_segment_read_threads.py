@@ -1,6 +1,6 @@
 """Read and segment with the idle core and less CPU: the two-thread tiled copy, the block
-means beside the thresholds, the one-pass finiteness check, the lung split on the mask's box;
-the same voxels and errors as before."""
+means beside the thresholds, the one-pass finiteness check, the lung split on the mask's box,
+disk and cross morphology by shifted ANDs/ORs; the same voxels and errors as before."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from meshgen.phantom import make_phantom
 from meshgen.segment import pipeline
 from meshgen.segment.body import coarse_grid, validate_ct
 from meshgen.segment.lungs import _erode_apart
-from meshgen.segment.morph import CONN6
+from meshgen.segment.morph import CONN6, CROSS_XY, cross_morph, disk_morph_xy, disk_xy
 
 
 @pytest.mark.parametrize("rows", [128, 150, 257])
@@ -105,3 +105,30 @@ def test_erode_apart_on_the_box_is_the_whole_grid_split():
     np.testing.assert_array_equal(got[0], want[0])
     mask[30:, :, :] = False
     assert _erode_apart(mask, *args) is None and _erode_apart_whole_grid(mask, *args) is None
+
+
+@pytest.mark.parametrize("radius", [0.5, 1.0, 1.42, 1.896, 2.0, 2.85, 3.3, 4.7, 9.5])
+@pytest.mark.parametrize("fill", [0.1, 0.5, 0.95])
+def test_disk_morph_xy_is_ndimage_with_the_disk(radius, fill):
+    rng = np.random.default_rng(int(radius * 10) + int(fill * 100))
+    for shape in ((37, 29, 5), (3, 4, 2), (12, 7, 1)):
+        m = rng.random(shape) < fill
+        disk = disk_xy(radius)
+        np.testing.assert_array_equal(
+            disk_morph_xy(m, radius, erode=True), ndi.binary_erosion(m, structure=disk)
+        )
+        np.testing.assert_array_equal(
+            disk_morph_xy(m, radius, erode=False), ndi.binary_dilation(m, structure=disk)
+        )
+
+
+@pytest.mark.parametrize("fill", [0.1, 0.5, 0.95])
+def test_cross_morph_is_ndimage_with_the_cross(fill):
+    rng = np.random.default_rng(int(fill * 100))
+    for shape in ((37, 29, 5), (3, 4, 2), (1, 1, 1), (12, 7, 1)):
+        m = rng.random(shape) < fill
+        for structure, axes in ((CONN6, (0, 1, 2)), (CROSS_XY, (0, 1))):
+            for erode, op in ((True, ndi.binary_erosion), (False, ndi.binary_dilation)):
+                np.testing.assert_array_equal(
+                    cross_morph(m, erode=erode, axes=axes), op(m, structure=structure)
+                )
