@@ -427,6 +427,7 @@ def check_surfaces(
     *,
     clearance: float = 0.0,
     fork: bool = False,
+    unchanged_from: tuple[TriSurface, Sequence[TriSurface]] | None = None,
 ) -> None:
     """Raise :class:`SurfaceError` unless the surfaces can be tetrahedralised together.
 
@@ -440,6 +441,12 @@ def check_surfaces(
     intersections are tested in a forked child while this process tests the rest: for
     where the other core idles (a fork costs 0.05-0.1 s of CPU). The errors and their
     order are the same.
+
+    ``unchanged_from`` are ``(thorax, organs)`` that this function accepted before and
+    these were made from by a local change (the electrode imprint): a pair of triangles
+    that are both in them (the same corners, in the same order, bit for bit) was tested
+    there and is not tested again; all else is. Without unique vertex coordinates in both
+    (the exact test's shared-corner rule then maps one to one) every pair is tested.
     """
     surfaces = [thorax, *organs]
     for s in surfaces:
@@ -457,14 +464,19 @@ def check_surfaces(
     owner = np.repeat(np.arange(len(surfaces)), [s.faces.shape[0] for s in surfaces])
     pts = np.concatenate([s.points for s in surfaces])
     tri = np.concatenate([s.faces + o for s, o in zip(surfaces, offsets, strict=False)])
+    among = None if unchanged_from is None else _changed_faces(pts, tri, unchanged_from)
+    if among is not None and not among.any():  # every pair was tested before
+        _check_placement(thorax, organs, clearance)
+        return
     if not (fork and organs) or tri.shape[0] < _FORK_CHECK_FACES:
-        _refuse_intersections(intersecting_pairs(pts, tri), surfaces, owner, pts, tri)
+        pairs = intersecting_pairs(pts, tri, among=among)
+        _refuse_intersections(pairs, surfaces, owner, pts, tri)
         _check_placement(thorax, organs, clearance)
         return
     # The intersection test (half of the check) runs in a forked child while this process
     # makes the inside and clearance tests; its error comes first, as when made one after
     # the other.
-    with ForkedCall(intersecting_pairs, pts, tri) as pairs_job:
+    with ForkedCall(intersecting_pairs, pts, tri, among=among) as pairs_job:
         later: SurfaceError | None = None
         try:
             _check_placement(thorax, organs, clearance)
@@ -478,6 +490,32 @@ def check_surfaces(
 #: Faces from which :func:`check_surfaces` tests intersections in a forked child (the
 #: LIDC skin and lungs: 11-12 k; a fork costs about as much as testing 1-2 k).
 _FORK_CHECK_FACES = 6000
+
+
+def _changed_faces(
+    pts: np.ndarray, tri: np.ndarray, before: tuple[TriSurface, Sequence[TriSurface]]
+) -> np.ndarray | None:
+    """Which of the faces ``tri`` (of the concatenated surfaces) are not faces of ``before``
+    (the same corner coordinates in the same order); ``None`` when that cannot decide the
+    intersection test (repeated vertex coordinates)."""
+    old = [before[0], *before[1]]
+    old_pts = np.concatenate([s.points for s in old])
+    offsets = np.cumsum([0] + [s.points.shape[0] for s in old])
+    old_tri = np.concatenate([s.faces + o for s, o in zip(old, offsets, strict=False)])
+    n0 = old_pts.shape[0]
+    if n0 == 0 or n0**3 >= 2**63:
+        return None
+    index = {p.tobytes(): i for i, p in enumerate(np.ascontiguousarray(old_pts, dtype=np.float64))}
+    new = [p.tobytes() for p in np.ascontiguousarray(pts, dtype=np.float64)]
+    if len(index) < n0 or len(set(new)) < len(new):
+        return None
+    to_old = np.array([index.get(p, -1) for p in new], dtype=np.int64)
+    corners = to_old[tri]
+    mapped = (corners >= 0).all(axis=1)
+    # each face as its corners in order (not sorted: the test's arithmetic follows them)
+    key = (corners[:, 0] * n0 + corners[:, 1]) * n0 + corners[:, 2]
+    old_key = (old_tri[:, 0] * n0 + old_tri[:, 1]) * n0 + old_tri[:, 2]
+    return ~(mapped & np.isin(key, old_key))
 
 
 def _refuse_intersections(pairs, surfaces, owner, pts, tri) -> None:

@@ -245,6 +245,7 @@ def build_forward_mesh(
     improve: bool = True,
     check: bool = True,
     interior_points: np.ndarray | None = None,
+    checked_before: tuple[TriSurface, Sequence[TriSurface]] | None = None,
 ) -> TetMesh:
     """The forward mesh: thorax with the organs (lungs) as regions, improved.
 
@@ -265,6 +266,10 @@ def build_forward_mesh(
         crashes or fails on intersecting surfaces, this says which and where.
     interior_points : ndarray, optional
         Extra vertices (metres) inside the thorax (:func:`tetrahedralize`).
+    checked_before : (TriSurface, sequence of TriSurface), optional
+        The thorax and organs these were made from by a local change (e.g. imprinting
+        electrodes) that passed the check: triangle pairs unchanged in both are not
+        tested for intersections again (``check_surfaces(unchanged_from=)``).
 
     Raises
     ------
@@ -298,7 +303,11 @@ def build_forward_mesh(
         max_volume=_region_volumes(sizes, organ_regions),
         radius_edge=sizes.radius_edge, min_dihedral=sizes.min_dihedral,
         interior_points=interior_points,
-        meanwhile=partial(check_surfaces, thorax, organs) if check else None,
+        meanwhile=(
+            partial(check_surfaces, thorax, organs, unchanged_from=checked_before)
+            if check
+            else None
+        ),
     )  # fmt: skip
     return _improved(mesh, improve, "forward")
 
@@ -541,12 +550,15 @@ def mesh_labels(
         surfaces = _drop_small_surface_pieces(surfaces, sizes.min_piece_ml)
     t1 = time.perf_counter()
     timings = {"surfaces": t1 - t0}
+    checked = surfaces
     if prepare_surfaces is not None:
         surfaces = prepare_surfaces(surfaces)
         timings["prepare_surfaces"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-    # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new.
+    # extract_surfaces has checked its surfaces; prepared (e.g. imprinted) ones are new,
+    # made from those by local changes: what they kept needs no second intersection test
     check = prepare_surfaces is not None
+    extracted = (checked.thorax, checked.organs) if check else None
     lattice = mesh_bone_lattice(surfaces, labels, sizes.bone_spacing) if tet_bone else None
     # The inverse mesh is independent of the forward one: a forked child makes it meanwhile
     # (the same mesh as made here; "inverse" is then the time waited for it afterwards).
@@ -555,7 +567,7 @@ def mesh_labels(
     ) as inverse:
         fwd = build_forward_mesh(
             surfaces.thorax, surfaces.organs, surfaces.organ_regions, sizes=sizes,
-            improve=improve, check=check, interior_points=lattice,
+            improve=improve, check=check, interior_points=lattice, checked_before=extracted,
         )  # fmt: skip
         fwd = split_blood(fwd, surfaces)
         if tet_bone:

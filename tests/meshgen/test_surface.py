@@ -15,7 +15,12 @@ from meshgen.surface.check import (
     point_triangle_distance,
     winding_number,
 )
-from meshgen.surface.extract import _FORK_CHECK_FACES, check_surfaces, extract_surfaces
+from meshgen.surface.extract import (
+    _FORK_CHECK_FACES,
+    _changed_faces,
+    check_surfaces,
+    extract_surfaces,
+)
 from meshgen.surface.remesh import remesh
 from meshgen.surface.topology import edge_table, face_components, manifold_problems
 from meshgen.types import TriSurface
@@ -234,3 +239,37 @@ def test_check_surfaces_of_large_surfaces_keeps_its_error_order(monkeypatch, for
     near = _sphere(0.4, center=(0.598, 0, 0), nsub=4, name="right_lung")
     with pytest.raises(SurfaceError, match="within"):
         check_surfaces(outer, [near], clearance=10.0, fork=True)
+
+
+def test_check_surfaces_after_a_local_change_tests_what_changed():
+    outer = _sphere(1.0, nsub=3, name="thorax")
+    inner = _sphere(0.5, center=(0.2, 0, 0), nsub=3, name="right_lung")
+    check_surfaces(outer, [inner])
+    before = (outer, [inner])
+    # nothing changed, or a vertex moved a little: accepted
+    check_surfaces(outer, [inner], unchanged_from=before)
+    p = outer.points.copy()
+    p[0] *= 0.99
+    check_surfaces(TriSurface(p, outer.faces, name="thorax"), [inner], unchanged_from=before)
+    # the skin pushed through the lung by a local change: its changed faces are tested
+    # against the unchanged lung
+    tip = int(np.argmax(outer.points[:, 0]))
+    p = outer.points.copy()
+    p[tip] = [0.3, 0.0, 0.0]
+    dented = TriSurface(p, outer.faces, name="thorax")
+    with pytest.raises(SurfaceError, match="intersects"):
+        check_surfaces(dented, [inner], unchanged_from=before)
+    # and against the unchanged rest of the skin (a fold through itself)
+    p = outer.points.copy()
+    p[tip] = [-1.3, 0.05, 0.03]
+    folded = TriSurface(p, outer.faces, name="thorax")
+    with pytest.raises(SurfaceError, match="self-intersects"):
+        check_surfaces(folded, [], unchanged_from=(outer, []))
+    # faces re-indexed (points shuffled): still recognised as unchanged, same verdicts
+    perm = np.random.default_rng(0).permutation(outer.points.shape[0])
+    inv = np.argsort(perm)
+    shuffled = TriSurface(outer.points[perm], inv[outer.faces], name="thorax")
+    pts = np.concatenate([shuffled.points, inner.points])
+    tri = np.concatenate([shuffled.faces, inner.faces + shuffled.points.shape[0]])
+    assert not _changed_faces(pts, tri, before).any()
+    check_surfaces(shuffled, [inner], unchanged_from=before)
