@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from solver.checks import check_finite_array
 from solver.errors import ModelError
-from solver.forward import forward
+from solver.forward import cem_system, forward
 from solver.jacobian import PairJacobian, n_parameters, pair_jacobian, pair_patterns
 from solver.model import ForwardModel, InverseModel
 from solver.priors import active_parameters, laplace_prior, noser_prior, tikhonov_prior
@@ -253,8 +253,9 @@ def linearise(inv_model: InverseModel) -> Linearisation:
 def prepare_linearisation(fwd_model: ForwardModel, jacobian_bkgnd=1.0) -> None:
     """Do the parts of :func:`linearise` that need no ``coarse2fine`` ahead, into caches.
 
-    The factorisation at ``jacobian_bkgnd`` (kept by the CEM system that every model
-    derived with ``fwd_model.with_()`` shares) and the measurement-pattern basis of the
+    The factorisation at ``jacobian_bkgnd`` and the unit-conductivity local stiffness
+    matrices (both kept by the CEM system that every model derived with
+    ``fwd_model.with_()`` shares) and the measurement-pattern basis of the
     measurement-space system (:func:`solver.regularised.pattern_basis`). A build calls it
     while the coarse-to-fine map is made in a child, so that the later
     :func:`linearise` of the dual model finds both.
@@ -272,6 +273,7 @@ def prepare_linearisation(fwd_model: ForwardModel, jacobian_bkgnd=1.0) -> None:
     >>> prepare_linearisation(cube_resistor())
     """
     a, vh = pair_patterns(fwd_model, jacobian_bkgnd)
+    _ = cem_system(fwd_model).pattern.local  # the unit stiffness a dual Jacobian lifts
     if not fwd_model.normalize_measurements:
         pattern_basis(a, np.ones(fwd_model.n_meas))
     elif np.isscalar(jacobian_bkgnd) and jacobian_bkgnd == 1:
