@@ -1,0 +1,107 @@
+"""The build's read + segment + mask phase with and without the early thorax mask.
+
+Run ``python benchmarks/bench_early_thorax.py [--ct PATH] [--repeat N]``. On the full LIDC CT
+(``build``'s default sizes, rings at 0.40 / 0.60) it times, alternately ``N`` times each, the
+build's first stage (:func:`eidors_bridge.pipeline.build.read_and_segment`: the thorax mask
+forked at ``os.nice`` 10 as soon as the segmentation's body is final) and the same read and
+segmentation without it (:func:`meshgen.thorax.load_labels`), each followed by the meshes
+stage up to the moment all its masks are smoothed (the first implicit surface), where the
+build without the early mask smooths the thorax beside the organs. Prints wall and CPU
+seconds (this process and its reaped children) of the stage and up to that moment, the
+median of each, and the load average (compare the two in one run on a busy machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from _common import DATA_DIR, load, run_recorded
+
+from eidors_bridge.cli import build_parser
+from eidors_bridge.commands.build import options_from_args
+from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
+from eidors_bridge.pipeline.progress import cpu_seconds
+from meshgen.electrodes.layout import layout_references
+from meshgen.segment.landmarks import segmentation_landmarks
+from meshgen.surface import extract
+from meshgen.thorax import load_labels
+
+CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
+
+
+class _MasksDone(Exception):
+    """Raised where extract_surfaces makes its first implicit surface."""
+
+
+def _stop(*args, **kwargs):
+    raise _MasksDone
+
+
+def _without_early(ct: Path, options):
+    source = load_labels(
+        ct,
+        kind=options.input_kind,
+        spacing=options.spacing,
+        allow_implausible=options.allow_implausible,
+        ct_path=options.ct_path,
+    )
+    layout = options.resolved_layout()
+    landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
+    source.info["landmarks_mm"] = landmarks
+    return replace(source, thorax_mask=None)
+
+
+def _one(ct: Path, options, early: bool) -> tuple[float, float, float, float]:
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    source = read_and_segment(ct, options) if early else _without_early(ct, options)
+    t1, c1 = time.perf_counter(), cpu_seconds()
+    try:
+        mesh_and_electrodes(source, options)
+    except _MasksDone:
+        pass
+    t2, c2 = time.perf_counter(), cpu_seconds()
+    return t1 - t0, c1 - c0, t2 - t0, c2 - c0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ct", type=Path, default=CT)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    if not args.ct.exists():
+        print(f"{args.ct} not found (set THORAXMESH_DATA)")
+        return 1
+    argv = ["build", str(args.ct), "--ring-z", "0.40", "0.60", "--out", os.devnull]
+    options = options_from_args(build_parser().parse_args(argv))
+    extract.ImplicitSurface = _stop  # this process only: the phase ends there
+    print(f"{args.ct.name}: read + segment, then the meshes stage up to its masks smoothed")
+    print(f"load before: {load()}")
+    rows: dict[bool, list[tuple[float, float, float, float]]] = {True: [], False: []}
+    for _ in range(args.repeat):
+        for early in (False, True):
+            rows[early].append(r := _one(args.ct, options, early))
+            name = "early thorax mask" if early else "without         "
+            print(
+                f"  {name}: read+segment {r[0]:5.2f} s wall {r[1]:5.2f} s CPU | "
+                f"to masks smoothed {r[2]:5.2f} s wall {r[3]:5.2f} s CPU"
+            )
+    print("median:")
+    for early in (False, True):
+        cols = [statistics.median(c) for c in zip(*rows[early], strict=True)]
+        name = "early thorax mask" if early else "without         "
+        print(
+            f"  {name}: read+segment {cols[0]:5.2f} s wall {cols[1]:5.2f} s CPU | "
+            f"to masks smoothed {cols[2]:5.2f} s wall {cols[3]:5.2f} s CPU"
+        )
+    print(f"load after: {load()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_recorded(__file__, main))
