@@ -24,8 +24,8 @@ import scipy.sparse as sp
 
 from solver import pardiso
 from solver.cem import CemSystem
-from solver.errors import ConductivityError, ModelError
-from solver.linsolve import HAVE_CHOLMOD, Factor, analyze, factorize, fill_ordering
+from solver.errors import ConductivityError, ModelError, SolverError
+from solver.linsolve import HAVE_CHOLMOD, Factor, SymbolicFactor, analyze, factorize
 from solver.model import ForwardModel
 from solver.sorting import is_permutation
 from solver.stim import check_stimulation
@@ -214,7 +214,7 @@ def _factor(sys: CemSystem, sigma: np.ndarray, cem_data: np.ndarray | None) -> t
     if metis and HAVE_CHOLMOD and not np.iscomplexobj(a.data):
         # a model kept for reuse (with_fill_order): its first factorisation is not its
         # last, so the reusable METIS analysis at once (not AMD, then METIS)
-        sys.symbolic.symbolic = analyze(a, ordering="metis")
+        sys.symbolic.symbolic = _metis_analysis(sys, a)
     f = factorize(a, cache=sys.symbolic)
     _keep_factor(sys, sigma, cem_data, f)
     return f, False
@@ -293,15 +293,27 @@ def cem_transfer_impedance(factor: Factor, n_cem: int) -> np.ndarray:
     return y.T @ y
 
 
+def _metis_analysis(sys: CemSystem, a: sp.csc_matrix) -> SymbolicFactor:
+    """CHOLMOD's METIS analysis of the system matrix ``a``: the one :func:`fill_order`
+    made and kept for the system, if it is of ``a``'s pattern, else a new one."""
+    kept = sys.recent.pop("metis_analysis", None)
+    if kept is not None and kept.matches(a):
+        return kept
+    return analyze(a, ordering="metis")
+
+
 def fill_order(model: ForwardModel) -> np.ndarray:
     """A fill-reducing ordering of the model's nodes, to store with the model.
 
-    CHOLMOD's nested dissection (``"nesdis"``: METIS bisections, constrained AMD on the
-    parts) of the node block of the system matrix; the first forward solve of a model that
-    carries it (:func:`with_fill_order`) hands it to MKL PARDISO with the electrode
-    unknowns ordered last, so the analysis skips the reordering.  Computing it costs what
-    that reordering costs (~0.2-0.5 s on 12 k nodes), hence worth it once per model
-    folder, at ``build`` time.  Results do not depend on it.
+    The node unknowns in the order of CHOLMOD's METIS analysis of the whole system matrix
+    (nodes and CEM electrode unknowns).  The analysis is kept for the system, so the
+    model's first CHOLMOD factorisation (:func:`with_fill_order` asks for METIS at once)
+    reuses it, and the ordering costs nothing beyond that analysis.  The first forward
+    solve of a model that carries the ordering hands it to MKL PARDISO with the electrode
+    unknowns ordered last, so the analysis skips the reordering.  Results do not depend on
+    it.  Measured (PARDISO factor entries): 1.26 M on the LIDC forward model as with
+    CHOLMOD's nesdis of the node block alone (1.48 M against 1.45 M on the extruded thorax),
+    where nesdis cost ~0.2 s on top of the METIS analysis.
 
     Parameters
     ----------
@@ -319,14 +331,23 @@ def fill_order(model: ForwardModel) -> np.ndarray:
     ModelError
         If the model's system cannot be built (see :class:`CemSystem`).
     """
+    if not HAVE_CHOLMOD:
+        raise SolverError("fill_order needs scikit-sparse (pip install scikit-sparse)")
     sys = cem_system(model)
     n_free = model.n_nodes - 1  # the reduced unknowns: nodes without the ground, then CEM
-    nodes = sp.csc_matrix((np.ones(sys.indices.size), sys.indices, sys.indptr))[:n_free, :n_free]
-    # nesdis rather than plain METIS: a little less fill (1.45 M against 1.48 M entries on
-    # the extruded thorax) and PARDISO's factorisation + half solves 5-7 % faster
-    # (interleaved runs, extruded thorax and Visible Human thorax)
-    order = sys.keep[fill_ordering(nodes, ordering="nesdis")]
-    return np.append(order, model.gnd_node)
+    sym = sys.symbolic.symbolic
+    if sym is None or sym.method != "cholmod" or sym.ordering != "metis":
+        # the analysis needs the pattern alone: unit conductivity (real parts if the
+        # contact impedances are complex)
+        a = sys.matrix(np.ones(model.n_elems))
+        real = not np.iscomplexobj(a.data)
+        if not real:
+            a = sp.csc_matrix((a.data.real, a.indices, a.indptr), shape=a.shape)
+        sym = _metis_analysis(sys, a)
+        if real and sys.symbolic.symbolic is None:
+            sys.recent["metis_analysis"] = sym  # for the first CHOLMOD factorisation
+    p = sym.permutation
+    return np.append(sys.keep[p[p < n_free]], model.gnd_node)
 
 
 def with_fill_order(model: ForwardModel) -> ForwardModel:
@@ -621,7 +642,7 @@ def forward(
             a = sys.matrix_from_upper(upper)
             if sys.recent.pop("one_shot", False) and real and HAVE_CHOLMOD:
                 # refactorised after a one-shot: straight to the reusable METIS analysis
-                sys.symbolic.symbolic = analyze(a, ordering="metis")
+                sys.symbolic.symbolic = _metis_analysis(sys, a)
             f = factorize(a, cache=sys.symbolic)
             _keep_factor(sys, sigma, cem_data, f)
             method = f.method

@@ -115,6 +115,20 @@ class SymbolicFactor:
     _impl: Any = field(default=None, repr=False)
     ordering: str = "metis"
 
+    @property
+    def permutation(self) -> np.ndarray:
+        """The fill-reducing ordering (``P`` of ``L L^T = P A P^T``: the unknowns in
+        elimination order); CHOLMOD analyses only.
+
+        Raises
+        ------
+        SolverError
+            For a SuperLU analysis, which orders at factorisation time.
+        """
+        if self.method != "cholmod":
+            raise SolverError("a SuperLU analysis has no ordering before factorisation")
+        return np.asarray(self._impl.P(), dtype=np.int64)
+
     def matches(self, a: sp.spmatrix) -> bool:
         """Whether ``a`` (CSC) has exactly the analysed sparsity pattern."""
         if not (sp.issparse(a) and a.format == "csc"):

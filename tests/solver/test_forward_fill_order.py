@@ -4,6 +4,7 @@ PARDISO user ordering + forward half solve it is used with (solver.pardiso)."""
 from __future__ import annotations
 
 import logging
+import sys
 
 import numpy as np
 import pytest
@@ -180,3 +181,33 @@ def test_model_with_fill_order_is_analysed_once_with_metis():
     assert cem_system(m).symbolic.symbolic is sym
     want, _ = solve_fields(box_ring_model(), sig, m.stim_matrix)  # AMD, then METIS
     assert _rel(v, want) <= 1e-10
+
+
+@needs_cholmod
+def test_fill_order_is_the_metis_analysis_that_the_first_factorisation_reuses(monkeypatch):
+    forward_mod = sys.modules["solver.forward"]
+    calls = []
+    analyze = forward_mod.analyze
+
+    def spy(a, **kw):
+        calls.append(kw.get("ordering"))
+        return analyze(a, **kw)
+
+    monkeypatch.setattr(forward_mod, "analyze", spy)
+    m = with_fill_order(box_ring_model())
+    assert calls == ["metis"]
+    sys_ = cem_system(m)
+    order = m.extra[FILL_ORDER_KEY]
+    # the stored node order is that analysis's order of the node unknowns
+    p = sys_.recent["metis_analysis"].permutation
+    assert np.array_equal(order[:-1], sys_.keep[p[p < m.n_nodes - 1]])
+    sig = _sigma(m)
+    v, _ = solve_fields(m, sig, m.stim_matrix)
+    assert calls == ["metis"], "the first factorisation analysed the pattern again"
+    assert sys_.symbolic.symbolic.ordering == "metis"
+    assert "metis_analysis" not in sys_.recent
+    want, _ = solve_fields(box_ring_model(), sig, m.stim_matrix)
+    assert _rel(v, want) <= 1e-10
+    # computed again on a factorised system, the ordering reuses its METIS analysis
+    assert np.array_equal(fill_order(m), order)
+    assert calls == ["metis"]
