@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -103,25 +104,24 @@ def _separated(lam: np.ndarray) -> np.ndarray:
     return np.any(_max4(lam) <= _EPS, axis=1)
 
 
-def _bfs_pairs(xf, gc, hc, nb, seeds) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(fine, coarse, lambda) for pairs not separated by a coarse plane, grown from seeds.
+def _bfs_pairs(xf, gc, hc, nb, seeds) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Yield (fine, coarse, lambda) for pairs not separated by a coarse plane, grown from
+    seeds, one breadth-first level at a time.
 
     From an overlapping pair the search only steps across coarse faces whose plane the
     fine tetrahedron crosses: a neighbour behind a face plane the fine tetrahedron does
     not cross can only touch it in that plane (zero volume) or be reached another way.
+    Each level is used as it comes (no concatenated copy of every pair's ``lambda``).
     """
     n_c = gc.shape[0]
     f = np.flatnonzero(seeds >= 0)
     c = seeds[f]
     visited = np.sort(f * n_c + c)
-    out_f, out_c, out_l = [], [], []
     while f.size:
         lam = _lam(xf[f], gc[c], hc[c])
         ok = ~_separated(lam)
         f, c, lam = f[ok], c[ok], lam[ok]
-        out_f.append(f)
-        out_c.append(c)
-        out_l.append(lam)
+        yield f, c, lam
         cross = (_min4(lam) < -_EPS) & (nb[c] >= 0)  # (p, 4) faces to step over
         pi, fj = np.nonzero(cross)
         key = sorted_unique(f[pi] * n_c + nb[c[pi], fj])
@@ -130,7 +130,6 @@ def _bfs_pairs(xf, gc, hc, nb, seeds) -> tuple[np.ndarray, np.ndarray, np.ndarra
         # two sorted runs: the stable sort (timsort) merges them in linear time
         visited = np.sort(np.concatenate([visited, new]), kind="stable")
         f, c = new // n_c, new % n_c
-    return np.concatenate(out_f), np.concatenate(out_c), np.concatenate(out_l)
 
 
 def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarray]:
@@ -254,16 +253,16 @@ def tet_intersection_fractions(
     seeds = _locate(xf.mean(axis=1), xc.mean(axis=1), gc, hc, nb)
     t1 = time.perf_counter()
     # Fine elements in chunks bound the memory of the pair arrays (~1 kB per pair).
-    parts, seen_keys = [], []
+    parts = [(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))]
+    seen_keys = [np.zeros(0, np.int64)]
     n_pairs = 0
     for lo in range(0, m_f, _CHUNK):
         s_chunk = np.full(m_f, -1, dtype=np.int64)
         s_chunk[lo : lo + _CHUNK] = seeds[lo : lo + _CHUNK]
-        fi, ci, lam = _bfs_pairs(xf, gc, hc, nb, s_chunk)
-        parts.append(_pair_fractions(fi, ci, lam, xc, gf, hf))
-        seen_keys.append(fi * np.int64(m_c) + ci)
-        n_pairs += fi.size
-        del lam
+        for fi, ci, lam in _bfs_pairs(xf, gc, hc, nb, s_chunk):
+            parts.append(_pair_fractions(fi, ci, lam, xc, gf, hf))
+            seen_keys.append(fi * np.int64(m_c) + ci)
+            n_pairs += fi.size
     rows, cols, vals = (np.concatenate([p[i] for p in parts]) for i in range(3))
 
     # Fine elements not fully covered: compare against every overlapping bounding box.
