@@ -104,9 +104,9 @@ def _separated(lam: np.ndarray) -> np.ndarray:
     return np.any(_max4(lam) <= _EPS, axis=1)
 
 
-def _bfs_pairs(xf, gc, hc, nb, seeds) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Yield (fine, coarse, lambda) for pairs not separated by a coarse plane, grown from
-    seeds, one breadth-first level at a time.
+def _bfs_pairs(xf, gc, hc, nb, seeds) -> Iterator[tuple[np.ndarray, ...]]:
+    """Yield (fine, coarse, lambda, its :func:`_min4`) for pairs not separated by a coarse
+    plane, grown from seeds, one breadth-first level at a time.
 
     From an overlapping pair the search only steps across coarse faces whose plane the
     fine tetrahedron crosses: a neighbour behind a face plane the fine tetrahedron does
@@ -121,8 +121,9 @@ def _bfs_pairs(xf, gc, hc, nb, seeds) -> Iterator[tuple[np.ndarray, np.ndarray, 
         lam = _lam(xf[f], gc[c], hc[c])
         ok = ~_separated(lam)
         f, c, lam = f[ok], c[ok], lam[ok]
-        yield f, c, lam
-        cross = (_min4(lam) < -_EPS) & (nb[c] >= 0)  # (p, 4) faces to step over
+        low = _min4(lam)  # (p, 4) per plane, also for the pair fractions
+        yield f, c, lam, low
+        cross = (low < -_EPS) & (nb[c] >= 0)  # (p, 4) faces to step over
         pi, fj = np.nonzero(cross)
         key = sorted_unique(f[pi] * n_c + nb[c[pi], fj])
         pos = np.minimum(np.searchsorted(visited, key), visited.size - 1)
@@ -259,8 +260,8 @@ def tet_intersection_fractions(
     for lo in range(0, m_f, _CHUNK):
         s_chunk = np.full(m_f, -1, dtype=np.int64)
         s_chunk[lo : lo + _CHUNK] = seeds[lo : lo + _CHUNK]
-        for fi, ci, lam in _bfs_pairs(xf, gc, hc, nb, s_chunk):
-            parts.append(_pair_fractions(fi, ci, lam, xc, gf, hf))
+        for fi, ci, lam, low in _bfs_pairs(xf, gc, hc, nb, s_chunk):
+            parts.append(_pair_fractions(fi, ci, lam, xc, gf, hf, low))
             seen_keys.append(fi * np.int64(m_c) + ci)
             n_pairs += fi.size
     rows, cols, vals = (np.concatenate([p[i] for p in parts]) for i in range(3))
@@ -295,9 +296,10 @@ def tet_intersection_fractions(
     return c2f
 
 
-def _pair_fractions(fi, ci, lam, xc, gf, hf):
-    """(rows, cols, fractions) for candidate pairs with fine vertices ``lam``."""
-    full = np.all(_min4(lam) >= -_EPS, axis=1)
+def _pair_fractions(fi, ci, lam, xc, gf, hf, low=None):
+    """(rows, cols, fractions) for candidate pairs with fine vertices ``lam`` (``low``:
+    their :func:`_min4`, if known)."""
+    full = np.all((_min4(lam) if low is None else low) >= -_EPS, axis=1)
     part = np.flatnonzero(~full)
     frac = clipped_fractions(lam[part]) if part.size else np.zeros(0)
     nz = frac > 0
