@@ -430,16 +430,26 @@ def _set_camera(pl, layers: list[Layer], view: View, size: tuple[int, int]) -> N
     pl.camera.parallel_scale = 1.04 * max(half_h, half_w * size[1] / size[0], 1e-9)
 
 
+def _same_layers(a: list[Layer], b: list[Layer]) -> bool:
+    """The same layer objects, in the same order (layers are frozen)."""
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))
+
+
 def _render_pyvista(scenes: list[tuple[list[Layer], View]], size: tuple[int, int]):
     out = []
     try:
         # one plotter (one OpenGL context) for all views: contexts are costly
         with off_screen_plotter(size) as pl:
+            shown: list[Layer] = []
             for layers, view in scenes:
-                # clear_actors keeps the light kit (clear() would remove the lights too)
-                pl.renderer.clear_actors()
-                pl.renderer.RemoveAllViewProps()
-                _add_layers(pl, layers)
+                # the same layers from another camera: their actors (and the geometry VTK
+                # uploaded for them) are kept, only the camera moves
+                if not _same_layers(layers, shown):
+                    # clear_actors keeps the light kit (clear() would remove the lights too)
+                    pl.renderer.clear_actors()
+                    pl.renderer.RemoveAllViewProps()
+                    _add_layers(pl, layers)
+                    shown = list(layers)
                 _set_camera(pl, layers, view, size)
                 # the one render of this view (a no-op before the first screenshot, which
                 # renders itself; later screenshots would return the previous picture)

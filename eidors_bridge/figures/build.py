@@ -290,6 +290,9 @@ def _build_figures(
     fwd = inputs.fwd_model
     if fm is None or fwd is None:
         return figs
+    # every 3D figure draws the forward mesh (the model is made from it: the same nodes,
+    # tets, regions and electrode faces), so that they share one MeshData and what it
+    # computes once (boundary owners, electrode frames)
     if "forward_mesh" in wanted:
         _attempt(
             figs,
@@ -320,7 +323,7 @@ def _build_figures(
             f"Drive ({drive[0] + 1}, {drive[1] + 1}), pick-up "
             f"({pickup[0] + 1}, {pickup[1] + 1}), homogeneous 1 S/m (paper Fig. 8).",
             lambda: F.plot_sensitivity(
-                fwd, sens, work / "sensitivity.png", drive=drive, pickup=pickup,
+                fm, sens, work / "sensitivity.png", drive=drive, pickup=pickup,
                 unit="V m^-3/(S/m)",
             ),
         )  # fmt: skip
@@ -332,7 +335,7 @@ def _build_figures(
             f"Streamlines from electrode {src + 1} to {snk + 1}, "
             f"lungs at {LUNG_SIGMA} S/m in 1 S/m (paper Fig. 9c, d).",
             lambda: F.plot_current_streamlines(
-                fwd, j, work / "current_density.png", source=src, sink=snk, ct=ct
+                fm, j, work / "current_density.png", source=src, sink=snk, ct=ct
             ),
         )
     if "quality" in wanted:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -505,14 +506,13 @@ def test_time_series_png_and_gif(tmp_path, thorax):
 
 
 def test_failed_write_leaves_nothing(tmp_path, monkeypatch):
-    from PIL import Image
+    written = Path.write_bytes
 
-    def broken(self, fname, *args, **kw):
-        with open(fname, "wb") as fh:
-            fh.write(b"\x89PNG partial")
+    def broken(self, data):
+        written(self, data[:12])  # a partial PNG, then the disk is full
         raise OSError("disk full")
 
-    monkeypatch.setattr(Image.Image, "save", broken)
+    monkeypatch.setattr(Path, "write_bytes", broken)
     lam = np.logspace(-3, 0, 5)
     with pytest.raises(OSError, match="disk full"):
         plot_lcurve(1 + lam, 1 / lam, lam, 2, tmp_path / "l.png")
