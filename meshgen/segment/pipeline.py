@@ -51,6 +51,7 @@ from meshgen.segment.morph import (
     CONN6,
     component_sizes,
     cross_morph,
+    mask_box,
     refine_band,
     upsample_xy,
 )
@@ -657,12 +658,19 @@ def _label_volume(volume: Volume, fine: _FineMasks, bone: np.ndarray) -> Volume:
         Labels of :mod:`meshgen.labels`, ``meta["kind"] == "labels"``.
     """
     body = fine.body
-    out = np.zeros(body.shape, dtype=np.uint8)
-    out[body] = L.SOFT_TISSUE
-    out[bone & body] = L.BONE
-    out[fine.right & body] = L.RIGHT_LUNG
-    out[fine.left & body] = L.LEFT_LUNG
-    out[fine.airway & body] = L.AIRWAY
+    # the body's bytes copied are its soft tissue (label 1): no masked write of every voxel
+    out = body.astype(np.uint8)
+    if L.SOFT_TISSUE != 1:
+        out *= np.uint8(L.SOFT_TISSUE)
+    for mask, value in (
+        (bone, L.BONE),
+        (fine.right, L.RIGHT_LUNG),
+        (fine.left, L.LEFT_LUNG),
+        (fine.airway, L.AIRWAY),
+    ):
+        box = mask_box(mask)  # each class written on its own box only
+        if box is not None:
+            out[box][mask[box] & body[box]] = value
     return Volume(out, volume.affine.copy(), {**volume.meta, "kind": "labels"})
 
 

@@ -132,3 +132,25 @@ def test_cross_morph_is_ndimage_with_the_cross(fill):
                 np.testing.assert_array_equal(
                     cross_morph(m, erode=erode, axes=axes), op(m, structure=structure)
                 )
+
+
+def test_label_volume_on_boxes_is_the_masked_writes_in_order():
+    rng = np.random.default_rng(5)
+    shape = (40, 36, 12)
+    body, bone, right, left, airway = (rng.random(shape) < p for p in (0.8, 0.2, 0.3, 0.3, 0.1))
+    right[:, :10] = False  # classes on boxes smaller than the grid, one of them empty
+    left[25:] = False
+    want = np.zeros(shape, dtype=np.uint8)
+    want[body] = 1
+    for mask, value in ((bone, 4), (right, 2), (left, 3), (airway, 5)):
+        want[mask & body] = value
+    ct = make_phantom(spacing_mm=8.0).ct
+    fine = pipeline._FineMasks(body, right, left, airway)
+    got = pipeline._label_volume(ct, fine, bone).data
+    np.testing.assert_array_equal(got, want)
+    no_airway = pipeline._FineMasks(body, right, left, np.zeros(shape, dtype=bool))
+    want = np.zeros(shape, dtype=np.uint8)
+    want[body] = 1
+    for mask, value in ((bone, 4), (right, 2), (left, 3)):
+        want[mask & body] = value
+    np.testing.assert_array_equal(pipeline._label_volume(ct, no_airway, bone).data, want)
