@@ -503,6 +503,16 @@ def bench_orderings(name: str, fwd: ForwardModel, repeat: int) -> None:
             (f"CHOLMOD {o}", lambda o=o: fill_ordering(nodes, ordering=o))
             for o in ("amd", "metis", "nesdis")
         ]
+        whole = sys_.matrix(np.ones(fwd.n_elems))
+
+        def from_whole_system() -> np.ndarray:
+            p = analyze(whole, ordering="metis").permutation
+            return p[p < n_free]
+
+        # what fill_order stores: the analysis is the one the first factorisation reuses
+        methods.append(
+            ("CHOLMOD METIS analysis of the whole system (fill_order)", from_whole_system)
+        )
     for label, order_fn in methods:
         t_o, order = best(order_fn, repeat)
         c_o = best_cpu(order_fn, repeat)
