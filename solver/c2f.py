@@ -140,9 +140,9 @@ def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarra
     coarse box; each fine box is tested against the coarse boxes sharing a cell with it
     (a sweep along x alone tested every coarse box in an x slab, most of the mesh for a
     skin of fine tetrahedra). Boxes that touch share a cell, so the test stays inclusive.
-    Pairs come sorted by fine id (in ``fine_ids`` order), then by the coarse boxes' lower
-    x (stable), as the sweep gave them. Used only for the fine tetrahedra near the
-    coarse boundary.
+    Pairs come in the order of the cells (unsorted: the caller's map does not depend on
+    it; sorting them as the old sweep gave them took a third of this function). Used only
+    for the fine tetrahedra near the coarse boundary.
     """
     fine_ids = np.asarray(fine_ids, dtype=np.int64)
     if fine_ids.size == 0 or lo_c.shape[0] == 0:
@@ -199,11 +199,7 @@ def _bbox_pairs(lo_f, hi_f, lo_c, hi_c, fine_ids) -> tuple[np.ndarray, np.ndarra
     # both boxes cover), which spares a unique() of about 10 candidates per pair.
     ok = linear(index(lo)) == fkey[cell_of]
     q, c = q[ok], c[ok]
-    f = fine_ids[q]
-    rank = np.empty(lo_c.shape[0], dtype=np.int64)
-    rank[np.argsort(lo_c[:, 0], kind="stable")] = np.arange(lo_c.shape[0])
-    keep = np.lexsort((rank[c], q))
-    return f[keep], c[keep]
+    return fine_ids[q], c
 
 
 def tet_intersection_fractions(
