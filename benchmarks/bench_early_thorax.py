@@ -3,8 +3,9 @@
 Run ``python benchmarks/bench_early_thorax.py [--ct PATH] [--repeat N]``. On the full LIDC CT
 (``build``'s default sizes, rings at 0.40 / 0.60) it times, alternately ``N`` times each, the
 build's first stage (:func:`eidors_bridge.pipeline.build.read_and_segment`: the thorax mask
-forked at ``os.nice`` 10 as soon as the segmentation's body is final) and the same read and
-segmentation without it (:func:`meshgen.thorax.load_labels`), each followed by the meshes
+forked as soon as the segmentation's body is final, at the caller's priority as ``build``
+does and at ``os.nice`` 10) and the same read and segmentation without it
+(:func:`meshgen.thorax.load_labels`), each followed by the meshes
 stage up to the moment all its masks are smoothed (the first implicit surface), where the
 build without the early mask smooths the thorax beside the organs. Prints wall and CPU
 seconds (this process and its reaped children) of the stage and up to that moment, the
@@ -14,6 +15,7 @@ median of each, and the load average (compare the two in one run on a busy machi
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import sys
@@ -57,8 +59,18 @@ def _without_early(ct: Path, options):
     return replace(source, thorax_mask=None)
 
 
-def _one(ct: Path, options, early: bool) -> tuple[float, float, float, float]:
+#: The variants timed: name and the early child's niceness (None: no early mask).
+VARIANTS = (("without", None), ("early, nice 0", 0), ("early, nice 10", 10))
+
+
+def _one(ct: Path, options, niceness: int | None) -> tuple[float, float, float, float]:
+    # read_and_segment's own start_thorax_mask, at the niceness asked for
+    pipeline_build = sys.modules[read_and_segment.__module__]
+    pipeline_build.start_thorax_mask = functools.partial(
+        extract.start_thorax_mask, niceness=niceness or 0
+    )
     t0, c0 = time.perf_counter(), cpu_seconds()
+    early = niceness is not None
     source = read_and_segment(ct, options) if early else _without_early(ct, options)
     t1, c1 = time.perf_counter(), cpu_seconds()
     try:
@@ -67,6 +79,13 @@ def _one(ct: Path, options, early: bool) -> tuple[float, float, float, float]:
         pass
     t2, c2 = time.perf_counter(), cpu_seconds()
     return t1 - t0, c1 - c0, t2 - t0, c2 - c0
+
+
+def _row(r) -> str:
+    return (
+        f"read+segment {r[0]:5.2f} s wall {r[1]:5.2f} s CPU | "
+        f"to masks smoothed {r[2]:5.2f} s wall {r[3]:5.2f} s CPU"
+    )
 
 
 def main() -> int:
@@ -82,23 +101,15 @@ def main() -> int:
     extract.ImplicitSurface = _stop  # this process only: the phase ends there
     print(f"{args.ct.name}: read + segment, then the meshes stage up to its masks smoothed")
     print(f"load before: {load()}")
-    rows: dict[bool, list[tuple[float, float, float, float]]] = {True: [], False: []}
+    rows: dict[str, list[tuple[float, ...]]] = {name: [] for name, _ in VARIANTS}
     for _ in range(args.repeat):
-        for early in (False, True):
-            rows[early].append(r := _one(args.ct, options, early))
-            name = "early thorax mask" if early else "without         "
-            print(
-                f"  {name}: read+segment {r[0]:5.2f} s wall {r[1]:5.2f} s CPU | "
-                f"to masks smoothed {r[2]:5.2f} s wall {r[3]:5.2f} s CPU"
-            )
+        for name, niceness in VARIANTS:
+            rows[name].append(r := _one(args.ct, options, niceness))
+            print(f"  {name:15s}: {_row(r)}")
     print("median:")
-    for early in (False, True):
-        cols = [statistics.median(c) for c in zip(*rows[early], strict=True)]
-        name = "early thorax mask" if early else "without         "
-        print(
-            f"  {name}: read+segment {cols[0]:5.2f} s wall {cols[1]:5.2f} s CPU | "
-            f"to masks smoothed {cols[2]:5.2f} s wall {cols[3]:5.2f} s CPU"
-        )
+    for name, _ in VARIANTS:
+        medians = [statistics.median(c) for c in zip(*rows[name], strict=True)]
+        print(f"  {name:15s}: {_row(medians)}")
     print(f"load after: {load()}")
     return 0
 

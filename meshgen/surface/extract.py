@@ -635,7 +635,7 @@ class ThoraxMaskJob:
 
 
 def start_thorax_mask(
-    labels: Volume, sizes: str | MeshSizes = "default", *, niceness: int = 10
+    labels: Volume, sizes: str | MeshSizes = "default", *, niceness: int = 0
 ) -> ThoraxMaskJob:
     """Start the thorax's smoothed mask as :func:`extract_surfaces` makes it, from the body
     alone, e.g. in a segmentation as soon as the body is final.
@@ -647,9 +647,11 @@ def start_thorax_mask(
     sizes : str or MeshSizes
         The sizes :func:`extract_surfaces` will be called with.
     niceness : int
-        ``os.nice`` increment of the child: it fills the core the caller's work (and its
-        other children, e.g. the bone's) leave idle rather than slowing them; it is needed
-        only once the organ masks are made.
+        ``os.nice`` increment of the child (0: the caller's priority). A niced child only
+        fills the core the caller and its other children leave idle, but is starved while
+        two others run (the organ masks beside a figure child) and may then finish last,
+        alone on the machine; at 0 every process shares the cores and none idles
+        (``benchmarks/bench_early_thorax.py`` times both).
 
     Returns
     -------
