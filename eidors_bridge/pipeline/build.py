@@ -9,10 +9,12 @@ the command line prints :func:`build_report`.
 
 Where a child can be forked (:func:`meshgen.childproc.can_fork`), the models stage runs
 beside three kinds of children: the exact coarse-to-fine map (from the moment both meshes
-exist), the model figures and the files that need no inverse model (both from the moment
-the forward model exists); the parent meanwhile makes the models, the figure fields, the
-simulated lungs and the hyperparameter, sharing one CEM system and its factorisations
-between them (:func:`solver.forward.cem_system`).
+exist), the files that need no inverse model (from the moment the forward model exists)
+and the figure server, forked at the very start (:mod:`eidors_bridge.figures.background`:
+it warms up while the CT is read and segmented, draws the segmentation figure during the
+meshing and the model figures, with their own fields, from the forward model on); the
+parent meanwhile makes the models, the simulated lungs and the hyperparameter, sharing
+one CEM system and its factorisations between them (:func:`solver.forward.cem_system`).
 """
 
 from __future__ import annotations
