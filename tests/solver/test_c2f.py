@@ -10,7 +10,7 @@ from solver import ModelError, coarse2fine
 from solver import c2f as c2f_mod
 from solver.assembly import elem_volumes
 from solver.c2f import tet_intersection_fractions
-from solver.clip import _cut, positive_fraction
+from solver.clip import _cut, clipped_fractions, positive_fraction
 from solver.examples import grid_mesh
 from solver.model import ForwardModel
 
@@ -128,3 +128,25 @@ def test_chunked_search_gives_the_same_matrix(monkeypatch):
     monkeypatch.setattr(c2f_mod, "_CHUNK", 37)
     chunked = tet_intersection_fractions(fn, fe, cn, ce)
     assert abs(whole - chunked).max() < 1e-15 and whole.nnz == chunked.nnz
+
+
+def test_clipped_fractions_are_symmetric_in_the_two_tetrahedra():
+    """vol(T & S) seen from either side: vol(T) clip(T in S) == vol(S) clip(S in T).
+
+    Pairs of random overlapping tetrahedra exercise every number of cutting planes (1-4)
+    and every inside/outside vertex pattern of the plane-major clipper.
+    """
+    rng = np.random.default_rng(3)
+    n = 4000
+    t = rng.normal(size=(n, 4, 3))
+    s = rng.normal(size=(n, 4, 3)) * 0.8 + rng.normal(size=(n, 1, 3)) * 0.5
+    fn = t.reshape(-1, 3)
+    cn = s.reshape(-1, 3)
+    elems = np.arange(4 * n).reshape(n, 4)
+    gt, ht, vt = c2f_mod._barycentric_maps(fn, elems)
+    gs, hs, vs = c2f_mod._barycentric_maps(cn, elems)
+    lam = c2f_mod._lam(t, gs, hs)  # T's vertices in S's coordinates
+    mu = c2f_mod._lam(s, gt, ht)
+    a, b = vt * clipped_fractions(lam), vs * clipped_fractions(mu)
+    assert np.count_nonzero(a > 0) > n // 4
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * vt.max())

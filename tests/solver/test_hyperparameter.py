@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver import InverseModel, ModelError, forward
+from solver import InverseModel, ModelError, forward, regularised
 from solver.examples import box_ring_model
 from solver.hyperparameter import lcurve_corner, select_hyperparameter
 from solver.inverse import reconstruct
+from solver.linearise import prepare_linearisation
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +131,17 @@ def test_no_change_is_flagged_not_nan(setup, method):
     m, vh, _, _ = setup
     c = select_hyperparameter(InverseModel(m, prior="noser"), vh, vh.copy(), method=method)
     assert c.at_range_limit and np.isfinite(c.hp) and np.all(np.isfinite(c.curvature))
+
+
+def test_prepared_linearisation_gives_the_same_choice(setup):
+    """The build's ahead-of-time pieces (factorisation, pattern basis) change nothing."""
+    m, vh, vi, noise = setup
+    regularised._BASES.clear()
+    plain = select_hyperparameter(InverseModel(m, prior="laplace"), vh, vi + 1e-3 * noise)
+    regularised._BASES.clear()
+    fresh = m.with_()  # the same CEM system, a new model (no cached linearisation)
+    prepare_linearisation(fresh)
+    assert len(regularised._BASES) == 1  # the pattern basis is made ahead
+    ahead = select_hyperparameter(InverseModel(fresh, prior="laplace"), vh, vi + 1e-3 * noise)
+    assert ahead.hp == plain.hp
+    np.testing.assert_allclose(ahead.curvature, plain.curvature, rtol=1e-10, atol=1e-14)
