@@ -101,7 +101,9 @@ def _min4(lam: np.ndarray) -> np.ndarray:
 
 def _separated(lam: np.ndarray) -> np.ndarray:
     """True where one plane has every vertex on or behind it (zero-volume overlap)."""
-    return np.any(_max4(lam) <= _EPS, axis=1)
+    out = _max4(lam) <= _EPS
+    # column by column: np.any over the short axis is several times slower
+    return (out[:, 0] | out[:, 1]) | (out[:, 2] | out[:, 3])
 
 
 def _bfs_pairs(xf, gc, hc, nb, seeds) -> Iterator[tuple[np.ndarray, ...]]:
@@ -295,7 +297,8 @@ def tet_intersection_fractions(
 def _pair_fractions(fi, ci, lam, xc, gf, hf, low=None):
     """(rows, cols, fractions) for candidate pairs with fine vertices ``lam`` (``low``:
     their :func:`_min4`, if known)."""
-    full = np.all((_min4(lam) if low is None else low) >= -_EPS, axis=1)
+    inside = (_min4(lam) if low is None else low) >= -_EPS
+    full = (inside[:, 0] & inside[:, 1]) & (inside[:, 2] & inside[:, 3])
     part = np.flatnonzero(~full)
     frac = clipped_fractions(lam[part]) if part.size else np.zeros(0)
     nz = frac > 0
