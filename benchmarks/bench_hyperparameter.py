@@ -55,14 +55,17 @@ from solver.hyperparameter import select_hyperparameter
 import solver.linearise as L
 inv = pickle.load(open(sys.argv[1], "rb"))
 fm, rec = inv.fwd_model, inv.rec_model
+# as in a build: the dual model derived from the forward model, sharing its CEM system
+base = fm.with_(coarse2fine=None)
+inv = inv.with_(fwd_model=base.with_(coarse2fine=fm.coarse2fine))
 clock = [(time.perf_counter(), time.process_time())]
 def tick():
     clock.append((time.perf_counter(), time.process_time()))
 c2f = tet_intersection_fractions(fm.nodes, fm.elems, rec.nodes, rec.elems); tick()
 sp.save_npz(sys.argv[3], sp.csr_matrix(c2f))
-sim = simulate_lungs(fm.with_(coarse2fine=None)); tick()
+sim = simulate_lungs(base); tick()
 if hasattr(L, "prepare_linearisation"):
-    L.prepare_linearisation(fm.with_(coarse2fine=None), inv.jacobian_bkgnd)
+    L.prepare_linearisation(base, inv.jacobian_bkgnd)
 tick()
 lin = L.linearise(inv); tick()
 lin.system("measurement"); tick()
@@ -107,6 +110,7 @@ def main() -> int:
     ap.add_argument("--preset", default=None, help="default: coarse for the phantom")
     ap.add_argument("--rev", default=BEFORE, help="older revision to compare with")
     ap.add_argument("--method", default="lcurve", choices=("lcurve", "gcv"))
+    ap.add_argument("--model", type=Path, default=None, help="a pickled InverseModel to use")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -116,7 +120,11 @@ def main() -> int:
         argv += ["--preset", args.preset or "coarse"] if args.ct is None or args.preset else []
         argv += ["--ring-z", "0.40", "0.60"] if args.ct is not None else []
         t0 = time.perf_counter()
-        inv = build_models(args.ct, options_from_args(build_parser().parse_args(argv))).inv_model
+        if args.model is not None:  # an inverse model pickled before (no build)
+            inv = pickle.loads(args.model.read_bytes())
+        else:
+            opts = options_from_args(build_parser().parse_args(argv))
+            inv = build_models(args.ct, opts).inv_model
         name = "phantom" if args.ct is None else args.ct.name
         print(f"models ({name}, {args.preset or 'default'}) in {time.perf_counter() - t0:.1f} s: "
               f"{inv.fwd_model.n_elems:,} forward tets, {inv.rec_model.n_elems:,} inverse "
