@@ -635,7 +635,7 @@ class ThoraxMaskJob:
 
 
 def start_thorax_mask(
-    labels: Volume, sizes: str | MeshSizes = "default", *, niceness: int = 0
+    labels: Volume, sizes: str | MeshSizes = "default", *, niceness: int = 10
 ) -> ThoraxMaskJob:
     """Start the thorax's smoothed mask as :func:`extract_surfaces` makes it, from the body
     alone, e.g. in a segmentation as soon as the body is final.
@@ -647,10 +647,11 @@ def start_thorax_mask(
     sizes : str or MeshSizes
         The sizes :func:`extract_surfaces` will be called with.
     niceness : int
-        ``os.nice`` increment of the child (0: the caller's priority). A niced child only
-        fills the core the caller and its other children leave idle, but is starved while
-        two others run (the organ masks beside a figure child) and may then finish last,
-        alone on the machine; at 0 every process shares the cores and none idles
+        ``os.nice`` increment of the child (0: the caller's priority). Niced, it fills the
+        core the segmentation and its bone child leave idle without slowing them; on a
+        machine busy with other work it is starved instead and can finish last. LIDC
+        build at load 1.4-2.3: 29.0 / 27.2 s at 10 against 32.6 / 27.7 s at 0; at load
+        6 the masks were ready after 22.9 s at 10, 17.1 s at 0
         (``benchmarks/bench_early_thorax.py`` times both).
 
     Returns
