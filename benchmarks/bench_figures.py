@@ -49,16 +49,18 @@ def as_built(b, out: Path) -> float:
     c1 = time.process_time()
     server.segmentation(b.source.ct, b.source.labels)
     c2 = time.process_time()
-    server.models(replace(figure_inputs(b, segmentation=False), ct=None))
+    fields = figure_fields(b)  # in the parent, as the build does
     c3 = time.process_time()
+    server.models(replace(figure_inputs(b, segmentation=False), ct=None), fields)
+    c4 = time.process_time()
     rows = server.result()
     wall = time.perf_counter() - t0
     print(
         f"  figure server: {server.cpu_seconds:6.2f} s CPU, {server.seconds:6.1f} s wall working "
         f"({server.backend}), {len(rows)} figure(s), done {wall:.1f} s after its start"
     )
-    print(f"  parent: start {c1 - c0:.3f} s, segmentation job {c2 - c1:.3f} s, model job "
-          f"{c3 - c2:.3f} s CPU")  # fmt: skip
+    print(f"  parent: start {c1 - c0:.3f} s, segmentation job {c2 - c1:.3f} s, fields "
+          f"{c3 - c2:.3f} s, model job {c4 - c3:.3f} s CPU")  # fmt: skip
     print("  server CPU by part: " + ", ".join(f"{k} {v:.2f} s" for k, v in server.job_cpu.items()))
     return server.cpu_seconds
 

@@ -8,9 +8,10 @@ probe). It then renders each job as soon as the parent sends it:
 :meth:`FigureServer.segmentation` once the labels exist (the CT and the labels; the
 server keeps the CT for the slice under the streamlines) and :meth:`FigureServer.models`
 once the forward model exists (the forward mesh, the model and the quality reports, a few
-MB; the server solves the sensitivity and current fields itself, on its own CEM system,
-:func:`~eidors_bridge.figures.build.model_fields`). :meth:`FigureServer.result` collects
-the ``(title, file, caption)`` rows.
+MB, and the sensitivity and current fields the parent solved,
+:func:`~eidors_bridge.figures.build.model_fields`: CHOLMOD's numeric factorisation hangs
+in a process forked after its parent factorised, as in a second build of one process).
+:meth:`FigureServer.result` collects the ``(title, file, caption)`` rows.
 
 A job's arrays go through an anonymous memory file (``memfd``) whose descriptor is passed
 over the socket: the parent copies them once and never waits for the server, however
@@ -46,7 +47,7 @@ from typing import Any
 from threadpoolctl import threadpool_limits
 
 from eidors_bridge.figures._scene import plotter_session, warm_up
-from eidors_bridge.figures.build import FigureInputs, model_fields, render_figures
+from eidors_bridge.figures.build import FigureFields, FigureInputs, render_figures
 from meshgen.childproc import die_with_parent
 
 __all__ = ["FigureServer", "start_figure_server"]
@@ -62,7 +63,7 @@ def _write_all(fd: int, data: memoryview) -> None:
         data = data[os.write(fd, data) :]
 
 
-def _job_file(inputs: FigureInputs) -> tuple[bytes, list[int], int | None]:
+def _job_file(inputs: object) -> tuple[bytes, list[int], int | None]:
     """Pickle ``inputs`` with its arrays out of band, written to a new memory file.
 
     Returns the pickle, the arrays' byte counts and the file's descriptor (``None`` when
@@ -85,7 +86,7 @@ def _job_file(inputs: FigureInputs) -> tuple[bytes, list[int], int | None]:
     return head, sizes, fd
 
 
-def _read_job(conn, head: bytes, sizes: list[int]) -> FigureInputs:
+def _read_job(conn, head: bytes, sizes: list[int]) -> Any:
     """The inputs :func:`_job_file` sent: arrays mapped from the memory file (private
     copy-on-write pages: writable, nothing copied until written)."""
     if not sizes:
@@ -112,8 +113,8 @@ def _serve(conn, parent_pid: int, work: Path, failed: str) -> None:  # pragma: n
     c0 = time.process_time()
     busy = 0.0  # wall seconds of work, not of waiting for jobs
     try:
-        # one core is ours: threaded BLAS (the fields' factorisations) would only contend
-        # with the parent, and threads the fork left behind in a pool are not ours to use
+        # one core is ours: threaded BLAS would only contend with the parent, and threads
+        # the fork left behind in a pool are not ours to use
         threadpool_limits(limits=1)
         with plotter_session():
             t0, c1 = time.perf_counter(), time.process_time()
@@ -130,27 +131,21 @@ def _serve(conn, parent_pid: int, work: Path, failed: str) -> None:  # pragma: n
                 _, kind, head, sizes = msg
                 warnings: list[str] = []
                 try:
-                    inputs = _read_job(conn, head, sizes)
+                    inputs, fields = _read_job(conn, head, sizes)
                     if kind == "segmentation":
                         ct = inputs.ct  # kept for the slice under the streamlines
                     elif inputs.ct is None:
                         inputs = replace(inputs, ct=ct)
-                    fields, only = None, None
-                    if inputs.fwd_model is not None:
-                        try:
-                            fields = model_fields(inputs.fwd_model, inputs.n_ring)
-                            cpu["fields"] = time.process_time() - c1
-                        except Exception as exc:  # the other figures need no fields
-                            warnings.append(
-                                f"solving for the sensitivity and current figures failed: {exc}"
-                            )
-                            only = ("forward_mesh", "electrodes", "quality")
+                    # never solved here: CHOLMOD's numeric factorisation hangs in a process
+                    # forked after its parent factorised (its thread pools' locks)
+                    without = inputs.fwd_model is not None and fields is None
+                    only = ("forward_mesh", "electrodes", "quality") if without else None
                     rows = render_figures(inputs, work, fields=fields, only=only)
                 except Exception as exc:
                     rows = []
                     warnings.append(f"{kind} figures skipped: {type(exc).__name__}: {exc}")
                 busy += time.perf_counter() - t0
-                cpu[kind] = time.process_time() - c1 - cpu.get("fields", 0.0)
+                cpu[kind] = time.process_time() - c1
                 conn.send(("rows", kind, rows, warnings, cpu))
         conn.send(("done", busy, time.process_time() - c0))
     finally:
@@ -171,16 +166,16 @@ class FigureServer:
         its waiting for them.
     cpu_seconds : float or None
         The CPU time it took, all its threads (OpenGL software rendering runs several):
-        warm-up, fields and every figure.
+        warm-up and every figure.
     job_cpu : dict of str to float
-        CPU seconds of its ``"warm-up"``, of each job done (``"segmentation"``,
-        ``"models"``) and of the ``"fields"`` of the model job.
+        CPU seconds of its ``"warm-up"`` and of each job done (``"segmentation"``,
+        ``"models"``).
     """
 
     def __init__(self, work: str | os.PathLike, failed: str = "") -> None:
         self._work = Path(work)
         self._owner = os.getpid()  # a later fork's copy of this object must not close it
-        self._sent: list[tuple[str, FigureInputs]] = []
+        self._sent: list[tuple[str, tuple[FigureInputs, FigureFields | None]]] = []
         self._rows: dict[str, list[tuple[str, str, str]]] = {}
         self._restarted = bool(failed)
         self.backend: str | None = None
@@ -204,19 +199,21 @@ class FigureServer:
     def segmentation(self, ct, labels) -> None:
         """Send the segmentation figure's job: the CT and label :class:`~meshgen.types.Volume`
         (copied now: later changes in this process do not reach the picture)."""
-        self._send("segmentation", FigureInputs(ct=ct, labels=labels))
+        self._send("segmentation", (FigureInputs(ct=ct, labels=labels), None))
 
-    def models(self, inputs: FigureInputs) -> None:
+    def models(self, inputs: FigureInputs, fields: FigureFields | None) -> None:
         """Send the model figures' job (``inputs`` without labels; its ``ct`` may be
-        ``None``: the server uses the segmentation job's)."""
-        self._send("models", inputs)
+        ``None``: the server uses the segmentation job's) with the fields of
+        :func:`~eidors_bridge.figures.build.model_fields` solved here (``None``: the
+        sensitivity and current figures are left out)."""
+        self._send("models", (inputs, fields))
 
-    def _send(self, kind: str, inputs: FigureInputs) -> None:
+    def _send(self, kind: str, inputs: tuple[FigureInputs, FigureFields | None]) -> None:
         self._sent.append((kind, inputs))
         if not self._post(kind, inputs):
             self._restart()
 
-    def _post(self, kind: str, inputs: FigureInputs) -> bool:
+    def _post(self, kind: str, inputs: tuple[FigureInputs, FigureFields | None]) -> bool:
         """Send one job; ``False`` when the server is gone."""
         head, sizes, fd = _job_file(inputs)
         try:

@@ -12,9 +12,9 @@ beside three kinds of children: the exact coarse-to-fine map (from the moment bo
 exist), the files that need no inverse model (from the moment the forward model exists)
 and the figure server, forked at the very start (:mod:`eidors_bridge.figures.background`:
 it warms up while the CT is read and segmented, draws the segmentation figure during the
-meshing and the model figures, with their own fields, from the forward model on); the
-parent meanwhile makes the models, the simulated lungs and the hyperparameter, sharing
-one CEM system and its factorisations between them (:func:`solver.forward.cem_system`).
+meshing and the model figures from the forward model on); the parent meanwhile makes the
+models, the figure fields, the simulated lungs and the hyperparameter, sharing one CEM
+system and its factorisations between them (:func:`solver.forward.cem_system`).
 """
 
 from __future__ import annotations
@@ -34,7 +34,13 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 from eidors_bridge.figures.background import FigureServer, start_figure_server
-from eidors_bridge.figures.build import FIGURE_TITLES, build_figures, figure_inputs
+from eidors_bridge.figures.build import (
+    FIGURE_TITLES,
+    FigureFields,
+    build_figures,
+    figure_fields,
+    figure_inputs,
+)
 from eidors_bridge.mat.matfile import write_mat
 from eidors_bridge.pipeline.inverse2d import slab_dual
 from eidors_bridge.pipeline.models import BuildOptions, BuiltModels
@@ -584,9 +590,11 @@ def build(
             # computed once, here: for the quality figure and quality.json
             quality.update(mesh_quality(so_far.meshed))
             if server is not None:
-                # the server has the CT of the segmentation job already
+                # the server has the CT of the segmentation job already; the fields are
+                # solved here (the server cannot factorise, figures.background), sharing
+                # their two factorisations with the simulated lungs
                 inputs = figure_inputs(replace(so_far, quality=dict(quality)), segmentation=False)
-                server.models(replace(inputs, ct=None))
+                server.models(replace(inputs, ct=None), _figure_fields(so_far))
                 # the server renders on the second core from now on: threaded BLAS in here
                 # would only contend with it (OpenBLAS threads spin on a busy core)
                 limits.append(threadpool_limits(limits=1))
@@ -632,6 +640,16 @@ def build(
     )
     log.debug("%s", build_report(built, out))
     return built
+
+
+def _figure_fields(b: BuiltModels) -> FigureFields | None:
+    """:func:`~eidors_bridge.figures.build.figure_fields` of ``b``; ``None`` (a warning)
+    if solving failed: pictures are never fatal to a build."""
+    try:
+        return figure_fields(b)
+    except Exception as exc:
+        log.warning("solving for the sensitivity and current figures failed: %s", exc)
+        return None
 
 
 def _stage_times(timings: dict[str, float]) -> str:

@@ -36,7 +36,6 @@ def _rows(inputs, work, *, fields=None, only=None):
 def fake(monkeypatch):
     """Replace what the server calls (the fork copies the patched module)."""
     monkeypatch.setattr(background, "warm_up", lambda failed="": "matplotlib" if failed else "gl")
-    monkeypatch.setattr(background, "model_fields", lambda fwd, n_ring: f"F{n_ring}")
 
     def use(**fns):
         for name, fn in fns.items():
@@ -52,7 +51,7 @@ def test_the_jobs_arrive_whole_and_the_models_use_the_segmentation_ct(fake, tmp_
     ct, labels = _volume(1), _volume(2, np.uint8)
     server.segmentation(ct, labels)
     ct.data[...] = 0  # sent already: the picture keeps what was sent
-    server.models(FigureInputs(fwd_model="model", n_ring=16))
+    server.models(FigureInputs(fwd_model="model", n_ring=16), "F16")
     rows = server.result()
     want_ct = _digest(_volume(1))
     assert rows == [
@@ -65,18 +64,12 @@ def test_the_jobs_arrive_whole_and_the_models_use_the_segmentation_ct(fake, tmp_
     assert not server._proc.is_alive()
 
 
-def _fail_fields(fwd, n_ring):
-    raise ValueError("singular")
-
-
-def test_failing_fields_cost_only_their_two_figures(fake, tmp_path, caplog):
-    caplog.set_level(logging.WARNING)
-    fake(render_figures=_rows, model_fields=_fail_fields)
+def test_missing_fields_cost_only_their_two_figures(fake, tmp_path):
+    fake(render_figures=_rows)
     server = background.start_figure_server(tmp_path)
-    server.models(FigureInputs(fwd_model="model", n_ring=16))
+    server.models(FigureInputs(fwd_model="model", n_ring=16), None)
     (row,) = server.result()
     assert row[2].endswith("only ('forward_mesh', 'electrodes', 'quality')")
-    assert "sensitivity and current figures failed: singular" in caplog.text
 
 
 def _crash_in_warm_up(failed=""):
@@ -95,7 +88,7 @@ def test_a_server_dying_before_its_first_picture_is_started_again_with_matplotli
     if when == "before the first job":
         server._proc.join()  # dead when the job is sent
     server.segmentation(_volume(1), _volume(2, np.uint8))
-    server.models(FigureInputs(fwd_model="model", n_ring=8))
+    server.models(FigureInputs(fwd_model="model", n_ring=8), "F8")
     rows = server.result()
     assert [r[2].split(", ")[-2] for r in rows] == ["fields None", "fields F8"]
     assert server.backend == "matplotlib"
@@ -113,7 +106,7 @@ def test_a_server_dying_later_costs_only_the_pictures_not_yet_drawn(fake, tmp_pa
     fake(render_figures=_crash_on_models)
     server = background.start_figure_server(tmp_path)
     server.segmentation(_volume(1), _volume(2, np.uint8))
-    server.models(FigureInputs(fwd_model="model", n_ring=8))
+    server.models(FigureInputs(fwd_model="model", n_ring=8), "F8")
     rows = server.result()
     assert len(rows) == 1 and "labels uint8" in rows[0][2]
     assert "rendering process died (exit code 4)" in caplog.text
