@@ -1,7 +1,7 @@
 """Where ``thoraxmesh build`` spends its time, per stage, with the figures in parallel or not.
 
 Run ``python benchmarks/bench_build_stages.py [--ct PATH] [--profile N] [--regions LIST]
-[--parallel-only]``. Builds the full
+[--parallel-only] [--repeat N]``. Builds the full
 LIDC CT (2 x 16 electrodes at 0.40 / 0.60, with figures) twice in this process: as
 ``thoraxmesh build`` does (the figures render in child processes while the meshes and the
 inverse model are made, :mod:`eidors_bridge.figures.background`) and with the figures drawn
@@ -13,7 +13,9 @@ busy machine), and checks that both runs made the same forward mesh (node and te
 hash of nodes and elements). ``--profile N`` adds the N functions with the most own time
 of the parallel run (cProfile; the figure children are not in it). ``--regions`` is
 ``build``'s option (default ``lungs``); ``--parallel-only`` makes only the first build, as
-``thoraxmesh build`` runs, and prints its forward mesh's regions and quality.
+``thoraxmesh build`` runs, and prints its forward mesh's regions and quality; ``--repeat N``
+makes that build N times in a row and prints each run's table and the median wall and CPU
+seconds (one build's wall time varies by a few seconds between runs on the same machine).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import io
 import json
 import os
 import pstats
+import statistics
 import sys
 import tempfile
 import time
@@ -83,7 +86,10 @@ def main() -> int:
     ap.add_argument("--profile", type=int, default=0, metavar="N")
     ap.add_argument("--regions", default="lungs")
     ap.add_argument("--parallel-only", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
     if not args.ct.exists():
         print(f"no CT at {args.ct}")
         return 1
@@ -96,21 +102,33 @@ def main() -> int:
     )
     hashes = {}
     with tempfile.TemporaryDirectory(prefix="bench-build-stages-") as tmp:
-        print(f"parallel figures (thoraxmesh build): start, {load()}")
+        walls, cpus = [], []
         prof = cProfile.Profile() if args.profile else None
-        t0 = time.perf_counter()
-        if prof:
-            prof.enable()
-        b = build(args.ct, Path(tmp) / "parallel", options, progress=False)
-        if prof:
-            prof.disable()
-        wall = time.perf_counter() - t0
-        cpu = json.loads((Path(tmp) / "parallel" / "build.json").read_text())["cpu_s"]
-        print("\n".join(table("parallel figures", b.timings, wall, cpu)))
-        print(f"  end, {load()}")
+        for run in range(args.repeat):
+            print(f"parallel figures (thoraxmesh build): start, {load()}")
+            on = prof if run == 0 else None  # the first run is profiled
+            out = Path(tmp) / f"parallel-{run}"
+            t0 = time.perf_counter()
+            if on:
+                on.enable()
+            b = build(args.ct, out, options, progress=False)
+            if on:
+                on.disable()
+            wall = time.perf_counter() - t0
+            cpu = json.loads((out / "build.json").read_text())["cpu_s"]
+            walls.append(wall)
+            cpus.append(sum(cpu.values()))
+            print("\n".join(table("parallel figures", b.timings, wall, cpu)))
+            print(f"  end, {load()}")
+        if args.repeat > 1:
+            runs = ", ".join(f"{w:.1f}" for w in walls)
+            print(
+                f"{args.repeat} builds: wall {runs} s; median {statistics.median(walls):.1f} s "
+                f"wall, {statistics.median(cpus):.1f} s CPU"
+            )
         hashes["parallel"] = (b.meshed.meshes.forward, mesh_hash(b.meshed.meshes.forward))
         if args.parallel_only:
-            quality = json.loads((Path(tmp) / "parallel" / "quality.json").read_text())
+            quality = json.loads((out / "quality.json").read_text())
             print_regions(quality)
             m, h = hashes["parallel"]
             print(f"forward mesh: {m.nodes.shape[0]:,} nodes, {m.elems.shape[0]:,} tets, hash {h}")
