@@ -3,24 +3,22 @@
 Run ``python benchmarks/bench_early_thorax.py [--ct PATH] [--repeat N]``. On the full LIDC CT
 (``build``'s default sizes, rings at 0.40 / 0.60) it times, alternately ``N`` times each, the
 build's first stage (:func:`eidors_bridge.pipeline.build.read_and_segment`: the thorax mask
-forked as soon as the segmentation's body is final, at the caller's priority as ``build``
-does and at ``os.nice`` 10) and the same read and segmentation without it
-(:func:`meshgen.thorax.load_labels`), each followed by the meshes
-stage up to the moment all its masks are smoothed (the first implicit surface), where the
-build without the early mask smooths the thorax beside the organs. Prints wall and CPU
-seconds (this process and its reaped children) of the stage and up to that moment, the
-median of each, and the load average (compare the two in one run on a busy machine).
+forked as soon as the segmentation's body is final, at ``os.nice`` 10 as ``build`` does and at
+the caller's priority) and the same stage without it (``early_niceness=None``), each followed
+by the meshes stage up to the moment all its masks are smoothed (the first implicit
+surface), where the build without the early mask smooths the thorax beside the organs.
+Prints wall and CPU seconds (this process and its reaped children) of the stage and up to
+that moment, the median of each, and the load average (compare the two in one run on a
+busy machine).
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 import statistics
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from _common import DATA_DIR, load, run_recorded
@@ -29,10 +27,7 @@ from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.pipeline.build import mesh_and_electrodes, read_and_segment
 from eidors_bridge.pipeline.progress import cpu_seconds
-from meshgen.electrodes.layout import layout_references
-from meshgen.segment.landmarks import segmentation_landmarks
 from meshgen.surface import extract
-from meshgen.thorax import load_labels
 
 CT = DATA_DIR / "ct" / "lidc_chest_ct.nii.gz"
 
@@ -45,33 +40,13 @@ def _stop(*args, **kwargs):
     raise _MasksDone
 
 
-def _without_early(ct: Path, options):
-    source = load_labels(
-        ct,
-        kind=options.input_kind,
-        spacing=options.spacing,
-        allow_implausible=options.allow_implausible,
-        ct_path=options.ct_path,
-    )
-    layout = options.resolved_layout()
-    landmarks = segmentation_landmarks(source.labels, layout_references(layout), ct=source.ct)
-    source.info["landmarks_mm"] = landmarks
-    return replace(source, thorax_mask=None)
-
-
 #: The variants timed: name and the early child's niceness (None: no early mask).
 VARIANTS = (("without", None), ("early, nice 0", 0), ("early, nice 10", 10))
 
 
 def _one(ct: Path, options, niceness: int | None) -> tuple[float, float, float, float]:
-    # read_and_segment's own start_thorax_mask, at the niceness asked for
-    pipeline_build = sys.modules[read_and_segment.__module__]
-    pipeline_build.start_thorax_mask = functools.partial(
-        extract.start_thorax_mask, niceness=niceness or 0
-    )
     t0, c0 = time.perf_counter(), cpu_seconds()
-    early = niceness is not None
-    source = read_and_segment(ct, options) if early else _without_early(ct, options)
+    source = read_and_segment(ct, options, early_niceness=niceness)
     t1, c1 = time.perf_counter(), cpu_seconds()
     try:
         mesh_and_electrodes(source, options)

@@ -105,7 +105,9 @@ STAGES = (
 )
 
 
-def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput:
+def read_and_segment(
+    ct: str | Path | None, options: BuildOptions, *, early_niceness: int | None = 10
+) -> LabelInput:
     """The build's first stage: the input read and segmented, with the landmark heights
     its ring specs may refer to in ``info["landmarks_mm"]``.
 
@@ -114,6 +116,10 @@ def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput
     ct : str, Path or None
         As for :func:`build_models`.
     options : BuildOptions
+    early_niceness : int or None
+        ``os.nice`` increment of the child that smooths the thorax mask meanwhile
+        (:func:`meshgen.surface.extract.start_thorax_mask`); ``None``: no early mask, the
+        meshes stage smooths it beside the organs.
 
     Returns
     -------
@@ -122,6 +128,10 @@ def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput
         the body was final (during the segmentation of a CT, else once the labels are read).
     """
     early: list[ThoraxMaskJob] = []
+
+    def start_early(body) -> None:
+        early.append(start_thorax_mask(body, options.sizes, niceness=early_niceness))
+
     source = load_labels(
         ct,
         kind=options.input_kind,
@@ -132,10 +142,10 @@ def read_and_segment(ct: str | Path | None, options: BuildOptions) -> LabelInput
         ct_path=options.ct_path,
         # the body is final before the lungs and bone are found: the thorax mask of the
         # meshes stage is smoothed meanwhile on the other core
-        on_body=lambda body: early.append(start_thorax_mask(body, options.sizes)),
+        on_body=None if early_niceness is None else start_early,
     )
-    if not early and np.asarray(source.labels.data).any():  # labels read: final at once
-        early.append(start_thorax_mask(source.labels, options.sizes))
+    if early_niceness is not None and not early and np.asarray(source.labels.data).any():
+        start_early(source.labels)  # labels read: final at once
     source = replace(source, thorax_mask=early[0] if early else None)
     # heights ring specs may refer to (--ring-z ics56, carina-70mm, rib5; build.json);
     # the rib-based ones are computed only when the layout names them
