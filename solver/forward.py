@@ -14,7 +14,6 @@ import logging
 import time
 import weakref
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -438,33 +437,23 @@ def _early_analysis(
 
 
 def _pardiso_electrode_voltages(
-    sys: CemSystem,
-    data: np.ndarray,
-    currents: np.ndarray,
-    perm: np.ndarray | None = None,
-    analysis: Future | None = None,
+    ps: pardiso.PardisoSystem, data: np.ndarray, currents: np.ndarray
 ) -> np.ndarray:
-    """CEM unknowns' voltages ``(A^-1)_EE I`` from one PARDISO factorisation.
+    """CEM unknowns' voltages ``(A^-1)_EE I`` from one numeric factorisation by ``ps``.
 
-    ``data`` are the (real) upper entries of the matrix.  Without ``perm``: PARDISO's own
-    ordering and the Schur complement ``S`` of the electrode unknowns
-    (``(A^-1)_EE = S^-1``).  With ``perm`` (electrode unknowns last): that ordering, no
-    reordering, and ``(A^-1)_EE = Y^T Y`` from the forward half of the solves for the
-    electrode columns of the identity (PARDISO cannot combine a user ordering with its
-    Schur complement).  ``analysis``: the :func:`_pardiso_analysis` of the same ``perm``,
-    already started (:func:`_early_analysis`).
+    ``ps`` is the :func:`_pardiso_analysis` of the system's pattern and ``data`` the
+    (real) upper entries of the matrix.  With PARDISO's own ordering ``ps`` returns the
+    Schur complement ``S`` of the electrode unknowns (``(A^-1)_EE = S^-1``).  With a user
+    ordering (electrode unknowns last) ``(A^-1)_EE = Y^T Y`` from the forward half of the
+    solves for the electrode columns of the identity (PARDISO cannot combine a user
+    ordering with its Schur complement).
     """
-    k = sys.n_cem
-    if analysis is not None:
-        ps = analysis.result()
-    else:
-        ps = _pardiso_analysis(sys.upper_indptr, sys.upper_indices, k, perm)
     if ps.schur:
         schur = ps.factorize(data)
         # S is SPD and small (one row per electrode)
         return sla.cho_solve(sla.cho_factor(schur, lower=True), np.asarray(currents))
     ps.factorize(data)
-    n = sys.n_reduced
+    n, k = ps.n, np.asarray(currents).shape[0]
     e = np.zeros((n, k), order="F")  # PARDISO's layout: no copy
     e[n - k + np.arange(k), np.arange(k)] = 1.0
     y = ps.solve_lower(e)
@@ -557,13 +546,15 @@ def forward(
     """Solve the complete-electrode-model forward problem for every current pattern.
 
     Repeated calls on the same model object reuse its conductivity-independent system
-    (gradients, sparsity pattern, electrode blocks) and the CHOLMOD symbolic analysis, so
-    only the numeric factorisation and the solves are paid again; that holds for new
-    contact impedances too (``z_contact``), which keep the sparsity pattern.  Simulating
-    many samples on one mesh is a loop of ``forward`` calls on one model object.  The
-    first call with MKL PARDISO installed factorises there; a model that stores a
-    fill-reducing ordering (:func:`with_fill_order`; ``thoraxmesh build`` writes one into
-    its model files) skips PARDISO's reordering, most of a one-shot solve's analysis.
+    (gradients, sparsity pattern, electrode blocks) and the symbolic analysis, so only the
+    numeric factorisation and the solves are paid again; that holds for new real contact
+    impedances too (``z_contact``), which keep the sparsity pattern.  Simulating many
+    samples on one mesh is a loop of ``forward`` calls on one model object.  With MKL
+    PARDISO installed, the first call analyses with PARDISO and later real-valued calls
+    refactorise with that analysis (complex values, ``node_voltages=True`` and reading
+    ``.node_voltages`` use CHOLMOD); a model that stores a fill-reducing ordering
+    (:func:`with_fill_order`; ``thoraxmesh build`` writes one into its model files) skips
+    PARDISO's reordering, most of a one-shot solve's analysis.
 
     Parameters
     ----------
@@ -634,10 +625,21 @@ def forward(
             # the Schur complement of the electrode unknowns, measured cheaper than
             # CHOLMOD's AMD analysis, its larger factor and the half solves.
             analysis = early.get("analysis")
-            perm = None if analysis is not None else stored_ordering(model)
-            v_cem = _pardiso_electrode_voltages(sys, upper, currents, perm, analysis)
+            if analysis is not None:
+                ps = analysis.result()
+            else:
+                ps = _pardiso_analysis(
+                    sys.upper_indptr, sys.upper_indices, k, stored_ordering(model)
+                )
+            v_cem = _pardiso_electrode_voltages(ps, upper, currents)
             f, method = None, "pardiso"
             sys.recent["one_shot"] = True
+            sys.recent["pardiso"] = ps
+        elif real and (ps := sys.recent.get("pardiso")) is not None and pardiso.available():
+            # Later solves of a pattern PARDISO has analysed: its numeric factorisation
+            # alone, measured ~2x faster than CHOLMOD's with its METIS analysis kept.
+            v_cem = _pardiso_electrode_voltages(ps, upper, currents)
+            f, method = None, "pardiso, analysis kept"
         else:
             a = sys.matrix_from_upper(upper)
             if sys.recent.pop("one_shot", False) and real and HAVE_CHOLMOD:

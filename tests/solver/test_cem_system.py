@@ -13,6 +13,7 @@ from solver.cem import CemSystem
 from solver.examples import box_ring_model, cube_resistor
 from solver.forward import (
     _early_analysis,
+    _pardiso_analysis,
     _pardiso_electrode_voltages,
     stored_ordering,
     with_fill_order,
@@ -112,10 +113,11 @@ def test_early_analysis_gives_the_same_bits(stored):
     ps = box["analysis"].result()
     assert (ps.schur == 0) == stored
     data = sys.upper_data(sigma)
-    early = _pardiso_electrode_voltages(sys, data, m.stim_matrix, None, box["analysis"])
+    early = _pardiso_electrode_voltages(ps, data, m.stim_matrix)
     from_scratch = forward(m.with_(), sigma)  # the public path, its own early analysis
     perm = stored_ordering(m) if stored else None
-    late = _pardiso_electrode_voltages(sys, data, m.stim_matrix, perm)
+    late_ps = _pardiso_analysis(sys.upper_indptr, sys.upper_indices, sys.n_cem, perm)
+    late = _pardiso_electrode_voltages(late_ps, data, m.stim_matrix)
     assert np.array_equal(early, late)
     assert np.array_equal(from_scratch.cem_voltages, late)
 

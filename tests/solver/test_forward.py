@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import importlib
 import pickle
 
@@ -317,6 +318,38 @@ def test_first_solve_backends_agree(one_shot, monkeypatch):
         assert cem_system(fresh).symbolic.symbolic is sym  # one-shot only once
     else:
         assert cem_system(fresh).recent["factor"] is not None
+
+
+def test_later_solves_refactorise_with_the_kept_pardiso_analysis(monkeypatch):
+    # after a PARDISO one-shot, new conductivities on the same model pay PARDISO's numeric
+    # factorisation alone: no second analysis, and the bits of a fresh model's one-shot
+    if not pardiso.available():
+        pytest.skip("MKL PARDISO not installed")
+    m = box_ring_model()
+    rng = np.random.default_rng(11)
+    s1, s2 = (rng.uniform(0.5, 2.0, m.n_elems) for _ in range(2))
+    model = m.with_()
+    forward(model, s1)
+    ps = cem_system(model).recent["pardiso"]
+    made = []
+    init = pardiso.PardisoSystem.__init__
+
+    def counting(self, *a, **kw):
+        made.append(1)
+        init(self, *a, **kw)
+
+    monkeypatch.setattr(pardiso.PardisoSystem, "__init__", counting)
+    got = forward(model, s2)
+    assert made == [] and cem_system(model).recent["pardiso"] is ps
+    fresh = m.with_(electrodes=[copy.copy(e) for e in m.electrodes])  # a system of its own
+    assert np.array_equal(got.meas, forward(fresh, s2).meas)
+    assert len(made) == 1  # the fresh model's own analysis
+    v, _ = solve_fields(m, s2, m.stim_matrix)
+    assert _rel(got.meas, forward(m.with_(), s2, node_voltages=True).meas) < 1e-12
+    assert _rel(got.node_voltages, v[: m.n_nodes]) < 1e-12
+    # complex contact impedances need a complex factorisation: not PARDISO's real one
+    z = forward(model, s2, z_contact=0.02 + 0.01j)
+    assert np.iscomplexobj(z.meas) and len(made) == 1
 
 
 @pytest.mark.skipif(not HAVE_CHOLMOD, reason="needs scikit-sparse")
