@@ -14,8 +14,9 @@ hash of nodes and elements). ``--profile N`` adds the N functions with the most 
 of the parallel run (cProfile; the figure children are not in it). ``--regions`` is
 ``build``'s option (default ``lungs``); ``--parallel-only`` makes only the first build, as
 ``thoraxmesh build`` runs, and prints its forward mesh's regions and quality; ``--repeat N``
-makes that build N times in a row and prints each run's table and the median wall and CPU
-seconds (one build's wall time varies by a few seconds between runs on the same machine).
+makes that build N times in a row and prints each run's table, the median wall and CPU
+seconds and each build's forward mesh hash (one build's wall time varies by a few seconds
+between runs on the same machine).
 """
 
 from __future__ import annotations
@@ -102,7 +103,7 @@ def main() -> int:
     )
     hashes = {}
     with tempfile.TemporaryDirectory(prefix="bench-build-stages-") as tmp:
-        walls, cpus = [], []
+        walls, cpus, run_hashes = [], [], []
         prof = cProfile.Profile() if args.profile else None
         for run in range(args.repeat):
             print(f"parallel figures (thoraxmesh build): start, {load()}")
@@ -118,6 +119,7 @@ def main() -> int:
             cpu = json.loads((out / "build.json").read_text())["cpu_s"]
             walls.append(wall)
             cpus.append(sum(cpu.values()))
+            run_hashes.append(mesh_hash(b.meshed.meshes.forward))
             print("\n".join(table("parallel figures", b.timings, wall, cpu)))
             print(f"  end, {load()}")
         if args.repeat > 1:
@@ -126,6 +128,7 @@ def main() -> int:
                 f"{args.repeat} builds: wall {runs} s; median {statistics.median(walls):.1f} s "
                 f"wall, {statistics.median(cpus):.1f} s CPU"
             )
+            print(f"  forward mesh hash of each build: {', '.join(run_hashes)}")
         hashes["parallel"] = (b.meshed.meshes.forward, mesh_hash(b.meshed.meshes.forward))
         if args.parallel_only:
             quality = json.loads((out / "quality.json").read_text())

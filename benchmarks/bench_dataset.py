@@ -164,10 +164,11 @@ def _per_sample(model: Path, n: int = 8) -> None:
             w = t_mat + t_fac + t_sol
             whole = f"({w:.1f}) | ({1e3 / w:.1f})"
         print(f"| {label} | {t_an:.2f} | {t_fac:.1f} | {t_sol:.1f} | {whole} |")
-    forward(fwd, sigmas[0])  # forward's own cache: its analysis, then METIS
+    forward(fwd, sigmas[0])  # forward's own cache: its analysis (PARDISO's with MKL)
     forward(fwd, sigmas[1])
     w = _cpu_ms(lambda s: forward(fwd, s).meas, sigmas)
-    print(f"| solver.forward(...).meas (its own CHOLMOD path) | | | | {w:.1f} | {1e3 / w:.1f} |")
+    how = "its analysis kept" if pardiso.available() else "CHOLMOD"
+    print(f"| solver.forward(...).meas ({how}) | | | | {w:.1f} | {1e3 / w:.1f} |")
     print("(in brackets: matrix + factor + solves, the sum of the columns)")
     w = time.perf_counter()
     c = time.process_time()
