@@ -60,7 +60,7 @@ def _seg_dist(
     """Distance (mm) of grid points to the segment a-b."""
     a = np.asarray(a, float)
     d = np.asarray(b, float) - a
-    t = ((px - a[0]) * d[0] + (py - a[1]) * d[1] + (pz - a[2]) * d[2]) / float(d @ d)
+    t = ((px - a[0]) * d[0] + (py - a[1]) * d[1] + (pz - a[2]) * d[2]) / float(np.sum(d * d))
     t = np.clip(t, 0.0, 1.0)
     return np.sqrt(
         (px - a[0] - t * d[0]) ** 2 + (py - a[1] - t * d[1]) ** 2 + (pz - a[2] - t * d[2]) ** 2

@@ -15,11 +15,65 @@ import numpy as np
 
 from solver.assembly import elem_volumes
 
-__all__ = ["ML", "MM", "TetMesh", "TriSurface", "Volume"]
+__all__ = ["ML", "MM", "TetMesh", "TriSurface", "Volume", "affine_rows", "transform_points"]
 
 #: Metres per millimetre (volume grids) and cubic metres per millilitre (mesh volumes).
 MM = 1e-3
 ML = 1e-6
+
+
+def affine_rows(
+    points: np.ndarray, matrix: np.ndarray, shift: np.ndarray | None = None
+) -> np.ndarray:
+    """``(points @ matrix.T + shift).T`` without BLAS: points (n, d) mapped, as (k, n).
+
+    Each output row is ``p[:, 0] * m[a, 0] + p[:, 1] * m[a, 1] + ...`` (then ``+ shift[a]``),
+    one rounded multiply and add at a time in that order.  A BLAS product rounds as its
+    kernel does: OpenBLAS's gemv and gemm kernels fuse multiplies and adds on CPUs with
+    FMA, and the electrode charts made by ``@`` gave the phantom another forward mesh on
+    an AMD EPYC than with the kernels without FMA.  So every point map that decides where
+    a mesh vertex goes uses this, and a mesh is the same on any CPU.  It is also faster
+    for n x 3 points: OpenBLAS spends about 4 times as long starting and syncing its
+    threads as computing.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, d)
+    matrix : ndarray of shape (k, d)
+    shift : ndarray of shape (k,), optional
+
+    Returns
+    -------
+    ndarray of float64, shape (k, n), C-contiguous (what ``map_coordinates`` reads)
+
+    Examples
+    --------
+    >>> affine_rows(np.array([[1.0, 2.0, 3.0]]), np.eye(3)[::-1], np.array([0.5, 0, 0]))
+    array([[3.5],
+           [2. ],
+           [1. ]])
+    """
+    p = np.asarray(points, dtype=np.float64)
+    m = np.asarray(matrix, dtype=np.float64)
+    out = np.empty((m.shape[0], p.shape[0]))
+    for a in range(m.shape[0]):  # a few output coordinates, each a whole-array expression
+        row = out[a]
+        np.multiply(p[:, 0], m[a, 0], out=row)
+        for j in range(1, m.shape[1]):
+            row += p[:, j] * m[a, j]
+        if shift is not None:
+            row += shift[a]
+    return out
+
+
+def transform_points(
+    points: np.ndarray, matrix: np.ndarray, shift: np.ndarray | None = None
+) -> np.ndarray:
+    """``points @ matrix.T + shift`` as :func:`affine_rows` computes it, shape (n, k).
+
+    For a vector ``v`` of shape (d,), ``transform_points(p, v[None])[:, 0]`` is ``p @ v``.
+    """
+    return affine_rows(points, matrix, shift).T
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +120,8 @@ class Volume:
     def index_to_ras(self, ijk: np.ndarray) -> np.ndarray:
         """Map voxel indices ``(..., 3)`` (float allowed) to RAS millimetres."""
         ijk = np.asarray(ijk, dtype=np.float64)
-        return ijk @ self.affine[:3, :3].T + self.affine[:3, 3]
+        flat = ijk.reshape(-1, 3)
+        return transform_points(flat, self.affine[:3, :3], self.affine[:3, 3]).reshape(ijk.shape)
 
     def with_data(self, data: np.ndarray, **meta: Any) -> Volume:
         """Same grid, other voxel values."""

@@ -126,7 +126,7 @@ def conforming_delaunay(
         stuck = []
         for i in np.flatnonzero(~have):  # loop over the few missing segments
             p, q = xy[segs.ends[i, 0]], xy[segs.ends[i, 1]]
-            mid, rad = 0.5 * (p + q), 0.5 * np.linalg.norm(q - p)
+            mid, rad = 0.5 * (p + q), 0.5 * float(np.hypot(*(q - p)))  # BLAS-free
             near = active & free & (np.linalg.norm(xy - mid, axis=1) < rad * (1 + 1e-9))
             if near.any():
                 active &= ~near
@@ -271,7 +271,7 @@ def refinement_points(
             if (
                 keep[i]
                 and keep[j]
-                and np.linalg.norm(cc[i] - cc[j]) < 0.5 * min(short[i], short[j])
+                and float(np.hypot(*(cc[i] - cc[j]))) < 0.5 * min(short[i], short[j])
             ):
                 keep[j] = False
     return cc[keep]

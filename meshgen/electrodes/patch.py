@@ -18,6 +18,7 @@ from meshgen.electrodes.layout import ElectrodeShape
 from meshgen.electrodes.tri2d import TriangleGrid
 from meshgen.errors import ElectrodeError
 from meshgen.surface.topology import vertex_sums
+from meshgen.types import transform_points
 from solver.topology import face_keys
 
 __all__ = [
@@ -33,7 +34,7 @@ __all__ = [
 
 def chart(x: np.ndarray, c: np.ndarray, t: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = x - c
-    uv = np.stack([d @ t, d @ b], axis=1)
+    uv = transform_points(d, np.stack([t, b]))  # not d @ t: the same bits on any CPU
     rho = np.linalg.norm(uv, axis=1)
     chord = np.linalg.norm(d, axis=1)
     scale = np.divide(chord, rho, out=np.ones_like(rho), where=rho > 0)

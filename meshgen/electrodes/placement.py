@@ -18,7 +18,7 @@ from meshgen.electrodes.geometry import closest_point_on_surface, face_normals
 from meshgen.electrodes.layout import ElectrodeShape, Layout, resolve_z
 from meshgen.electrodes.perimeter import perimeter_at, ring_centres
 from meshgen.errors import ElectrodeError
-from meshgen.types import TriSurface, Volume
+from meshgen.types import TriSurface, Volume, transform_points
 
 __all__ = [
     "ElectrodeSite",
@@ -145,7 +145,7 @@ def _convex_gap(p: np.ndarray, q: np.ndarray) -> float:
     for poly in (p, q):  # separating-axis test over both polygons' edge normals
         e = np.roll(poly, -1, axis=0) - poly
         nrm = np.stack([e[:, 1], -e[:, 0]], 1)
-        pp, qq = p @ nrm.T, q @ nrm.T
+        pp, qq = transform_points(p, nrm), transform_points(q, nrm)
         if np.any((pp.max(0) < qq.min(0)) | (qq.max(0) < pp.min(0))):
             return min(seg_dist(p, q), seg_dist(q, p))
     return -1.0
@@ -171,8 +171,8 @@ def check_overlaps(sites: Sequence[ElectrodeSite], min_gap: float = MIN_GAP) -> 
     for i, j in zip(ii, jj, strict=True):  # loop over close pairs only
         si, sj = sites[i], sites[j]
         frame = np.stack([si.tangent, si.bitangent])
-        pi = (_shape_polygon(si) - si.centre) @ frame.T
-        pj = (_shape_polygon(sj) - si.centre) @ frame.T
+        pi = transform_points(_shape_polygon(si) - si.centre, frame)
+        pj = transform_points(_shape_polygon(sj) - si.centre, frame)
         gap = _convex_gap(pi, pj)
         best = min(best, gap)
         if gap < min_gap:
@@ -408,7 +408,7 @@ def crop_face_electrodes(
     if c.size == 0:
         return []
     inv = np.linalg.inv(volume.affine)
-    ijk = c @ inv[:3, :3].T + inv[:3, 3]
+    ijk = transform_points(c, inv[:3, :3], inv[:3, 3])
     data = np.asarray(volume.data)
     shape = np.array(data.shape[:3])
     nz = shape[2]

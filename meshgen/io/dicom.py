@@ -23,7 +23,7 @@ from meshgen.io._orient import (
     to_closest_ras,
 )
 from meshgen.io._registry import register_format
-from meshgen.types import Volume
+from meshgen.types import Volume, transform_points
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +131,7 @@ def read(path: str | Path, spacing=None) -> Volume:
         if not np.allclose([float(v) for v in ds.ImageOrientationPatient], iop, atol=1e-4):
             raise CTReadError(f"{f}: ImageOrientationPatient differs from the first slice")
     pos = np.array([[float(v) for v in ds.ImagePositionPatient] for _, ds in entries])
-    depth = pos @ normal
+    depth = transform_points(pos, np.asarray(normal, dtype=np.float64)[None])[:, 0]
     order = np.argsort(depth, kind="stable")
     depth = depth[order]
     gaps = np.diff(depth)

@@ -40,7 +40,7 @@ from meshgen.segment.topology import mask_topology
 from meshgen.sizes import RESTORES_VOLUME, MeshSizes, get_sizes
 from meshgen.surface.carve import carve_balls
 from meshgen.surface.check import closest_distance, intersecting_pairs, winding_number
-from meshgen.surface.field import ImplicitSurface, SmoothedMask, affine_rows, smoothed_mask
+from meshgen.surface.field import ImplicitSurface, SmoothedMask, smoothed_mask
 from meshgen.surface.genus import GENUS_ZERO_REGIONS, check_genus, cut_handles
 from meshgen.surface.levels import keep_piece_volumes
 from meshgen.surface.remesh import remesh
@@ -53,7 +53,7 @@ from meshgen.surface.topology import (
     remove_unused_points,
     vertex_normals,
 )
-from meshgen.types import MM, TriSurface, Volume
+from meshgen.types import MM, TriSurface, Volume, affine_rows, transform_points
 
 __all__ = [
     "ThoraxMaskJob",
@@ -251,7 +251,7 @@ def _match_piece_volumes(points, faces, implicit, max_shift, name):
     vcomp[faces] = comp[:, None]
     m = implicit.primary
     idx = np.argwhere(m.values > 0.5).astype(np.float64)
-    x = idx @ m.affine[:3, :3].T + m.affine[:3, 3]
+    x = transform_points(idx, m.affine[:3, :3], m.affine[:3, 3])
     x = x[implicit.value(x) > 0]
     voxel = abs(float(np.linalg.det(m.affine[:3, :3])))
     _, near = cKDTree(points).query(x)

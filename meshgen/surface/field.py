@@ -24,42 +24,14 @@ from scipy.special import ndtr, ndtri
 from meshgen.errors import SegmentationError
 from meshgen.segment.morph import mask_box
 from meshgen.segment.topology import HandleRepair, fill_handles, keep_topology, mask_topology
-from meshgen.types import Volume
+from meshgen.types import Volume, affine_rows, transform_points
 
-__all__ = ["ImplicitSurface", "SmoothedMask", "affine_rows", "smoothed_mask", "trilinear"]
+__all__ = ["ImplicitSurface", "SmoothedMask", "smoothed_mask", "trilinear"]
 
 #: Fractions are clipped to [EPS, 1 - EPS] before Phi^-1, which bounds |d| to 4.75 sigma.
 _EPS = 1e-6
 #: Phi^-1 at the clipped ends.
 _NDTRI_LO, _NDTRI_HI = (float(x) for x in ndtri(np.array([_EPS, 1.0 - _EPS])))
-
-
-def affine_rows(points: np.ndarray, matrix: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    """``(points @ matrix.T + shift).T``: points (n, 3) mapped, returned as (3, n).
-
-    Row by row in numpy, the same sums in the same order as the BLAS product (the LIDC
-    meshes are bit for bit those of ``@``), without its threads: for n x 3 points OpenBLAS
-    spends about 4 times as long starting and syncing them as computing, more under load.
-
-    Parameters
-    ----------
-    points : ndarray of shape (n, 3)
-    matrix : ndarray of shape (3, 3)
-    shift : ndarray of shape (3,)
-
-    Returns
-    -------
-    ndarray of float64, shape (3, n), C-contiguous (what ``map_coordinates`` reads)
-    """
-    p = np.asarray(points, dtype=np.float64)
-    out = np.empty((3, p.shape[0]))
-    for a in range(3):
-        row = out[a]
-        np.multiply(p[:, 0], matrix[a, 0], out=row)
-        row += p[:, 1] * matrix[a, 1]
-        row += p[:, 2] * matrix[a, 2]
-        row += shift[a]
-    return out
 
 
 def trilinear(values: np.ndarray, ijk: np.ndarray) -> np.ndarray:
@@ -194,7 +166,7 @@ class SmoothedMask:
         lo = np.array([b.start for b in box], dtype=np.float64) - 1.0
         hi = np.array([b.stop - 1 for b in box], dtype=np.float64) + 1.0
         pts = lo + corners * (hi - lo)
-        ras = pts @ self.affine[:3, :3].T + self.affine[:3, 3]
+        ras = transform_points(pts, self.affine[:3, :3], self.affine[:3, 3])
         return ras.min(axis=0), ras.max(axis=0)
 
 

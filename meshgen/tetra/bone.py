@@ -31,7 +31,7 @@ from meshgen.errors import TetgenError
 from meshgen.surface.check import closest_distance, winding_number
 from meshgen.surface.extract import ThoraxSurfaces
 from meshgen.surface.field import ImplicitSurface
-from meshgen.types import ML, MM, TetMesh, TriSurface, Volume
+from meshgen.types import ML, MM, TetMesh, TriSurface, Volume, transform_points
 from solver.topology import face_adjacency
 
 __all__ = [
@@ -100,7 +100,7 @@ def bone_lattice(
     idx = np.argwhere(np.asarray(labels.data) == label)
     if idx.size == 0:
         return np.zeros((0, 3))
-    centres = idx @ labels.affine[:3, :3].T + labels.affine[:3, 3]
+    centres = transform_points(idx, labels.affine[:3, :3], labels.affine[:3, 3])
     # the lattice is anchored at the RAS origin: the same bone gives the same points
     lo = np.floor((centres.min(axis=0) - margin) / h) * h
     hi = centres.max(axis=0) + margin
@@ -161,7 +161,7 @@ def label_fractions(
         part = sel[start : start + _CHUNK]
         corners = mesh.nodes[mesh.elems[part]] / MM  # (m, 4, 3) mm
         x = np.einsum("sk,mkd->msd", _SAMPLES, corners).reshape(-1, 3)
-        ijk = np.rint(x @ inv[:3, :3].T + inv[:3, 3]).astype(np.int64)
+        ijk = np.rint(transform_points(x, inv[:3, :3], inv[:3, 3])).astype(np.int64)
         inside = np.all((ijk >= 0) & (ijk < shape), axis=1)
         hit = np.zeros(ijk.shape[0], dtype=bool)
         i = ijk[inside]
@@ -213,7 +213,7 @@ def assign_label_region(
     cand = np.flatnonzero(mesh.elem_regions == from_region)
     frac = label_fractions(mesh, labels, label, cand)
     vol = np.abs(mesh.volumes[cand])
-    target = float(np.dot(vol, frac))
+    target = float(np.sum(vol * frac))  # numpy's pairwise sum, not BLAS: any CPU
     if target <= 0:
         raise TetgenError(
             f"no tet of region {from_region} overlaps label {label}: nothing to assign"
@@ -236,7 +236,7 @@ def assign_label_region(
     )
     labels_ml = float(np.count_nonzero(np.asarray(labels.data) == label)) * labels.voxel_volume_ml
     mesh_ml = float(vol[order[:k]].sum()) / ML
-    overlap = float(np.dot(vol[order[:k]], frac[order[:k]])) / ML
+    overlap = float(np.sum(vol[order[:k]] * frac[order[:k]])) / ML
     stats = {
         "labels_ml": round(labels_ml, 3),
         "meshable_ml": round(target / ML, 3),
@@ -276,7 +276,7 @@ def region_dice(mesh: TetMesh, labels: Volume, region: int, label: int | None = 
     mesh_ml = float(vol.sum()) / ML
     if mesh_ml + labels_ml == 0:
         return 0.0
-    return 2.0 * float(np.dot(vol, frac)) / ML / (mesh_ml + labels_ml)
+    return 2.0 * float(np.sum(vol * frac)) / ML / (mesh_ml + labels_ml)
 
 
 def mesh_bone_lattice(surfaces: ThoraxSurfaces, labels: Volume, spacing: float) -> np.ndarray:

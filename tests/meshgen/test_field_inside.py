@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshgen.surface.field import ImplicitSurface, affine_rows, smoothed_mask
+from meshgen.surface.field import ImplicitSurface, smoothed_mask
 from meshgen.surface.genus import cut_handles
-from meshgen.types import Volume
+from meshgen.types import Volume, affine_rows
 
 
 def _oblique(spacing=(0.7, 0.7, 2.5), angle=0.3) -> np.ndarray:
