@@ -15,9 +15,10 @@ the inverse mesh in another beside the forward one): wall and CPU, and on its me
 evidence a changed mesh needs (dihedrals in band, aspect > 10, volumes against the labels,
 electrode area CV, lung genus). Each is run ``--repeat``
 times (the smallest CPU is printed) and every repeat must give the same skins and meshes
-(hashes; the LIDC forward / inverse meshes are b5d66dd66b950182 / 37e606975d56feb1 since the
-coarsening lost its valence flips and has 4 rounds, cc4b57de05ca0d13 / f8c692c787f4ca85
-before).
+(hashes; the LIDC forward / inverse meshes are d30376df5cd9f6d4 / 4118d7ce78597dbd on any
+BLAS kernels since the point maps are BLAS-free; b5d66dd66b950182 / 37e606975d56feb1 with an
+Intel Xeon's kernels before that, cc4b57de05ca0d13 / f8c692c787f4ca85 before the coarsening
+lost its valence flips).
 """
 
 from __future__ import annotations

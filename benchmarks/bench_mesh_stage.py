@@ -8,7 +8,7 @@ skin's electrodes imprinted and the inverse mesh made in forked children,
 :class:`meshgen.childproc.ForkedCall`) and with every step in the process itself. Prints
 wall and CPU seconds (this process and its children) per run with its sub-steps and the
 load average, and checks that both runs made the same forward and inverse meshes (hash of
-nodes and elements; the lungs-only LIDC forward mesh is b5d66dd66b950182).
+nodes and elements; the lungs-only LIDC forward mesh is d30376df5cd9f6d4).
 
 ``--surfaces-only`` runs just :func:`meshgen.surface.extract.extract_surfaces` (on the labels
 as the mesh stage cleans them), both ways, with its three logged steps (masks smoothed,
@@ -20,7 +20,7 @@ the other core idle: the region check and the label counts (against one ``np.bin
 the whole volume, what each of the three counts of the labels cost before), the check of
 the extracted surfaces (with its intersection test forked, as the build, and in one
 process), the forward and inverse mesh improvement on TetGen's meshes (hashes of the
-improved meshes: b5d66dd66b950182 / 37e606975d56feb1) and both meshes' quality reports.
+improved meshes: d30376df5cd9f6d4 / 4118d7ce78597dbd) and both meshes' quality reports.
 """
 
 from __future__ import annotations
