@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
 
 from meshgen.types import affine_rows, transform_points
 
@@ -30,8 +29,11 @@ print(meshes.forward.elems.shape[0], h.hexdigest())
 
 
 def _numpy_blas() -> str:
-    libs = [i for i in threadpool_info() if i.get("user_api") == "blas"]
-    return libs[0].get("internal_api", "") if libs else ""
+    """The BLAS numpy was built with (not the first BLAS loaded: MKL may be, for PARDISO)."""
+    try:
+        return str(np.__config__.CONFIG["Build Dependencies"]["blas"]["name"])
+    except (AttributeError, KeyError, TypeError):
+        return ""
 
 
 def test_transform_points_is_the_matrix_product():
@@ -57,7 +59,7 @@ def test_phantom_meshes_are_the_same_with_other_blas_kernels():
     # OpenBLAS picks its kernels by CPU (FMA or not); OPENBLAS_CORETYPE forces others.
     # Before the point maps were BLAS-free the phantom's forward mesh had 40,185 tets on an
     # AMD EPYC with its own kernels and 39,695 with the Nehalem ones.
-    if _numpy_blas() != "openblas":
+    if "openblas" not in _numpy_blas():
         pytest.skip("numpy is not linked to OpenBLAS: OPENBLAS_CORETYPE has no effect")
     out = []
     for core in (None, "Nehalem", "Sandybridge"):
