@@ -22,7 +22,9 @@ from pathlib import Path
 from _common import DATA_DIR, REPO, load, run_recorded
 
 _BUILD = """
-import hashlib, sys
+import sys
+sys.path.insert(0, sys.argv[2])
+from _common import mesh_hash
 from eidors_bridge.cli import build_parser
 from eidors_bridge.commands.build import options_from_args
 from eidors_bridge.pipeline.build import build_models
@@ -31,12 +33,8 @@ cli = ["build", "--phantom", "--preset", "coarse"] if ct is None else [
     "build", ct, "--ring-z", "0.40", "0.60", "--regions", "lungs"]
 args = build_parser().parse_args([*cli, "--out", "unused", "--hyperparameter", "0.03"])
 meshes = build_models(ct, options_from_args(args)).meshed.meshes
-out = []
-for m in (meshes.forward, meshes.inverse):
-    h = hashlib.sha256(m.nodes.tobytes())
-    h.update(m.elems.tobytes())
-    out += [str(m.elems.shape[0]), h.hexdigest()[:16]]
-print(" ".join(out))
+m, mi = meshes.forward, meshes.inverse
+print(m.elems.shape[0], mesh_hash(m), mi.elems.shape[0], mesh_hash(mi))
 """
 
 SETTINGS = (
@@ -62,8 +60,8 @@ def main() -> int:
     for name, extra in SETTINGS:
         t0 = time.perf_counter()
         run = subprocess.run(
-            [sys.executable, "-c", _BUILD, ct], env={**base, **extra}, cwd=REPO,
-            capture_output=True, text=True, timeout=1800,
+            [sys.executable, "-c", _BUILD, ct, str(Path(__file__).parent)],
+            env={**base, **extra}, cwd=REPO, capture_output=True, text=True, timeout=1800,
         )  # fmt: skip
         if run.returncode != 0:
             print(f"{name}: build failed:\n{run.stderr[-3000:]}")
